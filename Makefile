@@ -1,0 +1,68 @@
+# Atlas walking (Feng et al. 2013) -- every target bootstraps what it needs on a fresh machine.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+GEN := build/lcmgen
+STAMP_VENV := $(VENV)/.installed
+STAMP_TYPES := $(GEN)/.generated
+LCM_FILES := $(wildcard lcmtypes/*.lcm)
+NAME ?= stand_pd
+ARGS ?=
+OUT ?=
+
+.PHONY: help venv types jar test test-fast lint run-sim scenario scenarios model-check bench plan-demo spy replay replay-check analyze clean
+
+help:
+	@echo "make run-sim      run the default scenario headless and print a summary (GUI=1 for a window)"
+	@echo "make test         create .venv, install, generate LCM types, run the test suite"
+	@echo "make scenario NAME=<name> ARGS='--opt v' OUT=report.json"
+	@echo "make model-check  pinocchio vs PyBullet agreement of the Atlas model (JSON)"
+	@echo "make bench        timing benchmarks (p50/p99/max)"
+	@echo "make lint         ruff"
+
+$(STAMP_VENV): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e ".[test]"
+	touch $@
+
+venv: $(STAMP_VENV)
+
+# LCM types: Python modules (package atlas_lcm) under build/lcmgen/python, put on the venv's path by a .pth;
+# Java classes in build/lcmgen/atlas_lcm.jar when a JDK is present (for lcm-spy).
+$(STAMP_TYPES): $(STAMP_VENV) $(LCM_FILES) tools/gen_lcm_types.sh
+	VENV=$(VENV) GEN=$(GEN) bash tools/gen_lcm_types.sh
+	touch $@
+
+types: $(STAMP_TYPES)
+
+test: $(STAMP_TYPES)
+	$(PY) -m pytest -q $(PYTEST_ARGS)
+
+test-fast: $(STAMP_TYPES)
+	$(PY) -m pytest -q -m "not slow" $(PYTEST_ARGS)
+
+lint: $(STAMP_VENV)
+	$(VENV)/bin/ruff check .
+
+run-sim: $(STAMP_TYPES)
+	$(PY) -m services.scenario run-sim $(if $(GUI),--gui) $(if $(REALTIME),--realtime) $(ARGS)
+
+scenario: $(STAMP_TYPES)
+	$(PY) -m services.scenario $(NAME) $(if $(OUT),--out $(OUT)) $(if $(GUI),--gui) $(ARGS)
+
+scenarios: $(STAMP_TYPES)
+	$(PY) -m services.scenario all $(ARGS)
+
+model-check: $(STAMP_TYPES)
+	@$(PY) -m services.common.model_check
+
+bench: $(STAMP_TYPES)
+	$(PY) -m services.bench $(ARGS)
+
+plan-demo: $(STAMP_TYPES)
+	$(PY) -m services.planner.demo $(ARGS)
+
+clean:
+	rm -rf build runs .pytest_cache
