@@ -1,0 +1,1 @@
+"""The scenario command of ARCHITECTURE.md: run the multi-process stack headless, write a JSON report."""

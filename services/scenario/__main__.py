@@ -1,0 +1,3 @@
+from services.scenario.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,128 @@
+"""`make scenario NAME=<name> [ARGS="--option value ..."] [OUT=path.json]` (ARCHITECTURE.md).
+
+Runs the whole multi-process stack headless in lockstep, shows progress, writes the JSON report,
+the LCM log of every channel and the plots into a run folder (runs/<time>_<name>/).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from services.common import lcm_util
+from services.scenario import report as report_mod
+from services.scenario.runner import ProcSpec, new_run_dir, run_stack
+from services.scenario.scenarios import SCENARIOS, ScenarioError
+
+
+def common_parser(prog: str) -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog=prog, description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
+    ap.add_argument("name", help="scenario name, 'run-sim' (the default walk) or 'all'; one of: "
+                    + ", ".join(sorted(SCENARIOS)))  # fmt: skip
+    ap.add_argument("--out", type=Path, default=None, help="also write the JSON report here")
+    ap.add_argument("--steps", type=int, default=None, help="number of footsteps")
+    ap.add_argument("--step-length", type=float, default=None, help="[m]")
+    ap.add_argument("--step-width", type=float, default=None, help="lateral foot spacing [m]")
+    ap.add_argument("--period", type=float, default=None, help="step period [s]")
+    ap.add_argument("--terrain", default=None, help="flat | slope | stairs | rough")
+    ap.add_argument("--slope", type=float, default=None, help="[rad]")
+    ap.add_argument("--stair-height", type=float, default=None, help="[m]")
+    ap.add_argument("--stair-run", type=float, default=None, help="[m]")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--push", action="append", default=[], help="T:FX,FY,FZ:DURATION (s, N, s); repeatable")
+    ap.add_argument("--state", choices=["estimated", "ground_truth"], default=None)
+    ap.add_argument("--realtime", action="store_true")
+    ap.add_argument("--duration", type=float, default=None, help="sim time [s]")
+    ap.add_argument("--gui", action="store_true")
+    ap.add_argument("--noise", choices=["on", "off"], default="on")
+    ap.add_argument("--render-every", type=int, default=0, help="write a PNG every N ticks")
+    ap.add_argument("--solver", default=None, help="controller QP solver")
+    ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--timeout", type=float, default=None, help="wall-clock limit [s]")
+    return ap
+
+
+def run_one(name: str, args) -> dict:
+    spec_fn = SCENARIOS.get(name)
+    if spec_fn is None:
+        raise ScenarioError(f"unknown scenario {name!r}; known: {', '.join(sorted(SCENARIOS))}")
+    sc = spec_fn(args)
+    run_dir = new_run_dir(name)
+    url = lcm_util.unique_test_url()
+    if not args.quiet:
+        print(f"scenario {name}: {sc.description}\n  run folder {run_dir}\n  lcm {url}", file=sys.stderr)
+    sim_argv = ["sim", "--duration", str(sc.duration_s), "--terrain", sc.terrain, "--seed", str(args.seed),
+                "--noise", args.noise, "--stop-on-fall"] + sc.sim_args  # fmt: skip
+    for p in args.push:
+        sim_argv += ["--push", p]
+    if args.realtime:
+        sim_argv.append("--realtime")
+    if args.gui:
+        sim_argv.append("--gui")
+    if args.render_every:
+        sim_argv += ["--render-every", str(args.render_every), "--render-dir", str(run_dir / "frames")]
+    procs = [ProcSpec("sim", sim_argv, is_sim=True)] + sc.services
+    timeout = args.timeout or max(120.0, sc.duration_s * 60.0)
+    res = run_stack(
+        procs, run_dir, url, sc.duration_s, timeout, on_started=sc.on_started, progress=not args.quiet
+    )
+    data = report_mod.read_log(res.lcm_log)
+    plots = []
+    try:
+        from services.scenario import plots as plots_mod
+
+        plots = plots_mod.make_plots(data, run_dir)
+    except Exception as e:  # plots are a convenience: say why they are missing, keep the report
+        print(f"scenario: plots failed: {e}", file=sys.stderr)
+    r = report_mod.compute_report(data, name, sc.terrain, sc.state_source, res.wall_time_s, str(res.lcm_log),
+                                  [str(p) for p in plots])  # fmt: skip
+    r["returncodes"] = res.returncodes
+    (run_dir / "report.json").write_text(json.dumps(r, indent=2))
+    if args.out:
+        Path(args.out).write_text(json.dumps(r, indent=2))
+    return r
+
+
+def summary(r: dict) -> str:
+    def f(x, fmt="{:.3f}"):
+        return "n/a" if x is None else fmt.format(x)
+
+    qp = r.get("qp_tick_ms") or {}
+    lines = [
+        f"scenario {r['scenario']} ({r['terrain']}, state {r['state_source']}): "
+        f"{'FELL' if r['fell'] else 'did not fall'}",
+        f"  sim {f(r['sim_time_s'], '{:.2f}')} s in {f(r['wall_time_s'], '{:.1f}')} s wall; "
+        f"steps {r['steps_completed']}/{r['steps_planned']}; distance {f(r['distance_m'])} m; "
+        f"speed {f(r['avg_speed_mps'])} m/s",
+        f"  COM RMSE {f(r['com_rmse_m'])} m; swing RMSE {f(r['swing_foot_rmse_m'])} m; "
+        f"QP tick p50 {f(qp.get('p50'))} ms p99 {f(qp.get('p99'))} ms",
+        f"  report {Path(r['lcm_log']).parent / 'report.json'}",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = common_parser("python -m services.scenario")
+    args = ap.parse_args(argv)
+    names = [args.name]
+    if args.name == "all":
+        names = sorted(n for n in SCENARIOS if n not in ("run-sim",))
+    results = []
+    try:
+        for n in names:
+            r = run_one(n, args)
+            results.append(r)
+            print(summary(r))
+    except (ScenarioError, report_mod.LogError) as e:
+        print(f"scenario: error: {e}", file=sys.stderr)
+        return 2
+    if args.name == "all":
+        from services.scenario.table import write_table
+
+        path = write_table(results)
+        print(f"table: {path}")
+    return 0 if all(r.get("fell") is False for r in results) else 1

@@ -1,0 +1,245 @@
+"""The scenario JSON report of ARCHITECTURE.md, computed from a run's LCM log.
+
+Definitions (ARCHITECTURE.md): `fell` -- a body other than the feet touched the terrain, or the
+pelvis came within 0.55 m of the ground beneath it; `steps_completed` -- touchdowns within 5 cm
+(horizontal) of the planned foothold; `distance_m` -- the pelvis's horizontal displacement from
+start to end; `avg_speed_mps` -- that distance over the time from the first lift-off to the last
+touchdown; RMSEs over the whole walk, desired from the plan (as the controller reports it) and
+actual from ground truth.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from services.common import lcm_util
+
+FALL_PELVIS_HEIGHT_M = 0.55
+FOOTHOLD_TOLERANCE_M = 0.05
+QP_BUDGET_MS = 0.5
+DDP_BUDGET_MS = 50.0
+
+REPORT_KEYS = (
+    "scenario", "terrain", "state_source", "sim_time_s", "wall_time_s", "fell", "steps_planned",
+    "steps_completed", "distance_m", "avg_speed_mps", "max_step_length_m", "com_rmse_m",
+    "swing_foot_rmse_m", "qp_tick_ms", "qp_deadline_misses", "ddp_solve_ms", "ddp_deadline_misses",
+    "estimator_pos_rmse_m", "estimator_vel_rmse_mps", "lcm_log", "plots",
+)  # fmt: skip
+
+
+class LogError(RuntimeError):
+    """A log that cannot be read (truncated or corrupt): carries the byte offset."""
+
+
+def stats_ms(values_ms) -> dict | None:
+    if len(values_ms) == 0:
+        return None
+    a = np.asarray(values_ms, dtype=float)
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+@dataclass
+class LogData:
+    """Time series decoded from a log (only what the report and plots need)."""
+
+    gt_t: list = field(default_factory=list)
+    gt_tick: list = field(default_factory=list)
+    pelvis: list = field(default_factory=list)  # p_world_pelvis
+    pelvis_v: list = field(default_factory=list)  # world-frame pelvis velocity
+    com: list = field(default_factory=list)
+    com_v: list = field(default_factory=list)
+    feet: list = field(default_factory=list)  # (2, 3)
+    contact: list = field(default_factory=list)  # (2,)
+    non_foot_contact: list = field(default_factory=list)
+    pelvis_height: list = field(default_factory=list)
+    yaw: list = field(default_factory=list)
+    ctrl: dict = field(default_factory=dict)  # tick -> controller_status_t
+    plans: list = field(default_factory=list)  # walking_plan_t
+    footstep_plans: list = field(default_factory=list)
+    est: dict = field(default_factory=dict)  # tick -> (p_world, v_world)
+    timing: list = field(default_factory=list)
+    sim_status: list = field(default_factory=list)
+    unknown_channels: dict = field(default_factory=lambda: defaultdict(int))
+
+
+def _quat_to_R(qx, qy, qz, qw) -> np.ndarray:
+    return np.array([
+        [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
+        [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
+        [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)],
+    ])  # fmt: skip
+
+
+def read_log(path: str | Path) -> LogData:
+    import lcm
+    from atlas_lcm import (
+        controller_status_t,
+        footstep_plan_t,
+        ground_truth_t,
+        robot_state_t,
+        service_status_t,
+        timing_report_t,
+        walking_plan_t,
+    )
+
+    path = Path(path)
+    if not path.exists():
+        raise LogError(f"{path}: no such log")
+    d = LogData()
+    log = lcm.EventLog(str(path), "r")
+    offset = 0
+    try:
+        for ev in log:
+            offset = log.tell()
+            ch = ev.channel
+            if ch == lcm_util.GROUND_TRUTH:
+                m = ground_truth_t.decode(ev.data)
+                q, v = m.state.q, m.state.v
+                R = _quat_to_R(*q[3:7])
+                d.gt_t.append(m.utime * 1e-6)
+                d.gt_tick.append(m.tick)
+                d.pelvis.append(q[0:3])
+                d.pelvis_v.append(R @ np.asarray(v[0:3]))
+                d.yaw.append(math.atan2(R[1, 0], R[0, 0]))
+                d.com.append(m.p_world_com)
+                d.com_v.append(m.v_world_com)
+                d.feet.append(m.p_world_foot)
+                d.contact.append(m.foot_contact)
+                d.non_foot_contact.append(m.non_foot_contact)
+                d.pelvis_height.append(m.pelvis_height_above_ground_m)
+            elif ch == lcm_util.CONTROLLER_STATUS:
+                m = controller_status_t.decode(ev.data)
+                d.ctrl[m.sensor_tick] = m
+            elif ch == lcm_util.WALKING_PLAN:
+                d.plans.append(walking_plan_t.decode(ev.data))
+            elif ch == lcm_util.FOOTSTEP_PLAN:
+                d.footstep_plans.append(footstep_plan_t.decode(ev.data))
+            elif ch == lcm_util.STATE:
+                m = robot_state_t.decode(ev.data)
+                R = _quat_to_R(*m.q[3:7])
+                d.est[m.tick] = (np.asarray(m.q[0:3]), R @ np.asarray(m.v[0:3]))
+            elif ch == lcm_util.TIMING_REPORT:
+                d.timing.append(timing_report_t.decode(ev.data))
+            elif ch == lcm_util.SIM_STATUS:
+                d.sim_status.append(service_status_t.decode(ev.data))
+            elif ch not in (lcm_util.SENSORS, lcm_util.COMMAND):
+                d.unknown_channels[ch] += 1
+    except (OSError, ValueError) as e:
+        raise LogError(f"{path}: cannot read event after byte offset {offset}: {e}") from e
+    finally:
+        log.close()
+    return d
+
+
+def _touchdowns(d: LogData):
+    """(time, foot, position) of every contact onset, and (time, foot) of every lift-off."""
+    downs, ups = [], []
+    c = np.asarray(d.contact, dtype=bool)
+    feet = np.asarray(d.feet)
+    for k in range(1, len(c)):
+        for f in (0, 1):
+            if c[k, f] and not c[k - 1, f]:
+                downs.append((d.gt_t[k], f, feet[k, f]))
+            elif c[k - 1, f] and not c[k, f]:
+                ups.append((d.gt_t[k], f))
+    return downs, ups
+
+
+def compute_report(d: LogData, scenario: str, terrain: str, state_source: str, wall_time_s: float,
+                   lcm_log: str, plots: list[str]) -> dict:  # fmt: skip
+    r: dict = dict.fromkeys(REPORT_KEYS)
+    r.update(scenario=scenario, terrain=terrain, state_source=state_source, wall_time_s=wall_time_s)
+    r["lcm_log"] = lcm_log
+    r["plots"] = plots
+    if not d.gt_t:
+        r["fell"] = None
+        r["error"] = "no ground truth in the log: the simulator did not run"
+        return r
+    r["sim_time_s"] = d.gt_t[-1]
+    h = np.asarray(d.pelvis_height)
+    r["fell"] = bool(any(d.non_foot_contact) or (h < FALL_PELVIS_HEIGHT_M).any())
+    pel = np.asarray(d.pelvis)
+    r["distance_m"] = float(np.linalg.norm(pel[-1, :2] - pel[0, :2]))
+
+    steps = d.footstep_plans[-1].steps if d.footstep_plans else []
+    r["steps_planned"] = len(steps)
+    downs, ups = _touchdowns(d)
+    completed = 0
+    for st in steps:
+        target = np.asarray(st.p_world_sole[:2])
+        if any(f == st.foot and np.linalg.norm(p[:2] - target) <= FOOTHOLD_TOLERANCE_M for _, f, p in downs):
+            completed += 1
+    r["steps_completed"] = completed
+    if steps and downs and ups:
+        t_first_up, t_last_down = ups[0][0], downs[-1][0]
+        if t_last_down > t_first_up:
+            r["avg_speed_mps"] = r["distance_m"] / (t_last_down - t_first_up)
+    if steps and len(downs) >= 1:
+        # step length: forward advance (along the pelvis heading) between consecutive footholds
+        holds = [(0.0, f, np.asarray(d.feet[0][f])) for f in (0, 1)] + downs
+        best = 0.0
+        for i in range(2, len(holds)):
+            t, f, p = holds[i]
+            prev = next((h for h in reversed(holds[:i]) if h[1] != f), None)
+            if prev is None:
+                continue
+            k = min(np.searchsorted(d.gt_t, t), len(d.yaw) - 1)
+            heading = np.array([math.cos(d.yaw[k]), math.sin(d.yaw[k])])
+            best = max(best, float((p[:2] - prev[2][:2]) @ heading))
+        r["max_step_length_m"] = best
+
+    if d.ctrl:
+        ticks = np.asarray(d.gt_tick)
+        idx = {t: i for i, t in enumerate(ticks)}
+        com_err, swing_err, tick_ms = [], [], []
+        com = np.asarray(d.com)
+        feet = np.asarray(d.feet)
+        for tk, m in d.ctrl.items():
+            tick_ms.append(m.tick_us * 1e-3)
+            i = idx.get(tk)
+            if i is None or m.mode == 0:
+                continue
+            com_err.append(np.sum((np.asarray(m.p_world_com_desired) - com[i]) ** 2))
+            if m.support in (1, 2) and m.mode == 2:
+                swing = 1 if m.support == 1 else 0
+                swing_err.append(np.sum((np.asarray(m.p_world_swing_desired) - feet[i, swing]) ** 2))
+        r["com_rmse_m"] = float(math.sqrt(np.mean(com_err))) if com_err else None
+        r["swing_foot_rmse_m"] = float(math.sqrt(np.mean(swing_err))) if swing_err else None
+        r["qp_tick_ms"] = stats_ms(tick_ms)
+        r["qp_deadline_misses"] = int(np.sum(np.asarray(tick_ms) > QP_BUDGET_MS))
+    solves = [p.solve_ms for p in d.plans if p.status == 0]
+    if solves:
+        r["ddp_solve_ms"] = stats_ms(solves)
+        r["ddp_deadline_misses"] = int(np.sum(np.asarray(solves) > DDP_BUDGET_MS))
+    if d.est:
+        ticks = np.asarray(d.gt_tick)
+        idx = {t: i for i, t in enumerate(ticks)}
+        pel_v = np.asarray(d.pelvis_v)
+        pe, ve = [], []
+        for tk, (p, v) in d.est.items():
+            i = idx.get(tk)
+            if i is None:
+                continue
+            pe.append(np.sum((p - pel[i]) ** 2))
+            ve.append(np.sum((v - pel_v[i]) ** 2))
+        if pe:
+            r["estimator_pos_rmse_m"] = float(math.sqrt(np.mean(pe)))
+            r["estimator_vel_rmse_mps"] = float(math.sqrt(np.mean(ve)))
+    if d.sim_status:
+        last = d.sim_status[-1]
+        r["sim_counters"] = dict(zip(last.counter_name, last.counter_value, strict=False))
+    if d.timing:
+        t = d.timing[-1]
+        r["timing"] = {
+            "channels": {c: {"rate_hz": hz, "jitter_ms": j, "count": n}
+                         for c, hz, j, n in zip(t.channel, t.rate_hz, t.jitter_ms, t.count, strict=False)},
+            "latency_ms": {"p50": t.latency_ms_p50, "p99": t.latency_ms_p99, "max": t.latency_ms_max},
+        }  # fmt: skip
+    if d.unknown_channels:
+        r["unknown_channels"] = dict(d.unknown_channels)
+    return r

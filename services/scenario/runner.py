@@ -1,0 +1,179 @@
+"""Start the services of a scenario as separate OS processes on a private LCM URL, log every
+channel with lcm-logger, wait for the simulator to finish, stop the rest.
+
+Each run gets its own folder (runs/<time>_<name>/) with lcm.log, one <service>.log per process
+(its stderr/stdout) and the JSON report.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from services.common import lcm_util
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@dataclass
+class ProcSpec:
+    name: str
+    argv: list[str]  # after "python -m"
+    is_sim: bool = False
+
+
+@dataclass
+class RunResult:
+    run_dir: Path
+    lcm_log: Path
+    returncodes: dict[str, int | None] = field(default_factory=dict)
+    wall_time_s: float = 0.0
+    sim_exit_ok: bool = False
+
+
+def new_run_dir(name: str, base: Path | None = None) -> Path:
+    base = base or REPO / "runs"
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    d = base / f"{stamp}_{name}"
+    i = 1
+    while d.exists():
+        d = base / f"{stamp}_{name}_{i}"
+        i += 1
+    d.mkdir(parents=True)
+    return d
+
+
+def _bin(name: str) -> str:
+    cand = Path(sys.executable).parent / name
+    return str(cand) if cand.exists() else name
+
+
+class Progress(threading.Thread):
+    """Prints sim time and real-time factor from SIM_STATUS while the run goes on."""
+
+    def __init__(self, url: str, duration_s: float, enabled: bool = True):
+        super().__init__(daemon=True)
+        self.url, self.duration_s, self.enabled = url, duration_s, enabled
+        self.stop = threading.Event()
+        self.last_t = 0.0
+
+    def run(self):
+        from atlas_lcm import service_status_t
+
+        lc = lcm_util.make_lcm(self.url)
+        t_wall0 = time.monotonic()
+        printed = [-1.0]
+
+        def on_status(_c, data):
+            try:
+                msg = service_status_t.decode(data)
+            except ValueError:
+                return
+            self.last_t = msg.utime * 1e-6
+            if self.enabled and self.last_t - printed[0] >= 1.0:
+                printed[0] = self.last_t
+                wall = time.monotonic() - t_wall0
+                print(
+                    f"  sim {self.last_t:6.2f} / {self.duration_s:.1f} s   wall {wall:6.1f} s   "
+                    f"rtf {self.last_t / max(wall, 1e-9):.2f}",
+                    file=sys.stderr,
+                    flush=True,
+                )
+
+        lc.subscribe(lcm_util.SIM_STATUS, on_status)
+        while not self.stop.is_set():
+            lc.handle_timeout(100)
+
+
+def run_stack(
+    procs: list[ProcSpec],
+    run_dir: Path,
+    url: str,
+    duration_s: float,
+    timeout_s: float,
+    on_started=None,
+    progress: bool = True,
+) -> RunResult:
+    """Run the processes; `on_started(url)` is called once all are launched (e.g. to publish a
+    FOOTSTEP_PLAN). Returns when the sim process exits (or timeout_s of wall time passes)."""
+    lcm_log = run_dir / "lcm.log"
+    env = dict(os.environ, LCM_DEFAULT_URL=url, PYTHONUNBUFFERED="1")
+    logger = subprocess.Popen(
+        [_bin("lcm-logger"), "-q", "-f", f"--lcm-url={url}", "--flush-interval=200", str(lcm_log)],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=open(run_dir / "lcm-logger.log", "w"),
+    )
+    prog = Progress(url, duration_s, enabled=progress)
+    prog.start()
+    time.sleep(0.3)  # logger subscribed before anything is published
+    running: dict[str, subprocess.Popen] = {}
+    t0 = time.monotonic()
+    result = RunResult(run_dir=run_dir, lcm_log=lcm_log)
+    sim_name = None
+    try:
+        for spec in sorted(procs, key=lambda s: s.is_sim):  # services first, the sim last
+            out = open(run_dir / f"{spec.name}.log", "w")
+            running[spec.name] = subprocess.Popen(
+                [sys.executable, "-m", *spec.argv, "--lcm-url", url],
+                env=env,
+                cwd=REPO,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+            )
+            if spec.is_sim:
+                sim_name = spec.name
+        if on_started is not None:
+            on_started(url)
+        assert sim_name is not None, "a scenario needs a sim process"
+        sim = running[sim_name]
+        while sim.poll() is None:
+            if time.monotonic() - t0 > timeout_s:
+                print(f"scenario: wall-clock timeout {timeout_s:.0f} s, stopping", file=sys.stderr)
+                break
+            for name, p in running.items():
+                if name != sim_name and p.poll() is not None and p.returncode not in (0, -15):
+                    print(
+                        f"scenario: service {name} exited with code {p.returncode}; see {run_dir}/{name}.log",
+                        file=sys.stderr,
+                    )
+                    _tail(run_dir / f"{name}.log")
+                    raise RuntimeError(f"service {name} died (exit {p.returncode})")
+            time.sleep(0.1)
+        result.sim_exit_ok = sim.poll() == 0
+    finally:
+        result.wall_time_s = time.monotonic() - t0
+        for p in running.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for name, p in running.items():
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+            result.returncodes[name] = p.returncode
+        time.sleep(0.3)
+        logger.send_signal(signal.SIGINT)
+        try:
+            logger.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            logger.kill()
+        prog.stop.set()
+        prog.join(timeout=2)
+    return result
+
+
+def _tail(path: Path, n: int = 15) -> None:
+    try:
+        lines = path.read_text().splitlines()[-n:]
+    except OSError:
+        return
+    for line in lines:
+        print(f"    {line}", file=sys.stderr)

@@ -1,0 +1,3 @@
+from services.stand_pd.node import main
+
+main()

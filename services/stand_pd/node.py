@@ -1,0 +1,69 @@
+"""LCM shell of the stand_pd service: ATLAS_GROUND_TRUTH (or ATLAS_STATE) in, ATLAS_COMMAND out."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+
+from services.common import lcm_util
+from services.common.state import NUM_JOINTS, StateError
+from services.stand_pd.core import JointCommand, StandPD
+
+
+def command_msg(cmd: JointCommand, utime: int, tick: int, source: str):
+    from atlas_lcm import joint_command_t
+
+    msg = joint_command_t()
+    msg.utime = int(utime)
+    msg.sensor_tick = int(tick)
+    msg.num_joints = NUM_JOINTS
+    msg.tau_commanded = cmd.tau.tolist()
+    msg.kp = cmd.kp.tolist()
+    msg.kd = cmd.kd.tolist()
+    msg.q_desired = cmd.q_desired.tolist()
+    msg.v_desired = cmd.v_desired.tolist()
+    msg.source = source
+    return msg
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m services.stand_pd", description=__doc__)
+    ap.add_argument("--lcm-url", default=None)
+    ap.add_argument("--state", choices=["ground_truth", "estimated"], default="ground_truth")
+    args = ap.parse_args(argv)
+    log = lcm_util.setup_logging("stand_pd")
+    from atlas_lcm import ground_truth_t, robot_state_t
+
+    lc = lcm_util.make_lcm(args.lcm_url)
+    core = StandPD()
+    rejects = lcm_util.RejectCounter("stand_pd")
+    last_cmd: list = []
+
+    def on_state(channel, data):
+        try:
+            if args.state == "ground_truth":
+                msg = ground_truth_t.decode(data).state
+            else:
+                msg = robot_state_t.decode(data)
+            st = lcm_util.state_from_msg(msg)
+        except (ValueError, StateError) as e:
+            rejects.reject("bad_state", str(e))
+            if last_cmd:  # hold the last safe command
+                lc.publish(lcm_util.COMMAND, last_cmd[0])
+            return
+        out = command_msg(core.step(st), st.utime, st.tick, "stand_pd").encode()
+        last_cmd[:] = [out]
+        lc.publish(lcm_util.COMMAND, out)
+
+    channel = lcm_util.GROUND_TRUTH if args.state == "ground_truth" else lcm_util.STATE
+    lc.subscribe(channel, on_state)
+    log.info("holding the nominal posture from %s on %s", channel, lcm_util.resolve_url(args.lcm_url))
+    running = [True]
+    signal.signal(signal.SIGTERM, lambda *_: running.__setitem__(0, False))
+    try:
+        while running[0]:
+            lc.handle_timeout(100)
+    except KeyboardInterrupt:
+        pass
+    if rejects.total:
+        log.warning("rejected %d state messages: %s", rejects.total, dict(rejects.counts))
