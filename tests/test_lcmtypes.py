@@ -22,7 +22,8 @@ def _fill(obj, rng, depth=0):
     dims = obj.__dimensions__ if hasattr(obj, "__dimensions__") else [None] * len(names)
     types = obj.__typenames__
     for name, typ in zip(names, types, strict=True):
-        if typ in ("int8_t", "int16_t", "int32_t", "int64_t") and name.startswith("num_") or name in ("nq", "nv"):
+        is_count = name.startswith("num_") or name in ("nq", "nv")
+        if is_count and typ in ("int8_t", "int16_t", "int32_t", "int64_t"):
             setattr(obj, name, int(rng.integers(1, 4)))
     for name, typ, dim in zip(names, types, dims, strict=True):
         if name.startswith("num_") or name in ("nq", "nv"):
