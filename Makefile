@@ -66,3 +66,6 @@ plan-demo: $(STAMP_TYPES)
 
 clean:
 	rm -rf build runs .pytest_cache
+
+# Targets owned by individual services (spy, replay, analyze, ...): one fragment each.
+-include mk/*.mk
