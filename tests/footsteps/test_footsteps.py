@@ -1,0 +1,72 @@
+import math
+
+import numpy as np
+import pytest
+
+from services.common.terrain import make_terrain
+from services.footsteps.astar import AStarConfig, FootholdEvaluator, plan_footsteps
+from services.footsteps.core import FootstepError, curved, straight, surface_rpy
+
+
+def test_straight_walk_alternates_and_squares_up():
+    st = straight(6, 0.4, 0.22, start_x=0.1)
+    assert [s.foot for s in st] == [1, 0, 1, 0, 1, 0]
+    xs = [s.x for s in st]
+    assert xs[0] == pytest.approx(0.3) and xs[1] == pytest.approx(0.7)
+    assert xs[-1] == pytest.approx(xs[-2])  # feet side by side at the end
+    assert all(s.y < 0 for s in st if s.foot == 1) and all(s.y > 0 for s in st if s.foot == 0)
+
+
+def test_curved_walk_turns_by_yaw_per_step():
+    st = curved(5, 0.3, 0.2)
+    yaws = [s.yaw for s in st]
+    assert yaws[3] == pytest.approx(0.8)
+    with pytest.raises(FootstepError):
+        curved(5, 0.3, 0.9)
+
+
+def test_surface_rpy_inverts_the_rotation():
+    from services.common.terrain import rotation_rpy
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        roll, pitch, yaw = rng.uniform(-0.4, 0.4, 3)
+        n = rotation_rpy((roll, pitch, yaw))[:, 2]
+        r2, p2 = surface_rpy(n, yaw)
+        assert r2 == pytest.approx(roll, abs=1e-9) and p2 == pytest.approx(pitch, abs=1e-9)
+
+
+@pytest.mark.parametrize(
+    "name,opts,goal",
+    [
+        ("rough", dict(seed=1), 12.5),
+        ("stairs", dict(height=0.2, run=0.4, count=5), 2.8),
+        ("slope", dict(angle=0.4), 8.0),
+    ],
+)
+def test_astar_reaches_goal_on_safe_footholds(name, opts, goal):
+    terrain = make_terrain(name, **opts)
+    cfg = AStarConfig()
+    st = plan_footsteps(terrain, (0.075, 0.11), (0.075, -0.11), goal_x=goal, cfg=cfg)
+    assert min(st[-1].x, st[-2].x) >= goal - 1e-9
+    ev = FootholdEvaluator(terrain, cfg)
+    prev_z = {0: 0.0, 1: 0.0}
+    for s in st:
+        ok, z, *_ = ev.at(round(s.x / cfg.res), round(s.y / cfg.res))
+        assert ok, f"unsafe foothold {s}"
+        assert s.z == pytest.approx(z)
+        assert abs(s.z - terrain.height_at(s.x, s.y)) < 0.02
+        assert abs(s.z - prev_z[1 - s.foot]) <= cfg.max_step_height + 1e-9
+        prev_z[s.foot] = s.z
+    # consecutive footholds stay within reach
+    for a, b in zip(st, st[1:], strict=False):
+        assert b.x - a.x <= cfg.reach + 1e-9
+
+
+def test_astar_refuses_unreachable_goal():
+    terrain = make_terrain("stairs", height=0.2, run=0.4, count=5)  # the top landing ends in a 1 m drop
+    with pytest.raises(FootstepError, match="no footstep path"):
+        plan_footsteps(
+            terrain, (0.075, 0.11), (0.075, -0.11), goal_x=6.0, cfg=AStarConfig(max_expansions=20000)
+        )
+    assert math.isfinite(terrain.height_at(2.0, 0.0))
