@@ -557,9 +557,13 @@ def write_urdf(path: str | os.PathLike) -> Path:
     return path
 
 
-def urdf_path() -> Path:
-    """Path of build/model/atlas.urdf, (re)generated when missing or stale (content hash)."""
-    path = REPO_ROOT / URDF_RELATIVE_PATH
+def urdf_path(root: str | os.PathLike | None = None) -> Path:
+    """Path of build/model/atlas.urdf, (re)generated when missing or stale (content hash).
+
+    root: the folder build/ is under (default: the repository root, found from this file).
+    Safe when several processes call it at once: the file is replaced atomically.
+    """
+    path = Path(REPO_ROOT if root is None else root) / URDF_RELATIVE_PATH
     text = urdf_text()
     want = hashlib.sha256(text.encode()).hexdigest()
     try:

@@ -193,6 +193,60 @@ def _percentiles_us(samples: list[float]) -> dict:
     return {"p50": float(np.percentile(s, 50)), "p99": float(np.percentile(s, 99)), "max": float(s.max())}
 
 
+def stand_in_pybullet(steps: int = 1000, kp: float = 2000.0, kd: float = 50.0) -> dict:
+    """Hold the nominal posture on a flat plane with joint PD for `steps` 1 ms steps.
+
+    kp [N m/rad], kd [N m s/rad]: the same gains on every joint; torques clipped to the effort
+    limits. Returns the pelvis height at start/end and its minimum [m], the links other than the
+    feet that touched the ground, the feet's contact state at the end, and stepSimulation
+    wall times [s]. A model check (does the posture hold with these limits), not the simulator.
+    """
+    q0 = am.nominal_configuration()
+    bullet = PyBulletAtlas()
+    cid, body = bullet.client, bullet.body
+    try:
+        p.setTimeStep(1e-3, physicsClientId=cid)
+        plane_shape = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid)
+        plane = p.createMultiBody(0.0, plane_shape, physicsClientId=cid)
+        p_W_I, R_W_I = bullet.base_pose(q0)
+        p.resetBasePositionAndOrientation(body, p_W_I, pin.Quaternion(R_W_I).coeffs(), physicsClientId=cid)
+        joint_ids = list(range(len(bullet.joint_names)))
+        link_names = {p.getJointInfo(body, k, physicsClientId=cid)[12].decode(): k for k in joint_ids}
+        link_by_id = {k: n for n, k in link_names.items()} | {-1: am.PELVIS_LINK}
+        foot_ids = {link_names[f] for f in am.FOOT_LINKS}
+        q_des = bullet.S @ q0[7:]
+        for k in joint_ids:
+            p.resetJointState(body, k, q_des[k], physicsClientId=cid)
+        p.setJointMotorControlArray(body, joint_ids, p.VELOCITY_CONTROL, forces=[0.0] * len(joint_ids),
+                                    physicsClientId=cid)
+        effort = bullet.S @ am.effort_limits()
+        t_step, pelvis_z, bad_contacts = [], [], set()
+        for _ in range(steps):
+            states = p.getJointStates(body, joint_ids, physicsClientId=cid)
+            qj = np.array([s[0] for s in states])
+            vj = np.array([s[1] for s in states])
+            tau = np.clip(kp * (q_des - qj) - kd * vj, -effort, effort)
+            p.setJointMotorControlArray(body, joint_ids, p.TORQUE_CONTROL, forces=list(tau),
+                                        physicsClientId=cid)
+            t0 = time.perf_counter()
+            p.stepSimulation(physicsClientId=cid)
+            t_step.append(time.perf_counter() - t0)
+            pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=cid)
+            R_W_I_now = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+            R_W_P = R_W_I_now @ bullet.R_P_I.T
+            pelvis_z.append(float((np.array(pos) - R_W_P @ bullet.c_P_I)[2]))
+            for c in p.getContactPoints(body, plane, physicsClientId=cid):
+                if c[3] not in foot_ids:
+                    bad_contacts.add(link_by_id[c[3]])
+        feet_in_contact = [bool(p.getContactPoints(body, plane, link_names[f], -1, physicsClientId=cid))
+                           for f in am.FOOT_LINKS]
+    finally:
+        bullet.close()
+    return {"pelvis_z_start_m": float(q0[2]), "pelvis_z_end_m": pelvis_z[-1],
+            "pelvis_z_min_m": min(pelvis_z), "non_foot_contacts": sorted(bad_contacts),
+            "feet_in_contact": feet_in_contact, "step_times_s": t_step}
+
+
 def bench(steps: int = 2000) -> dict:
     """Timing [us] of pinocchio computeAllTerms and of PyBullet stepSimulation (1 ms) while the
     robot stands on a plane under joint PD at the nominal posture. For measurement only."""
@@ -205,41 +259,10 @@ def bench(steps: int = 2000) -> dict:
         t0 = time.perf_counter()
         pin.computeAllTerms(model, data, q0, v0)
         t_pin.append(time.perf_counter() - t0)
-
-    bullet = PyBulletAtlas()
-    cid, body = bullet.client, bullet.body
-    try:
-        p.setTimeStep(1e-3, physicsClientId=cid)
-        plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid)
-        p.createMultiBody(0.0, plane, physicsClientId=cid)
-        p_W_I, R_W_I = bullet.base_pose(q0)
-        p.resetBasePositionAndOrientation(body, p_W_I, pin.Quaternion(R_W_I).coeffs(), physicsClientId=cid)
-        joint_ids = list(range(len(bullet.joint_names)))
-        q_des = bullet.S @ q0[7:]
-        for k in joint_ids:
-            p.resetJointState(body, k, q_des[k], physicsClientId=cid)
-        p.setJointMotorControlArray(body, joint_ids, p.VELOCITY_CONTROL, forces=[0.0] * len(joint_ids),
-                                    physicsClientId=cid)
-        effort = bullet.S @ am.effort_limits()
-        kp, kd = 2000.0, 50.0  # [N m/rad], [N m s/rad]: a stiff hold, for the timing run only
-        t_step = []
-        for _ in range(steps):
-            states = p.getJointStates(body, joint_ids, physicsClientId=cid)
-            qj = np.array([s[0] for s in states])
-            vj = np.array([s[1] for s in states])
-            tau = np.clip(kp * (q_des - qj) - kd * vj, -effort, effort)
-            p.setJointMotorControlArray(body, joint_ids, p.TORQUE_CONTROL, forces=list(tau),
-                                        physicsClientId=cid)
-            t0 = time.perf_counter()
-            p.stepSimulation(physicsClientId=cid)
-            t_step.append(time.perf_counter() - t0)
-        com_z_end = float(p.getBasePositionAndOrientation(body, physicsClientId=cid)[0][2])
-    finally:
-        bullet.close()
+    stand = stand_in_pybullet(steps)
     return {"pinocchio_computeAllTerms_us": _percentiles_us(t_pin),
-            "pybullet_stepSimulation_standing_us": _percentiles_us(t_step),
-            "standing_steps": steps, "base_com_z_end_m": com_z_end,
-            "base_com_z_start_m": float(p_W_I[2])}
+            "pybullet_stepSimulation_standing_us": _percentiles_us(stand.pop("step_times_s")),
+            "standing_steps": steps, **stand}
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -165,6 +165,7 @@ def compute_report(d: LogData, scenario: str, terrain: str, state_source: str, w
     r["fell"] = bool(any(d.non_foot_contact) or (h < FALL_PELVIS_HEIGHT_M).any())
     pel = np.asarray(d.pelvis)
     r["distance_m"] = float(np.linalg.norm(pel[-1, :2] - pel[0, :2]))
+    r["pelvis_max_deviation_m"] = float(np.max(np.linalg.norm(pel - pel[0], axis=1)))
 
     steps = d.footstep_plans[-1].steps if d.footstep_plans else []
     r["steps_planned"] = len(steps)
@@ -209,6 +210,9 @@ def compute_report(d: LogData, scenario: str, terrain: str, state_source: str, w
                 swing = 1 if m.support == 1 else 0
                 swing_err.append(np.sum((np.asarray(m.p_world_swing_desired) - feet[i, swing]) ** 2))
         r["com_rmse_m"] = float(math.sqrt(np.mean(com_err))) if com_err else None
+        if com_err:  # mean COM error over the last 0.5 s (at rest after a balance task)
+            tail = com_err[-500:]
+            r["com_error_final_m"] = float(np.mean(np.sqrt(tail)))
         r["swing_foot_rmse_m"] = float(math.sqrt(np.mean(swing_err))) if swing_err else None
         r["qp_tick_ms"] = stats_ms(tick_ms)
         r["qp_deadline_misses"] = int(np.sum(np.asarray(tick_ms) > QP_BUDGET_MS))
