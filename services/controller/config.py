@@ -1,0 +1,183 @@
+"""Typed, frozen configuration of the QP inverse-dynamics controller (paper Sections III, IV).
+
+Task weights (Table I) live apart from gains, contact handling and solver settings (STYLE.md 8).
+Every default can be overridden from a JSON file with the same nesting, e.g.
+
+    {"weights": {"w_comdd": 1.0}, "gains": {"kp_com": 40.0}, "solver": {"name": "osqp"}}
+
+Unknown keys, wrong types and out-of-range values are rejected at load time (ConfigError).
+
+Cost convention: the QP minimises  sum_k w_k ||A_k X - b_k||^2, i.e. each Table I weight
+multiplies the *squared* residual of its block (the paper stacks w_k A_k, which would square the
+weights; with the weights of Table I the linear convention gives the better-conditioned problem).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A configuration file or override that does not fit ControllerConfig."""
+
+
+@dataclass(frozen=True)
+class Weights:
+    """QP cost weights. The first twelve are Table I of the paper; the rest are documented additions."""
+
+    w_qdd: float = 1e-1  # joint acceleration tracking (Astate, qdd rows) [1/(rad/s^2)^2]
+    w_comdd: float = 6e-1  # COM acceleration (Acart with Jcom) [1/(m/s^2)^2]
+    w_utorso_wd: float = 1.0  # upper-torso angular acceleration [1/(rad/s^2)^2]
+    w_footdd: float = 1.0  # swing-foot position and orientation acceleration [1/(m/s^2)^2]
+    w_comF: float = 1e-2  # net external force vs m (comdd* + g) (AcomF) [1/N^2]
+    w_comTau: float = 1e-2  # net external torque about the COM vs desired (AcomTau) [1/(N m)^2]
+    w_regF: float = 1e-6  # contact wrench regularisation [1/N^2]
+    w_regTau: float = 1e-6  # joint torque regularisation [1/(N m)^2]
+    w_w: float = 1e-3  # double-support weight distribution (Aw) [1/N^2]
+    w_cop: float = 8e-3  # centre-of-pressure tracking (Acop) [1/(N m)^2]
+    w_Fd: float = 1e-3  # change of contact wrench since the last tick [1/N^2]
+    w_Taud: float = 1e-1  # change of joint torque since the last tick [1/(N m)^2]
+    # --- not in Table I ---
+    w_stance_footdd: float = 1e2  # stance foot zero acceleration, the "heavy soft cost" of III-B.1
+    w_base_qdd: float = 1e-6  # floating-base acceleration regularisation (keeps H positive definite)
+    w_joint_limit: float = 1.0  # joint-limit push-back rows (IV-F), used only near a limit
+
+
+@dataclass(frozen=True)
+class Gains:
+    """PD gains that turn references into desired accelerations (IV-B, IV-C), and the command gains."""
+
+    kp_com: float = 30.0  # balance-target COM position gain [1/s^2]
+    kd_com: float = 10.0  # balance-target COM velocity gain [1/s]
+    kp_torso: float = 60.0  # upper-torso orientation [1/s^2]
+    kd_torso: float = 15.0  # [1/s]
+    kp_swing: float = 200.0  # swing foot position and orientation on the spline (IV-B) [1/s^2]
+    kd_swing: float = 30.0  # [1/s]
+    kp_posture: float = 20.0  # joint posture towards the nominal configuration [1/s^2]
+    kd_posture: float = 8.0  # [1/s]
+    kd_angular_momentum: float = 2.0  # desired centroidal angular momentum rate = -kd * k [1/s]
+    kd_stance_foot: float = 0.0  # stance foot: desired acceleration -kd * foot velocity [1/s]
+    stance_leg_kd: float = 0.0  # explicit stance-leg joint damping in the command (IV-E) [N m s/rad]
+    toe_off_pitch_acc: float = 20.0  # toe push-off: desired foot pitch acceleration (II-E.2) [rad/s^2]
+    joint_limit_gain: float = 10.0  # the 10 of qdd* = -10 tan(pi (s - 0.5)) (IV-F) [rad/s^2]
+    joint_limit_margin: float = 0.1  # push-back active when s < margin or s > 1 - margin [-]
+    joint_limit_max_acc: float = 200.0  # clip of the push-back acceleration [rad/s^2]
+
+
+@dataclass(frozen=True)
+class ContactConfig:
+    """Contact model and switching (III-C, IV-D, II-E)."""
+
+    mu: float = 0.6  # friction coefficient used in the pyramid |Fx|, |Fy| <= mu Fz [-]
+    torsion_radius_m: float = 0.05  # |Mz| <= mu r Fz (not in the paper; PyBullet's box contact) [m]
+    fz_min: float = 5.0  # minimum normal force of a foot in contact [N]
+    fz_max_factor: float = 2.5  # upper bound on a foot's Fz as a multiple of m g [-]
+    cop_margin_m: float = 0.01  # support polygon shrunk by this from the sole edges [m]
+    touchdown_fz: float = 60.0  # measured Fz that confirms a touchdown [N]
+    liftoff_fz: float = 20.0  # measured Fz below which a scheduled lift-off is complete [N]
+    ramp_s: float = 0.04  # a new contact's Fz upper bound ramps from fz_min to full over this [s]
+    liftoff_ramp_s: float = 0.03  # before a lift-off the Fz upper bound ramps down over this [s]
+    early_touchdown_fraction: float = 0.6  # force accepted as an early touchdown after this swing share
+    late_touchdown_timeout_s: float = 0.3  # a late foot keeps reaching down at most this long [s]
+    late_reach_velocity: float = 0.1  # downward sole velocity while reaching for a late contact [m/s]
+    landing_release_fz: float = 150.0  # landing-foot orientation tracking released above this Fz [N]
+    heel_to_mid_s: float = 0.1  # heel strike: desired CoP moves heel -> middle over this [s]
+    foot_settle_s: float = 0.15  # landing foot: angular rows of the stance task off at most this [s]
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """Solver settings (kept apart from task weights)."""
+
+    name: str = "daqp"  # daqp | quadprog | osqp | proxsuite
+    form: str = "reduced"  # reduced (tau eliminated) | full ([qdd, tau, F])
+    eps_abs: float = 1e-9  # OSQP / proxsuite absolute tolerance
+    eps_rel: float = 1e-9  # OSQP / proxsuite relative tolerance
+    max_iter: int = 20000  # iterative solvers' iteration limit
+    warm_start: bool = True
+    check_residual: float = 1e-6  # equations-of-motion residual (relative) above which -> fallback
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    weights: Weights = field(default_factory=Weights)
+    gains: Gains = field(default_factory=Gains)
+    contact: ContactConfig = field(default_factory=ContactConfig)
+    solver: SolverConfig = field(default_factory=SolverConfig)
+    dt: float = 1e-3  # control period [s]
+    fallback_kd: float = 5.0  # fallback command: joint damping [N m s/rad] on top of gravity compensation
+
+    def replace(self, **sections: dict[str, Any]) -> ControllerConfig:
+        """A copy with some fields of some sections replaced: cfg.replace(solver={"name": "osqp"})."""
+        return _merge(self, sections)
+
+    def validate(self) -> ControllerConfig:
+        for sec in (self.weights, self.gains, self.contact, self.solver):
+            for f in dataclasses.fields(sec):
+                val = getattr(sec, f.name)
+                if isinstance(val, float) and not val >= 0.0:
+                    raise ConfigError(f"{type(sec).__name__}.{f.name} = {val}: must be a finite number >= 0")
+        if self.solver.name not in ("daqp", "quadprog", "osqp", "proxsuite"):
+            raise ConfigError(f"solver.name = {self.solver.name!r}: expected daqp|quadprog|osqp|proxsuite")
+        if self.solver.form not in ("reduced", "full"):
+            raise ConfigError(f"solver.form = {self.solver.form!r}: expected reduced|full")
+        if not 0.0 < self.dt <= 0.01:
+            raise ConfigError(f"dt = {self.dt}: expected (0, 0.01] s")
+        if not 0.0 <= self.gains.joint_limit_margin < 0.5:
+            raise ConfigError("gains.joint_limit_margin must be in [0, 0.5)")
+        return self
+
+
+def _coerce(cls_field: dataclasses.Field, value: Any, where: str) -> Any:
+    t = cls_field.type if isinstance(cls_field.type, str) else cls_field.type.__name__
+    if t == "float":
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if t == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if t == "bool":
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if t == "str":
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    raise ConfigError(f"{where}: cannot set a field of type {t}")
+
+
+def _merge(obj: Any, overrides: dict[str, Any], where: str = "config") -> Any:
+    if not isinstance(overrides, dict):
+        raise ConfigError(f"{where}: expected an object, got {overrides!r}")
+    fields = {f.name: f for f in dataclasses.fields(obj)}
+    changes = {}
+    for key, value in overrides.items():
+        if key not in fields:
+            raise ConfigError(f"{where}.{key}: unknown key (known: {', '.join(fields)})")
+        current = getattr(obj, key)
+        if dataclasses.is_dataclass(current):
+            changes[key] = _merge(current, value, f"{where}.{key}")
+        else:
+            changes[key] = _coerce(fields[key], value, f"{where}.{key}")
+    return dataclasses.replace(obj, **changes)
+
+
+def load_config(path: str | Path | None = None, **sections: dict[str, Any]) -> ControllerConfig:
+    """Table I defaults, overridden by the JSON file at `path` (if given), then by `sections`."""
+    cfg = ControllerConfig()
+    if path is not None:
+        try:
+            data = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise ConfigError(f"controller config {path}: {e}") from e
+        cfg = _merge(cfg, data, str(path))
+    if sections:
+        cfg = _merge(cfg, sections)
+    return cfg.validate()

@@ -1,0 +1,130 @@
+"""Contact switching: the plan's schedule confirmed by measured foot force, with force ramps.
+
+Rules (paper IV-D, II-E, and the brief's early/late touchdown):
+  * touchdown: a foot not in contact becomes a QP contact when its measured Fz exceeds
+    `touchdown_fz` and either the schedule says it supports, or (early touchdown) its swing is past
+    `early_touchdown_fraction`. A scheduled contact that is not measured is late: the foot keeps
+    reaching down (handled by the core) and is forced into contact after `late_touchdown_timeout_s`.
+  * lift-off: a foot in contact leaves the QP when the schedule says it swings (and it has not
+    touched down early in the same swing).
+  * ramps: a new contact's Fz upper bound rises from fz_min to its full value over `ramp_s`; before a
+    scheduled lift-off it falls over `liftoff_ramp_s`. No step change of the feasible wrench set, so
+    no torque spike; the wFd / wTaud penalties smooth the rest.
+  * landing foot (IV-D): while lightly loaded it keeps tracking the landing orientation; once Fz
+    exceeds `landing_release_fz` orientation tracking is released (zero angular acceleration, or free
+    pitch while a heel strike settles).
+  * heel strike / toe off (II-E): the foot reference point and desired CoP move from the heel to the
+    middle after a heel strike, and to the toe during a toe push-off.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.controller.config import ContactConfig
+from services.controller.references import TickReference
+from services.controller.tasks import GRAVITY
+
+HOLD, TRACK, FREE_PITCH, TOE = "hold", "track", "free_pitch", "toe"
+
+
+@dataclass
+class FootDecision:
+    in_contact: bool = False
+    fz_max: float = 0.0  # [N]
+    angular: str = HOLD  # stance-task angular rows: hold | track | free_pitch | toe
+    ref_x: float = 0.0  # reference point on the sole x axis [m]
+    cop: np.ndarray | None = None  # desired CoP in the sole frame [m]
+    late: bool = False  # scheduled contact not yet measured: reach down
+    touchdown: bool = False  # touchdown detected at this tick
+
+
+class ContactManager:
+    def __init__(self, cfg: ContactConfig, mass: float, sole_length: float):
+        self.cfg = cfg
+        self.fz_full = cfg.fz_max_factor * mass * GRAVITY
+        self.x_toe = 0.5 * sole_length - cfg.cop_margin_m
+        self.x_heel = -0.5 * sole_length + cfg.cop_margin_m
+        self.in_contact = np.zeros(2, dtype=bool)
+        self.t_touchdown = np.full(2, -np.inf)
+        self.t_loaded = np.full(2, np.inf)
+        self.t_late = np.full(2, np.inf)
+        self.heel = np.zeros(2, dtype=bool)
+        self.touchdown_count = 0
+        self.initialised = False
+
+    def _start(self, ref: TickReference, force_z: np.ndarray) -> None:
+        """First tick: contacts from the schedule, or from force if the schedule is silent."""
+        for i in range(2):
+            self.in_contact[i] = bool(ref.support[i]) or force_z[i] > self.cfg.touchdown_fz
+        self.initialised = True
+
+    def update(self, t: float, ref: TickReference, force_z: np.ndarray) -> list[FootDecision]:
+        cfg = self.cfg
+        if not self.initialised:
+            self._start(ref, force_z)
+        out = []
+        for i in range(2):
+            d = FootDecision()
+            measured = force_z[i] > cfg.touchdown_fz
+            early_ok = ref.swing_progress[i] >= cfg.early_touchdown_fraction
+            if not self.in_contact[i]:
+                if ref.support[i]:
+                    if not np.isfinite(self.t_late[i]):
+                        self.t_late[i] = t
+                    timed_out = t - self.t_late[i] >= cfg.late_touchdown_timeout_s
+                    if measured or timed_out:
+                        self._touchdown(i, t, ref)
+                        d.touchdown = True
+                    else:
+                        d.late = True
+                elif early_ok and measured:
+                    self._touchdown(i, t, ref)
+                    d.touchdown = True
+            elif not ref.support[i] and not early_ok:
+                self.in_contact[i] = False  # scheduled lift-off
+                self.t_loaded[i] = np.inf
+            if self.in_contact[i]:
+                self.t_late[i] = np.inf
+                self._stance(i, t, ref, force_z[i], d)
+            out.append(d)
+        return out
+
+    def _touchdown(self, i: int, t: float, ref: TickReference) -> None:
+        self.in_contact[i] = True
+        self.t_touchdown[i] = t
+        self.t_loaded[i] = np.inf
+        self.t_late[i] = np.inf
+        self.heel[i] = bool(ref.heel_strike[i])
+        self.touchdown_count += 1
+
+    def _stance(self, i: int, t: float, ref: TickReference, fz: float, d: FootDecision) -> None:
+        cfg = self.cfg
+        d.in_contact = True
+        ramp_in = 1.0 if cfg.ramp_s <= 0 else min(1.0, (t - self.t_touchdown[i]) / cfg.ramp_s)
+        ramp_out = 1.0
+        if np.isfinite(ref.liftoff_in_s[i]) and cfg.liftoff_ramp_s > 0:
+            ramp_out = float(np.clip(ref.liftoff_in_s[i] / cfg.liftoff_ramp_s, 0.0, 1.0))
+        d.fz_max = cfg.fz_min + (self.fz_full - cfg.fz_min) * max(0.0, min(ramp_in, ramp_out))
+        cop = np.array(ref.cop[i], dtype=float)
+        since = t - self.t_touchdown[i]
+        if fz > cfg.landing_release_fz and not np.isfinite(self.t_loaded[i]):
+            self.t_loaded[i] = t
+        landing = np.isfinite(self.t_touchdown[i]) and since < cfg.foot_settle_s + cfg.ramp_s
+        if ref.toe_off[i]:
+            d.angular = TOE
+            d.ref_x = self.x_toe
+            cop[0] = self.x_toe
+        elif self.heel[i] and since < cfg.heel_to_mid_s:
+            s = since / cfg.heel_to_mid_s
+            x = self.x_heel + s * (cop[0] - self.x_heel)
+            cop[0] = x
+            d.ref_x = x
+            d.angular = FREE_PITCH if np.isfinite(self.t_loaded[i]) else TRACK
+        elif landing and not np.isfinite(self.t_loaded[i]):
+            d.angular = TRACK  # lightly loaded landing foot keeps its orientation tracking (IV-D)
+        else:
+            d.angular = HOLD
+        d.cop = cop

@@ -1,0 +1,394 @@
+"""The 1 kHz QP inverse-dynamics controller (paper Sections III and IV), free of LCM.
+
+    ctrl = Controller(config)                      # Atlas from services.common by default
+    command, status = ctrl.step(state, reference)  # reference: WalkingPlan | BalanceTarget | None
+
+One tick: validate the state -> pinocchio quantities once (Kinematics.update) -> references
+(COM policy or balance PD, swing spline PD, torso orientation, joint-limit push-back) -> contact
+decisions (schedule + measured force + ramps) -> cost blocks and constraints (IdProblem) -> QP
+(reduced or full form, any back-end) -> checks (solver status, finite, EOM residual, torque
+limits) -> command. Bad state: hold the last safe command. Failed QP: fallback command
+(contact-aware gravity compensation plus joint damping). Never raises on bad input, never NaN.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.controller import tasks
+from services.controller.config import ControllerConfig
+from services.controller.contact import FREE_PITCH, HOLD, TOE, TRACK, ContactManager, FootDecision
+from services.controller.formulation import IdProblem
+from services.controller.qp import QpResult, make_solver
+from services.controller.references import BalanceReference, BalanceTarget, TickReference
+from services.controller.robot import Kinematics, RobotModel, atlas_robot_model
+
+MODE_HOLD, MODE_BALANCE, MODE_WALK, MODE_FALLBACK = 0, 1, 2, 3
+QP_OK, QP_BAD_STATE, QP_FAILED, QP_CHECK_FAILED = 0, 1, 2, 3
+
+
+@dataclass
+class Command:
+    """Joint-level command (joint_command_t): tau = tau + kp (q_d - q) + kd (v_d - v), JOINT order."""
+
+    utime: int
+    sensor_tick: int
+    tau: np.ndarray  # [N m]
+    kp: np.ndarray  # [N m / rad]
+    kd: np.ndarray  # [N m s / rad]
+    q_d: np.ndarray  # [rad]
+    v_d: np.ndarray  # [rad/s]
+
+
+@dataclass
+class Status:
+    """Mirrors controller_status_t."""
+
+    utime: int = 0
+    sensor_tick: int = 0
+    mode: int = MODE_HOLD
+    support: int = 0  # 0 double, 1 left, 2 right (3: none)
+    contact: tuple[bool, bool] = (False, False)
+    touchdown_count: int = 0
+    touchdown_foot: int = -1
+    plan_replan_index: int = -1
+    qp_status: int = QP_OK
+    qp_status_text: str = ""
+    solver: str = ""
+    tick_us: float = 0.0
+    model_us: float = 0.0
+    assembly_us: float = 0.0
+    solve_us: float = 0.0
+    fallback_count: int = 0
+    rejected_state_count: int = 0
+    p_world_com_desired: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    p_world_com_measured: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    a_world_com_desired: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    p_world_swing_desired: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    eom_residual: float = 0.0  # relative residual of the equations of motion (not in the message)
+
+
+class Controller:
+    def __init__(self, config: ControllerConfig | None = None, robot: RobotModel | None = None):
+        self.cfg = (config or ControllerConfig()).validate()
+        self.robot = robot or atlas_robot_model()
+        r = self.robot
+        self.kin = Kinematics(r)
+        self.nv, self.na = r.nv, r.na
+        sc = self.cfg.solver
+        self.form = sc.form
+        self.solver = make_solver(sc.name, sc.eps_abs, sc.eps_rel, sc.max_iter, sc.warm_start)
+        self.contacts = ContactManager(self.cfg.contact, r.mass, r.sole_length)
+        self.mass = r.mass
+        m = self.cfg.contact.cop_margin_m
+        self.d_lo = np.array([-0.5 * r.sole_length + m, -0.5 * r.sole_width + m])
+        self.d_hi = -self.d_lo
+        self.tau_max = r.effort_limit.copy()
+        self.leg_masks = [r.leg_joint_mask(0), r.leg_joint_mask(1)]
+        self._balance: BalanceReference | None = None
+        self._balance_key = None
+        self._plan_ref = None
+        self._plan_obj = None
+        self.tau_prev: np.ndarray | None = None
+        self.F_prev = np.zeros((2, 6))
+        self.R_landing = [None, None]  # last swing-reference orientation of each foot
+        self.last_command: Command | None = None
+        self.fallback_count = 0
+        self.rejected_count = 0
+        self.last_problem: IdProblem | None = None  # for tests and benchmarks
+        self.last_solution: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.last_reference: TickReference | None = None
+        self._zeros = np.zeros(self.na)
+        # Wrench constraint template (III-C), the same for each foot except the Fz upper bound.
+        cc = self.cfg.contact
+        self._C1, self._l1, self._u1 = tasks.wrench_constraints(
+            cc.mu, cc.fz_min, 1.0, self.d_lo, self.d_hi, cc.mu * cc.torsion_radius_m)
+
+    # ------------------------------------------------------------------ public
+    def reset(self) -> None:
+        self.__init__(self.cfg, self.robot)
+
+    def step(self, state, reference=None) -> tuple[Command, Status]:
+        t_start = time.perf_counter()
+        st = Status(solver=self.solver.name, utime=int(getattr(state, "utime", 0)),
+                    sensor_tick=int(getattr(state, "tick", 0)))
+        err = self._check_state(state)
+        if err:
+            self.rejected_count += 1
+            st.mode, st.qp_status, st.qp_status_text = MODE_HOLD, QP_BAD_STATE, err
+            st.rejected_state_count, st.fallback_count = self.rejected_count, self.fallback_count
+            cmd = self._held_command(st.utime, st.sensor_tick)
+            st.tick_us = (time.perf_counter() - t_start) * 1e6
+            return cmd, st
+        q, v = state.q, state.v
+        t = state.utime * 1e-6
+        force_z = np.asarray(state.force_z, dtype=float)
+        kin = self.kin
+        kin.update(q, v)
+        t_model = time.perf_counter()
+        st.model_us = (t_model - t_start) * 1e6
+        try:
+            ref = self._reference(reference, t)
+            decisions = self.contacts.update(t, ref, force_z)
+            prob = self._assemble(q, v, ref, decisions)
+        except Exception as e:  # noqa: BLE001 - never crash the 1 kHz loop; report and fall back
+            cmd = self._fallback(q, v, st, f"assembly error: {type(e).__name__}: {e}", [])
+            st.tick_us = (time.perf_counter() - t_start) * 1e6
+            return cmd, st
+        t_asm = time.perf_counter()
+        st.assembly_us = (t_asm - t_model) * 1e6
+        qp = prob.build(self.form)
+        try:
+            res = self.solver.solve(qp)
+        except Exception as e:  # noqa: BLE001
+            res = QpResult(None, 500, f"solver exception: {type(e).__name__}: {e}")
+        t_solve = time.perf_counter()
+        st.solve_us = (t_solve - t_asm) * 1e6
+        self.last_problem = prob
+        self.last_reference = ref
+        contact_idx = [i for i in range(2) if decisions[i].in_contact]
+        st.mode = ref.mode
+        st.plan_replan_index = ref.replan_index
+        st.contact = (bool(decisions[0].in_contact), bool(decisions[1].in_contact))
+        st.support = {(True, True): 0, (True, False): 1, (False, True): 2}.get(st.contact, 3)
+        st.touchdown_count = self.contacts.touchdown_count
+        td = [i for i in range(2) if decisions[i].touchdown]
+        st.touchdown_foot = td[0] if td else -1
+        st.p_world_com_desired = ref.p_com
+        st.p_world_com_measured = kin.p_W_com.copy()
+        st.a_world_com_desired = ref.comdd
+        sw = [s for s in ref.swing if s is not None]
+        st.p_world_swing_desired = sw[0].p.copy() if sw else np.zeros(3)
+        if not res.ok:
+            cmd = self._fallback(q, v, st, f"QP {res.text} (code {res.status})", contact_idx)
+        else:
+            qdd, tau, F = prob.split(res.x, self.form)
+            st.eom_residual = prob.eom_residual(qdd, tau, F)
+            tol = 1e-6 * np.maximum(1.0, self.tau_max)
+            if (not np.all(np.isfinite(tau)) or st.eom_residual > self.cfg.solver.check_residual
+                    or np.any(np.abs(tau) > self.tau_max + tol)):
+                cmd = self._fallback(q, v, st, f"QP solution rejected: EOM residual {st.eom_residual:.2e}, "
+                                     f"max |tau|/limit {np.max(np.abs(tau) / self.tau_max):.3f}", contact_idx)
+            else:
+                self.last_solution = (qdd, tau, F)
+                st.qp_status, st.qp_status_text = QP_OK, "solved"
+                cmd = self._command(state, qdd, np.clip(tau, -self.tau_max, self.tau_max), decisions)
+                self.tau_prev = cmd.tau.copy()
+                self.F_prev[:] = 0.0
+                for k, i in enumerate(contact_idx):
+                    self.F_prev[i] = F[6 * k : 6 * k + 6]
+                self.last_command = cmd
+        st.fallback_count, st.rejected_state_count = self.fallback_count, self.rejected_count
+        st.tick_us = (time.perf_counter() - t_start) * 1e6
+        return cmd, st
+
+    # ------------------------------------------------------------------ pieces
+    def _check_state(self, state) -> str:
+        try:
+            q = np.asarray(state.q, dtype=float)
+            v = np.asarray(state.v, dtype=float)
+            fz = np.asarray(state.force_z, dtype=float)
+        except (AttributeError, TypeError, ValueError) as e:
+            return f"state unreadable: {e}"
+        m = self.robot.model
+        if q.shape != (m.nq,) or v.shape != (m.nv,):
+            tick = getattr(state, "tick", "?")
+            return f"state tick {tick}: q{q.shape} v{v.shape}, expected ({m.nq},) ({m.nv},)"
+        if fz.shape != (2,):
+            return f"state tick {state.tick}: force_z shape {fz.shape}, expected (2,)"
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(np.isfinite(fz))):
+            return f"state tick {state.tick}: non-finite value in q, v or force_z"
+        n = np.linalg.norm(q[3:7])
+        if abs(n - 1.0) > 1e-3:
+            return f"state tick {state.tick}: base quaternion norm {n:.6f}"
+        return ""
+
+    def _reference(self, reference, t: float) -> TickReference:
+        kin = self.kin
+        if reference is None or isinstance(reference, BalanceTarget):
+            target = reference or BalanceTarget()
+            if self._balance is None or self._balance_key is not target:
+                self._balance = BalanceReference(target, t, kin.p_W_com, kin.p_W_foot, kin.R_W_foot)
+                self._balance_key = target
+            return self._balance.evaluate(t, kin.p_W_com, kin.v_W_com, kin.p_W_foot, self.cfg.gains)
+        # A WalkingPlan (services.common.walking_plan): adapter bound per plan object.
+        from services.controller.plan_reference import PlanReference
+
+        if self._plan_obj is not reference:
+            self._plan_ref = PlanReference(reference)
+            self._plan_obj = reference
+        return self._plan_ref.evaluate(t, kin, self.cfg.gains)
+
+    def _assemble(self, q, v, ref: TickReference, dec: list[FootDecision]) -> IdProblem:
+        kin, cfg = self.kin, self.cfg
+        w, g = cfg.weights, cfg.gains
+        nv, na = self.nv, self.na
+        contact_idx = [i for i in range(2) if dec[i].in_contact]
+        nc = len(contact_idx)
+        rows_A, rows_b, rows_w = [], [], []
+
+        def add(A, b, weight):
+            rows_A.append(A)
+            rows_b.append(b)
+            rows_w.append(np.full(len(b), weight) if np.isscalar(weight) else weight)
+
+        # COM acceleration (III-B.1 with Jcom): x**_com from the plan's policy or the balance PD.
+        add(*tasks.cartesian_rows(kin.J_com, kin.a_bias_com, ref.comdd), w.w_comdd)
+        # Upper-torso orientation (IV-C).
+        wd_torso = tasks.orientation_pd(kin.R_W_torso, kin.w_W_torso, ref.R_torso, ref.w_torso,
+                                        ref.wd_torso, g.kp_torso, g.kd_torso)
+        add(*tasks.cartesian_rows(kin.J_W_torso_ang, kin.a_bias_W_torso_ang, wd_torso), w.w_utorso_wd)
+        for i in range(2):
+            J6, b6, v6, R = kin.J_W_foot[i], kin.a_bias_W_foot[i], kin.v_W_foot[i], kin.R_W_foot[i]
+            d = dec[i]
+            if d.in_contact:
+                # Stance foot: zero acceleration of its reference point, heavy soft cost (III-B.1).
+                r_W = R[:, 0] * d.ref_x
+                Jp, bp = tasks.point_rows(J6, b6, v6[3:], r_W)
+                v_point = v6[:3] + np.cross(v6[3:], r_W)
+                add(Jp, -g.kd_stance_foot * v_point - bp, w.w_stance_footdd)
+                if d.angular == HOLD:
+                    add(J6[3:], -g.kd_stance_foot * v6[3:] - b6[3:], w.w_stance_footdd)
+                elif d.angular == TOE:
+                    add(J6[3:], R @ np.array([0.0, g.toe_off_pitch_acc, 0.0]) - b6[3:], w.w_stance_footdd)
+                elif d.angular == FREE_PITCH:
+                    # Angular rows about the sole x and z axes only: pitch left to the ground.
+                    Rt = R.T[[0, 2]]
+                    add(Rt @ J6[3:], -Rt @ b6[3:], w.w_stance_footdd)
+                elif d.angular == TRACK and self.R_landing[i] is not None:
+                    wd = tasks.orientation_pd(R, v6[3:], self.R_landing[i], np.zeros(3), np.zeros(3),
+                                              g.kp_swing, g.kd_swing)
+                    add(J6[3:], wd - b6[3:], w.w_footdd)
+                else:
+                    add(J6[3:], -b6[3:], w.w_stance_footdd)
+            else:
+                s = ref.swing[i]
+                if s is None:
+                    continue  # neither scheduled to swing nor in contact (flight): no foot task
+                p_star, v_star, a_star = s.p, s.v, s.a
+                if d.late:
+                    # Late touchdown: keep reaching down from where the foot is, at late_reach_velocity.
+                    v_star = np.array([0.0, 0.0, -cfg.contact.late_reach_velocity])
+                    p_star = np.array([s.p[0], s.p[1], kin.p_W_foot[i][2]])
+                    a_star = np.zeros(3)
+                acc = tasks.linear_pd(kin.p_W_foot[i], v6[:3], p_star, v_star, a_star, g.kp_swing, g.kd_swing)
+                wd = tasks.orientation_pd(R, v6[3:], s.R, s.w, s.wd, g.kp_swing, g.kd_swing)
+                self.R_landing[i] = s.R
+                add(J6, np.concatenate([acc, wd]) - b6, w.w_footdd)
+        A_q = np.vstack(rows_A)
+        b_q = np.concatenate(rows_b)
+        w_q = np.concatenate(rows_w)
+
+        # Direct joint tracking (Astate): posture PD, plus the joint-limit push-back (IV-F).
+        qj, vj = q[7:], v[6:]
+        qdd_star = np.zeros(nv)
+        qdd_star[6:] = g.kp_posture * (self.robot.q_nominal[7:] - qj) - g.kd_posture * vj
+        wq_diag = np.full(nv, w.w_qdd)
+        wq_diag[:6] = w.w_base_qdd
+        push, active = tasks.joint_limit_acc(qj, self.robot.q_lower, self.robot.q_upper, g.joint_limit_gain,
+                                             g.joint_limit_margin, g.joint_limit_max_acc)
+        if np.any(active):
+            # Combine the two quadratic terms on the active joints: weights add, targets average.
+            wj = wq_diag[6:]
+            tot = wj + active * w.w_joint_limit
+            qdd_star[6:] = (wj * qdd_star[6:] + active * w.w_joint_limit * push) / tot
+            wq_diag[6:] = tot
+
+        # Wrench blocks: AcomF, AcomTau, Acop, Aw, regularisation + wFd.
+        nF = 6 * nc
+        R_c = [kin.R_W_foot[i] for i in contact_idx]
+        p_c = [kin.p_W_foot[i] for i in contact_idx]
+        F_rows, F_b, F_w = [], [], []
+        if nc:
+            A, b = tasks.com_force_rows(R_c, self.mass, ref.comdd)
+            F_rows.append(A), F_b.append(b), F_w.append(np.full(3, w.w_comF))
+            A, b = tasks.com_torque_rows(R_c, p_c, kin.p_W_com, -g.kd_angular_momentum * kin.k_com)
+            F_rows.append(A), F_b.append(b), F_w.append(np.full(3, w.w_comTau))
+            for k, i in enumerate(contact_idx):
+                A1, b1 = tasks.cop_rows(dec[i].cop)
+                A = np.zeros((2, nF))
+                A[:, 6 * k : 6 * k + 6] = A1
+                F_rows.append(A), F_b.append(b1), F_w.append(np.full(2, w.w_cop))
+            if nc == 2 and ref.weight_left is not None:
+                A, b = tasks.weight_rows(ref.weight_left)
+                F_rows.append(A), F_b.append(b), F_w.append(np.full(1, w.w_w))
+            A_F = np.vstack(F_rows)
+            b_F = np.concatenate(F_b)
+            w_F = np.concatenate(F_w)
+        else:
+            A_F, b_F, w_F = np.zeros((0, 0)), np.zeros(0), np.zeros(0)
+        wF_diag = np.full(nF, w.w_regF + w.w_Fd)
+        F_star = (w.w_Fd / (w.w_regF + w.w_Fd)) * self.F_prev[contact_idx].reshape(-1)
+
+        # Torque: regularisation + change since the last tick (wTaud, IV-E).
+        if self.tau_prev is None:
+            self.tau_prev = self._gravity_torque(q, contact_idx)
+        wtau = np.full(na, w.w_regTau + w.w_Taud)
+        tau_star = (w.w_Taud / (w.w_regTau + w.w_Taud)) * self.tau_prev
+
+        # Constraints on the wrenches (III-C), one block per foot.
+        r1 = self._C1.shape[0]
+        C_F = np.zeros((r1 * nc, nF))
+        pat = np.zeros((r1 * nc, nF), dtype=bool)
+        l_F = np.tile(self._l1, nc)
+        u_F = np.tile(self._u1, nc)
+        for k, i in enumerate(contact_idx):
+            C_F[r1 * k : r1 * k + r1, 6 * k : 6 * k + 6] = self._C1
+            pat[r1 * k : r1 * k + r1, 6 * k : 6 * k + 6] = True
+            u_F[r1 * k + 4] = dec[i].fz_max
+        Jc = kin.J_local_foot[contact_idx].reshape(nF, nv)
+        return IdProblem(M=kin.M, h=kin.h, Jc=Jc, A_q=A_q, b_q=b_q, w_q=w_q, wq_diag=wq_diag,
+                         qdd_star=qdd_star, A_F=A_F, b_F=b_F, w_F=w_F, wF_diag=wF_diag, F_star=F_star,
+                         wtau=wtau, tau_star=tau_star, tau_min=-self.tau_max, tau_max=self.tau_max,
+                         C_F=C_F, l_F=l_F, u_F=u_F, C_F_pattern=pat, contacts=tuple(contact_idx))
+
+    def _command(self, state, qdd, tau, dec: list[FootDecision]) -> Command:
+        """QP torque, plus explicit stance-leg damping about the QP's planned velocity (IV-E)."""
+        kd = self._zeros.copy()
+        if self.cfg.gains.stance_leg_kd > 0.0:
+            for i in range(2):
+                if dec[i].in_contact:
+                    kd[self.leg_masks[i]] = self.cfg.gains.stance_leg_kd
+        vj = state.v[6:]
+        return Command(int(state.utime), int(state.tick), tau, self._zeros.copy(), kd,
+                       state.q[7:].copy(), vj + qdd[6:] * self.cfg.dt)
+
+    def _gravity_torque(self, q, contact_idx) -> np.ndarray:
+        """Contact-aware gravity compensation: S^T tau + Jc^T F = g(q) with the minimum-norm wrench
+        that balances the floating-base rows; clipped to the torque limits."""
+        gq = self.kin.gravity(q)
+        if contact_idx:
+            Jc = self.kin.J_local_foot[contact_idx].reshape(6 * len(contact_idx), self.nv)
+            F = np.linalg.lstsq(Jc[:, :6].T, gq[:6], rcond=None)[0]
+            tau = gq[6:] - Jc[:, 6:].T @ F
+        else:
+            tau = gq[6:]
+        tau = np.nan_to_num(tau, nan=0.0, posinf=0.0, neginf=0.0)
+        return np.clip(tau, -self.tau_max, self.tau_max)
+
+    def _fallback(self, q, v, st: Status, why: str, contact_idx) -> Command:
+        """Written fallback: gravity compensation plus joint damping, never NaN (STYLE.md 10)."""
+        self.fallback_count += 1
+        st.mode, st.qp_status, st.qp_status_text = MODE_FALLBACK, QP_FAILED, why
+        try:
+            tau = self._gravity_torque(q, contact_idx)
+        except Exception:  # noqa: BLE001
+            tau = self._zeros.copy()
+        kd = np.full(self.na, self.cfg.fallback_kd)
+        cmd = Command(st.utime, st.sensor_tick, tau, self._zeros.copy(), kd, q[7:].copy(), self._zeros.copy())
+        self.tau_prev = tau.copy()
+        self.solver.reset()
+        st.fallback_count = self.fallback_count
+        return cmd
+
+    def _held_command(self, utime: int, tick: int) -> Command:
+        """Bad state: repeat the last safe command (or pure damping if there is none yet)."""
+        c = self.last_command
+        if c is None:
+            return Command(utime, tick, self._zeros.copy(), self._zeros.copy(),
+                           np.full(self.na, self.cfg.fallback_kd), self._zeros.copy(), self._zeros.copy())
+        # q_d / v_d of the held command are kept; with kp = 0 only the damping about v_d acts.
+        return Command(utime, tick, c.tau.copy(), c.kp.copy(), c.kd.copy(), c.q_d.copy(), c.v_d.copy())

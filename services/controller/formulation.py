@@ -1,0 +1,178 @@
+"""The inverse-dynamics QP of paper Section III, in full or reduced form, as a solver-agnostic QpProblem.
+
+Variables (III-A): X = [qdd (nv), tau (na), F (6 nc)], F the stacked contact wrenches of the feet in
+contact, each [fx fy fz mx my mz] expressed in its *sole frame* about the sole centre, so that the
+friction pyramid and CoP limits (III-C) are constant linear rows, and J^T F uses the sole-frame
+(LOCAL) Jacobian.
+
+Cost (III-B): sum_k w_k ||A_k X - b_k||^2. Every task of III-B acts either on qdd alone (Cartesian
+accelerations, Astate qdd rows) or on F alone (AcomF, AcomTau, Acop, Aw, regularisation, wFd) or is
+diagonal in tau (wregTau, wTaud), so the caller passes the cost in three parts:
+    qdd:  A_q (k, nv), b_q, w_q (k,)   + diagonal  wq_diag (nv,) towards qdd_star
+    F:    A_F (kf, nF), b_F, w_F (kf,) + diagonal  wF_diag (nF,) towards F_star
+    tau:  diagonal wtau (na,) towards tau_star
+Constraints: M qdd + h = S^T tau + J^T F (equalities), tau_min <= tau <= tau_max, C_F F in [l_F, u_F]
+(friction pyramid, Fz bounds, CoP in the sole, torsion).
+
+Full form: x = [qdd, tau, F], 36 equalities, tau limits as simple bounds.
+Reduced form: x = [qdd, F]; tau = M_a qdd + h_a - J_a^T F eliminated through the na actuated rows,
+the 6 floating-base rows kept as equalities, torque limits become rows on [qdd, F]. The reduced
+problem is the full one with tau substituted: same cost (up to a constant), same constraints.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.controller.qp import QpProblem
+
+
+@dataclass
+class IdProblem:
+    """One tick's inverse-dynamics problem (shapes: nv, na = nv - 6, nF = 6 nc)."""
+
+    M: np.ndarray  # (nv, nv) joint-space inertia
+    h: np.ndarray  # (nv,) nonlinear effects (Coriolis, centrifugal, gravity)
+    Jc: np.ndarray  # (nF, nv) stacked sole-frame contact Jacobians
+    A_q: np.ndarray  # (k, nv)
+    b_q: np.ndarray  # (k,)
+    w_q: np.ndarray  # (k,)
+    wq_diag: np.ndarray  # (nv,)
+    qdd_star: np.ndarray  # (nv,)
+    A_F: np.ndarray  # (kf, nF)
+    b_F: np.ndarray  # (kf,)
+    w_F: np.ndarray  # (kf,)
+    wF_diag: np.ndarray  # (nF,)
+    F_star: np.ndarray  # (nF,)
+    wtau: np.ndarray  # (na,)
+    tau_star: np.ndarray  # (na,)
+    tau_min: np.ndarray  # (na,) [N m]
+    tau_max: np.ndarray  # (na,) [N m]
+    C_F: np.ndarray  # (r, nF) wrench inequality rows
+    l_F: np.ndarray  # (r,)
+    u_F: np.ndarray  # (r,)
+    C_F_pattern: np.ndarray | None = None  # (r, nF) bool structural nonzeros (block diagonal per foot)
+    contacts: tuple = ()  # feet in contact (identifies the structure)
+
+    @property
+    def nv(self) -> int:
+        return self.M.shape[0]
+
+    @property
+    def na(self) -> int:
+        return self.M.shape[0] - 6
+
+    @property
+    def nF(self) -> int:
+        return self.Jc.shape[0]
+
+    # ---- cost pieces on qdd and F (shared by both forms) ----
+    def _cost_qF(self):
+        Wq = self.A_q * self.w_q[:, None]
+        Hqq = self.A_q.T @ Wq
+        Hqq[np.diag_indices_from(Hqq)] += self.wq_diag
+        gq = -(Wq.T @ self.b_q) - self.wq_diag * self.qdd_star
+        WF = self.A_F * self.w_F[:, None]
+        HFF = self.A_F.T @ WF
+        HFF[np.diag_indices_from(HFF)] += self.wF_diag
+        gF = -(WF.T @ self.b_F) - self.wF_diag * self.F_star
+        return Hqq, gq, HFF, gF
+
+    def full(self) -> QpProblem:
+        """x = [qdd, tau, F] (Section III-A as written)."""
+        nv, na, nF = self.nv, self.na, self.nF
+        n = nv + na + nF
+        Hqq, gq, HFF, gF = self._cost_qF()
+        H = np.zeros((n, n))
+        H[:nv, :nv] = Hqq
+        it = np.arange(nv, nv + na)
+        H[it, it] = self.wtau
+        H[nv + na :, nv + na :] = HFF
+        g = np.concatenate([gq, -self.wtau * self.tau_star, gF])
+        r = self.C_F.shape[0]
+        m = nv + r
+        A = np.zeros((m, n))
+        A[:nv, :nv] = self.M
+        A[6 + np.arange(na), it] = -1.0  # -S^T tau
+        A[:nv, nv + na :] = -self.Jc.T
+        A[nv:, nv + na :] = self.C_F
+        l = np.concatenate([-self.h, self.l_F])
+        u = np.concatenate([-self.h, self.u_F])
+        lb = np.full(n, -np.inf)
+        ub = np.full(n, np.inf)
+        lb[it] = self.tau_min
+        ub[it] = self.tau_max
+        Hpat = np.zeros((n, n), dtype=bool)
+        Hpat[:nv, :nv] = True
+        Hpat[it, it] = True
+        Hpat[nv + na :, nv + na :] = True
+        Apat = np.zeros((m, n), dtype=bool)
+        Apat[:nv, :nv] = True
+        Apat[6 + np.arange(na), it] = True
+        Apat[:nv, nv + na :] = True
+        Apat[nv:, nv + na :] = True if self.C_F_pattern is None else self.C_F_pattern
+        return QpProblem(H, g, A, l, u, nv, lb, ub, key=("full", self.contacts, r), H_pattern=Hpat,
+                         A_pattern=Apat)
+
+    def reduced(self) -> QpProblem:
+        """x = [qdd, F]; tau = T x + h_a with T = [M_a, -J_a^T] (actuated rows of the dynamics)."""
+        nv, na, nF = self.nv, self.na, self.nF
+        n = nv + nF
+        Hqq, gq, HFF, gF = self._cost_qF()
+        T = self.tau_map()
+        ha = self.h[6:]
+        H = np.zeros((n, n))
+        H[:nv, :nv] = Hqq
+        H[nv:, nv:] = HFF
+        WT = T * self.wtau[:, None]
+        H += T.T @ WT
+        g = np.concatenate([gq, gF]) + WT.T @ (ha - self.tau_star)
+        r = self.C_F.shape[0]
+        m = 6 + na + r
+        A = np.zeros((m, n))
+        A[:6, :nv] = self.M[:6]
+        A[:6, nv:] = -self.Jc[:, :6].T
+        A[6 : 6 + na] = T
+        A[6 + na :, nv:] = self.C_F
+        l = np.concatenate([-self.h[:6], self.tau_min - ha, self.l_F])
+        u = np.concatenate([-self.h[:6], self.tau_max - ha, self.u_F])
+        Apat = np.ones((m, n), dtype=bool)
+        Apat[6 + na :, :nv] = False
+        if self.C_F_pattern is not None:
+            Apat[6 + na :, nv:] = self.C_F_pattern
+        return QpProblem(H, g, A, l, u, 6, np.full(n, -np.inf), np.full(n, np.inf),
+                         key=("reduced", self.contacts, r), H_pattern=None, A_pattern=Apat)
+
+    def tau_map(self) -> np.ndarray:
+        """T (na, nv + nF) with tau = T [qdd; F] + h_a (actuated rows of M qdd + h = S^T tau + J^T F)."""
+        return np.hstack([self.M[6:], -self.Jc[:, 6:].T])
+
+    def build(self, form: str) -> QpProblem:
+        return self.full() if form == "full" else self.reduced()
+
+    def split(self, x: np.ndarray, form: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(qdd, tau, F) from a solution of the given form."""
+        nv, na = self.nv, self.na
+        if form == "full":
+            return x[:nv], x[nv : nv + na], x[nv + na :]
+        qdd, F = x[:nv], x[nv:]
+        tau = self.M[6:] @ qdd + self.h[6:] - self.Jc[:, 6:].T @ F
+        return qdd, tau, F
+
+    def eom_residual(self, qdd: np.ndarray, tau: np.ndarray, F: np.ndarray) -> float:
+        """Relative residual ||M qdd + h - S^T tau - J^T F|| / (||M qdd|| + ||h|| + ||J^T F|| + 1)."""
+        Mq = self.M @ qdd
+        JF = self.Jc.T @ F
+        r = Mq + self.h - JF
+        r[6:] -= tau
+        scale = np.linalg.norm(Mq) + np.linalg.norm(self.h) + np.linalg.norm(JF) + 1.0
+        return float(np.linalg.norm(r) / scale)
+
+    def cost(self, qdd: np.ndarray, tau: np.ndarray, F: np.ndarray) -> float:
+        """The task cost sum_k w_k ||A_k X - b_k||^2 (for tests and solver comparisons)."""
+        rq = self.A_q @ qdd - self.b_q
+        rF = self.A_F @ F - self.b_F
+        return float(self.w_q @ rq**2 + self.wq_diag @ (qdd - self.qdd_star) ** 2 + self.w_F @ rF**2
+                     + self.wF_diag @ (F - self.F_star) ** 2 + self.wtau @ (tau - self.tau_star) ** 2)

@@ -1,0 +1,286 @@
+"""Solver-agnostic dense QP and the solver back-ends (paper Section III-A: min X'GX + g'X s.t. CE, CI).
+
+Standard form used by every back-end:
+
+    minimise   1/2 x' H x + g' x
+    subject to A[:n_eq] x  = l[:n_eq] (= u[:n_eq])      (equations of motion)
+               l[n_eq:] <= A[n_eq:] x <= u[n_eq:]        (+-inf where one-sided)
+               lb <= x <= ub                            (simple bounds, +-inf where none)
+
+A problem carries a `key` naming its structure (form, contacts): a back-end that keeps a workspace
+(OSQP, daqp Model) sets it up once per key and afterwards only updates the numbers in place, with
+the fixed sparsity pattern `H_pattern` / `A_pattern` the formulation declares. Solvers are called
+directly (no qpsolvers wrapper: MEASUREMENTS.md, ~80 us per call saved).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from dataclasses import dataclass
+
+import numpy as np
+
+INF = 1e20  # what we pass for "no bound" to solvers that dislike inf
+
+
+@dataclass
+class QpProblem:
+    H: np.ndarray  # (n, n) symmetric positive definite
+    g: np.ndarray  # (n,)
+    A: np.ndarray  # (m, n) rows: n_eq equalities first, then two-sided inequalities
+    l: np.ndarray  # (m,)
+    u: np.ndarray  # (m,)
+    n_eq: int
+    lb: np.ndarray  # (n,) simple bounds (-inf where none)
+    ub: np.ndarray  # (n,)
+    key: tuple = ()  # structure identifier: same key -> same shapes and patterns
+    H_pattern: np.ndarray | None = None  # (n, n) bool, fixed structural nonzeros of H (upper part used)
+    A_pattern: np.ndarray | None = None  # (m, n) bool, fixed structural nonzeros of A
+
+    @property
+    def n(self) -> int:
+        return self.H.shape[0]
+
+    def bounded(self) -> np.ndarray:
+        """Indices of variables with at least one finite simple bound."""
+        return np.flatnonzero(np.isfinite(self.lb) | np.isfinite(self.ub))
+
+    def violation(self, x: np.ndarray) -> float:
+        """Largest constraint violation of x (absolute)."""
+        ax = self.A @ x
+        v = max(np.max(self.l - ax, initial=0.0), np.max(ax - self.u, initial=0.0))
+        v = max(v, np.max(self.lb - x, initial=0.0), np.max(x - self.ub, initial=0.0))
+        return float(v)
+
+    def objective(self, x: np.ndarray) -> float:
+        return float(0.5 * x @ self.H @ x + self.g @ x)
+
+
+@dataclass
+class QpResult:
+    x: np.ndarray | None
+    status: int  # 0 solved; otherwise solver-specific failure code (non-zero)
+    text: str  # human-readable status
+    iterations: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return self.status == 0 and self.x is not None and bool(np.all(np.isfinite(self.x)))
+
+
+class QpSolver:
+    """Interface: solve(problem) -> QpResult. Back-ends may keep a workspace per problem.key."""
+
+    name = "base"
+
+    def solve(self, p: QpProblem) -> QpResult:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        """Forget workspaces and warm starts."""
+
+
+class DaqpSolver(QpSolver):
+    """daqp dense active-set solver. Workspace (daqp.Model) set up once per key, then updated in place;
+    warm-started from the previous active set when the key is unchanged."""
+
+    name = "daqp"
+
+    def __init__(self, warm_start: bool = True):
+        import daqp
+
+        self._daqp = daqp
+        self.warm_start = warm_start
+        self.reset()
+
+    def reset(self) -> None:
+        self._key = None
+        self._model = None
+        self._sense = None
+
+    def solve(self, p: QpProblem) -> QpResult:
+        n, m = p.n, p.A.shape[0]
+        bu = np.concatenate([np.minimum(p.ub, INF), np.minimum(p.u, INF)])
+        bl = np.concatenate([np.maximum(p.lb, -INF), np.maximum(p.l, -INF)])
+        if self._key != p.key or self._model is None:
+            sense = np.zeros(n + m, dtype=np.int32)
+            sense[n : n + p.n_eq] = 5  # equality
+            self._sense = sense
+            self._model = self._daqp.Model()
+            H = np.ascontiguousarray(p.H)
+            flag, _ = self._model.setup(H, p.g, np.ascontiguousarray(p.A), bu, bl, sense)
+            if flag < 0:
+                self._model = None
+                return QpResult(None, 100 + abs(int(flag)), f"daqp setup failed ({flag})")
+            self._key = p.key
+        else:
+            # Same structure: update the numbers; daqp keeps its working set (warm start) unless
+            # the sense array is passed again, which resets it to the equalities only.
+            kw = {} if self.warm_start else {"sense": self._sense}
+            self._model.update(H=np.ascontiguousarray(p.H), f=p.g, A=np.ascontiguousarray(p.A),
+                               bupper=bu, blower=bl, **kw)
+        x, _fval, flag, info = self._model.solve()
+        if flag < 1:
+            self.reset()
+            return QpResult(None, 100 + abs(int(flag)), f"daqp exitflag {flag}")
+        return QpResult(np.asarray(x, dtype=float).copy(), 0, "solved", int(info.get("iterations", 0)))
+
+
+class QuadprogSolver(QpSolver):
+    """Goldfarb-Idnani dual active set (quadprog). Stateless: no warm start in its Python API."""
+
+    name = "quadprog"
+
+    def __init__(self, warm_start: bool = True):
+        import quadprog
+
+        self._qp = quadprog
+
+    def solve(self, p: QpProblem) -> QpResult:
+        # quadprog: min 1/2 x'Gx - a'x  s.t.  C' x >= b, first meq equalities.
+        ne = p.n_eq
+        Ai, li, ui = p.A[ne:], p.l[ne:], p.u[ne:]
+        lo = np.isfinite(li) & (li > -INF)
+        hi = np.isfinite(ui) & (ui < INF)
+        bidx = p.bounded()
+        blo = bidx[np.isfinite(p.lb[bidx])]
+        bhi = bidx[np.isfinite(p.ub[bidx])]
+        eye = np.eye(p.n)
+        C = np.vstack([p.A[:ne], Ai[lo], -Ai[hi], eye[blo], -eye[bhi]])
+        b = np.concatenate([p.l[:ne], li[lo], -ui[hi], p.lb[blo], -p.ub[bhi]])
+        try:
+            x, *_ = self._qp.solve_qp(p.H, -p.g, C.T.copy(), b, ne)
+        except ValueError as e:
+            return QpResult(None, 200, f"quadprog: {e}")
+        return QpResult(np.asarray(x, dtype=float), 0, "solved")
+
+
+class OsqpSolver(QpSolver):
+    """OSQP (ADMM, sparse). Set up once per key with the problem's fixed sparsity pattern, then
+    updated in place every tick (Px, Ax, q, l, u) and warm-started from the previous primal/dual
+    solution. Tight tolerances and polishing so that its answer is accurate (MEASUREMENTS.md)."""
+
+    name = "osqp"
+
+    def __init__(self, eps_abs: float = 1e-9, eps_rel: float = 1e-9, max_iter: int = 20000,
+                 warm_start: bool = True):
+        import osqp
+        import scipy.sparse as sp
+
+        self._osqp = osqp
+        self._sp = sp
+        self.settings = dict(eps_abs=eps_abs, eps_rel=eps_rel, max_iter=max_iter, polishing=True,
+                             polish_refine_iter=10, verbose=False, warm_starting=warm_start,
+                             adaptive_rho=True, check_termination=10, scaling=10)
+        self.reset()
+
+    def reset(self) -> None:
+        self._key = None
+        self._solver = None
+
+    def _stack(self, p: QpProblem):
+        """The constraint matrix OSQP sees: [A; I_bounded] with its pattern, and the bounds."""
+        bidx = p.bounded()
+        eye = np.eye(p.n)[bidx]
+        A = np.vstack([p.A, eye])
+        Apat = np.ones_like(p.A, dtype=bool) if p.A_pattern is None else p.A_pattern
+        Apat = np.vstack([Apat, eye.astype(bool)])
+        lo = np.concatenate([p.l, p.lb[bidx]])
+        hi = np.concatenate([p.u, p.ub[bidx]])
+        return A, Apat, np.clip(lo, -np.inf, np.inf), hi
+
+    def solve(self, p: QpProblem) -> QpResult:
+        sp = self._sp
+        A, Apat, lo, hi = self._stack(p)
+        lo = np.where(lo <= -INF, -np.inf, lo)
+        hi = np.where(hi >= INF, np.inf, hi)
+        if self._key != p.key or self._solver is None:
+            Hpat = np.ones_like(p.H, dtype=bool) if p.H_pattern is None else p.H_pattern
+            Hpat = np.triu(Hpat | np.eye(p.n, dtype=bool))
+            self._Hidx, Hc = _csc_with_pattern(p.H, Hpat, sp)
+            self._Aidx, Ac = _csc_with_pattern(A, Apat, sp)
+            self._solver = self._osqp.OSQP()
+            self._solver.setup(Hc, p.g, Ac, lo, hi, **self.settings)
+            self._key = p.key
+        else:
+            self._solver.update(q=p.g, l=lo, u=hi, Px=p.H[self._Hidx], Ax=A[self._Aidx])
+        res = self._solver.solve()
+        st = res.info.status_val
+        if st not in (1,):  # only OSQP_SOLVED is accepted
+            x = None if res.x is None else np.asarray(res.x, dtype=float)
+            return QpResult(x if st == 2 else None, 300 + int(st), f"osqp {res.info.status}",
+                            int(res.info.iter))
+        return QpResult(np.asarray(res.x, dtype=float).copy(), 0, "solved", int(res.info.iter))
+
+
+def _csc_with_pattern(M: np.ndarray, pattern: np.ndarray, sp):
+    """CSC matrix holding M at exactly the `pattern` entries (explicit zeros kept), and the (rows, cols)
+    index arrays in CSC storage order, so that later values are M[idx] (OSQP Px / Ax updates)."""
+    cols, rows = np.nonzero(pattern.T)  # column-major: sorted by column, then row
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(cols, minlength=M.shape[1]))])
+    mat = sp.csc_matrix((M[rows, cols].astype(float), rows.astype(np.int64), indptr), shape=M.shape)
+    return (rows, cols), mat
+
+
+class ProxsuiteSolver(QpSolver):
+    """proxsuite dense ProxQP (optional: only if the package is installed)."""
+
+    name = "proxsuite"
+
+    def __init__(self, eps_abs: float = 1e-9, max_iter: int = 20000, warm_start: bool = True):
+        import proxsuite
+
+        self._px = proxsuite
+        self.eps_abs = eps_abs
+        self.max_iter = max_iter
+        self.reset()
+
+    def reset(self) -> None:
+        self._key = None
+        self._qp = None
+
+    def solve(self, p: QpProblem) -> QpResult:
+        ne = p.n_eq
+        bidx = p.bounded()
+        eye = np.eye(p.n)[bidx]
+        C = np.vstack([p.A[ne:], eye])
+        lo = np.concatenate([p.l[ne:], p.lb[bidx]])
+        hi = np.concatenate([p.u[ne:], p.ub[bidx]])
+        lo = np.maximum(lo, -INF)
+        hi = np.minimum(hi, INF)
+        if self._key != p.key or self._qp is None:
+            self._qp = self._px.proxqp.dense.QP(p.n, ne, C.shape[0])
+            self._qp.settings.eps_abs = self.eps_abs
+            self._qp.settings.max_iter = self.max_iter
+            self._qp.init(p.H, p.g, p.A[:ne], p.l[:ne], C, lo, hi)
+            self._key = p.key
+        else:
+            self._qp.update(p.H, p.g, p.A[:ne], p.l[:ne], C, lo, hi)
+        self._qp.solve()
+        st = self._qp.results.info.status
+        if st != self._px.proxqp.QPSolverOutput.PROXQP_SOLVED:
+            return QpResult(None, 400, f"proxsuite {st}")
+        return QpResult(np.asarray(self._qp.results.x, dtype=float).copy(), 0, "solved",
+                        int(self._qp.results.info.iter))
+
+
+SOLVERS = {"daqp": DaqpSolver, "quadprog": QuadprogSolver, "osqp": OsqpSolver, "proxsuite": ProxsuiteSolver}
+_MODULES = {"daqp": "daqp", "quadprog": "quadprog", "osqp": "osqp", "proxsuite": "proxsuite"}
+
+
+def available_solvers() -> list[str]:
+    """Names of the back-ends whose Python package is importable."""
+    return [n for n, mod in _MODULES.items() if importlib.util.find_spec(mod) is not None]
+
+
+def make_solver(name: str, eps_abs: float = 1e-9, eps_rel: float = 1e-9, max_iter: int = 20000,
+                warm_start: bool = True) -> QpSolver:
+    if name not in SOLVERS:
+        raise ValueError(f"unknown QP solver {name!r} (known: {', '.join(SOLVERS)})")
+    if name not in available_solvers():
+        raise ValueError(f"QP solver {name!r} is not installed (available: {', '.join(available_solvers())})")
+    if name == "osqp":
+        return OsqpSolver(eps_abs, eps_rel, max_iter, warm_start)
+    if name == "proxsuite":
+        return ProxsuiteSolver(eps_abs, max_iter, warm_start)
+    return SOLVERS[name](warm_start=warm_start)

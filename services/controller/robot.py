@@ -1,0 +1,147 @@
+"""The robot as the controller sees it, and the pinocchio quantities of one tick.
+
+`RobotModel` gathers what the QP needs from the model definition (frames, limits, sole size,
+nominal posture); `Kinematics.update(q, v)` computes every pinocchio quantity of a tick exactly
+once (computeAllTerms: M, nle, joint Jacobians, Jcom, Ag, and data.a with zero qdd, so the bias
+accelerations J'v need no extra pass) into preallocated arrays.
+
+Frames: p_W_* / R_W_* in the world; foot Jacobians both LOCAL (sole frame, for the wrenches
+J^T F of Section III-A) and world-aligned (for Cartesian tasks, eq. (1)).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+LOCAL = pin.ReferenceFrame.LOCAL
+
+
+@dataclass
+class RobotModel:
+    model: pin.Model
+    foot_frames: tuple[str, str]  # sole frames (left, right): origin at the sole centre, bottom face
+    torso_frame: str  # upper torso (IV-C)
+    pelvis_frame: str
+    effort_limit: np.ndarray  # (na,) [N m]
+    q_lower: np.ndarray  # (na,) [rad]
+    q_upper: np.ndarray  # (na,) [rad]
+    q_nominal: np.ndarray  # (nq,) nominal standing configuration
+    sole_length: float  # [m] along the sole x axis
+    sole_width: float  # [m] along the sole y axis
+    joint_names: tuple[str, ...] = ()
+
+    @property
+    def nv(self) -> int:
+        return self.model.nv
+
+    @property
+    def na(self) -> int:
+        return self.model.nv - 6
+
+    @property
+    def mass(self) -> float:
+        return float(sum(i.mass for i in self.model.inertias))
+
+    def leg_joint_mask(self, foot: int) -> np.ndarray:
+        """(na,) bool: actuated joints on the chain from the pelvis to the given foot's sole frame."""
+        fid = self.model.getFrameId(self.foot_frames[foot])
+        jid = self.model.frames[fid].parentJoint
+        mask = np.zeros(self.model.nv, dtype=bool)
+        while jid > 1:  # 0 universe, 1 free-flyer
+            j = self.model.joints[jid]
+            mask[j.idx_v : j.idx_v + j.nv] = True
+            jid = self.model.parents[jid]
+        return mask[6:]
+
+
+def atlas_robot_model() -> RobotModel:
+    """The project's Atlas (services.common.atlas_model / pin_model)."""
+    from services.common import atlas_model as am
+    from services.common import pin_model
+
+    lower, upper = am.position_limits()
+    return RobotModel(
+        model=pin_model.load_model(),
+        foot_frames=tuple(pin_model.SOLE_FRAMES),
+        torso_frame=am.TORSO_LINK,
+        pelvis_frame=am.PELVIS_LINK,
+        effort_limit=am.effort_limits(),
+        q_lower=lower,
+        q_upper=upper,
+        q_nominal=am.nominal_configuration(),
+        sole_length=am.FOOT_SOLE.length,
+        sole_width=am.FOOT_SOLE.width,
+        joint_names=tuple(am.JOINT_NAMES),
+    )
+
+
+class Kinematics:
+    """Per-tick pinocchio quantities. Call update(q, v) once per tick, then read the attributes."""
+
+    def __init__(self, robot: RobotModel):
+        self.robot = robot
+        m = robot.model
+        self.model = m
+        self.data = m.createData()
+        self.foot_ids = tuple(m.getFrameId(f) for f in robot.foot_frames)
+        self.torso_id = m.getFrameId(robot.torso_frame)
+        nv = m.nv
+        self.mass = robot.mass
+        # Feet (index 0 left, 1 right).
+        self.R_W_foot = np.zeros((2, 3, 3))
+        self.p_W_foot = np.zeros((2, 3))
+        self.J_local_foot = np.zeros((2, 6, nv))  # sole-frame Jacobian (twist in the sole frame)
+        self.J_W_foot = np.zeros((2, 6, nv))  # world-aligned: [linear; angular] in world axes
+        self.a_bias_W_foot = np.zeros((2, 6))  # classical J'v, world axes
+        self.v_W_foot = np.zeros((2, 6))  # [linear; angular] world axes
+        # Upper torso.
+        self.R_W_torso = np.eye(3)
+        self.J_W_torso_ang = np.zeros((3, nv))
+        self.a_bias_W_torso_ang = np.zeros(3)
+        self.w_W_torso = np.zeros(3)
+        # COM and centroidal momentum.
+        self.p_W_com = np.zeros(3)
+        self.v_W_com = np.zeros(3)
+        self.J_com = np.zeros((3, nv))
+        self.a_bias_com = np.zeros(3)
+        self.k_com = np.zeros(3)  # centroidal angular momentum [N m s]
+        self.M = np.zeros((nv, nv))
+        self.h = np.zeros(nv)
+
+    def update(self, q: np.ndarray, v: np.ndarray) -> None:
+        m, d = self.model, self.data
+        pin.computeAllTerms(m, d, q, v)  # M, nle, J, Jcom, com, vcom, Ag, hg, data.a (qdd = 0)
+        pin.updateFramePlacements(m, d)
+        pin.centerOfMass(m, d, pin.KinematicLevel.ACCELERATION, False)  # acom with qdd = 0 (uses data.a)
+        self.M[:] = d.M
+        self.h[:] = d.nle
+        for i, fid in enumerate(self.foot_ids):
+            oMf = d.oMf[fid]
+            R = oMf.rotation
+            self.R_W_foot[i] = R
+            self.p_W_foot[i] = oMf.translation
+            Jl = pin.getFrameJacobian(m, d, fid, LOCAL)
+            self.J_local_foot[i] = Jl
+            self.J_W_foot[i, :3] = R @ Jl[:3]
+            self.J_W_foot[i, 3:] = R @ Jl[3:]
+            self.a_bias_W_foot[i] = pin.getFrameClassicalAcceleration(m, d, fid, LWA).vector
+        self.v_W_foot[:] = self.J_W_foot @ v
+        oMt = d.oMf[self.torso_id]
+        self.R_W_torso = oMt.rotation.copy()
+        Jt = pin.getFrameJacobian(m, d, self.torso_id, LOCAL)
+        self.J_W_torso_ang[:] = self.R_W_torso @ Jt[3:]
+        self.a_bias_W_torso_ang[:] = pin.getFrameClassicalAcceleration(m, d, self.torso_id, LWA).angular
+        self.w_W_torso[:] = self.J_W_torso_ang @ v
+        self.p_W_com[:] = d.com[0]
+        self.v_W_com[:] = d.vcom[0]
+        self.J_com[:] = d.Jcom
+        self.a_bias_com[:] = d.acom[0]
+        self.k_com[:] = d.hg.angular
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """Generalized gravity g(q) (nv,). Separate pinocchio call: used by the fallback only."""
+        return pin.computeGeneralizedGravity(self.model, self.data, q).copy()

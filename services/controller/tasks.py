@@ -1,0 +1,116 @@
+"""The cost blocks and wrench constraints of paper Section III-B/C, and the desired accelerations of
+Section IV, as small pure functions (each unit-tested on a case with a known answer).
+
+Wrench convention: a foot's wrench is [fx fy fz mx my mz], the force the ground applies to the
+foot and its moment about the sole centre, both in the sole frame (x forward, z up out of the sole).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+GRAVITY = 9.81  # [m/s^2]
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """[v]x such that skew(v) @ w = v x w."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def cartesian_rows(J: np.ndarray, a_bias: np.ndarray, a_star: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (1): Acart = J, bcart = x** - J'v (rows on qdd)."""
+    return J, a_star - a_bias
+
+
+def point_rows(J6: np.ndarray, a_bias6: np.ndarray, w: np.ndarray, r_W: np.ndarray):
+    """Linear acceleration rows of a point fixed to a body at world offset r_W from the frame origin:
+    a_point = (J_lin - [r]x J_ang) qdd + a_lin + alpha_bias x r + w x (w x r) (classical)."""
+    S = skew(r_W)
+    J = J6[:3] - S @ J6[3:]
+    bias = a_bias6[:3] - S @ a_bias6[3:] + np.cross(w, np.cross(w, r_W))
+    return J, bias
+
+
+def com_force_rows(R_W_feet: list[np.ndarray], mass: float, comdd_star: np.ndarray):
+    """AcomF / bcomF (III-B.2): sum_i R_i f_i = m (x**_com + [0 0 g]) (rows on F)."""
+    A = np.zeros((3, 6 * len(R_W_feet)))
+    for i, R in enumerate(R_W_feet):
+        A[:, 6 * i : 6 * i + 3] = R
+    return A, mass * (comdd_star + np.array([0.0, 0.0, GRAVITY]))
+
+
+def com_torque_rows(R_W_feet: list[np.ndarray], p_W_feet: list[np.ndarray], p_W_com: np.ndarray,
+                    kdot_star: np.ndarray):
+    """AcomTau / bcomTau (III-B.2): sum_i [R_i m_i + (p_i - x_com) x R_i f_i] = desired rate of the
+    centroidal angular momentum (the paper's I w*_com) (rows on F)."""
+    A = np.zeros((3, 6 * len(R_W_feet)))
+    for i, (R, p) in enumerate(zip(R_W_feet, p_W_feet, strict=True)):
+        A[:, 6 * i : 6 * i + 3] = skew(p - p_W_com) @ R
+        A[:, 6 * i + 3 : 6 * i + 6] = R
+    return A, np.asarray(kdot_star, dtype=float)
+
+
+def cop_rows(cop_star: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Acop (III-B.3) for one foot, wrench in the sole frame (so the paper's R is identity here):
+    p*_x Fz + My = 0 and p*_y Fz - Mx = 0, i.e. CoP = (-My/Fz, Mx/Fz) = p*."""
+    A = np.array([[0.0, 0.0, cop_star[0], 0.0, 1.0, 0.0], [0.0, 0.0, cop_star[1], -1.0, 0.0, 0.0]])
+    return A, np.zeros(2)
+
+
+def weight_rows(w_left: float) -> tuple[np.ndarray, np.ndarray]:
+    """Aw (III-B.4) for two feet [left, right]: (1 - w*) Fz_l - w* Fz_r = 0, w* = Fz_l / (Fz_l + Fz_r)."""
+    A = np.zeros((1, 12))
+    A[0, 2] = 1.0 - w_left
+    A[0, 8] = -w_left
+    return A, np.zeros(1)
+
+
+def wrench_constraints(mu: float, fz_min: float, fz_max: float, d_lo: np.ndarray, d_hi: np.ndarray,
+                       torsion: float):
+    """III-C for one foot, as l <= C F <= u (11 rows on the sole-frame wrench):
+    friction pyramid |fx|, |fy| <= mu fz; fz_min <= fz <= fz_max; CoP d- <= (-My/Fz, Mx/Fz) <= d+;
+    |Mz| <= torsion fz (torsion = mu * radius, not in the paper)."""
+    inf = np.inf
+    C = np.array([
+        [1.0, 0.0, -mu, 0.0, 0.0, 0.0],  # fx - mu fz <= 0
+        [1.0, 0.0, mu, 0.0, 0.0, 0.0],  # fx + mu fz >= 0
+        [0.0, 1.0, -mu, 0.0, 0.0, 0.0],
+        [0.0, 1.0, mu, 0.0, 0.0, 0.0],
+        [0.0, 0.0, 1.0, 0.0, 0.0, 0.0],  # fz_min <= fz <= fz_max
+        [0.0, 0.0, d_hi[0], 0.0, 1.0, 0.0],  # -My <= d+x fz  ->  My + d+x fz >= 0
+        [0.0, 0.0, d_lo[0], 0.0, 1.0, 0.0],  # -My >= d-x fz  ->  My + d-x fz <= 0
+        [0.0, 0.0, -d_hi[1], 1.0, 0.0, 0.0],  # Mx <= d+y fz
+        [0.0, 0.0, -d_lo[1], 1.0, 0.0, 0.0],  # Mx >= d-y fz
+        [0.0, 0.0, -torsion, 0.0, 0.0, 1.0],  # Mz <= torsion fz
+        [0.0, 0.0, torsion, 0.0, 0.0, 1.0],  # Mz >= -torsion fz
+    ])
+    lo = np.array([-inf, 0.0, -inf, 0.0, fz_min, 0.0, -inf, -inf, 0.0, -inf, 0.0])
+    hi = np.array([0.0, inf, 0.0, inf, fz_max, inf, 0.0, 0.0, inf, 0.0, inf])
+    return C, lo, hi
+
+
+def joint_limit_acc(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray, gain: float = 10.0,
+                    margin: float = 0.1, max_acc: float = 200.0) -> tuple[np.ndarray, np.ndarray]:
+    """IV-F: qdd* = -gain tan(pi ((q - q_lower) / (q_upper - q_lower) - 0.5)) near the limits.
+
+    Returns (qdd*, active): active where the normalised position s is within `margin` of either end
+    (or beyond it); s is clipped inside (0, 1) so that past a limit the push keeps its direction,
+    and the result is clipped to +-max_acc [rad/s^2]."""
+    s = (q - q_lower) / (q_upper - q_lower)
+    active = (s < margin) | (s > 1.0 - margin)
+    sc = np.clip(s, 1e-3, 1.0 - 1e-3)
+    acc = np.clip(-gain * np.tan(np.pi * (sc - 0.5)), -max_acc, max_acc)
+    return np.where(active, acc, 0.0), active
+
+
+def orientation_pd(R: np.ndarray, w: np.ndarray, R_star: np.ndarray, w_star: np.ndarray,
+                   wd_star: np.ndarray, kp: float, kd: float) -> np.ndarray:
+    """Desired angular acceleration (world axes): wd* + kp log(R* R^T) + kd (w* - w) (IV-B/IV-C)."""
+    return wd_star + kp * pin.log3(R_star @ R.T) + kd * (w_star - w)
+
+
+def linear_pd(p: np.ndarray, v: np.ndarray, p_star: np.ndarray, v_star: np.ndarray, a_star: np.ndarray,
+              kp: float, kd: float) -> np.ndarray:
+    """IV-B: x** = -Kp (x - x*) - Kd (x' - x'*) + x''*."""
+    return a_star - kp * (p - p_star) - kd * (v - v_star)
