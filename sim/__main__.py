@@ -1,0 +1,139 @@
+"""`python -m sim [options]`: the PyBullet Atlas simulator service (see sim/node.py, sim/core.py)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from services.common import lcm_util
+from services.common.terrain import TERRAINS
+from sim.core import AtlasSim, NoiseConfig, Push, SimConfig
+from sim.node import NodeOptions, SimNode
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m sim", description=__doc__)
+    ap.add_argument(
+        "--lcm-url", default=None, help="LCM URL (else $LCM_DEFAULT_URL, else the project default)"
+    )
+    ap.add_argument("--gui", action="store_true", help="PyBullet window instead of DIRECT")
+    ap.add_argument("--realtime", action="store_true", help="step at wall-clock rate instead of lockstep")
+    ap.add_argument("--duration", type=float, default=None, help="sim seconds to run, then exit 0 [s]")
+    ap.add_argument(
+        "--lockstep-timeout", type=float, default=2.0, help="wall wait per tick for its command [s]"
+    )
+    ap.add_argument(
+        "--startup-timeout",
+        type=float,
+        default=60.0,
+        help="wall wait for the first command, republishing tick 0 every 0.1 s [s]",
+    )
+    ap.add_argument("--hold", type=float, default=0.05, help="hold the last command this long, then damp [s]")
+    ap.add_argument("--terrain", default="flat", choices=sorted(TERRAINS))
+    ap.add_argument("--slope", type=float, default=None, help="slope angle [rad]")
+    ap.add_argument("--stair-height", type=float, default=None, help="[m]")
+    ap.add_argument("--stair-run", type=float, default=None, help="[m]")
+    ap.add_argument("--stair-count", type=int, default=None)
+    ap.add_argument("--stair-landing", type=float, default=None, help="top landing length [m] (0: none)")
+    ap.add_argument(
+        "--terrain-start", type=float, default=None, help="x where the terrain feature starts [m]"
+    )
+    ap.add_argument("--seed", type=int, default=0, help="sensor noise and rough-terrain seed")
+    ap.add_argument("--terrain-seed", type=int, default=None, help="rough-terrain seed (default: --seed)")
+    ap.add_argument("--noise", choices=("on", "off"), default="on")
+    ap.add_argument("--initial-x", type=float, default=0.0, help="[m]")
+    ap.add_argument("--initial-yaw", type=float, default=0.0, help="[rad]")
+    ap.add_argument(
+        "--push",
+        action="append",
+        default=[],
+        metavar="T:FX,FY,FZ:DURATION",
+        help="pelvis push at sim time T [s], world force [N], for DURATION [s] (repeatable)",
+    )
+    ap.add_argument("--stop-on-fall", action="store_true", help="stop 0.5 s after a fall")
+    ap.add_argument("--progress", action="store_true", help="one status line per sim second on stderr")
+    ap.add_argument("--render-every", type=int, default=0, help="save a PNG every N ticks (0: off)")
+    ap.add_argument("--render-dir", default="runs/frames")
+    ap.add_argument("--log-level", default="INFO")
+    for name, default in (
+        ("sensors", lcm_util.SENSORS),
+        ("ground-truth", lcm_util.GROUND_TRUTH),
+        ("command", lcm_util.COMMAND),
+        ("status", lcm_util.SIM_STATUS),
+    ):
+        ap.add_argument(f"--{name}-channel", default=default)
+    return ap
+
+
+def terrain_opts(args) -> dict:
+    if args.terrain == "slope":
+        return dict(angle=args.slope, start_x=args.terrain_start)
+    if args.terrain == "stairs":
+        return dict(
+            height=args.stair_height,
+            run=args.stair_run,
+            count=args.stair_count,
+            landing_length=args.stair_landing,
+            start_x=args.terrain_start,
+        )
+    if args.terrain == "rough":
+        return dict(
+            seed=args.seed if args.terrain_seed is None else args.terrain_seed, start_x=args.terrain_start
+        )
+    return {}
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    lcm_util.setup_logging("sim", args.log_level)
+    try:
+        pushes = tuple(Push.parse(p) for p in args.push)
+    except ValueError as e:
+        print(f"python -m sim: {e}", file=sys.stderr)
+        return 2
+    config = SimConfig(
+        terrain=args.terrain,
+        terrain_opts=terrain_opts(args),
+        gui=args.gui,
+        seed=args.seed,
+        noise=NoiseConfig() if args.noise == "on" else NoiseConfig.off(),
+        initial_x_m=args.initial_x,
+        initial_yaw_rad=args.initial_yaw,
+        hold_s=args.hold,
+        pushes=pushes,
+    )
+    options = NodeOptions(
+        duration_s=args.duration,
+        realtime=args.realtime,
+        lockstep_timeout_s=args.lockstep_timeout,
+        startup_timeout_s=args.startup_timeout,
+        stop_on_fall=args.stop_on_fall,
+        progress=args.progress,
+        render_every=args.render_every,
+        render_dir=args.render_dir,
+        sensors_channel=args.sensors_channel,
+        ground_truth_channel=args.ground_truth_channel,
+        command_channel=args.command_channel,
+        status_channel=args.status_channel,
+    )
+    sim = AtlasSim(config)
+    node = SimNode(sim, lcm_util.make_lcm(args.lcm_url), options)
+    node.install_signal_handlers()
+    logging.getLogger("sim").info(
+        "terrain %s %s, %s, noise %s, seed %d",
+        args.terrain,
+        config.terrain_opts,
+        "realtime" if args.realtime else "lockstep",
+        args.noise,
+        args.seed,
+    )
+    try:
+        return node.run()
+    finally:
+        node.close()
+        sim.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

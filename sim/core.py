@@ -1,0 +1,655 @@
+"""AtlasSim: the PyBullet Atlas plant, without LCM (the node in sim/node.py is its thin shell).
+
+One tick = one 1 ms `stepSimulation`. Per tick the sim
+  1. computes the joint torques from the current command (or the safety fallback) with the true
+     joint state:  tau = clip(tau_commanded + kp (q_desired - q) + kd (v_desired - v), +-effort),
+  2. applies them in TORQUE_CONTROL and the scripted pelvis push, steps, and
+  3. reads the new state once (getJointStates, base pose/twist, link COMs, contact points) into
+     preallocated arrays, from which `sensors()` and `ground_truth()` are built.
+
+The plant (documented choices; the controller does not know them exactly):
+  * Torque control of all 30 joints: the default velocity motors are switched off
+    (VELOCITY_CONTROL, force 0) and then re-used as *dry joint friction*: a velocity motor with
+    target velocity 0 and maximum force `joint_friction_Nm` resists motion up to that torque,
+    which is PyBullet's implicit (stable at 1 ms) Coulomb friction. `--joint-friction 0` gives
+    the literal force-0 motors. Defaults: legs and back 1.0 N m, arms 0.3 N m, neck and the
+    locked wry2 0.1 N m.
+  * Viscous joint damping from the model (atlas_model.JOINTS[*].damping: 0.1 or 0.2 N m s/rad),
+    times `joint_damping_scale`; PyBullet's default link linear/angular damping (0.04) is set to 0.
+  * Inertias from the URDF (URDF_USE_INERTIA_FROM_FILE). PyBullet's base pose is the pelvis's
+    *inertial* frame (COM, principal axes); it is composed with the inertial offset to get the
+    pelvis frame of pinocchio (MEASUREMENTS.md).
+  * Contact: rigid (Bullet's LCP with the default ERP 0.2 split-impulse penetration recovery, no
+    contact stiffness/damping spring), which holds a flat box foot without the sinking and
+    bouncing of a soft spring contact. Foot box from atlas_model.FOOT_SOLE. Lateral friction:
+    feet `foot_friction` (1.0) x terrain `terrain_friction` (1.0) -> mu = 1.0 (rubber sole on
+    concrete); other links 0.5; restitution 0 everywhere; spinning and rolling friction 0.
+    Solver: `solver_iterations` (50, PyBullet's default) iterations, cone friction.
+
+Safety fallback (paper-independent, ARCHITECTURE.md "Safety"): when a tick has no fresh command,
+the last command is held (re-evaluated with the current state) for at most `hold_s` (50 ms), then
+the sim switches to joint damping tau = -kd_damp v with kd_damp = `damping_gain_s` x effort
+limit (0.03 s: 26.7 N m s/rad at the knee, 0.75 at the wrists). Before any command: damping.
+Both are counted (hold_ticks, damping_ticks).
+
+Sensors (sensors_t) with seeded noise (`NoiseConfig`): joint q, v, tau applied; IMU at the pelvis
+(orientation, gyro in the IMU frame, accelerometer = specific force R^T (a - g) in the IMU frame
+from the finite-differenced pelvis-origin velocity); 6-axis ankle F/T per foot = the contact
+wrench the ground applies to the foot, about the sole centre, in the foot frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as pb
+
+from services.common import atlas_model as am
+from services.common.state import NQ, NUM_JOINTS, NV
+from services.common.terrain import Terrain, make_terrain
+
+GRAVITY = 9.81  # [m/s^2]
+FALL_PELVIS_HEIGHT_M = 0.55  # ARCHITECTURE.md: fell if the pelvis is this close to the ground [m]
+FOOT_CONTACT_MIN_N = 1.0  # a foot is "in contact" above this total normal force [N]
+
+
+class SimError(RuntimeError):
+    """The simulation cannot be set up or continued (bad option, model mismatch)."""
+
+
+class CommandError(ValueError):
+    """A joint command that must not be applied (wrong size, NaN/inf)."""
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    """Sensor noise: white Gaussian std per sample and a constant bias drawn once per run (std).
+
+    Small but realistic for Atlas-class sensors. Units in the names.
+    """
+
+    q_std_rad: float = 2e-4
+    v_std_radps: float = 5e-3
+    tau_std_Nm: float = 1.0
+    orientation_std_rad: float = 1e-3  # small random rotation of the IMU orientation estimate
+    gyro_std_radps: float = 2e-3
+    gyro_bias_std_radps: float = 5e-4
+    accel_std_mps2: float = 0.03
+    accel_bias_std_mps2: float = 0.02
+    ft_force_std_N: float = 2.0
+    ft_force_bias_std_N: float = 1.0
+    ft_torque_std_Nm: float = 0.2
+    ft_torque_bias_std_Nm: float = 0.1
+
+    @staticmethod
+    def off() -> NoiseConfig:
+        return NoiseConfig(**{k: 0.0 for k in NoiseConfig.__dataclass_fields__})
+
+
+@dataclass(frozen=True)
+class Push:
+    """A scripted push on the pelvis COM: start [s] (sim time), world force [N], duration [s]."""
+
+    t_start_s: float
+    force_world_N: tuple[float, float, float]
+    duration_s: float
+
+    @staticmethod
+    def parse(text: str) -> Push:
+        """'T:FX,FY,FZ:DURATION' (s, N, s) -> Push."""
+        try:
+            t, f, d = text.split(":")
+            fx, fy, fz = (float(x) for x in f.split(","))
+            push = Push(float(t), (fx, fy, fz), float(d))
+        except ValueError:
+            raise ValueError(f"push {text!r}: expected 'T:FX,FY,FZ:DURATION' (s, N, s)") from None
+        if push.duration_s <= 0 or push.t_start_s < 0:
+            raise ValueError(f"push {text!r}: start must be >= 0 s and duration > 0 s")
+        return push
+
+
+def _default_friction() -> dict[str, float]:
+    out = {}
+    for n in am.JOINT_NAMES:
+        if "wry2" in n or n.startswith("neck"):
+            out[n] = 0.1
+        elif "_arm_" in n:
+            out[n] = 0.3
+        else:
+            out[n] = 1.0
+    return out
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    dt_s: float = 0.001
+    terrain: str = "flat"
+    terrain_opts: dict = field(default_factory=dict)
+    gui: bool = False
+    seed: int = 0
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    initial_x_m: float = 0.0
+    initial_yaw_rad: float = 0.0
+    hold_s: float = 0.05
+    damping_gain_s: float = 0.03  # fallback damping kd = this x effort limit [s]
+    joint_friction_Nm: dict = field(default_factory=_default_friction)
+    joint_damping_scale: float = 1.0  # x atlas_model joint damping [-]
+    foot_friction: float = 1.0
+    terrain_friction: float = 1.0
+    other_friction: float = 0.5
+    solver_iterations: int = 50
+    pushes: tuple[Push, ...] = ()
+
+
+@dataclass
+class JointCommand:
+    """A decoded joint_command_t: five (30,) arrays in JOINT_NAMES order."""
+
+    tau: np.ndarray  # feedforward [N m]
+    kp: np.ndarray  # [N m / rad]
+    kd: np.ndarray  # [N m s / rad]
+    q_desired: np.ndarray  # [rad]
+    v_desired: np.ndarray  # [rad/s]
+    sensor_tick: int = -1
+    source: str = ""
+
+    def validate(self) -> JointCommand:
+        for name in ("tau", "kp", "kd", "q_desired", "v_desired"):
+            a = getattr(self, name)
+            if a.shape != (NUM_JOINTS,):
+                raise CommandError(
+                    f"command tick {self.sensor_tick} from {self.source!r}: {name} has shape "
+                    f"{a.shape}, expected ({NUM_JOINTS},)"
+                )
+            bad = ~np.isfinite(a)
+            if bad.any():
+                j = int(np.flatnonzero(bad)[0])
+                raise CommandError(
+                    f"command tick {self.sensor_tick} from {self.source!r}: {name}[{j}] "
+                    f"({am.JOINT_NAMES[j]}) = {a[j]}"
+                )
+        return self
+
+    @staticmethod
+    def zeros() -> JointCommand:
+        z = np.zeros(NUM_JOINTS)
+        return JointCommand(z.copy(), z.copy(), z.copy(), z.copy(), z.copy())
+
+
+@dataclass
+class Sensors:
+    utime: int
+    tick: int
+    q: np.ndarray  # (30,) [rad]
+    v: np.ndarray  # (30,) [rad/s]
+    tau: np.ndarray  # (30,) [N m] applied (clipped) motor torque
+    quat_world_imu: np.ndarray  # (4,) x y z w
+    angular_velocity_imu: np.ndarray  # (3,) [rad/s]
+    linear_acceleration_imu: np.ndarray  # (3,) specific force [m/s^2]
+    wrench_foot_ft: np.ndarray  # (2, 6) force [N], torque [N m] in the foot frame, about the sole
+
+
+@dataclass
+class GroundTruth:
+    utime: int
+    tick: int
+    q: np.ndarray  # (37,) pinocchio
+    v: np.ndarray  # (36,) pinocchio (base twist in the pelvis frame)
+    p_world_com: np.ndarray  # (3,) [m]
+    v_world_com: np.ndarray  # (3,) [m/s]
+    p_world_foot: np.ndarray  # (2, 3) sole centres [m]
+    quat_world_foot: np.ndarray  # (2, 4) x y z w
+    wrench_world_foot: np.ndarray  # (2, 6) world frame, about the sole centre [N, N m]
+    foot_contact: np.ndarray  # (2,) bool
+    non_foot_contact: bool
+    pelvis_height_m: float
+    external_force_world: np.ndarray  # (3,) [N]
+
+    @property
+    def fell(self) -> bool:
+        """ARCHITECTURE.md: a non-foot body touches the terrain or the pelvis is below 0.55 m."""
+        return bool(self.non_foot_contact or self.pelvis_height_m < FALL_PELVIS_HEIGHT_M)
+
+
+def _quat_to_rot(qx: float, qy: float, qz: float, qw: float) -> np.ndarray:
+    return np.array(
+        [
+            [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
+            [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
+            [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)],
+        ]
+    )
+
+
+def _quat_mul(a, b) -> np.ndarray:
+    """Hamilton product a * b, both x y z w."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    )
+
+
+def _small_rotation_quat(rv: np.ndarray) -> np.ndarray:
+    """Quaternion (x y z w) of the rotation vector rv [rad]."""
+    a = float(np.linalg.norm(rv))
+    if a < 1e-12:
+        return np.array([0.0, 0.0, 0.0, 1.0])
+    s = math.sin(0.5 * a) / a
+    return np.array([rv[0] * s, rv[1] * s, rv[2] * s, math.cos(0.5 * a)])
+
+
+def build_terrain(client: int, terrain: Terrain, lateral_friction: float = 1.0) -> list[int]:
+    """Create the terrain's boxes as static PyBullet bodies (restitution 0); their body ids."""
+    ids = []
+    for k, box in enumerate(terrain.boxes):
+        col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=box.half_extents, physicsClientId=client)
+        rgba = (0.55, 0.6, 0.5, 1.0) if k == 0 else (0.72, 0.62, 0.48, 1.0)
+        vis = pb.createVisualShape(
+            pb.GEOM_BOX, halfExtents=box.half_extents, rgbaColor=rgba, physicsClientId=client
+        )
+        bid = pb.createMultiBody(
+            0.0, col, vis, basePosition=box.centre, baseOrientation=box.quat, physicsClientId=client
+        )
+        pb.changeDynamics(
+            bid,
+            -1,
+            lateralFriction=lateral_friction,
+            restitution=0.0,
+            spinningFriction=0.0,
+            rollingFriction=0.0,
+            physicsClientId=client,
+        )
+        ids.append(bid)
+    return ids
+
+
+class AtlasSim:
+    """The simulated Atlas. In-process API: reset, set_command, step, sensors, ground_truth,
+    add_push, render. Counters in `counters`."""
+
+    def __init__(self, config: SimConfig | None = None, terrain: Terrain | None = None):
+        self.config = config or SimConfig()
+        c = self.config
+        if abs(c.dt_s - 0.001) > 1e-12:
+            raise SimError(f"dt {c.dt_s} s: the contract is a 1 ms tick")
+        self.terrain = terrain or make_terrain(c.terrain, **c.terrain_opts)
+        self.client = pb.connect(pb.GUI if c.gui else pb.DIRECT)
+        if self.client < 0:
+            raise SimError("cannot connect to PyBullet")
+        self._effort = am.effort_limits()
+        self._kd_damp = c.damping_gain_s * self._effort
+        self._pushes: list[Push] = list(c.pushes)
+        self._build_world()
+        self.counters = {"commands_applied": 0, "hold_ticks": 0, "damping_ticks": 0}
+        self.reset()
+
+    # ------------------------------------------------------------------ setup
+    def _build_world(self) -> None:
+        c, cid = self.config, self.client
+        pb.resetSimulation(physicsClientId=cid)
+        pb.setGravity(0, 0, -GRAVITY, physicsClientId=cid)
+        pb.setPhysicsEngineParameter(
+            fixedTimeStep=c.dt_s,
+            numSolverIterations=c.solver_iterations,
+            numSubSteps=0,
+            deterministicOverlappingPairs=1,
+            enableConeFriction=1,
+            physicsClientId=cid,
+        )
+        self.terrain_ids = build_terrain(cid, self.terrain, c.terrain_friction)
+        self._terrain_set = set(self.terrain_ids)
+        self.robot = pb.loadURDF(
+            str(am.urdf_path()), flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cid
+        )
+        name_to_index = {}
+        link_to_index = {}
+        for i in range(pb.getNumJoints(self.robot, physicsClientId=cid)):
+            info = pb.getJointInfo(self.robot, i, physicsClientId=cid)
+            if info[2] == pb.JOINT_REVOLUTE:
+                name_to_index[info[1].decode()] = i
+            link_to_index[info[12].decode()] = i
+        missing = [n for n in am.JOINT_NAMES if n not in name_to_index]
+        if missing or len(name_to_index) != NUM_JOINTS:
+            raise SimError(
+                f"URDF joints {sorted(name_to_index)} do not match JOINT_NAMES (missing {missing})"
+            )
+        self.joint_ids = [name_to_index[n] for n in am.JOINT_NAMES]  # JOINT_NAMES order -> pybullet index
+        self.foot_ids = [link_to_index[f] for f in am.FOOT_LINKS]
+        self._foot_of_link = {lid: k for k, lid in enumerate(self.foot_ids)}
+        self._all_links = list(range(pb.getNumJoints(self.robot, physicsClientId=cid)))
+        self._masses = np.array(
+            [pb.getDynamicsInfo(self.robot, i, physicsClientId=cid)[0] for i in [-1] + self._all_links]
+        )
+        self.mass = float(self._masses.sum())
+        # Inertial offset of the base: T_pelvis_inertial, and its inverse for pelvis <- inertial.
+        dyn = pb.getDynamicsInfo(self.robot, -1, physicsClientId=cid)
+        self._p_pelvis_inertial, self._q_pelvis_inertial = dyn[3], dyn[4]
+        self._inv_inertial = pb.invertTransform(self._p_pelvis_inertial, self._q_pelvis_inertial)
+        # Plant: damping, friction, contact.
+        pb.changeDynamics(
+            self.robot,
+            -1,
+            linearDamping=0.0,
+            angularDamping=0.0,
+            lateralFriction=c.other_friction,
+            restitution=0.0,
+            physicsClientId=cid,
+        )
+        for j in self._all_links:
+            foot = j in self._foot_of_link
+            pb.changeDynamics(
+                self.robot,
+                j,
+                lateralFriction=c.foot_friction if foot else c.other_friction,
+                restitution=0.0,
+                spinningFriction=0.0,
+                rollingFriction=0.0,
+                linearDamping=0.0,
+                angularDamping=0.0,
+                physicsClientId=cid,
+            )
+        for n, j in zip(am.JOINT_NAMES, self.joint_ids, strict=True):
+            pb.changeDynamics(
+                self.robot,
+                j,
+                jointDamping=am.JOINT_BY_NAME[n].damping * c.joint_damping_scale,
+                physicsClientId=cid,
+            )
+        # Default velocity motors off (force 0) ...
+        pb.setJointMotorControlArray(
+            self.robot, self.joint_ids, pb.VELOCITY_CONTROL, forces=[0.0] * NUM_JOINTS, physicsClientId=cid
+        )
+        # ... then re-used as dry friction (target velocity 0, max force = friction torque).
+        friction = [float(c.joint_friction_Nm.get(n, 0.0)) for n in am.JOINT_NAMES]
+        if any(f > 0 for f in friction):
+            pb.setJointMotorControlArray(
+                self.robot,
+                self.joint_ids,
+                pb.VELOCITY_CONTROL,
+                targetVelocities=[0.0] * NUM_JOINTS,
+                forces=friction,
+                physicsClientId=cid,
+            )
+
+    def reset(self, q0: np.ndarray | None = None) -> None:
+        """Nominal standing configuration (soles on the start surface), zero velocity, tick 0.
+        q0: optional pinocchio configuration (37,) instead."""
+        c, cid = self.config, self.client
+        if q0 is None:
+            q0 = am.nominal_configuration().copy()
+            yaw = c.initial_yaw_rad
+            q0[0] += c.initial_x_m
+            q0[2] += self.terrain.height_at(c.initial_x_m, 0.0)
+            q0[3:7] = _quat_mul([0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)], q0[3:7])
+        q0 = np.asarray(q0, dtype=float)
+        if q0.shape != (NQ,):
+            raise SimError(f"reset q0 shape {q0.shape}, expected ({NQ},)")
+        p_wc, q_wc = pb.multiplyTransforms(
+            q0[0:3].tolist(), q0[3:7].tolist(), self._p_pelvis_inertial, self._q_pelvis_inertial
+        )
+        pb.resetBasePositionAndOrientation(self.robot, p_wc, q_wc, physicsClientId=cid)
+        pb.resetBaseVelocity(self.robot, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
+        for k, j in enumerate(self.joint_ids):
+            pb.resetJointState(self.robot, j, float(q0[7 + k]), 0.0, physicsClientId=cid)
+        self.tick = 0
+        self._rng = np.random.default_rng(c.seed)
+        n = c.noise
+        self._gyro_bias = self._rng.normal(0.0, n.gyro_bias_std_radps, 3)
+        self._accel_bias = self._rng.normal(0.0, n.accel_bias_std_mps2, 3)
+        self._ft_bias = np.concatenate(
+            [
+                self._rng.normal(0.0, n.ft_force_bias_std_N, (2, 3)),
+                self._rng.normal(0.0, n.ft_torque_bias_std_Nm, (2, 3)),
+            ],
+            axis=1,
+        )
+        self._command: JointCommand | None = None  # fresh command for the next step
+        self._last_command: JointCommand | None = None
+        self._ticks_without_command = 0
+        self._tau = np.zeros(NUM_JOINTS)
+        self._v_pelvis_prev = None
+        for k in self.counters:
+            self.counters[k] = 0
+        self._read_state()
+
+    def add_push(self, push: Push | str) -> None:
+        """Schedule a pelvis push (Push or 'T:FX,FY,FZ:DURATION')."""
+        self._pushes.append(Push.parse(push) if isinstance(push, str) else push)
+
+    # ------------------------------------------------------------------ stepping
+    @property
+    def utime(self) -> int:
+        return self.tick * 1000
+
+    @property
+    def t(self) -> float:
+        return self.tick * self.config.dt_s
+
+    def set_command(self, command: JointCommand | None) -> None:
+        """The command for the next step (validated; CommandError if unusable). None: no fresh
+        command this tick (the safety fallback decides)."""
+        self._command = None if command is None else command.validate()
+
+    def _torques(self) -> np.ndarray:
+        cmd = self._command
+        if cmd is not None:
+            self._last_command, self._ticks_without_command = cmd, 0
+            self.counters["commands_applied"] += 1
+        else:
+            self._ticks_without_command += 1
+            if self._last_command is not None and self._ticks_without_command * self.config.dt_s <= (
+                self.config.hold_s + 1e-9
+            ):
+                cmd = self._last_command
+                self.counters["hold_ticks"] += 1
+            else:
+                self.counters["damping_ticks"] += 1
+                return np.clip(-self._kd_damp * self._v, -self._effort, self._effort)
+        tau = cmd.tau + cmd.kp * (cmd.q_desired - self._q) + cmd.kd * (cmd.v_desired - self._v)
+        return np.clip(tau, -self._effort, self._effort)
+
+    def push_force(self, t: float | None = None) -> np.ndarray:
+        """Sum of the scripted pushes active at sim time t [s] (default now), world frame [N]."""
+        t = self.t if t is None else t
+        f = np.zeros(3)
+        for push in self._pushes:
+            if push.t_start_s <= t + 1e-9 < push.t_start_s + push.duration_s:
+                f += push.force_world_N
+        return f
+
+    def step(self) -> None:
+        """Advance one tick (1 ms) with the command set by set_command (consumed)."""
+        cid = self.client
+        self._tau = self._torques()
+        self._command = None
+        pb.setJointMotorControlArray(
+            self.robot, self.joint_ids, pb.TORQUE_CONTROL, forces=self._tau.tolist(), physicsClientId=cid
+        )
+        f = self._push
+        if f.any():
+            pb.applyExternalForce(
+                self.robot, -1, f.tolist(), list(self._p_base_com), pb.WORLD_FRAME, physicsClientId=cid
+            )
+        pb.stepSimulation(physicsClientId=cid)
+        self.tick += 1
+        self._read_state()
+
+    # ------------------------------------------------------------------ state
+    def _read_state(self) -> None:
+        """Read everything once per tick into arrays (also draws this tick's sensor noise)."""
+        cid, robot = self.client, self.robot
+        js = pb.getJointStates(robot, self.joint_ids, physicsClientId=cid)
+        self._q = np.array([s[0] for s in js])
+        self._v = np.array([s[1] for s in js])
+        p_wc, q_wc = pb.getBasePositionAndOrientation(robot, physicsClientId=cid)
+        v_wc, w_w = pb.getBaseVelocity(robot, physicsClientId=cid)
+        p_wp, q_wp = pb.multiplyTransforms(p_wc, q_wc, *self._inv_inertial)
+        R = _quat_to_rot(*q_wp)
+        p_wp, w_w = np.array(p_wp), np.array(w_w)
+        self._p_base_com = p_wc
+        r = p_wp - np.array(p_wc)
+        v_wp = np.array(v_wc) + np.array(
+            [w_w[1] * r[2] - w_w[2] * r[1], w_w[2] * r[0] - w_w[0] * r[2], w_w[0] * r[1] - w_w[1] * r[0]]
+        )  # pelvis origin velocity, world
+        self._p_pelvis, self._quat_pelvis, self._R_pelvis = p_wp, np.array(q_wp), R
+        self._v_lin_pelvis, self._w_pelvis = R.T @ v_wp, R.T @ w_w
+        a_w = np.zeros(3) if self._v_pelvis_prev is None else (v_wp - self._v_pelvis_prev) / self.config.dt_s
+        self._v_pelvis_prev = v_wp
+        self._specific_force = R.T @ (a_w + np.array([0.0, 0.0, GRAVITY]))
+        # COM from the PyBullet link COMs (the same URDF inertials pinocchio loads).
+        ls = pb.getLinkStates(
+            robot, self._all_links, computeLinkVelocity=1, computeForwardKinematics=1, physicsClientId=cid
+        )
+        pos = np.array([p_wc] + [s[0] for s in ls])
+        vel = np.array([v_wc] + [s[6] for s in ls])
+        self._com = self._masses @ pos / self.mass
+        self._vcom = self._masses @ vel / self.mass
+        # Sole frames: foot link frame (worldLinkFrame) composed with the sole offset.
+        self._p_sole = np.zeros((2, 3))
+        self._quat_foot = np.zeros((2, 4))
+        self._R_foot = np.zeros((2, 3, 3))
+        for k, lid in enumerate(self.foot_ids):
+            s = ls[lid]
+            Rf = _quat_to_rot(*s[5])
+            self._R_foot[k] = Rf
+            self._quat_foot[k] = s[5]
+            self._p_sole[k] = np.array(s[4]) + Rf @ am.FOOT_SOLE.offset
+        # Contacts: wrench on each foot (world, about the sole centre), other links touching.
+        # Plain-float arithmetic: np.cross on 3-vectors costs ~80 us per call.
+        w = [[0.0] * 6, [0.0] * 6]
+        fz = [0.0, 0.0]
+        self._non_foot_contact = False
+        soles = self._p_sole.tolist()
+        for cp in pb.getContactPoints(bodyA=robot, physicsClientId=cid):
+            if cp[2] not in self._terrain_set:
+                continue
+            foot = self._foot_of_link.get(cp[3])
+            if foot is None:
+                self._non_foot_contact = True
+                continue
+            # Force on A (the robot) = normal force along the normal on B (pointing to A) + friction.
+            fn, n, f1, d1, f2, d2 = cp[9], cp[7], cp[10], cp[11], cp[12], cp[13]
+            fx = fn * n[0] + f1 * d1[0] + f2 * d2[0]
+            fy = fn * n[1] + f1 * d1[1] + f2 * d2[1]
+            fzw = fn * n[2] + f1 * d1[2] + f2 * d2[2]
+            s0 = soles[foot]
+            rx, ry, rz = cp[5][0] - s0[0], cp[5][1] - s0[1], cp[5][2] - s0[2]
+            wf = w[foot]
+            wf[0] += fx
+            wf[1] += fy
+            wf[2] += fzw
+            wf[3] += ry * fzw - rz * fy
+            wf[4] += rz * fx - rx * fzw
+            wf[5] += rx * fy - ry * fx
+            fz[foot] += fn
+        self._wrench_world = np.array(w)
+        self._fz = np.array(fz)
+        self._push = self.push_force()
+        self._pelvis_height = float(p_wp[2] - self.terrain.height_at(float(p_wp[0]), float(p_wp[1])))
+        self._draw_noise()
+
+    def _draw_noise(self) -> None:
+        n, rng = self.config.noise, self._rng
+        self._nz_q = rng.normal(0.0, n.q_std_rad, NUM_JOINTS)
+        self._nz_v = rng.normal(0.0, n.v_std_radps, NUM_JOINTS)
+        self._nz_tau = rng.normal(0.0, n.tau_std_Nm, NUM_JOINTS)
+        self._nz_rot = rng.normal(0.0, n.orientation_std_rad, 3)
+        self._nz_gyro = rng.normal(0.0, n.gyro_std_radps, 3)
+        self._nz_acc = rng.normal(0.0, n.accel_std_mps2, 3)
+        self._nz_ft = np.concatenate(
+            [rng.normal(0.0, n.ft_force_std_N, (2, 3)), rng.normal(0.0, n.ft_torque_std_Nm, (2, 3))], axis=1
+        )
+
+    def sensors(self) -> Sensors:
+        """What Atlas's sensors measure at the current tick (noise and bias included)."""
+        ft = np.zeros((2, 6))
+        for k in range(2):
+            RT = self._R_foot[k].T
+            ft[k, :3] = RT @ self._wrench_world[k, :3]
+            ft[k, 3:] = RT @ self._wrench_world[k, 3:]
+        quat = _quat_mul(self._quat_pelvis, _small_rotation_quat(self._nz_rot))
+        return Sensors(
+            utime=self.utime,
+            tick=self.tick,
+            q=self._q + self._nz_q,
+            v=self._v + self._nz_v,
+            tau=self._tau + self._nz_tau,
+            quat_world_imu=quat / np.linalg.norm(quat),
+            angular_velocity_imu=self._w_pelvis + self._gyro_bias + self._nz_gyro,
+            linear_acceleration_imu=self._specific_force + self._accel_bias + self._nz_acc,
+            wrench_foot_ft=ft + self._ft_bias + self._nz_ft,
+        )
+
+    def ground_truth(self) -> GroundTruth:
+        """The exact state at the current tick (pinocchio convention) and contact information."""
+        q = np.concatenate([self._p_pelvis, self._quat_pelvis, self._q])
+        v = np.concatenate([self._v_lin_pelvis, self._w_pelvis, self._v])
+        assert q.shape == (NQ,) and v.shape == (NV,)
+        return GroundTruth(
+            utime=self.utime,
+            tick=self.tick,
+            q=q,
+            v=v,
+            p_world_com=self._com.copy(),
+            v_world_com=self._vcom.copy(),
+            p_world_foot=self._p_sole.copy(),
+            quat_world_foot=self._quat_foot.copy(),
+            wrench_world_foot=self._wrench_world.copy(),
+            foot_contact=self._fz > FOOT_CONTACT_MIN_N,
+            non_foot_contact=self._non_foot_contact,
+            pelvis_height_m=self._pelvis_height,
+            external_force_world=self._push.copy(),
+        )
+
+    @property
+    def applied_torque(self) -> np.ndarray:
+        """Motor torques (30,) applied in the last step [N m] (exact, no noise)."""
+        return self._tau.copy()
+
+    # ------------------------------------------------------------------ rendering
+    def render(
+        self,
+        width: int = 480,
+        height: int = 360,
+        distance_m: float = 3.2,
+        yaw_deg: float = 50.0,
+        pitch_deg: float = -15.0,
+    ) -> np.ndarray:
+        """(height, width, 3) uint8 RGB frame from a camera following the pelvis (TinyRenderer)."""
+        cid = self.client
+        target = [float(self._p_pelvis[0]), float(self._p_pelvis[1]), float(self._p_pelvis[2]) - 0.3]
+        view = pb.computeViewMatrixFromYawPitchRoll(
+            target, distance_m, yaw_deg, pitch_deg, 0.0, 2, physicsClientId=cid
+        )
+        proj = pb.computeProjectionMatrixFOV(50.0, width / height, 0.05, 50.0, physicsClientId=cid)
+        img = pb.getCameraImage(
+            width,
+            height,
+            view,
+            proj,
+            renderer=pb.ER_TINY_RENDERER,
+            shadow=1,
+            lightDirection=[1.0, 0.5, 2.0],
+            physicsClientId=cid,
+        )
+        rgba = np.reshape(np.asarray(img[2], dtype=np.uint8), (height, width, 4))
+        return rgba[:, :, :3].copy()
+
+    def close(self) -> None:
+        if self.client >= 0:
+            pb.disconnect(physicsClientId=self.client)
+            self.client = -1
+
+    def __enter__(self) -> AtlasSim:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,310 @@
+"""The simulator's LCM shell: publishes ATLAS_SENSORS + ATLAS_GROUND_TRUTH every tick, applies
+ATLAS_COMMAND, publishes SIM_STATUS at 10 Hz of sim time and once more at exit.
+
+Pacing (STYLE.md 3: one interface, `Pacer.command_for(tick)`):
+  * LockstepPacer (default, deterministic): after publishing tick k, wait for a command with
+    sensor_tick == k for at most --lockstep-timeout s of wall time (counted in lockstep_timeouts;
+    the tick then runs without a fresh command, i.e. the safety fallback).
+  * RealtimePacer (--realtime): tick k is stepped at wall time t0 + (k + 1) dt. The newest valid
+    command received by then is applied; a tick without a command answering it is a
+    realtime_deadline_miss. Commands older than the hold window are stale.
+
+Startup (both modes): the other processes start slower than the sim, so before tick 0 is stepped
+the sim republishes tick 0 every 0.1 s until the first valid command for tick 0 arrives, for at
+most --startup-timeout s (default 60 s); then it starts regardless (logged, counted in
+startup_timeouts). Extra answers to the republished tick 0 are dropped as "duplicate".
+
+Rejected commands (never applied, logged with context, counted as rejected_<reason>):
+  malformed (does not decode), wrong_size (num_joints != 30), nonfinite (NaN/inf in any array),
+  stale (sensor_tick older than the current tick; in realtime: older than the hold window or than
+  the newest accepted command), future (sensor_tick > current tick), duplicate (a second answer to
+  a tick already answered).
+"""
+
+from __future__ import annotations
+
+import logging
+import select
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from services.common import lcm_util
+from services.common.lcm_util import RejectCounter
+from sim.core import AtlasSim, GroundTruth, JointCommand
+from sim.messages import CommandRejected, decode_command, ground_truth_to_msg, sensors_to_msg
+
+log = logging.getLogger("sim")
+
+REJECT_REASONS = ("malformed", "wrong_size", "nonfinite", "stale", "future", "duplicate")
+
+
+@dataclass(frozen=True)
+class NodeOptions:
+    duration_s: float | None = None  # sim seconds to run (None: until SIGINT/SIGTERM)
+    realtime: bool = False
+    lockstep_timeout_s: float = 2.0  # wall-clock wait for the command of each tick [s]
+    startup_timeout_s: float = 60.0  # wall-clock wait for the first command [s]
+    startup_republish_s: float = 0.1  # tick-0 republish period while waiting [s]
+    status_period_ticks: int = 100  # SIM_STATUS every 100 ticks = 10 Hz of sim time
+    stop_on_fall: bool = False
+    stop_after_fall_s: float = 0.5
+    progress: bool = False
+    render_every: int = 0  # ticks between PNG frames (0: off)
+    render_dir: str = "runs/frames"
+    sensors_channel: str = lcm_util.SENSORS
+    ground_truth_channel: str = lcm_util.GROUND_TRUTH
+    command_channel: str = lcm_util.COMMAND
+    status_channel: str = lcm_util.SIM_STATUS
+
+
+class CommandInbox:
+    """Decodes and screens incoming commands against the tick the sim is waiting on."""
+
+    def __init__(self, realtime: bool, hold_ticks: int):
+        self.realtime = realtime
+        self.hold_ticks = hold_ticks
+        self.rejects = RejectCounter("sim")
+        self.tick = 0  # the tick whose sensors were published last
+        self.answered_tick = -1  # newest sensor_tick accepted so far
+        self.pending: JointCommand | None = None  # newest accepted, not yet applied
+
+    def on_message(self, channel: str, data: bytes) -> None:
+        try:
+            cmd = decode_command(data)
+        except CommandRejected as e:
+            self.rejects.reject(e.reason, str(e))
+            return
+        st, k = cmd.sensor_tick, self.tick
+        if st > k:
+            self.rejects.reject(
+                "future", f"command from {cmd.source!r} answers tick {st}, sim is at tick {k}"
+            )
+        elif st == self.answered_tick:
+            self.rejects.reject("duplicate", f"second command from {cmd.source!r} for tick {st} (sim at {k})")
+        elif st < self.answered_tick or (st < k and not self.realtime) or (st < k - self.hold_ticks):
+            self.rejects.reject("stale", f"command from {cmd.source!r} answers tick {st}, sim is at tick {k}")
+        else:
+            self.pending, self.answered_tick = cmd, st
+
+    def take(self) -> JointCommand | None:
+        cmd, self.pending = self.pending, None
+        return cmd
+
+
+class _Pacer:
+    """Decides, after tick k's sensors went out, which command (or None) the step of tick k uses."""
+
+    def __init__(self, node: SimNode):
+        self.node = node
+
+    def command_for(self, tick: int) -> JointCommand | None:
+        raise NotImplementedError
+
+
+class LockstepPacer(_Pacer):
+    def command_for(self, tick: int) -> JointCommand | None:
+        node, inbox = self.node, self.node.inbox
+        deadline = time.monotonic() + node.options.lockstep_timeout_s
+        while not (inbox.pending is not None and inbox.pending.sensor_tick == tick):
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0 or node.stopping:
+                node.counters["lockstep_timeouts"] += 1
+                node.note(f"no command for tick {tick} within {node.options.lockstep_timeout_s} s")
+                return inbox.take()  # None: nothing accepted for this tick
+            node.pump(remaining)
+        return inbox.take()
+
+
+class RealtimePacer(_Pacer):
+    def __init__(self, node: SimNode):
+        super().__init__(node)
+        self.t0 = None
+
+    def command_for(self, tick: int) -> JointCommand | None:
+        node, inbox = self.node, self.node.inbox
+        if self.t0 is None:
+            self.t0 = time.monotonic() - tick * node.sim.config.dt_s
+        deadline = self.t0 + (tick + 1) * node.sim.config.dt_s
+        while not node.stopping:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                break
+            node.pump(remaining)
+        node.pump(0.0)
+        cmd = inbox.take()
+        if cmd is None or cmd.sensor_tick != tick:
+            node.counters["realtime_deadline_misses"] += 1
+        return cmd
+
+    @property
+    def realtime_factor(self) -> float:
+        if self.t0 is None:
+            return 0.0
+        return self.node.sim.t / max(1e-9, time.monotonic() - self.t0)
+
+
+class SimNode:
+    """Runs an AtlasSim over LCM. `lc` may be injected (tests use memq:// with the commander as a
+    subscriber on the same object)."""
+
+    def __init__(self, sim: AtlasSim, lc, options: NodeOptions | None = None):
+        self.sim, self.lc = sim, lc
+        self.options = options or NodeOptions()
+        hold_ticks = int(round(sim.config.hold_s / sim.config.dt_s))
+        self.inbox = CommandInbox(self.options.realtime, hold_ticks)
+        self.pacer = RealtimePacer(self) if self.options.realtime else LockstepPacer(self)
+        self.counters = {
+            "ticks": 0,
+            "lockstep_timeouts": 0,
+            "realtime_deadline_misses": 0,
+            "startup_timeouts": 0,
+        }
+        self.stopping = False
+        self.fell_tick: int | None = None
+        self.message = ""
+        self._last_status_rejects = 0
+        self._compute_us = 0.0
+        self._fd = lc.fileno()
+        self._sub = lc.subscribe(self.options.command_channel, self.inbox.on_message)
+
+    # ------------------------------------------------------------------ plumbing
+    def pump(self, timeout_s: float) -> None:
+        """Handle LCM messages for up to timeout_s [s] of wall time (returns after one)."""
+        ready, _, _ = select.select([self._fd], [], [], max(0.0, timeout_s))
+        if ready:
+            self.lc.handle()
+
+    def note(self, message: str) -> None:
+        self.message = message
+        log.debug(message)
+
+    def all_counters(self) -> dict[str, int]:
+        c = {"ticks": self.counters["ticks"], "commands_applied": self.sim.counters["commands_applied"]}
+        for reason in REJECT_REASONS:
+            c[f"rejected_{reason}"] = self.inbox.rejects.counts[reason]
+        c.update(
+            lockstep_timeouts=self.counters["lockstep_timeouts"],
+            hold_ticks=self.sim.counters["hold_ticks"],
+            damping_ticks=self.sim.counters["damping_ticks"],
+            realtime_deadline_misses=self.counters["realtime_deadline_misses"],
+            startup_timeouts=self.counters["startup_timeouts"],
+            fell=int(self.fell_tick is not None),
+        )
+        if isinstance(self.pacer, RealtimePacer):
+            c["realtime_factor_permille"] = int(round(1000 * self.pacer.realtime_factor))
+        return c
+
+    def publish_tick(self, gt: GroundTruth | None = None) -> None:
+        """ATLAS_SENSORS then ATLAS_GROUND_TRUTH of the current tick."""
+        gt = gt or self.sim.ground_truth()
+        self.lc.publish(self.options.sensors_channel, sensors_to_msg(self.sim.sensors()).encode())
+        self.lc.publish(self.options.ground_truth_channel, ground_truth_to_msg(gt).encode())
+
+    def publish_status(self) -> None:
+        rejects = self.inbox.rejects.total
+        fallback = self.sim.counters["hold_ticks"] + self.sim.counters["damping_ticks"]
+        degraded = rejects > self._last_status_rejects or getattr(self, "_last_fallback", 0) != fallback
+        self._last_status_rejects, self._last_fallback = rejects, fallback
+        message = self.inbox.rejects.last_message if rejects and not self.message else self.message
+        if isinstance(self.pacer, RealtimePacer):
+            message = f"rtf {self.pacer.realtime_factor:.2f}; {message}"
+        msg = lcm_util.status_msg(
+            "sim", self.sim.utime, 1 if degraded else 0, message, self._compute_us, self.all_counters()
+        )
+        self.lc.publish(self.options.status_channel, msg.encode())
+
+    # ------------------------------------------------------------------ startup
+    def wait_for_first_command(self) -> JointCommand | None:
+        """Republish tick 0 until its first command arrives (at most --startup-timeout s)."""
+        opts, inbox = self.options, self.inbox
+        t_end = time.monotonic() + opts.startup_timeout_s
+        next_publish = time.monotonic() + opts.startup_republish_s
+        while inbox.pending is None and not self.stopping:
+            now = time.monotonic()
+            if now >= t_end:
+                self.counters["startup_timeouts"] += 1
+                log.warning(
+                    "no command within --startup-timeout %.1f s; starting without one", opts.startup_timeout_s
+                )
+                return None
+            if now >= next_publish:
+                self.publish_tick()
+                next_publish = now + opts.startup_republish_s
+            self.pump(min(next_publish, t_end) - now)
+        return inbox.take()
+
+    # ------------------------------------------------------------------ main loop
+    def run(self) -> int:
+        opts, sim = self.options, self.sim
+        n_ticks = None if opts.duration_s is None else int(round(opts.duration_s / sim.config.dt_s))
+        render_dir = Path(opts.render_dir)
+        if opts.render_every > 0:
+            render_dir.mkdir(parents=True, exist_ok=True)
+        self.inbox.tick = sim.tick
+        self.publish_tick()
+        self.publish_status()
+        first = True
+        wall0 = time.monotonic()
+        while not self.stopping and (n_ticks is None or sim.tick < n_ticks):
+            cmd = self.wait_for_first_command() if first else self.pacer.command_for(sim.tick)
+            first = False
+            t_start = time.perf_counter()
+            sim.set_command(cmd)  # already validated by decode_command
+            sim.step()
+            self.counters["ticks"] += 1
+            self.inbox.tick = sim.tick
+            gt = sim.ground_truth()
+            if self.fell_tick is None and gt.fell:
+                self.fell_tick = sim.tick
+                self.note(f"fall detected at t = {sim.t:.3f} s")
+                log.warning("fall detected at t = %.3f s", sim.t)
+            self.publish_tick(gt)
+            self._compute_us = (time.perf_counter() - t_start) * 1e6
+            if sim.tick % opts.status_period_ticks == 0:
+                self.publish_status()
+            if opts.render_every > 0 and sim.tick % opts.render_every == 0:
+                self.save_frame(render_dir / f"frame_{sim.tick:07d}.png")
+            if opts.progress and sim.tick % 1000 == 0:
+                self.print_progress(time.monotonic() - wall0)
+            if (
+                opts.stop_on_fall
+                and self.fell_tick is not None
+                and sim.tick - self.fell_tick >= int(round(opts.stop_after_fall_s / sim.config.dt_s))
+            ):
+                log.warning("stopping %.1f s after the fall (--stop-on-fall)", opts.stop_after_fall_s)
+                break
+        self.publish_status()
+        if opts.progress:
+            self.print_progress(time.monotonic() - wall0)
+        return 0
+
+    def save_frame(self, path: Path) -> None:
+        import matplotlib.image
+
+        matplotlib.image.imsave(str(path), self.sim.render())
+
+    def print_progress(self, wall_s: float) -> None:
+        gt = self.sim.ground_truth()
+        c = self.all_counters()
+        rejected = sum(v for k, v in c.items() if k.startswith("rejected_"))
+        print(
+            f"[sim] t={self.sim.t:7.3f} s wall={wall_s:7.1f} s pelvis=({gt.q[0]:+.2f},{gt.q[1]:+.2f},"
+            f"{gt.q[2]:.3f}) m cmds={c['commands_applied']} rejected={rejected} "
+            f"timeouts={c['lockstep_timeouts']} hold={c['hold_ticks']} damping={c['damping_ticks']}"
+            f"{' FELL' if self.fell_tick is not None else ''}",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    def install_signal_handlers(self) -> None:
+        def stop(signum, frame):
+            self.stopping = True
+
+        signal.signal(signal.SIGINT, stop)
+        signal.signal(signal.SIGTERM, stop)
+
+    def close(self) -> None:
+        self.lc.unsubscribe(self._sub)
