@@ -619,13 +619,13 @@ class AtlasSim:
         self,
         width: int = 480,
         height: int = 360,
-        distance_m: float = 3.2,
+        distance_m: float = 3.6,
         yaw_deg: float = 50.0,
         pitch_deg: float = -15.0,
     ) -> np.ndarray:
         """(height, width, 3) uint8 RGB frame from a camera following the pelvis (TinyRenderer)."""
         cid = self.client
-        target = [float(self._p_pelvis[0]), float(self._p_pelvis[1]), float(self._p_pelvis[2]) - 0.3]
+        target = [float(self._p_pelvis[0]), float(self._p_pelvis[1]), float(self._p_pelvis[2]) - 0.1]
         view = pb.computeViewMatrixFromYawPitchRoll(
             target, distance_m, yaw_deg, pitch_deg, 0.0, 2, physicsClientId=cid
         )
