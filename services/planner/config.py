@@ -1,0 +1,117 @@
+"""Typed, frozen configuration of the DDP COM planner (paper Section II, IV-A).
+
+Task weights (Q, R of the one-step cost, II-A), schedule and geometry, footstep limits and solver
+settings are kept apart (STYLE.md #8). Every number has its unit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# Fallback sole size if services.common.atlas_model is not importable [m].
+FALLBACK_FOOT_LENGTH_M = 0.26
+FALLBACK_FOOT_WIDTH_M = 0.13
+
+
+def _foot_sole() -> tuple[float, float]:
+    try:
+        from services.common.atlas_model import FOOT_SOLE
+
+        return float(FOOT_SOLE.length), float(FOOT_SOLE.width)
+    except Exception:  # pragma: no cover - only while the model module is missing
+        return FALLBACK_FOOT_LENGTH_M, FALLBACK_FOOT_WIDTH_M
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """Diagonal Q (state) and R (control) of L = 1/2 (X - X*)' Q (X - X*) + 1/2 (u - u*)' R (u - u*).
+
+    The paper plans "a COM trajectory that minimizes stance foot ankle torque": the ankle torque is
+    Fz times the CoP offset from the foot centre, so R on (px, py) dominates and Q on the COM
+    position is small; the COM then goes wherever the CoP needs it (as in Kajita's preview
+    control, with the CoP error as the main cost). Height is tracked firmly (q_z) but Fz changes
+    are penalised (r_fz), which sets a vertical bandwidth of (q_z / (r_fz m^2))^(1/4) ~ 4.6 rad/s
+    and makes height changes smooth. All weights are per knot.
+    """
+
+    q_xy: float = 1.0  # COM x, y error [1/m^2]
+    q_z: float = 1.0e4  # COM height error [1/m^2]
+    q_vxy: float = 0.1  # COM x, y velocity error [s^2/m^2]
+    q_vz: float = 100.0  # COM vertical velocity error [s^2/m^2]
+    r_cop: float = 1.0e4  # CoP error (px, py): ankle torque per unit Fz [1/m^2]
+    r_fz: float = 1.0e-3  # vertical force error [1/N^2]
+
+    def Q(self) -> np.ndarray:
+        return np.diag([self.q_xy, self.q_xy, self.q_z, self.q_vxy, self.q_vxy, self.q_vz])
+
+    def R(self) -> np.ndarray:
+        return np.diag([self.r_cop, self.r_cop, self.r_fz])
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """DDP settings (II-C, II-D)."""
+
+    max_iterations: int = 30
+    tol_rel: float = 1e-6  # stop when |J_prev - J| <= tol_rel |J| + tol_abs (cost-to-go at X0)
+    tol_abs: float = 1e-9
+    second_order: bool = True  # full DDP (V_X f_XX, V_X f_uX, V_X f_uu); False = iLQR (Gauss-Newton)
+    reg_init: float = 0.0  # Levenberg-Marquardt mu: Quu + mu R (relative to R, so scale-free)
+    reg_min: float = 1e-6
+    reg_max: float = 1e8
+    reg_factor: float = 10.0
+    line_search: tuple[float, ...] = (1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125, 0.01)
+    armijo: float = 1e-4  # accept a step if the actual decrease >= armijo * predicted
+
+
+@dataclass(frozen=True)
+class FootstepLimits:
+    """What the planner accepts (else WALKING_PLAN status 1 with the reason).
+
+    Reach: horizontal distance from the landing foothold to the stance foot (the other foot) it
+    steps from; the paper's longest step was 0.8 m, so 0.9 m leaves margin. Height: vertical
+    change from the stance sole to the landing sole (the paper climbed 0.2 m stairs)."""
+
+    max_step_reach_m: float = 0.9
+    max_step_height_m: float = 0.3
+    min_lateral_separation_m: float = 0.0  # landing foot must be on its own side of the stance foot
+    min_step_period_s: float = 0.3
+    max_step_period_s: float = 5.0
+    min_double_support_s: float = 0.02
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Model, schedule and geometry of the planner (Section II)."""
+
+    mass_kg: float = 173.2  # point mass m [kg] (the lead passes the model's total mass)
+    com_height_m: float = 1.0  # nominal COM height above the stance sole [m]
+    dt_s: float = 0.01  # knot spacing [s]
+    horizon_steps: int = 3  # footsteps optimised per replan (IV-A)
+    first_double_support_s: float = 0.8  # weight shift before the first step from standing [s]
+    final_double_support_s: float = 1.0  # COM comes to rest between the feet after the last step [s]
+    swing_clearance_m: float = 0.10  # swing apex above the higher foothold / terrain in between [m]
+    terrain_samples: int = 12  # height queries along the swing line when a terrain is given
+    heel_strike_pitch_rad: float = 0.10  # landing foot toe-up pitch with heel_toe (II-E 1) [rad]
+    heel_toe_margin_m: float = 0.03  # heel/toe CoP cue this far inside the sole edge [m]
+    # Foot pitch: "terrain" uses the footstep's own terrain pitch/roll (exact on slopes, flat on
+    # stairs); "height_change" is the paper's rule (II, IV-D): 0 roll, pitch from the height change
+    # between consecutive footsteps along the heading.
+    foot_pitch_source: str = "terrain"
+    foot_length_m: float = field(default_factory=lambda: _foot_sole()[0])
+    foot_width_m: float = field(default_factory=lambda: _foot_sole()[1])
+    weights: CostWeights = field(default_factory=CostWeights)
+    solver: SolverSettings = field(default_factory=SolverSettings)
+    limits: FootstepLimits = field(default_factory=FootstepLimits)
+
+    def __post_init__(self):
+        if self.mass_kg <= 0 or self.com_height_m <= 0 or self.dt_s <= 0:
+            raise ValueError(f"planner config: mass {self.mass_kg} kg, COM height {self.com_height_m} m"
+                             f" and dt {self.dt_s} s must be positive")
+        if self.horizon_steps < 1:
+            raise ValueError(f"planner config: horizon_steps {self.horizon_steps} must be >= 1")
+        if self.foot_pitch_source not in ("terrain", "height_change"):
+            raise ValueError(f"planner config: foot_pitch_source {self.foot_pitch_source!r}"
+                             " must be 'terrain' or 'height_change'")

@@ -1,0 +1,456 @@
+"""The pure core of the COM planner (paper Section II and IV-A): footsteps -> WalkingPlan.
+
+`Planner.plan()` takes a footstep plan, the index of the next footstep to take, the current COM
+state and foot poses, and returns a `WalkingPlan`:
+
+1. uniform timing and the contact schedule (II, II-E): an initial double support (the weight shift
+   from standing, or the short double support after a touchdown when replanning), then per step a
+   single support (split in two phases at the swing apex) and a short double support; after the
+   last footstep a final double support where the COM comes to rest between the feet. Only the next
+   `horizon_steps` (3) footsteps are optimised (IV-A); a truncated window ends with one double
+   support ramping to the middle of the feet.
+2. references (II-A): X* a square wave over the footsteps -- the COM over the stance sole at
+   `com_height_m` above it with zero velocity -- ramping linearly across each double support from
+   the trailing foot to the next stance foot (from the middle of the feet when starting from
+   standing; to the middle at the end); u* = (CoP under X*, m g).
+3. DDP (`services.planner.ddp`) from the LQR initialisation at the last (X*, u*) or a warm start.
+4. swing-foot quintics, foot and torso orientations, heel-strike / toe-off cues.
+
+Nothing here touches LCM.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.common.walking_plan import (
+    GRAVITY_MPS2,
+    STATUS_INVALID_FOOTSTEPS,
+    STATUS_OK,
+    STATUS_SOLVER_FAILURE,
+    SUPPORT_DOUBLE,
+    WalkingPhase,
+    WalkingPlan,
+    ds_ramp_endpoints,
+    mean_yaw,
+    quat_from_rpy,
+    quat_mul,
+    quat_to_matrix,
+    quintic_eval,
+    quintic_rest_to_rest,
+    quintic_shift,
+    slerp,
+    support_height_of,
+    yaw_of_quat,
+)
+from services.planner.config import PlannerConfig
+from services.planner.ddp import DDP, Policy, Problem, Solution
+
+HeightFn = Callable[[float, float], float]
+
+
+class FootstepError(ValueError):
+    """A footstep plan the planner refuses (too long, too high, out of order, NaN, ...)."""
+
+
+@dataclass(frozen=True)
+class Footstep:
+    """One foothold (footstep_t): foot 0 left / 1 right, sole centre [m], yaw/pitch/roll [rad]."""
+
+    foot: int
+    p_world_sole: tuple[float, float, float]
+    yaw: float
+    pitch: float = 0.0
+    roll: float = 0.0
+
+    @property
+    def p(self) -> np.ndarray:
+        return np.asarray(self.p_world_sole, dtype=float)
+
+
+@dataclass(frozen=True)
+class FootstepPlan:
+    """footstep_plan_t without LCM."""
+
+    steps: tuple[Footstep, ...]
+    step_period_s: float = 0.8  # single + double support of one step [s]
+    double_support_s: float = 0.15  # [s]
+    torso_pitch: float = 0.0  # task-specific torso pitch [rad]
+    heel_toe: bool = False
+    plan_id: int = 0
+    utime: int = 0
+
+    @classmethod
+    def from_lcm(cls, msg) -> FootstepPlan:
+        steps = tuple(Footstep(int(s.foot), tuple(float(v) for v in s.p_world_sole), float(s.yaw),
+                               float(s.pitch), float(s.roll)) for s in msg.steps)
+        return cls(steps, float(msg.step_period_s), float(msg.double_support_s), float(msg.torso_pitch),
+                   bool(msg.heel_toe), int(msg.plan_id), int(msg.utime))
+
+    def to_lcm(self):
+        from atlas_lcm import footstep_plan_t, footstep_t
+
+        m = footstep_plan_t()
+        m.utime = int(self.utime)
+        m.plan_id = int(self.plan_id)
+        m.step_period_s = float(self.step_period_s)
+        m.double_support_s = float(self.double_support_s)
+        m.torso_pitch = float(self.torso_pitch)
+        m.heel_toe = bool(self.heel_toe)
+        m.num_steps = len(self.steps)
+        m.steps = []
+        for s in self.steps:
+            f = footstep_t()
+            f.foot = int(s.foot)
+            f.p_world_sole = [float(v) for v in s.p_world_sole]
+            f.yaw, f.pitch, f.roll = float(s.yaw), float(s.pitch), float(s.roll)
+            m.steps.append(f)
+        return m
+
+
+@dataclass
+class ComFeetState:
+    """What the planner needs of the robot: COM state X0 = (x y z [m], xd yd zd [m/s]) and the sole
+    centre [m] and orientation (x y z w) of each foot, at sim time utime [us]."""
+
+    utime: int
+    X: np.ndarray
+    p_world_foot: np.ndarray  # (2, 3)
+    quat_world_foot: np.ndarray  # (2, 4)
+
+
+@dataclass
+class PlanResult:
+    plan: WalkingPlan
+    solution: Solution | None = None
+    problem: Problem | None = None
+    footstep_ref: np.ndarray | None = None  # (N+1, 3) CoP reference points incl. pz, for plots
+    timings_ms: dict = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------------------------------
+# validation
+# --------------------------------------------------------------------------------------------------
+
+def validate_footsteps(fplan: FootstepPlan, next_step: int, feet: np.ndarray, config: PlannerConfig) -> None:
+    """Raise FootstepError with a reason unless steps[next_step:] can be walked from feet (2, 3).
+
+    Checks: timing (finite, min_step_period <= T <= max_step_period, min_double_support <= Tds < T),
+    every number finite, foot 0 or 1, feet alternate (two steps in a row by one foot are "out of
+    order"), reach (horizontal distance from the landing foothold to the stance foot it steps from
+    <= max_step_reach_m), height change <= max_step_height_m, and no crossing (the landing foot lies
+    on its own side of the stance foot, in the stance foot's heading frame)."""
+    lim = config.limits
+    T, Tds = fplan.step_period_s, fplan.double_support_s
+    if not (math.isfinite(T) and math.isfinite(Tds) and math.isfinite(fplan.torso_pitch)):
+        raise FootstepError(f"non-finite timing: step period {T} s, double support {Tds} s")
+    if not lim.min_step_period_s <= T <= lim.max_step_period_s:
+        raise FootstepError(f"step period {T:.3f} s outside"
+                            f" [{lim.min_step_period_s}, {lim.max_step_period_s}] s")
+    if not (lim.min_double_support_s <= Tds < T):
+        raise FootstepError(f"double support {Tds:.3f} s must be in [{lim.min_double_support_s}, {T:.3f}) s")
+    if not np.all(np.isfinite(feet)):
+        raise FootstepError("current foot positions are not finite")
+    pos = [np.asarray(feet[0], dtype=float), np.asarray(feet[1], dtype=float)]
+    yaw_of = [None, None]
+    prev_foot = None
+    for i in range(next_step, len(fplan.steps)):
+        s = fplan.steps[i]
+        if s.foot not in (0, 1):
+            raise FootstepError(f"footstep {i}: foot {s.foot} is not 0 (left) or 1 (right)")
+        vals = list(s.p_world_sole) + [s.yaw, s.pitch, s.roll]
+        if len(s.p_world_sole) != 3 or not all(math.isfinite(v) for v in vals):
+            raise FootstepError(f"footstep {i}: non-finite or malformed value {vals}")
+        if prev_foot is not None and s.foot == prev_foot:
+            raise FootstepError(f"footstep {i}: out of order, foot {s.foot} steps twice in a row")
+        stance = 1 - s.foot
+        d = s.p - pos[stance]
+        reach = float(np.hypot(d[0], d[1]))
+        if reach > lim.max_step_reach_m:
+            raise FootstepError(f"footstep {i}: too long, {reach:.3f} m from the stance foot"
+                                f" (limit {lim.max_step_reach_m} m)")
+        if abs(d[2]) > lim.max_step_height_m:
+            raise FootstepError(f"footstep {i}: too high, height change {d[2]:+.3f} m"
+                                f" (limit {lim.max_step_height_m} m)")
+        syaw = yaw_of[stance] if yaw_of[stance] is not None else s.yaw
+        lateral = -math.sin(syaw) * d[0] + math.cos(syaw) * d[1]
+        side = 1.0 if s.foot == 0 else -1.0
+        if side * lateral < lim.min_lateral_separation_m:
+            raise FootstepError(f"footstep {i}: foot {s.foot} crosses the stance foot"
+                                f" (lateral offset {lateral:+.3f} m)")
+        pos[s.foot] = s.p
+        yaw_of[s.foot] = s.yaw
+        prev_foot = s.foot
+
+
+# --------------------------------------------------------------------------------------------------
+# the planner
+# --------------------------------------------------------------------------------------------------
+
+class Planner:
+    """Footsteps + current state -> WalkingPlan (Section II), warm-started across replans (IV-A)."""
+
+    def __init__(self, config: PlannerConfig | None = None, height_fn: HeightFn | None = None):
+        self.config = config or PlannerConfig()
+        self.height_fn = height_fn
+        self.ddp = DDP(self.config.solver)
+
+    # ---------------------------------------------------------------- orientations
+    def _foot_quat(self, step: Footstep, prev_p: np.ndarray) -> np.ndarray:
+        """Foot orientation of a footstep (Section II, IV-D): yaw from the footstep; with
+        foot_pitch_source 'height_change' zero roll and pitch from the height change from the
+        previous footstep along the heading (toe up when climbing), else the footstep's terrain
+        pitch and roll."""
+        if self.config.foot_pitch_source == "height_change":
+            d = step.p - prev_p
+            run = math.cos(step.yaw) * d[0] + math.sin(step.yaw) * d[1]
+            pitch = -math.atan2(d[2], abs(run)) if abs(run) > 1e-3 else 0.0
+            return quat_from_rpy(0.0, pitch, step.yaw)
+        return quat_from_rpy(step.roll, step.pitch, step.yaw)
+
+    def _torso_quat(self, yaw: float, pitch: float) -> np.ndarray:
+        return quat_from_rpy(0.0, pitch, yaw)
+
+    def _apex(self, pa: np.ndarray, pb: np.ndarray) -> float:
+        """Swing apex height [m]: clearance above the higher foothold and the terrain between."""
+        top = max(pa[2], pb[2])
+        if self.height_fn is not None:
+            n = max(2, self.config.terrain_samples)
+            for s in np.linspace(0.0, 1.0, n):
+                h = self.height_fn(float(pa[0] + s * (pb[0] - pa[0])), float(pa[1] + s * (pb[1] - pa[1])))
+                if h is not None and math.isfinite(h):
+                    top = max(top, float(h))
+        return top + self.config.swing_clearance_m
+
+    # ---------------------------------------------------------------- schedule
+    def build_phases(self, fplan: FootstepPlan, next_step: int, state: ComFeetState, from_standing: bool
+                     ) -> tuple[list[WalkingPhase], int]:
+        """The contact schedule with swing splines and orientations (II, II-E).
+        Returns (phases, number of footsteps in the window)."""
+        cfg = self.config
+        T, Tds = fplan.step_period_s, fplan.double_support_s
+        Tss = T - Tds
+        heel_toe = fplan.heel_toe
+        L = cfg.foot_length_m
+        heel_cop = np.array([-0.5 * L + cfg.heel_toe_margin_m, 0.0])
+        toe_cop = np.array([0.5 * L - cfg.heel_toe_margin_m, 0.0])
+        heel_pt = np.array([-0.5 * L, 0.0, 0.0])
+        n_total = len(fplan.steps)
+        window = list(range(next_step, min(n_total, next_step + cfg.horizon_steps)))
+        final = (next_step + len(window)) >= n_total
+
+        cur_p = np.array(state.p_world_foot, dtype=float).reshape(2, 3)
+        cur_q = np.array(state.quat_world_foot, dtype=float).reshape(2, 4)
+        yaws = [yaw_of_quat(cur_q[0]), yaw_of_quat(cur_q[1])]
+        torso = self._torso_quat(mean_yaw(*yaws), fplan.torso_pitch)
+        phases: list[WalkingPhase] = []
+        t = 0.0
+
+        # initial double support: weight shift from standing, or the double support after touchdown
+        d0 = max(cfg.first_double_support_s, Tds) if from_standing else Tds
+        ph0 = WalkingPhase(t, t + d0, SUPPORT_DOUBLE, -1, window[0] if window else n_total,
+                           cur_p.copy(), cur_q.copy(), cur_p.copy(), cur_q.copy())
+        ph0.quat_world_torso_start = torso.copy()
+        ph0.quat_world_torso_end = torso.copy()
+        if heel_toe and not from_standing and next_step > 0 and window:
+            landed = fplan.steps[next_step - 1]
+            prev_p = fplan.steps[next_step - 2].p if next_step >= 2 else cur_p[1 - landed.foot]
+            ph0.quat_world_foot_end[landed.foot] = self._foot_quat(landed, prev_p)
+            ph0.cop_foot[landed.foot] = heel_cop
+            ph0.cop_foot[1 - landed.foot] = toe_cop
+            ph0.toe_off = True
+            cur_q[landed.foot] = ph0.quat_world_foot_end[landed.foot]
+        phases.append(ph0)
+        t += d0
+
+        for gi in window:
+            step = fplan.steps[gi]
+            f = step.foot
+            s = 1 - f
+            pa, qa = cur_p[f].copy(), cur_q[f].copy()
+            qb = self._foot_quat(step, cur_p[s])
+            pb = step.p
+            if heel_toe:
+                q_land = quat_mul(qb, quat_from_rpy(0.0, -cfg.heel_strike_pitch_rad, 0.0))
+                c = pb + quat_to_matrix(qb) @ heel_pt - quat_to_matrix(q_land) @ heel_pt
+            else:
+                q_land, c = qb, pb
+            z_ap = self._apex(pa, c)
+            half = 0.5 * Tss
+            cx = quintic_rest_to_rest(pa[0], c[0], Tss)
+            cy = quintic_rest_to_rest(pa[1], c[1], Tss)
+            z_up = quintic_rest_to_rest(pa[2], z_ap, half)
+            z_dn = quintic_rest_to_rest(z_ap, c[2], half)
+            p_mid = np.array([quintic_eval(cx, half)[0], quintic_eval(cy, half)[0], z_ap])
+            q_mid = slerp(qa, q_land, 0.5)
+            torso_end = self._torso_quat(mean_yaw(step.yaw, yaw_of_quat(cur_q[s])), fplan.torso_pitch)
+            torso_mid = slerp(torso, torso_end, 0.5)
+            support = s + 1
+            for k, (ts, te, p0, q0, p1, q1, tq0, tq1, coeffs) in enumerate((
+                (t, t + half, pa, qa, p_mid, q_mid, torso, torso_mid, (cx, cy, z_up)),
+                (t + half, t + Tss, p_mid, q_mid, c, q_land, torso_mid, torso_end,
+                 (quintic_shift(cx, half), quintic_shift(cy, half), z_dn)),
+            )):
+                ph = WalkingPhase(ts, te, support, f, gi, cur_p.copy(), cur_q.copy(), cur_p.copy(),
+                                  cur_q.copy())
+                ph.p_world_foot[f] = p0
+                ph.quat_world_foot[f] = q0
+                ph.p_world_foot_end[f] = p1
+                ph.quat_world_foot_end[f] = q1
+                ph.swing_coeffs = np.array(coeffs)
+                ph.quat_world_torso_start = tq0
+                ph.quat_world_torso_end = tq1
+                ph.heel_strike = bool(heel_toe and k == 1)
+                phases.append(ph)
+            t += Tss
+            torso = torso_end
+            # double support after this step (its touchdown); the last one of the plan is the final one
+            last_of_plan = gi == n_total - 1
+            dur = cfg.final_double_support_s if last_of_plan else Tds
+            nxt = gi + 1 if not last_of_plan else n_total
+            ds = WalkingPhase(t, t + dur, SUPPORT_DOUBLE, -1, nxt, cur_p.copy(), cur_q.copy(), cur_p.copy(),
+                              cur_q.copy())
+            ds.p_world_foot[f] = c
+            ds.quat_world_foot[f] = q_land
+            ds.p_world_foot_end[f] = pb
+            ds.quat_world_foot_end[f] = qb
+            ds.quat_world_torso_start = torso.copy()
+            ds.quat_world_torso_end = torso.copy()
+            if heel_toe:
+                ds.cop_foot[f] = heel_cop
+                if not last_of_plan:
+                    ds.cop_foot[s] = toe_cop
+                    ds.toe_off = True
+            phases.append(ds)
+            t += dur
+            cur_p[f] = pb
+            cur_q[f] = qb
+        if not window and final:
+            # nothing left to step: come to rest between the feet
+            ph0.t_end_s = max(ph0.t_end_s, cfg.final_double_support_s)
+        return phases, len(window)
+
+    # ---------------------------------------------------------------- references
+    def references(self, phases: list[WalkingPhase], N: int, from_standing: bool
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """X* (N+1, 6), u* (N, 3), pz (N+1,) and the CoP reference points (N+1, 3) on the knots."""
+        cfg = self.config
+        dt = cfg.dt_s
+        m = cfg.mass_kg
+        starts = [p.t_start_s for p in phases]
+        pts = np.empty((N + 1, 3))
+        pz = np.empty(N + 1)
+        idx = 0
+        for k in range(N + 1):
+            t = k * dt
+            while idx + 1 < len(phases) and t >= starts[idx + 1] - 1e-9:
+                idx += 1
+            ph = phases[idx]
+            pz[k] = support_height_of(phases, idx, t)
+            s = ph.stance_foot
+            if s >= 0:
+                pts[k, :2] = ph.p_world_foot[s][:2]
+            else:
+                a, b = ds_ramp_endpoints(phases, idx)
+                feet = ph.p_world_foot_end
+                mid = 0.5 * (feet[0] + feet[1])
+                pa = mid if (a is None or (idx == 0 and from_standing)) else feet[a]
+                pb = mid if b is None else feet[b]
+                T = ph.duration
+                tau = min(max((t - ph.t_start_s) / T, 0.0), 1.0) if T > 0 else 1.0
+                pts[k, :2] = pa[:2] + tau * (pb[:2] - pa[:2])
+            pts[k, 2] = pz[k]
+        Xref = np.zeros((N + 1, 6))
+        Xref[:, :2] = pts[:, :2]
+        Xref[:, 2] = pz + cfg.com_height_m
+        uref = np.empty((N, 3))
+        uref[:, :2] = pts[:N, :2]
+        uref[:, 2] = m * GRAVITY_MPS2
+        return Xref, uref, pz, pts
+
+    # ---------------------------------------------------------------- warm start
+    def warm_policy(self, prev: WalkingPlan | None, next_step: int, N: int) -> Policy | None:
+        """The previous solution shifted in time (IV-A; STYLE #9): the new plan's t = 0 is aligned with
+        the start of the previous plan's double support before footstep `next_step`."""
+        if (prev is None or prev.status != STATUS_OK or prev.num_knots < 2
+                or abs(prev.dt - self.config.dt_s) > 1e-12):
+            return None
+        t_shift = None
+        for ph in prev.phases:
+            if ph.support == SUPPORT_DOUBLE and ph.step_index == next_step and ph.t_start_s > 0:
+                t_shift = ph.t_start_s
+                break
+        if t_shift is None:
+            return None
+        k0 = int(round(t_shift / prev.dt))
+        M = min(prev.num_knots - 1 - k0, N)
+        if M < 1:
+            return None
+        return Policy(prev.com_state[k0:k0 + M + 1], prev.com_control[k0:k0 + M], prev.com_gain[k0:k0 + M])
+
+    # ---------------------------------------------------------------- plan
+    def refuse(self, fplan: FootstepPlan | None, state_utime: int, reason: str,
+               status: int = STATUS_INVALID_FOOTSTEPS, replan_index: int = 0) -> WalkingPlan:
+        """A plan with status != 0 and the reason (the controller keeps its previous plan)."""
+        return WalkingPlan(utime=state_utime, plan_id=fplan.plan_id if fplan else -1,
+                           replan_index=replan_index,
+                           status=status, status_reason=reason, t0_utime=state_utime, dt=self.config.dt_s,
+                           mass_kg=self.config.mass_kg)
+
+    def plan(self, fplan: FootstepPlan, next_step: int, state: ComFeetState, from_standing: bool = True,
+             previous: WalkingPlan | None = None, replan_index: int = 0) -> PlanResult:
+        """Plan steps[next_step : next_step + horizon_steps] from `state` (Section II, IV-A).
+
+        from_standing: the first plan of a walk (a long weight-shift double support); else the plan
+        starts at a touchdown with the short double support. `previous`: the last good plan, for the
+        warm start. Invalid footsteps give a plan with status 1 and the reason (never an exception)."""
+        tic = time.perf_counter()
+        cfg = self.config
+        X0 = np.asarray(state.X, dtype=float)
+        try:
+            if not np.all(np.isfinite(X0)) or X0.shape != (6,):
+                raise FootstepError(f"COM state {X0} is not a finite 6-vector")
+            validate_footsteps(fplan, next_step, np.asarray(state.p_world_foot, dtype=float), cfg)
+            if not np.all(np.isfinite(state.quat_world_foot)):
+                raise FootstepError("current foot orientations are not finite")
+        except FootstepError as e:
+            res = PlanResult(self.refuse(fplan, state.utime, str(e), replan_index=replan_index))
+            res.plan.solve_ms = (time.perf_counter() - tic) * 1e3
+            return res
+        phases, n_window = self.build_phases(fplan, next_step, state, from_standing)
+        horizon = phases[-1].t_end_s
+        N = max(1, int(round(horizon / cfg.dt_s)))
+        Xref, uref, pz, pts = self.references(phases, N, from_standing)
+        above = float(X0[2] - pz[0])
+        if above < 0.3:
+            return PlanResult(self.refuse(fplan, state.utime, f"COM only {above:.3f} m above the support",
+                                          replan_index=replan_index))
+        prob = Problem(X0, Xref, uref, pz, cfg.dt_s, cfg.mass_kg, cfg.weights.Q(), cfg.weights.R())
+        t_ref = time.perf_counter()
+        warm = self.warm_policy(previous, next_step, N) if not from_standing else None
+        sol = self.ddp.solve(prob, warm)
+        t_ddp = time.perf_counter()
+        n_remaining = max(0, len(fplan.steps) - next_step - 1)
+        if not math.isfinite(sol.cost):
+            res = PlanResult(self.refuse(fplan, state.utime, f"DDP failed: {sol.status}",
+                                         STATUS_SOLVER_FAILURE, replan_index), sol, prob)
+            return res
+        # the last knot carries the terminal LQR policy (II-B), held after the horizon
+        u_last = prob.u_terminal - sol.K_lqr @ (sol.X[-1] - Xref[-1])
+        plan = WalkingPlan(
+            utime=state.utime, plan_id=fplan.plan_id, replan_index=replan_index, status=STATUS_OK,
+            status_reason="" if sol.converged else f"not converged in {sol.iterations} it. ({sol.status})",
+            iterations=sol.iterations, cost=sol.cost, t0_utime=state.utime, dt=cfg.dt_s, mass_kg=cfg.mass_kg,
+            com_state=sol.X, com_control=np.vstack([sol.u, u_last]),
+            com_gain=np.concatenate([sol.K, sol.K_lqr[None]], axis=0), phases=phases,
+            num_steps_remaining=n_remaining,
+        )
+        toc = time.perf_counter()
+        plan.solve_ms = (toc - tic) * 1e3
+        return PlanResult(plan, sol, prob, pts, {"schedule_ms": (t_ref - tic) * 1e3,
+                                                  "ddp_ms": (t_ddp - t_ref) * 1e3, "total_ms": plan.solve_ms})

@@ -1,0 +1,342 @@
+"""Differential Dynamic Programming on the point-mass COM model (paper Section II-A..D).
+
+* Initialisation (II-B): an LQR solution at the last (X*, u*) of the horizon; its policy, applied
+  around the reference (u = u*_t - K_lqr (X - X*_t)), rolls out the initial trajectory from X0,
+  and its V_XX (the DARE solution P) is the terminal value V_N(X) = 1/2 (X - X*_N)' P (X - X*_N).
+  When replanning, the previous solution shifted in time replaces that initial policy (warm start).
+* Backward pass (II-C), in the paper's Q-function notation:
+      Q_X = L_X + V_X f_X,    Q_u = L_u + V_X f_u,
+      Q_XX = L_XX + V_X f_XX + f_X' V_XX f_X,   Q_uX = L_uX + V_X f_uX + f_u' V_XX f_X,
+      Q_uu = L_uu + V_X f_uu + f_u' V_XX f_u,
+      K = Q_uu^-1 Q_uX,  du = Q_uu^-1 Q_u,  V_X = Q_X - Q_u K,  V_XX = Q_XX - Q_Xu K.
+  The V_X f_.. terms (full DDP) are on by default (`SolverSettings.second_order`); switching them off
+  gives iLQR, whose Q_uu is always positive definite here (L_uu = R > 0) -- useful when a far-off
+  initial trajectory makes the second-order terms indefinite. Q_uu is regularised as Q_uu + mu R
+  (Levenberg-Marquardt, mu raised when Q_uu is not positive definite or no step is accepted) and
+  solved as one 3x3 system per knot (no general inverse).
+* Forward pass (II-D): u_new = (u - alpha du) - K (X_new - X), X_new,0 = X0, with a backtracking line
+  search on alpha; stop when the cost-to-go at X0 stops changing.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+
+from services.common.walking_plan import GRAVITY_MPS2
+from services.planner import dynamics as dyn
+from services.planner.config import SolverSettings
+
+
+@dataclass
+class Problem:
+    """One trajectory optimisation: N steps of dt [s] from X0.
+
+    Xref (N+1, 6) = X*, uref (N, 3) = u*, pz (N+1,) support height under the CoP [m]; Q (6, 6),
+    R (3, 3) the one-step cost weights; m [kg]."""
+
+    X0: np.ndarray
+    Xref: np.ndarray
+    uref: np.ndarray
+    pz: np.ndarray
+    dt: float
+    m: float
+    Q: np.ndarray
+    R: np.ndarray
+
+    @property
+    def N(self) -> int:
+        return int(self.uref.shape[0])
+
+    @property
+    def u_terminal(self) -> np.ndarray:
+        """u* at the last knot: the CoP under the terminal COM reference and Fz = m g."""
+        return np.array([self.Xref[-1, 0], self.Xref[-1, 1], self.m * GRAVITY_MPS2])
+
+
+@dataclass
+class Policy:
+    """A time-varying affine policy u_t = u_t - K_t (X - X_t) around a trajectory (X, u, K)."""
+
+    X: np.ndarray  # (N+1, 6)
+    u: np.ndarray  # (N, 3)
+    K: np.ndarray  # (N, 3, 6)
+
+
+@dataclass
+class Solution:
+    X: np.ndarray  # (N+1, 6) optimised states
+    u: np.ndarray  # (N, 3) optimised controls
+    K: np.ndarray  # (N, 3, 6) feedback gains of the last backward pass
+    cost: float
+    iterations: int
+    converged: bool
+    P: np.ndarray  # terminal value Hessian (LQR V_XX)
+    K_lqr: np.ndarray  # terminal LQR gain (3, 6)
+    X_init: np.ndarray  # initial trajectory (before DDP), for plots
+    u_init: np.ndarray
+    cost_history: list[float] = field(default_factory=list)
+    status: str = "ok"
+
+
+_LQR_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def lqr_at(Xs: np.ndarray, us: np.ndarray, pz: float, dt: float, m: float, Q: np.ndarray,
+           R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Discrete infinite-horizon LQR about the equilibrium (X*, u*) (II-B): (P = V_XX, K).
+
+    At an equilibrium (x = px, y = py, Fz = m g, zero velocity) the linearisation depends only on
+    the height z - pz, m and dt, so solutions are cached on those and Q, R (the DARE solve costs
+    ~10 ms; every replan with the same nominal height reuses it)."""
+    key = (round(float(Xs[2] - pz), 9), round(float(us[2]), 6), float(m), float(dt), Q.tobytes(), R.tobytes())
+    equilibrium = abs(Xs[0] - us[0]) < 1e-12 and abs(Xs[1] - us[1]) < 1e-12 and not np.any(Xs[3:])
+    if equilibrium and key in _LQR_CACHE:
+        P, K = _LQR_CACHE[key]
+        return P.copy(), K.copy()
+    F = dyn.jacobians(Xs[None, :], us[None, :], np.array([pz]), dt, m)[0]
+    A, B = F[:, :6], F[:, 6:]
+    P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    P = 0.5 * (P + P.T)
+    K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    if equilibrium:
+        if len(_LQR_CACHE) > 64:
+            _LQR_CACHE.clear()
+        _LQR_CACHE[key] = (P.copy(), K.copy())
+    return P, K
+
+
+def rollout(prob: Problem, policy: Policy, du: np.ndarray | None = None, alpha: float = 0.0
+            ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Forward pass (II-D): u_new = (u - alpha du) - K (X_new - X), X_new,0 = X0. None if the COM
+    falls to the support height (the model is singular there)."""
+    N, dt, m = prob.N, prob.dt, prob.m
+    g = GRAVITY_MPS2
+    Xb, ub, Kb = policy.X, policy.u, policy.K
+    uff = ub if du is None else ub - alpha * du
+    pz = prob.pz
+    Xn = np.empty((N + 1, 6))
+    un = np.empty((N, 3))
+    Xn[0] = prob.X0
+    x, y, z, vx, vy, vz = (float(v) for v in prob.X0)
+    for t in range(N):
+        u = uff[t] - Kb[t] @ (Xn[t] - Xb[t])
+        px, py, fz = float(u[0]), float(u[1]), float(u[2])
+        zz = z - pz[t]
+        if zz < 0.05:
+            return None
+        w = fz / (m * zz)
+        vx += (x - px) * w * dt
+        vy += (y - py) * w * dt
+        vz += (fz / m - g) * dt
+        x += vx * dt
+        y += vy * dt
+        z += vz * dt
+        un[t, 0] = px
+        un[t, 1] = py
+        un[t, 2] = fz
+        Xn[t + 1, 0] = x
+        Xn[t + 1, 1] = y
+        Xn[t + 1, 2] = z
+        Xn[t + 1, 3] = vx
+        Xn[t + 1, 4] = vy
+        Xn[t + 1, 5] = vz
+    if not math.isfinite(x + y + z + vx + vy + vz):
+        return None
+    return Xn, un
+
+
+def total_cost(prob: Problem, X: np.ndarray, u: np.ndarray, P: np.ndarray) -> float:
+    """J = sum_t L(X_t, u_t) + 1/2 (X_N - X*_N)' P (X_N - X*_N) (II-A, II-B)."""
+    dX = X[:-1] - prob.Xref[:-1]
+    du = u - prob.uref
+    qd = np.diag(prob.Q)
+    rd = np.diag(prob.R)
+    eN = X[-1] - prob.Xref[-1]
+    return float(0.5 * (np.sum(dX * dX * qd) + np.sum(du * du * rd)) + 0.5 * eN @ P @ eN)
+
+
+class DDP:
+    """DDP solver for `Problem` (II-A..D)."""
+
+    def __init__(self, settings: SolverSettings | None = None):
+        self.settings = settings or SolverSettings()
+
+    def initial_policy(self, prob: Problem, K_lqr: np.ndarray) -> Policy:
+        """LQR policy of II-B around the reference: u = u*_t - K_lqr (X - X*_t)."""
+        return Policy(prob.Xref, prob.uref, np.broadcast_to(K_lqr, (prob.N, 3, 6)))
+
+    def _pad(self, prob: Problem, warm: Policy, K_lqr: np.ndarray) -> Policy:
+        """A warm-start policy (the previous solution shifted in time) covering the first M <= N knots,
+        continued by the LQR policy around the reference for the rest."""
+        N = prob.N
+        M = min(int(warm.u.shape[0]), N)
+        X = prob.Xref.copy()
+        u = prob.uref.copy()
+        K = np.empty((N, 3, 6))
+        K[:] = K_lqr
+        X[:M] = warm.X[:M]
+        u[:M] = warm.u[:M]
+        K[:M] = warm.K[:M]
+        return Policy(X, u, K)
+
+    def backward(self, prob: Problem, X: np.ndarray, u: np.ndarray, P: np.ndarray, mu: float):
+        """Backward pass (II-C). Returns (K, du, dV1, dV2) or None if Q_uu + mu R is not positive
+        definite at some knot (then mu must grow). dV1 = sum du' Q_u and dV2 = sum du' Q_uu du give
+        the predicted cost decrease alpha dV1 - alpha^2/2 dV2 of a line-search step alpha.
+
+        Lean layout (one knot = a dozen small matrix products): V = [V_XX | V_X] (6 x 7) and
+        Hh = [f_X f_u]' V [[f_X, 0, f_u], [0, 1, 0]] + cost terms (9 x 10), whose columns are
+        [X (6) | Q_X;Q_u (1) | u (3)] and rows [X (6); u (3)], so that
+        Hh[6:, :7] = [Q_uX | Q_u], S = Q_uu^-1 Hh[6:, :7] = [K | du] (one 3x3 solve through a
+        Cholesky factor computed in floats) and V_prev = Hh[:6, :7] - Q_Xu S = [Q_XX - Q_Xu K | Q_X - Q_u K].
+        """
+        N, dt, m = prob.N, prob.dt, prob.m
+        F = dyn.jacobians(X[:-1], u, prob.pz[:-1], dt, m)  # (N, 6, 9) = [f_X | f_u]
+        Ft = np.ascontiguousarray(F.transpose(0, 2, 1))  # (N, 9, 6)
+        Faug = np.zeros((N, 7, 10))
+        Faug[:, :6, :6] = F[:, :, :6]
+        Faug[:, :6, 7:] = F[:, :, 6:]
+        Faug[:, 6, 6] = 1.0
+        W = np.concatenate([np.diag(prob.Q), np.diag(prob.R)])
+        C = np.zeros((N, 9, 10))  # L_XX, L_uu on the diagonal, [L_X; L_u] in column 6
+        cols = np.array([0, 1, 2, 3, 4, 5, 7, 8, 9])
+        C[:, np.arange(9), cols] = W
+        C[:, :6, 6] = (X[:-1] - prob.Xref[:-1]) * W[:6]
+        C[:, 6:, 6] = (u - prob.uref) * W[6:]
+        second = self.settings.second_order
+        if second:  # V_X f_XX, V_X f_uX, V_X f_uu from the Hessians of ax and ay
+            Hx9, Hy9 = dyn.accel_hessians(X[:-1], u, prob.pz[:-1], m)
+            Hx = np.zeros((N, 9, 10))
+            Hy = np.zeros((N, 9, 10))
+            Hx[:, :, cols] = Hx9
+            Hy[:, :, cols] = Hy9
+        Rmu = (mu * W[6:]).tolist()
+        dt2 = dt * dt
+        S_all = np.empty((N, 3, 7))
+        V = np.empty((6, 7))
+        V[:, :6] = P
+        V[:, 6] = P @ (X[-1] - prob.Xref[-1])
+        dV1 = 0.0
+        dV2 = 0.0
+        Minv = np.empty((3, 3))
+        for t in range(N - 1, -1, -1):
+            Hh = (Ft[t] @ V) @ Faug[t]
+            Hh += C[t]
+            if second:
+                Hh += (V[0, 6] * dt2 + V[3, 6] * dt) * Hx[t]
+                Hh += (V[1, 6] * dt2 + V[4, 6] * dt) * Hy[t]
+            # Q_uu + mu R: Cholesky factor in floats (3x3); not positive definite -> None
+            (q0, a, b, c), (q1, _, e, f), (q2, _, _, i) = Hh[6:, 6:].tolist()
+            a += Rmu[0]
+            e += Rmu[1]
+            i += Rmu[2]
+            if a <= 0.0:
+                return None
+            l00 = math.sqrt(a)
+            l10 = b / l00
+            l20 = c / l00
+            d1 = e - l10 * l10
+            if d1 <= 0.0:
+                return None
+            l11 = math.sqrt(d1)
+            l21 = (f - l20 * l10) / l11
+            d2 = i - l20 * l20 - l21 * l21
+            if d2 <= 0.0:
+                return None
+            l22 = math.sqrt(d2)
+            m00 = 1.0 / l00
+            m11 = 1.0 / l11
+            m22 = 1.0 / l22
+            m10 = -l10 * m00 * m11
+            m21 = -l21 * m11 * m22
+            m20 = -(l20 * m00 + l21 * m10) * m22
+            Minv[0, 0] = m00 * m00 + m10 * m10 + m20 * m20
+            Minv[0, 1] = Minv[1, 0] = m10 * m11 + m20 * m21
+            Minv[0, 2] = Minv[2, 0] = m20 * m22
+            Minv[1, 1] = m11 * m11 + m21 * m21
+            Minv[1, 2] = Minv[2, 1] = m21 * m22
+            Minv[2, 2] = m22 * m22
+            S = Minv @ Hh[6:, :7]  # [K | du]
+            S_all[t] = S
+            V = Hh[:6, :7] - Hh[:6, 7:] @ S
+            V[:, :6] += V[:, :6].T
+            V[:, :6] *= 0.5
+            d0, d1_, d2_ = S[:, 6].tolist()
+            dV1 += d0 * q0 + d1_ * q1 + d2_ * q2
+        K = S_all[:, :, :6]
+        du = S_all[:, :, 6]
+        # du' Q_uu du = du' Q_u without regularisation; with mu > 0 it is smaller, so dV2 = dV1
+        # under-predicts the decrease slightly (a conservative Armijo test)
+        dV2 = dV1
+        return K, du, dV1, dV2
+
+    def solve(self, prob: Problem, warm: Policy | None = None) -> Solution:
+        """Optimise from X0: LQR initialisation (or a warm-start policy), then DDP iterations."""
+        s = self.settings
+        us_N = prob.u_terminal
+        P, K_lqr = lqr_at(prob.Xref[-1], us_N, float(prob.pz[-1]), prob.dt, prob.m, prob.Q, prob.R)
+        policy = self.initial_policy(prob, K_lqr) if warm is None else self._pad(prob, warm, K_lqr)
+        traj = rollout(prob, policy)
+        if traj is None and warm is not None:
+            policy = self.initial_policy(prob, K_lqr)
+            traj = rollout(prob, policy)
+        if traj is None:
+            z = np.zeros((prob.N, 3))
+            return Solution(np.repeat(prob.X0[None], prob.N + 1, 0), prob.uref.copy(),
+                            np.zeros((prob.N, 3, 6)), math.inf, 0, False, P, K_lqr,
+                            np.repeat(prob.X0[None], prob.N + 1, 0), z, [], "initial rollout diverged")
+        X, u = traj
+        X_init, u_init = X.copy(), u.copy()
+        J = total_cost(prob, X, u, P)
+        history = [J]
+        mu = s.reg_init
+        K = np.asarray(policy.K, dtype=float).copy()
+        converged = False
+        it = 0
+        status = "ok"
+        while it < s.max_iterations:
+            it += 1
+            bw = self.backward(prob, X, u, P, mu)
+            while bw is None:
+                mu = max(s.reg_min, mu * s.reg_factor)
+                if mu > s.reg_max:
+                    break
+                bw = self.backward(prob, X, u, P, mu)
+            if bw is None:
+                status = "Quu not positive definite at the largest regularisation"
+                break
+            Kn, du, dV1, dV2 = bw
+            accepted = False
+            for alpha in s.line_search:
+                traj = rollout(prob, Policy(X, u, Kn), du, alpha)
+                if traj is None:
+                    continue
+                Jn = total_cost(prob, traj[0], traj[1], P)
+                predicted = alpha * dV1 - 0.5 * alpha * alpha * dV2
+                if Jn < J and (J - Jn) >= s.armijo * max(predicted, 0.0):
+                    accepted = True
+                    break
+            if not accepted:
+                if abs(dV1) <= s.tol_rel * abs(J) + s.tol_abs:
+                    converged = True  # nothing left to gain: the step predicts no decrease
+                    K = Kn
+                    break
+                mu = max(s.reg_min, mu * s.reg_factor)
+                if mu > s.reg_max:
+                    status = "line search failed at the largest regularisation"
+                    break
+                continue
+            X, u = traj
+            K = Kn
+            change = J - Jn
+            J = Jn
+            history.append(J)
+            mu = mu / s.reg_factor if mu > s.reg_min else 0.0
+            if change <= s.tol_rel * abs(J) + s.tol_abs:
+                converged = True
+                break
+        return Solution(X, u, K, J, it, converged, P, K_lqr, X_init, u_init, history, status)
