@@ -137,12 +137,17 @@ class Samples:
         if self.budget_ms is not None and not ms <= self.budget_ms:  # NaN counts as a miss
             self.misses += 1
 
-    def stats(self) -> dict:
-        """{count, p50, p99, max [ms], budget_ms, deadline_misses}; p50/p99/max None when empty."""
-        a = np.frombuffer(self.values, dtype=float) if len(self.values) else np.zeros(0)
+    def stats(self, window: int | None = None) -> dict:
+        """{count, p50, p99, max [ms], budget_ms, deadline_misses}; p50/p99/max None when empty.
+        count and misses are always over everything; p50/p99/max over the last `window` samples
+        when given (keeps a periodic report O(window) in a long run)."""
+        a = np.array(self.values, dtype=float)
         d: dict = {"count": int(a.size)}
+        if window is not None:
+            a = a[-window:]
         if a.size:
-            d.update(p50=float(np.percentile(a, 50)), p99=float(np.percentile(a, 99)), max=float(a.max()))
+            p50, p99 = np.percentile(a, (50.0, 99.0))
+            d.update(p50=float(p50), p99=float(p99), max=float(a.max()))
         else:
             d.update(p50=None, p99=None, max=None)
         if self.budget_ms is not None:
@@ -158,6 +163,8 @@ class ChannelStats:
     wall_last: float = math.nan
     utime_first: int | None = None
     utime_last: int | None = None
+    wall_at_utime_first: float = math.nan  # wall arrival of the first / last message with a utime [s]
+    wall_at_utime_last: float = math.nan
     n_utime: int = 0
     utime_backwards: int = 0  # messages whose utime went back in time (a reset or a stale sender)
     decode_errors: int = 0
@@ -180,12 +187,14 @@ class ChannelStats:
         self.wall_last = wall_s
         self.count += 1
 
-    def stamp(self, utime: int) -> None:
+    def stamp(self, utime: int, wall_s: float) -> None:
         if self.utime_first is None:
             self.utime_first = utime
+            self.wall_at_utime_first = wall_s
         elif utime < self.utime_last:
             self.utime_backwards += 1
         self.utime_last = utime
+        self.wall_at_utime_last = wall_s
         self.n_utime += 1
 
     @property
@@ -215,6 +224,9 @@ class _Peekers:
     command_tick: FieldPeeker
     controller_tick_us: FieldPeeker
     replan_solve_ms: FieldPeeker
+
+
+IGNORED_CHANNELS = frozenset({"LCM_SELF_TEST"})  # LCM's own udpm self-test, not project traffic
 
 
 class Monitor:
@@ -255,9 +267,12 @@ class Monitor:
         self.commands_unmatched = 0  # answer a tick never seen, or seen and already answered
         self.wall_first = math.nan
         self.wall_last = math.nan
+        np.percentile(np.zeros(3), (50.0, 99.0))  # numpy's first call is ~10 ms: not mid-stream
 
     # -- ingestion ------------------------------------------------------------------------------
     def handle(self, channel: str, data: bytes, wall_s: float) -> None:
+        if channel in IGNORED_CHANNELS:
+            return
         if self.wall_first != self.wall_first:  # NaN: first message
             self.wall_first = wall_s
         self.wall_last = wall_s
@@ -271,7 +286,7 @@ class Monitor:
         try:
             if data[:8] not in self.types:
                 raise PeekError(f"fingerprint {bytes(data[:8]).hex()} changed on {channel}")
-            st.stamp(peek_utime(data))
+            st.stamp(peek_utime(data), wall_s)
             if channel == lcm_util.SENSORS:
                 self._on_sensors(self.peek.sensors_tick(data), wall_s)
             elif channel == lcm_util.COMMAND:
@@ -329,13 +344,15 @@ class Monitor:
     def real_time_factor(self) -> float | None:
         """Sim seconds advanced per wall second, on the clock channel (1.0 = real time)."""
         c = self.clock_channel()
-        if c is None or c.count < 2 or c.wall_last <= c.wall_first:
+        if c is None or c.n_utime < 2 or not c.wall_at_utime_last > c.wall_at_utime_first:
             return None
-        return c.sim_span_s / (c.wall_last - c.wall_first)
+        return c.sim_span_s / (c.wall_at_utime_last - c.wall_at_utime_first)
 
-    def summary(self) -> dict:
+    def summary(self, window: int | None = None) -> dict:
+        """Everything measured so far (JSON-able). With `window`, percentiles and max are over
+        the last `window` samples of each series (counts and misses still over everything)."""
         est = self.status_compute.get(lcm_util.ESTIMATOR_STATUS, Samples(self.budgets.estimator_ms))
-        lat = self.latency.stats()
+        lat = self.latency.stats(window)
         lat["over_tick_period"] = lat.pop("deadline_misses")
         lat["tick_period_ms"] = lat.pop("budget_ms")
         wall = self.wall_last - self.wall_first if self.wall_first == self.wall_first else 0.0
@@ -348,10 +365,11 @@ class Monitor:
             "latency_ms": lat,
             "sensor_ticks_unanswered": self.sensor_ticks_unanswered,
             "commands_unmatched": self.commands_unmatched,
-            "controller_tick_ms": self.controller.stats(),
-            "replan_ms": self.replan.stats(),
-            "estimator_ms": est.stats(),
-            "service_compute_ms": {ch: s.stats() for ch, s in sorted(self.status_compute.items())},
+            "controller_tick_ms": self.controller.stats(window),
+            "replan_ms": self.replan.stats(window),
+            "estimator_ms": est.stats(window),
+            "service_compute_ms": {ch: s.stats(window) for ch, s in sorted(self.status_compute.items())},
+            "percentile_window": window,
             "service_counters": dict(sorted(self.status_counters.items())),
             "service_status": dict(sorted(self.status_last.items())),
             "deadline_misses": {
@@ -361,8 +379,8 @@ class Monitor:
             },
         }
 
-    def report_msg(self, wall_time_s: float | None = None):
-        """timing_report_t of the numbers so far; NaN where there is no sample yet."""
+    def report_msg(self, wall_time_s: float | None = None, summary: dict | None = None):
+        """timing_report_t of `summary` (default: all numbers so far); NaN where there is no sample."""
         from atlas_lcm import timing_report_t
 
         nan = math.nan
@@ -370,7 +388,7 @@ class Monitor:
         def num(x):
             return nan if x is None else float(x)
 
-        s = self.summary()
+        s = self.summary() if summary is None else summary
         m = timing_report_t()
         c = self.clock_channel()
         m.utime = int(c.utime_last) if c is not None else 0

@@ -19,6 +19,8 @@ from pathlib import Path
 from services.common import lcm_util
 from services.monitor.core import Budgets, Monitor, realtime_lines
 
+PERIODIC_WINDOW = 10_000  # samples behind the percentiles of a periodic report (10 s at 1 kHz)
+
 
 def _clean(x):
     """JSON without NaN/inf (they become null)."""
@@ -102,21 +104,32 @@ def main(argv=None) -> None:
              lcm_util.resolve_url(args.lcm_url), args.period_s, args.channel)  # fmt: skip
     next_report = t0 + args.period_s
 
-    def report() -> None:
-        lc.publish(args.channel, mon.report_msg(clock() - t0).encode())
-        if args.out:
-            write_json(mon.summary(), args.out)
+    def report(final: bool = False) -> dict:
+        # periodic: percentiles over the last PERIODIC_WINDOW samples (O(1) per report); final: all
+        s = mon.summary(None if final else PERIODIC_WINDOW)
+        lc.publish(args.channel, mon.report_msg(clock() - t0, s).encode())
+        if args.out and final:
+            write_json(s, args.out)
+        return s
 
+    errors = 0
     try:
         while running[0]:
-            lc.handle_timeout(50)
+            try:
+                lc.handle_timeout(50)
+                errors = 0
+            except OSError:  # a signal interrupted the wait (SIGTERM): the loop condition decides
+                errors += 1
+                if errors > 10:
+                    raise
+                continue
             now = clock()
             if now >= next_report:
                 report()
                 next_report = now + args.period_s
     except KeyboardInterrupt:
         pass
-    report()  # the final one: SIGTERM / SIGINT
+    s = report(final=True)  # SIGTERM / SIGINT
     if not args.quiet:
-        for line in realtime_lines(mon.summary()):
+        for line in realtime_lines(s):
             log.info("%s", line)
