@@ -55,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--progress", action="store_true", help="one status line per sim second on stderr")
     ap.add_argument("--render-every", type=int, default=0, help="save a PNG every N ticks (0: off)")
     ap.add_argument("--render-dir", default="runs/frames")
+    ap.add_argument("--solver-iterations", type=int, default=50, help="PyBullet LCP iterations per step")
     ap.add_argument("--log-level", default="INFO")
     for name, default in (
         ("sensors", lcm_util.SENSORS),
@@ -67,6 +68,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def terrain_opts(args) -> dict:
+    """Terrain builder options given on the command line (unset ones take the builder's defaults)."""
+    return {k: v for k, v in _terrain_opts(args).items() if v is not None}
+
+
+def _terrain_opts(args) -> dict:
     if args.terrain == "slope":
         return dict(angle=args.slope, start_x=args.terrain_start)
     if args.terrain == "stairs":
@@ -102,6 +108,7 @@ def main(argv=None) -> int:
         initial_yaw_rad=args.initial_yaw,
         hold_s=args.hold,
         pushes=pushes,
+        solver_iterations=args.solver_iterations,
     )
     options = NodeOptions(
         duration_s=args.duration,

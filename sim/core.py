@@ -329,6 +329,7 @@ class AtlasSim:
             [pb.getDynamicsInfo(self.robot, i, physicsClientId=cid)[0] for i in [-1] + self._all_links]
         )
         self.mass = float(self._masses.sum())
+        self._mass_list = self._masses.tolist()
         # Inertial offset of the base: T_pelvis_inertial, and its inverse for pelvis <- inertial.
         dyn = pb.getDynamicsInfo(self.robot, -1, physicsClientId=cid)
         self._p_pelvis_inertial, self._q_pelvis_inertial = dyn[3], dyn[4]
@@ -410,6 +411,18 @@ class AtlasSim:
                 self._rng.normal(0.0, n.ft_torque_bias_std_Nm, (2, 3)),
             ],
             axis=1,
+        )
+        J = NUM_JOINTS
+        self._noise_std = np.concatenate(
+            [
+                np.full(J, n.q_std_rad),
+                np.full(J, n.v_std_radps),
+                np.full(J, n.tau_std_Nm),
+                np.full(3, n.orientation_std_rad),
+                np.full(3, n.gyro_std_radps),
+                np.full(3, n.accel_std_mps2),
+                np.tile(np.r_[np.full(3, n.ft_force_std_N), np.full(3, n.ft_torque_std_Nm)], 2),
+            ]
         )
         self._command: JointCommand | None = None  # fresh command for the next step
         self._last_command: JointCommand | None = None
@@ -508,10 +521,15 @@ class AtlasSim:
         ls = pb.getLinkStates(
             robot, self._all_links, computeLinkVelocity=1, computeForwardKinematics=1, physicsClientId=cid
         )
-        pos = np.array([p_wc] + [s[0] for s in ls])
-        vel = np.array([v_wc] + [s[6] for s in ls])
-        self._com = self._masses @ pos / self.mass
-        self._vcom = self._masses @ vel / self.mass
+        m = self._mass_list
+        cx, cy, cz = m[0] * p_wc[0], m[0] * p_wc[1], m[0] * p_wc[2]
+        vx, vy, vz = m[0] * v_wc[0], m[0] * v_wc[1], m[0] * v_wc[2]
+        for mi, st in zip(m[1:], ls, strict=True):
+            p, v = st[0], st[6]
+            cx, cy, cz = cx + mi * p[0], cy + mi * p[1], cz + mi * p[2]
+            vx, vy, vz = vx + mi * v[0], vy + mi * v[1], vz + mi * v[2]
+        self._com = np.array([cx, cy, cz]) / self.mass
+        self._vcom = np.array([vx, vy, vz]) / self.mass
         # Sole frames: foot link frame (worldLinkFrame) composed with the sole offset.
         self._p_sole = np.zeros((2, 3))
         self._quat_foot = np.zeros((2, 4))
@@ -557,16 +575,16 @@ class AtlasSim:
         self._draw_noise()
 
     def _draw_noise(self) -> None:
-        n, rng = self.config.noise, self._rng
-        self._nz_q = rng.normal(0.0, n.q_std_rad, NUM_JOINTS)
-        self._nz_v = rng.normal(0.0, n.v_std_radps, NUM_JOINTS)
-        self._nz_tau = rng.normal(0.0, n.tau_std_Nm, NUM_JOINTS)
-        self._nz_rot = rng.normal(0.0, n.orientation_std_rad, 3)
-        self._nz_gyro = rng.normal(0.0, n.gyro_std_radps, 3)
-        self._nz_acc = rng.normal(0.0, n.accel_std_mps2, 3)
-        self._nz_ft = np.concatenate(
-            [rng.normal(0.0, n.ft_force_std_N, (2, 3)), rng.normal(0.0, n.ft_torque_std_Nm, (2, 3))], axis=1
+        """This tick's white sensor noise: one standard-normal draw scaled per channel."""
+        nz = self._rng.standard_normal(self._noise_std.size) * self._noise_std
+        J = NUM_JOINTS
+        self._nz_q, self._nz_v, self._nz_tau = nz[0:J], nz[J : 2 * J], nz[2 * J : 3 * J]
+        self._nz_rot, self._nz_gyro, self._nz_acc = (
+            nz[3 * J : 3 * J + 3],
+            nz[3 * J + 3 : 3 * J + 6],
+            nz[3 * J + 6 : 3 * J + 9],
         )
+        self._nz_ft = nz[3 * J + 9 :].reshape(2, 6)
 
     def sensors(self) -> Sensors:
         """What Atlas's sensors measure at the current tick (noise and bias included)."""

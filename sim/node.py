@@ -111,6 +111,8 @@ class LockstepPacer(_Pacer):
         while not (inbox.pending is not None and inbox.pending.sensor_tick == tick):
             remaining = deadline - time.monotonic()
             if remaining <= 0.0 or node.stopping:
+                if node.drain() and inbox.pending is not None and inbox.pending.sensor_tick == tick:
+                    break  # it had already arrived: not late
                 node.counters["lockstep_timeouts"] += 1
                 node.note(f"no command for tick {tick} within {node.options.lockstep_timeout_s} s")
                 return inbox.take()  # None: nothing accepted for this tick
@@ -176,6 +178,14 @@ class SimNode:
         ready, _, _ = select.select([self._fd], [], [], max(0.0, timeout_s))
         if ready:
             self.lc.handle()
+
+    def drain(self, max_messages: int = 1000) -> int:
+        """Handle every message already waiting, without blocking; how many were handled."""
+        n = 0
+        while n < max_messages and select.select([self._fd], [], [], 0.0)[0]:
+            self.lc.handle()
+            n += 1
+        return n
 
     def note(self, message: str) -> None:
         self.message = message
