@@ -7,9 +7,11 @@ Every default can be overridden from a JSON file with the same nesting, e.g.
 
 Unknown keys, wrong types and out-of-range values are rejected at load time (ConfigError).
 
-Cost convention: the QP minimises  sum_k w_k ||A_k X - b_k||^2, i.e. each Table I weight
-multiplies the *squared* residual of its block (the paper stacks w_k A_k, which would square the
-weights; with the weights of Table I the linear convention gives the better-conditioned problem).
+Cost convention, as the paper writes it (III-B.5): the blocks are stacked *multiplied by their
+weights*, A = [w_cart A_cart; w_comF A_comF; ...], b likewise, and the QP minimises ||A X - b||^2,
+so a block's residual enters squared and weighted by w_k^2. (Weighting the squared residual by w_k
+instead makes AcomF, 1e-2 * m^2 ~ 300 per (m/s^2)^2, swamp the swing-foot task: measured, the foot
+did not lift.) Units below are those of w_k: 1 / (unit of the block's residual).
 """
 
 from __future__ import annotations
@@ -29,22 +31,27 @@ class ConfigError(ValueError):
 class Weights:
     """QP cost weights. The first twelve are Table I of the paper; the rest are documented additions."""
 
-    w_qdd: float = 1e-1  # joint acceleration tracking (Astate, qdd rows) [1/(rad/s^2)^2]
-    w_comdd: float = 6e-1  # COM acceleration (Acart with Jcom) [1/(m/s^2)^2]
-    w_utorso_wd: float = 1.0  # upper-torso angular acceleration [1/(rad/s^2)^2]
-    w_footdd: float = 1.0  # swing-foot position and orientation acceleration [1/(m/s^2)^2]
-    w_comF: float = 1e-2  # net external force vs m (comdd* + g) (AcomF) [1/N^2]
-    w_comTau: float = 1e-2  # net external torque about the COM vs desired (AcomTau) [1/(N m)^2]
-    w_regF: float = 1e-6  # contact wrench regularisation [1/N^2]
-    w_regTau: float = 1e-6  # joint torque regularisation [1/(N m)^2]
-    w_w: float = 1e-3  # double-support weight distribution (Aw) [1/N^2]
-    w_cop: float = 8e-3  # centre-of-pressure tracking (Acop) [1/(N m)^2]
-    w_Fd: float = 1e-3  # change of contact wrench since the last tick [1/N^2]
-    w_Taud: float = 1e-1  # change of joint torque since the last tick [1/(N m)^2]
+    w_qdd: float = 1e-1  # joint acceleration tracking (Astate, qdd rows), upper body [1/(rad/s^2)]
+    w_comdd: float = 6e-1  # COM acceleration (Acart with Jcom) [1/(m/s^2)]
+    w_utorso_wd: float = 1.0  # upper-torso angular acceleration [1/(rad/s^2)]
+    w_footdd: float = 1.0  # swing-foot position and orientation acceleration [1/(m/s^2)]
+    w_comF: float = 1e-2  # net external force vs m (comdd* + g) (AcomF) [1/N]
+    w_comTau: float = 1e-2  # net external torque about the COM vs desired (AcomTau) [1/(N m)]
+    w_regF: float = 1e-6  # contact wrench regularisation [1/N]
+    w_regTau: float = 1e-6  # joint torque regularisation [1/(N m)]
+    w_w: float = 1e-3  # double-support weight distribution (Aw) [1/N]
+    w_cop: float = 8e-3  # centre-of-pressure tracking (Acop) [1/(N m)]
+    w_Fd: float = 1e-3  # change of contact wrench since the last tick [1/N]
+    w_Taud: float = 1e-1  # change of joint torque since the last tick [1/(N m)]
     # --- not in Table I ---
-    w_stance_footdd: float = 1e2  # stance foot zero acceleration, the "heavy soft cost" of III-B.1
-    w_base_qdd: float = 1e-6  # floating-base acceleration regularisation (keeps H positive definite)
+    w_stance_footdd: float = 10.0  # stance foot zero acceleration, the "heavy soft cost" of III-B.1
+    w_qdd_legs: float = 1e-2  # leg-joint acceleration regularisation (Table I's 0.1 stalls the COM height)
+    w_base_qdd: float = 1e-3  # floating-base acceleration regularisation (keeps H positive definite)
     w_joint_limit: float = 1.0  # joint-limit push-back rows (IV-F), used only near a limit
+
+    def squared(self) -> Weights:
+        """The weights as they multiply squared residuals (w_k^2), see the module docstring."""
+        return Weights(**{f.name: getattr(self, f.name) ** 2 for f in dataclasses.fields(self)})
 
 
 @dataclass(frozen=True)
@@ -57,14 +64,18 @@ class Gains:
     kd_torso: float = 15.0  # [1/s]
     kp_swing: float = 200.0  # swing foot position and orientation on the spline (IV-B) [1/s^2]
     kd_swing: float = 30.0  # [1/s]
-    kp_posture: float = 20.0  # joint posture towards the nominal configuration [1/s^2]
+    kp_posture: float = 20.0  # upper-body joint posture towards the nominal configuration [1/s^2]
+    kp_posture_legs: float = 0.0  # leg joints: the Cartesian tasks place them, posture only damps [1/s^2]
     kd_posture: float = 8.0  # [1/s]
     kd_angular_momentum: float = 2.0  # desired centroidal angular momentum rate = -kd * k [1/s]
     kd_stance_foot: float = 0.0  # stance foot: desired acceleration -kd * foot velocity [1/s]
     stance_leg_kd: float = 0.0  # explicit stance-leg joint damping in the command (IV-E) [N m s/rad]
+    swing_friction_comp: float = 1.0  # dry-friction feedforward on swing-leg joints (not in the paper) [N m]
+    friction_comp_horizon_s: float = 0.05  # direction from the planned velocity v + qdd * this [s]
+    friction_comp_vel_eps: float = 0.05  # tanh smoothing of the direction [rad/s]
     toe_off_pitch_acc: float = 20.0  # toe push-off: desired foot pitch acceleration (II-E.2) [rad/s^2]
     joint_limit_gain: float = 10.0  # the 10 of qdd* = -10 tan(pi (s - 0.5)) (IV-F) [rad/s^2]
-    joint_limit_margin: float = 0.1  # push-back active when s < margin or s > 1 - margin [-]
+    joint_limit_margin: float = 0.05  # push-back active when s < margin or s > 1 - margin [-]
     joint_limit_max_acc: float = 200.0  # clip of the push-back acceleration [rad/s^2]
 
 

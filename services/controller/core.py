@@ -77,6 +77,7 @@ class Controller:
         self.robot = robot or atlas_robot_model()
         r = self.robot
         self.kin = Kinematics(r)
+        self.w2 = self.cfg.weights.squared()  # the paper stacks w_k A_k: residuals weighted by w_k^2
         self.nv, self.na = r.nv, r.na
         sc = self.cfg.solver
         self.form = sc.form
@@ -88,6 +89,8 @@ class Controller:
         self.d_hi = -self.d_lo
         self.tau_max = r.effort_limit.copy()
         self.leg_masks = [r.leg_joint_mask(0), r.leg_joint_mask(1)]
+        legs = self._legs = self.leg_masks[0] | self.leg_masks[1]
+        self._kp_posture = np.where(legs, self.cfg.gains.kp_posture_legs, self.cfg.gains.kp_posture)
         self._balance: BalanceReference | None = None
         self._balance_key = None
         self._plan_ref = None
@@ -224,7 +227,7 @@ class Controller:
 
     def _assemble(self, q, v, ref: TickReference, dec: list[FootDecision]) -> IdProblem:
         kin, cfg = self.kin, self.cfg
-        w, g = cfg.weights, cfg.gains
+        w, g = self.w2, cfg.gains
         nv, na = self.nv, self.na
         contact_idx = [i for i in range(2) if dec[i].in_contact]
         nc = len(contact_idx)
@@ -285,8 +288,9 @@ class Controller:
         # Direct joint tracking (Astate): posture PD, plus the joint-limit push-back (IV-F).
         qj, vj = q[7:], v[6:]
         qdd_star = np.zeros(nv)
-        qdd_star[6:] = g.kp_posture * (self.robot.q_nominal[7:] - qj) - g.kd_posture * vj
+        qdd_star[6:] = self._kp_posture * (self.robot.q_nominal[7:] - qj) - g.kd_posture * vj
         wq_diag = np.full(nv, w.w_qdd)
+        wq_diag[6:][self._legs] = w.w_qdd_legs
         wq_diag[:6] = w.w_base_qdd
         push, active = tasks.joint_limit_acc(qj, self.robot.q_lower, self.robot.q_upper, g.joint_limit_gain,
                                              g.joint_limit_margin, g.joint_limit_max_acc)
@@ -353,6 +357,18 @@ class Controller:
                 if dec[i].in_contact:
                     kd[self.leg_masks[i]] = self.cfg.gains.stance_leg_kd
         vj = state.v[6:]
+        g = self.cfg.gains
+        if g.swing_friction_comp > 0.0:
+            # Swing-leg joints carry torques of the order of the plant's dry friction: feed it forward
+            # in the direction of the planned motion so the spline is tracked (not in the paper).
+            swing = np.zeros(self.na, dtype=bool)
+            for i in range(2):
+                if not dec[i].in_contact:
+                    swing |= self.leg_masks[i]
+            if swing.any():
+                v_plan = vj + qdd[6:] * g.friction_comp_horizon_s
+                tau = tau + swing * (g.swing_friction_comp * np.tanh(v_plan / g.friction_comp_vel_eps))
+                tau = np.clip(tau, -self.tau_max, self.tau_max)
         return Command(int(state.utime), int(state.tick), tau, self._zeros.copy(), kd,
                        state.q[7:].copy(), vj + qdd[6:] * self.cfg.dt)
 

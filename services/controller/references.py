@@ -141,13 +141,17 @@ class BalanceReference:
             v += dx / tg.shift_s * d
             a += ddx / tg.shift_s**2 * d
         om = 2.0 * math.pi * tg.sway_hz
-        ramp = _smooth(s / tg.ramp_s) if tg.ramp_s > 0 else 1.0
+        if tg.ramp_s > 0:
+            r, dr, ddr = _smooth_d(s / tg.ramp_s)
+            dr, ddr = dr / tg.ramp_s, ddr / tg.ramp_s**2
+        else:
+            r, dr, ddr = 1.0, 0.0, 0.0
+        sn, cs = math.sin(om * s), math.cos(om * s)
         for axis, amp in ((1, tg.sway_lateral_m), (2, tg.sway_vertical_m)):
-            if amp != 0.0:
-                # The ramp's own derivatives are neglected in v*, a* (the PD absorbs them).
-                p[axis] += ramp * amp * math.sin(om * s)
-                v[axis] += ramp * amp * om * math.cos(om * s)
-                a[axis] -= ramp * amp * om * om * math.sin(om * s)
+            if amp != 0.0:  # p = r(s) A sin(om s) and its exact derivatives
+                p[axis] += r * amp * sn
+                v[axis] += amp * (dr * sn + r * om * cs)
+                a[axis] += amp * (ddr * sn + 2.0 * dr * om * cs - r * om * om * sn)
         return p, v, a
 
     def evaluate(self, t: float, p_com: np.ndarray, v_com: np.ndarray, p_feet: np.ndarray,

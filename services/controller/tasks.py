@@ -95,12 +95,16 @@ def joint_limit_acc(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray, gai
     """IV-F: qdd* = -gain tan(pi ((q - q_lower) / (q_upper - q_lower) - 0.5)) near the limits.
 
     Returns (qdd*, active): active where the normalised position s is within `margin` of either end
-    (or beyond it); s is clipped inside (0, 1) so that past a limit the push keeps its direction,
-    and the result is clipped to +-max_acc [rad/s^2]."""
+    (or beyond it). So that the term switches on continuously, the paper's curve is shifted by its
+    value at the margin (zero push at s = margin, growing as tan towards the limit); s is clipped
+    inside (0, 1) so that past a limit the push keeps its direction, and the result is clipped to
+    +-max_acc [rad/s^2]."""
     s = (q - q_lower) / (q_upper - q_lower)
     active = (s < margin) | (s > 1.0 - margin)
     sc = np.clip(s, 1e-3, 1.0 - 1e-3)
-    acc = np.clip(-gain * np.tan(np.pi * (sc - 0.5)), -max_acc, max_acc)
+    edge = np.tan(np.pi * (0.5 - margin))  # tan value at s = 1 - margin (and minus it at s = margin)
+    acc = -gain * (np.tan(np.pi * (sc - 0.5)) - np.sign(sc - 0.5) * edge)
+    acc = np.clip(acc, -max_acc, max_acc)
     return np.where(active, acc, 0.0), active
 
 
