@@ -388,8 +388,10 @@ class WalkingPlan:
 
     @property
     def is_final(self) -> bool:
-        """True if this plan ends with the final double support (no footsteps after it)."""
-        return self.num_steps_remaining == 0
+        """True if the plan's window holds every remaining footstep (it ends with the final double
+        support, where the COM comes to rest), False if footsteps remain beyond its horizon."""
+        in_plan = {p.step_index for p in self.phases if p.swing_foot >= 0}
+        return self.num_steps_remaining <= max(0, len(in_plan) - 1)
 
     # ---------------------------------------------------------------- support height (pz)
     def support_height(self, t: float) -> float:

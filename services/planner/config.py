@@ -57,7 +57,13 @@ class SolverSettings:
     max_iterations: int = 30
     tol_rel: float = 1e-6  # stop when |J_prev - J| <= tol_rel |J| + tol_abs (cost-to-go at X0)
     tol_abs: float = 1e-9
-    second_order: bool = True  # full DDP (V_X f_XX, V_X f_uX, V_X f_uu); False = iLQR (Gauss-Newton)
+    # True: full DDP backward pass of II-C (with V_X f_XX, V_X f_uX, V_X f_uu); False: iLQR
+    # (Gauss-Newton, those terms dropped). Default iLQR, measured: from the LQR initialisation of
+    # II-B the trajectory is far from optimal, V_X is large and the second-order terms make the
+    # first steps short (6 iterations on a 3-step replan against 2-3), while near the optimum both
+    # converge to the same trajectory (same cost to 1e-6; tests/planner/test_ddp.py), since this
+    # model is only mildly nonlinear (the Fz (x - px) / z coupling).
+    second_order: bool = False
     reg_init: float = 0.0  # Levenberg-Marquardt mu: Quu + mu R (relative to R, so scale-free)
     reg_min: float = 1e-6
     reg_max: float = 1e8

@@ -311,7 +311,9 @@ class Planner:
             torso = torso_end
             # double support after this step (its touchdown); the last one of the plan is the final one
             last_of_plan = gi == n_total - 1
-            dur = cfg.final_double_support_s if last_of_plan else Tds
+            # the final double support: the CoP reference ramps to the middle of the feet over its
+            # first half, then holds there so that the COM comes to rest
+            dur = max(Tds, 0.5 * cfg.final_double_support_s) if last_of_plan else Tds
             nxt = gi + 1 if not last_of_plan else n_total
             ds = WalkingPhase(t, t + dur, SUPPORT_DOUBLE, -1, nxt, cur_p.copy(), cur_q.copy(), cur_p.copy(),
                               cur_q.copy())
@@ -330,6 +332,14 @@ class Planner:
             t += dur
             cur_p[f] = pb
             cur_q[f] = qb
+            rest = cfg.final_double_support_s - dur
+            if last_of_plan and rest > 1e-9:
+                hold = WalkingPhase(t, t + rest, SUPPORT_DOUBLE, -1, n_total, cur_p.copy(), cur_q.copy(),
+                                    cur_p.copy(), cur_q.copy())
+                hold.quat_world_torso_start = torso.copy()
+                hold.quat_world_torso_end = torso.copy()
+                phases.append(hold)
+                t += rest
         if not window and final:
             # nothing left to step: come to rest between the feet
             ph0.t_end_s = max(ph0.t_end_s, cfg.final_double_support_s)

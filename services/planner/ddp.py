@@ -9,11 +9,11 @@
       Q_XX = L_XX + V_X f_XX + f_X' V_XX f_X,   Q_uX = L_uX + V_X f_uX + f_u' V_XX f_X,
       Q_uu = L_uu + V_X f_uu + f_u' V_XX f_u,
       K = Q_uu^-1 Q_uX,  du = Q_uu^-1 Q_u,  V_X = Q_X - Q_u K,  V_XX = Q_XX - Q_Xu K.
-  The V_X f_.. terms (full DDP) are on by default (`SolverSettings.second_order`); switching them off
-  gives iLQR, whose Q_uu is always positive definite here (L_uu = R > 0) -- useful when a far-off
-  initial trajectory makes the second-order terms indefinite. Q_uu is regularised as Q_uu + mu R
-  (Levenberg-Marquardt, mu raised when Q_uu is not positive definite or no step is accepted) and
-  solved as one 3x3 system per knot (no general inverse).
+  The V_X f_.. terms (full DDP) are implemented and switched by `SolverSettings.second_order`; off
+  (the default, see there for the measurements) gives iLQR, whose Q_uu is always positive definite
+  here (L_uu = R > 0), so the far-off LQR initial trajectory never needs regularisation. Q_uu is
+  regularised as Q_uu + mu R (Levenberg-Marquardt, mu raised when Q_uu is not positive definite or
+  no step is accepted) and solved as one 3x3 system per knot (no general inverse).
 * Forward pass (II-D): u_new = (u - alpha du) - K (X_new - X), X_new,0 = X0, with a backtracking line
   search on alpha; stop when the cost-to-go at X0 stops changing.
 """

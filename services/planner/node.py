@@ -1,0 +1,408 @@
+"""The planner service: FOOTSTEP_PLAN + robot state -> WALKING_PLAN (paper Section II, IV-A).
+
+    python -m services.planner [--lcm-url URL] [--state ground_truth|estimated] [--lockstep]
+                               [--touchdown-source auto|controller|schedule] [--mass KG] [--com-height M]
+
+* State: `--state ground_truth` reads ATLAS_GROUND_TRUTH (p_world_com, v_world_com, p_world_foot,
+  quat_world_foot); `--state estimated` reads ATLAS_STATE and computes the COM and sole poses with
+  pinocchio (`services.common.pin_model.load_model()`), never silently falling back.
+* Replanning (IV-A): a plan for the next 3 footsteps is computed when a FOOTSTEP_PLAN arrives and
+  again at every touchdown: the controller's (CONTROLLER_STATUS.touchdown_foot >= 0) or, when no
+  controller runs, the plan's own schedule (the end of the swing). `auto` uses the controller's
+  touchdowns once a CONTROLLER_STATUS has been seen, else the schedule.
+* The solve runs on a worker thread so message handling never blocks and the newest plan is always
+  served; `--lockstep` solves synchronously inside the handler instead (deterministic: the lead's
+  scenario runner uses it). All LCM calls stay on the main thread (one LCM object per thread).
+* Bad input (too long / too high / out of order / NaN footsteps, bad timing): WALKING_PLAN with
+  status 1 and status_reason, a log line, a counter; the node keeps running and the last good plan
+  stays in force (the controller keeps it since status != 0).
+* PLANNER_STATUS (service_status_t) after every plan and every 0.1 s of sim time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.common.walking_plan import STATUS_INVALID_FOOTSTEPS, STATUS_OK, WalkingPlan
+from services.planner.config import PlannerConfig
+from services.planner.core import ComFeetState, FootstepPlan, Planner
+
+log = logging.getLogger("planner")
+
+CH_FOOTSTEP_PLAN = "FOOTSTEP_PLAN"
+CH_WALKING_PLAN = "WALKING_PLAN"
+CH_CONTROLLER_STATUS = "CONTROLLER_STATUS"
+CH_GROUND_TRUTH = "ATLAS_GROUND_TRUTH"
+CH_STATE = "ATLAS_STATE"
+CH_PLANNER_STATUS = "PLANNER_STATUS"
+STATUS_PERIOD_US = 100_000  # PLANNER_STATUS period in sim time [us]
+CONTROLLER_SEEN_US = 1_000_000  # auto touchdown source: a controller seen within this sim time [us]
+
+
+def state_from_ground_truth(msg) -> ComFeetState:
+    """ground_truth_t -> ComFeetState (COM, COM velocity and sole poses computed by the simulator)."""
+    X = np.concatenate([np.asarray(msg.p_world_com, dtype=float), np.asarray(msg.v_world_com, dtype=float)])
+    return ComFeetState(int(msg.utime), X, np.asarray(msg.p_world_foot, dtype=float).reshape(2, 3),
+                        np.asarray(msg.quat_world_foot, dtype=float).reshape(2, 4))
+
+
+class PinocchioStateAdapter:
+    """robot_state_t (estimated) -> ComFeetState with pinocchio: COM and its velocity, and the sole
+    frames l_sole / r_sole (services.common.pin_model)."""
+
+    def __init__(self):
+        import pinocchio as pin
+
+        from services.common import pin_model
+
+        self.pin = pin
+        self.model = pin_model.load_model()
+        self.data = self.model.createData()
+        self.soles = pin_model.sole_frame_ids()
+
+    def __call__(self, msg) -> ComFeetState:
+        pin = self.pin
+        q = np.asarray(msg.q, dtype=float)
+        v = np.asarray(msg.v, dtype=float)
+        if q.shape != (self.model.nq,) or v.shape != (self.model.nv,):
+            raise ValueError(f"state: nq {q.shape} nv {v.shape}, expected {self.model.nq} {self.model.nv}")
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+            raise ValueError("state: non-finite q or v")
+        pin.centerOfMass(self.model, self.data, q, v)
+        pin.updateFramePlacements(self.model, self.data)
+        p = np.empty((2, 3))
+        quat = np.empty((2, 4))
+        for i, fid in enumerate(self.soles):
+            M = self.data.oMf[fid]
+            p[i] = M.translation
+            quat[i] = pin.Quaternion(M.rotation).coeffs()  # x y z w
+        X = np.concatenate([np.array(self.data.com[0]), np.array(self.data.vcom[0])])
+        return ComFeetState(int(msg.utime), X, p, quat)
+
+
+@dataclass
+class NodeOptions:
+    state_source: str = "ground_truth"  # "ground_truth" | "estimated"
+    lockstep: bool = False  # solve synchronously in the handler (deterministic)
+    touchdown_source: str = "auto"  # "auto" | "controller" | "schedule"
+
+
+@dataclass
+class _Request:
+    fplan: FootstepPlan
+    next_step: int
+    state: ComFeetState
+    from_standing: bool
+    previous: WalkingPlan | None
+    replan_index: int
+
+
+class PlannerNode:
+    """The LCM shell around `Planner`: decode, call, encode (STYLE #1)."""
+
+    def __init__(self, lc, planner: Planner | None = None, options: NodeOptions | None = None,
+                 state_adapter=None):
+        self.lc = lc
+        self.planner = planner or Planner()
+        self.opt = options or NodeOptions()
+        if self.opt.state_source not in ("ground_truth", "estimated"):
+            raise ValueError(f"--state {self.opt.state_source!r}: expected ground_truth or estimated")
+        if self.opt.touchdown_source not in ("auto", "controller", "schedule"):
+            raise ValueError(f"--touchdown-source {self.opt.touchdown_source!r}")
+        self._adapter = state_adapter
+        self.state: ComFeetState | None = None
+        self.fplan: FootstepPlan | None = None  # footsteps being walked
+        self.pending: FootstepPlan | None = None  # a new plan waiting for a state / the next touchdown
+        self.next_step = 0  # index of the next footstep to take
+        self.last_good: WalkingPlan | None = None
+        self.last_plan_id: int | None = None
+        self.replan_index = 0
+        self.controller_seen_utime: int | None = None
+        self.last_status_utime = -(10**18)
+        self.status_message = ""
+        self.last_solve_ms = 0.0
+        self.counters = {"footstep_plans": 0, "plans_published": 0, "plans_refused": 0, "solver_failures": 0,
+                         "touchdowns": 0, "touchdowns_ignored": 0, "states": 0, "states_rejected": 0,
+                         "replans_dropped": 0}
+        self._lock = threading.Lock()
+        self._results: queue.Queue[WalkingPlan] = queue.Queue()
+        self._slot: _Request | None = None
+        self._wake = threading.Condition(self._lock)
+        self._stop = False
+        self._worker: threading.Thread | None = None
+        if self.opt.state_source == "ground_truth":
+            lc.subscribe(CH_GROUND_TRUTH, self._on_ground_truth)
+        else:
+            lc.subscribe(CH_STATE, self._on_state)
+        lc.subscribe(CH_FOOTSTEP_PLAN, self._on_footstep_plan)
+        lc.subscribe(CH_CONTROLLER_STATUS, self._on_controller_status)
+        if not self.opt.lockstep:
+            self._worker = threading.Thread(target=self._work, name="planner-ddp", daemon=True)
+            self._worker.start()
+
+    # ---------------------------------------------------------------- handlers
+    def _on_ground_truth(self, channel, data):
+        from atlas_lcm import ground_truth_t
+
+        try:
+            st = state_from_ground_truth(ground_truth_t.decode(data))
+        except Exception as e:  # malformed message
+            self._reject_state(f"ground truth: {e}")
+            return
+        self._new_state(st)
+
+    def _on_state(self, channel, data):
+        from atlas_lcm import robot_state_t
+
+        try:
+            if self._adapter is None:
+                self._adapter = PinocchioStateAdapter()
+            st = self._adapter(robot_state_t.decode(data))
+        except Exception as e:
+            self._reject_state(f"estimated state: {e}")
+            return
+        self._new_state(st)
+
+    def _reject_state(self, why: str) -> None:
+        self.counters["states_rejected"] += 1
+        if self.counters["states_rejected"] <= 5:
+            log.warning("rejected state: %s", why)
+        self.status_message = why
+
+    def _new_state(self, st: ComFeetState) -> None:
+        if not (np.all(np.isfinite(st.X)) and np.all(np.isfinite(st.p_world_foot))):
+            self._reject_state(f"non-finite COM or foot at utime {st.utime}")
+            return
+        self.state = st
+        self.counters["states"] += 1
+        if self.pending is not None and (self.last_good is None
+                                         or self.last_good.is_finished(self.last_good.rel_time(st.utime))):
+            self._start_plan(self.pending, from_standing=True)
+        elif self._use_schedule_touchdowns():
+            self._schedule_touchdown(st.utime)
+        if st.utime - self.last_status_utime >= STATUS_PERIOD_US:
+            self._publish_status(st.utime)
+        self.poll()
+
+    def _on_footstep_plan(self, channel, data):
+        from atlas_lcm import footstep_plan_t
+
+        self.counters["footstep_plans"] += 1
+        try:
+            msg = footstep_plan_t.decode(data)
+            fplan = FootstepPlan.from_lcm(msg)
+        except Exception as e:
+            self._refuse(None, f"FOOTSTEP_PLAN does not decode: {e}")
+            return
+        if self.last_plan_id is not None and fplan.plan_id < self.last_plan_id:
+            self._refuse(fplan, f"out of order: plan_id {fplan.plan_id} < last accepted {self.last_plan_id}")
+            return
+        if self.last_plan_id is not None and fplan.plan_id == self.last_plan_id:
+            log.info("FOOTSTEP_PLAN %d repeated: ignored", fplan.plan_id)
+            return
+        walking = self.last_good is not None and self.state is not None and not self.last_good.is_finished(
+            self.last_good.rel_time(self.state.utime))
+        if self.state is None or walking:
+            self.pending = fplan  # planned at the first state / applied at the next touchdown
+            return
+        self._start_plan(fplan, from_standing=True)
+
+    def _on_controller_status(self, channel, data):
+        from atlas_lcm import controller_status_t
+
+        msg = controller_status_t.decode(data)
+        self.controller_seen_utime = int(msg.utime)
+        if self.opt.touchdown_source == "schedule":
+            return
+        if int(msg.touchdown_foot) >= 0:
+            self._touchdown(int(msg.touchdown_foot))
+
+    # ---------------------------------------------------------------- walking logic
+    def _use_schedule_touchdowns(self) -> bool:
+        if self.opt.touchdown_source == "schedule":
+            return True
+        if self.opt.touchdown_source == "controller":
+            return False
+        return (self.controller_seen_utime is None or self.state is None
+                or self.state.utime - self.controller_seen_utime > CONTROLLER_SEEN_US)
+
+    def _schedule_touchdown(self, utime: int) -> None:
+        """Without a controller, the plan's schedule says when the swing foot lands."""
+        plan = self.last_good
+        if plan is None or self.fplan is None or self.next_step >= len(self.fplan.steps):
+            return
+        ends = [p.t_end_s for p in plan.phases if p.swing_foot >= 0 and p.step_index == self.next_step]
+        if ends and plan.rel_time(utime) >= max(ends) - 1e-9:
+            self._touchdown(self.fplan.steps[self.next_step].foot)
+
+    def _touchdown(self, foot: int) -> None:
+        if self.fplan is None or self.state is None:
+            return
+        if self.next_step >= len(self.fplan.steps) or self.fplan.steps[self.next_step].foot != foot:
+            self.counters["touchdowns_ignored"] += 1
+            return
+        self.counters["touchdowns"] += 1
+        self.next_step += 1
+        if self.pending is not None:
+            fplan, self.pending = self.pending, None
+            self._start_plan(fplan, from_standing=False)
+            return
+        self._request(_Request(self.fplan, self.next_step, self.state, False, self.last_good,
+                               self._next_index()))
+
+    def _start_plan(self, fplan: FootstepPlan, from_standing: bool) -> None:
+        """Adopt a new footstep plan (if valid: validation happens in the solve, and a refused plan
+        leaves the previous footsteps in force)."""
+        self.pending = None
+        self.last_plan_id = fplan.plan_id
+        self._request(_Request(fplan, 0, self.state, from_standing, self.last_good, self._next_index()))
+
+    def _next_index(self) -> int:
+        self.replan_index += 1
+        return self.replan_index
+
+    # ---------------------------------------------------------------- solving
+    def _solve(self, req: _Request) -> WalkingPlan:
+        res = self.planner.plan(req.fplan, req.next_step, req.state, req.from_standing, req.previous,
+                                req.replan_index)
+        res.plan._request = req  # carried to the publisher (not serialised)
+        return res.plan
+
+    def _request(self, req: _Request) -> None:
+        if self.opt.lockstep:
+            self._accept(self._solve(req))
+            return
+        with self._wake:
+            if self._slot is not None:
+                self.counters["replans_dropped"] += 1
+            self._slot = req
+            self._wake.notify()
+
+    def _work(self) -> None:
+        while True:
+            with self._wake:
+                while self._slot is None and not self._stop:
+                    self._wake.wait()
+                if self._stop:
+                    return
+                req, self._slot = self._slot, None
+            try:
+                plan = self._solve(req)
+            except Exception as e:  # never let the worker die
+                log.exception("planner crashed")
+                plan = self.planner.refuse(req.fplan, req.state.utime, f"planner exception: {e}", 2,
+                                           req.replan_index)
+                plan._request = req
+            self._results.put(plan)
+
+    def poll(self) -> None:
+        """Publish the plans the worker has finished (main thread)."""
+        while True:
+            try:
+                plan = self._results.get_nowait()
+            except queue.Empty:
+                return
+            self._accept(plan)
+
+    def _accept(self, plan: WalkingPlan) -> None:
+        req = getattr(plan, "_request", None)
+        if plan.status == STATUS_OK:
+            if req is not None:
+                if req.fplan is not self.fplan:
+                    self.fplan = req.fplan
+                    self.next_step = req.next_step
+            self.last_good = plan
+            self.status_message = plan.status_reason
+        else:
+            key = "plans_refused" if plan.status == STATUS_INVALID_FOOTSTEPS else "solver_failures"
+            self.counters[key] += 1
+            self.status_message = plan.status_reason
+            log.warning("plan %d refused (status %d): %s", plan.plan_id, plan.status, plan.status_reason)
+        self.last_solve_ms = plan.solve_ms
+        self._publish_plan(plan)
+
+    def _refuse(self, fplan: FootstepPlan | None, reason: str) -> None:
+        utime = self.state.utime if self.state is not None else 0
+        plan = self.planner.refuse(fplan, utime, reason, STATUS_INVALID_FOOTSTEPS, self._next_index())
+        self._accept(plan)
+
+    # ---------------------------------------------------------------- publishing
+    def _publish_plan(self, plan: WalkingPlan) -> None:
+        self.lc.publish(CH_WALKING_PLAN, plan.encode())
+        self.counters["plans_published"] += 1
+        self._publish_status(plan.utime)
+
+    def _publish_status(self, utime: int) -> None:
+        from services.common.lcm_util import status_msg
+
+        level = 0 if not self.status_message else (1 if self.last_good is not None else 2)
+        if self.counters["plans_refused"] == 0 and self.counters["solver_failures"] == 0:
+            level = 0
+        msg = status_msg("planner", utime, level, self.status_message, self.last_solve_ms * 1e3,
+                         self.counters)
+        self.lc.publish(CH_PLANNER_STATUS, msg.encode())
+        self.last_status_utime = utime
+
+    def close(self) -> None:
+        with self._wake:
+            self._stop = True
+            self._wake.notify()
+        if self._worker is not None:
+            self._worker.join(timeout=1.0)
+
+    def spin(self, duration_s: float | None = None) -> None:
+        t_end = None if duration_s is None else time.monotonic() + duration_s
+        while t_end is None or time.monotonic() < t_end:
+            self.lc.handle_timeout(5)
+            self.poll()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="DDP COM planner service (paper Section II)")
+    ap.add_argument("--lcm-url", default=None)
+    ap.add_argument("--state", choices=("ground_truth", "estimated"), default="ground_truth")
+    ap.add_argument("--lockstep", action="store_true", help="solve synchronously (deterministic)")
+    ap.add_argument("--touchdown-source", choices=("auto", "controller", "schedule"), default="auto")
+    ap.add_argument("--mass", type=float, default=None, help="point mass [kg] (default: the model's total)")
+    ap.add_argument("--com-height", type=float, default=None, help="nominal COM height above the sole [m]")
+    ap.add_argument("--duration", type=float, default=None, help="stop after this wall time [s]")
+    ap.add_argument("--log-level", default="INFO")
+    args = ap.parse_args(argv)
+    from services.common.lcm_util import make_lcm, setup_logging
+
+    setup_logging("planner", args.log_level)
+    kw = {}
+    if args.mass is not None:
+        kw["mass_kg"] = args.mass
+    else:
+        try:
+            from services.common.atlas_model import total_mass
+
+            kw["mass_kg"] = total_mass()
+        except Exception:
+            pass
+    if args.com_height is not None:
+        kw["com_height_m"] = args.com_height
+    node = PlannerNode(make_lcm(args.lcm_url), Planner(PlannerConfig(**kw)),
+                       NodeOptions(args.state, args.lockstep, args.touchdown_source))
+    log.info("planner up: state %s, %s, touchdowns %s, m %.1f kg, COM height %.3f m", args.state,
+             "lockstep" if args.lockstep else "worker thread", args.touchdown_source,
+             node.planner.config.mass_kg, node.planner.config.com_height_m)
+    try:
+        node.spin(args.duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

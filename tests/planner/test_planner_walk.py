@@ -1,0 +1,222 @@
+"""The planner on whole walks: CoP inside the support polygon, a 0.2 m step up, refused footsteps,
+the contact schedule and the swing / orientation outputs (Section II, II-E, IV-A)."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial import Delaunay
+
+from services.common.walking_plan import GRAVITY_MPS2, quat_to_matrix
+from services.planner.config import PlannerConfig
+from services.planner.core import ComFeetState, Footstep, FootstepPlan, Planner
+from services.planner.demo import straight_walk
+
+try:
+    from services.common.atlas_model import FOOT_SOLE
+
+    FOOT_LENGTH_M, FOOT_WIDTH_M = FOOT_SOLE.length, FOOT_SOLE.width
+except ImportError:  # fallback sole size if the model module is missing
+    FOOT_LENGTH_M, FOOT_WIDTH_M = 0.26, 0.13
+
+
+def sole_corners(p, quat):
+    """(4, 2) xy corners of a sole centred at p with orientation quat."""
+    R = quat_to_matrix(quat)
+    hl, hw = 0.5 * FOOT_LENGTH_M, 0.5 * FOOT_WIDTH_M
+    return np.array([(p + R @ np.array([sx * hl, sy * hw, 0.0]))[:2]
+                     for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))])
+
+
+def support_polygon(phase, t):
+    """xy points whose convex hull is the support polygon at time t of a phase."""
+    feet = [f for f in (0, 1) if phase.swing_foot != f]
+    pts = [sole_corners(phase.p_world_foot_end[f], phase.quat_world_foot_end[f]) for f in feet]
+    return np.vstack(pts)
+
+
+@pytest.mark.parametrize("step_length", [0.3, 0.5])
+def test_planned_cop_stays_inside_the_support_polygon(step_length):
+    fplan, state = straight_walk(6, step_length)
+    planner = Planner(PlannerConfig(horizon_steps=6))
+    res = planner.plan(fplan, 0, state)
+    plan = res.plan
+    assert plan.status == 0
+    outside = []
+    for k in range(plan.num_knots - 1):
+        t = k * plan.dt
+        ph = plan.phase_at(t)
+        hull = Delaunay(support_polygon(ph, t))
+        cop = plan.com_control[k, :2]
+        if hull.find_simplex(cop) < 0:
+            outside.append((t, cop))
+    assert not outside, outside[:5]
+    # and the CoP deviation from the foot centre (the ankle torque) stays small in single support
+    dev = [np.linalg.norm(plan.com_control[k, :2] - ph.p_world_foot[ph.stance_foot][:2])
+           for k in range(plan.num_knots - 1) if (ph := plan.phase_at(k * plan.dt)).stance_foot >= 0]
+    assert max(dev) < 0.25 * FOOT_WIDTH_M
+
+
+def step_up_plan(height=0.2):
+    """Two steps onto a block of `height` [m] 0.4 m ahead, then one more on top."""
+    w = 0.125
+    steps = (Footstep(0, (0.4, w, height), 0.0), Footstep(1, (0.8, -w, height), 0.0),
+             Footstep(0, (0.8, w, height), 0.0))
+    fplan = FootstepPlan(steps, 0.8, 0.15, plan_id=3)
+    state = ComFeetState(0, np.array([0, 0, 1.0, 0, 0, 0]), np.array([[0, w, 0.0], [0, -w, 0.0]]),
+                         np.array([[0, 0, 0, 1.0]] * 2))
+    return fplan, state
+
+
+def test_step_up_gives_a_smooth_rise_in_com_height():
+    fplan, state = step_up_plan(0.2)
+    heights = {}
+    res = Planner(PlannerConfig(), height_fn=lambda x, y: 0.2 if x > 0.2 else 0.0).plan(fplan, 0, state)
+    plan, sol = res.plan, res.solution
+    assert plan.status == 0 and sol.converged
+    z = plan.com_state[:, 2]
+    zd = plan.com_state[:, 5]
+    zdd = np.diff(zd) / plan.dt
+    assert z[0] == pytest.approx(1.0)
+    assert z[-1] == pytest.approx(1.2, abs=0.01)  # ends at the nominal height above the block
+    assert np.all(np.diff(z) > -1e-3)  # rises without dipping
+    assert np.max(np.abs(zdd)) < 0.2 * GRAVITY_MPS2  # smooth: bounded vertical acceleration
+    assert np.max(np.abs(np.diff(zdd))) * plan.dt < 0.05 * GRAVITY_MPS2  # no jumps
+    Fz = plan.com_control[:, 2] / (plan.mass_kg * GRAVITY_MPS2)
+    assert 0.8 < Fz.min() and Fz.max() < 1.2
+    # the rise happens while stepping up, not before the first step or after the end
+    t_first_lift = plan.phases[1].t_start_s
+    assert np.ptp(z[: int(t_first_lift / plan.dt) // 2]) < 0.01
+    heights["apex"] = max(c[0] for p in plan.phases if p.swing_foot == 0 for c in [p.swing_coeffs[2]])
+    # the first swing clears the block: apex above the block top plus the clearance
+    apex = plan.phases[1].p_world_foot_end[0][2]
+    assert apex == pytest.approx(0.2 + PlannerConfig().swing_clearance_m)
+
+
+def _walk(**overrides):
+    fplan, state = straight_walk(4, 0.3)
+    steps = list(fplan.steps)
+    for i, s in overrides.get("steps", {}).items():
+        steps[i] = s
+    return FootstepPlan(tuple(steps), overrides.get("period", 0.8), overrides.get("ds", 0.15), plan_id=5), state
+
+
+@pytest.mark.parametrize("case, keyword", [
+    ({"steps": {1: Footstep(1, (1.3, -0.125, 0.0), 0.0)}}, "too long"),
+    ({"steps": {0: Footstep(0, (0.3, 0.125, 0.35), 0.0)}}, "too high"),
+    ({"steps": {1: Footstep(0, (0.6, 0.125, 0.0), 0.0)}}, "out of order"),
+    ({"steps": {2: Footstep(0, (float("nan"), 0.125, 0.0), 0.0)}}, "non-finite"),
+    ({"steps": {1: Footstep(1, (0.6, 0.3, 0.0), 0.0)}}, "crosses"),
+    ({"steps": {1: Footstep(2, (0.6, -0.125, 0.0), 0.0)}}, "foot 2"),
+    ({"period": float("nan")}, "non-finite timing"),
+    ({"ds": 0.9}, "double support"),
+])
+def test_bad_footsteps_are_refused_with_a_reason(case, keyword):
+    fplan, state = _walk(**case)
+    plan = Planner().plan(fplan, 0, state).plan
+    assert plan.status == 1
+    assert keyword in plan.status_reason
+    assert plan.num_knots == 0 and plan.plan_id == 5
+
+
+def test_first_step_too_far_from_the_current_stance_foot_is_refused():
+    fplan, state = straight_walk(3, 0.3)
+    state.p_world_foot[1] = [-0.8, -0.125, 0.0]  # right (stance) foot far behind
+    plan = Planner().plan(fplan, 0, state).plan
+    assert plan.status == 1 and "too long" in plan.status_reason
+
+
+def test_schedule_timing_and_phases():
+    """Uniform timing (II): initial weight shift, then per step two single-support halves and a
+    double support; the last step ends in the final double support; 3 steps per replan (IV-A)."""
+    cfg = PlannerConfig()
+    fplan, state = straight_walk(5, 0.3, period=0.8, double_support=0.2)
+    plan = Planner(cfg).plan(fplan, 0, state).plan
+    ph = plan.phases
+    assert [p.support for p in ph] == [0, 2, 2, 0, 1, 1, 0, 2, 2, 0]  # ends after the 3rd step
+    assert [p.swing_foot for p in ph] == [-1, 0, 0, -1, 1, 1, -1, 0, 0, -1]
+    assert ph[0].duration == pytest.approx(cfg.first_double_support_s)
+    for i in (1, 4, 7):
+        assert ph[i].duration + ph[i + 1].duration == pytest.approx(0.6)
+        assert ph[i + 2].duration == pytest.approx(0.2)
+    for a, b in zip(ph[:-1], ph[1:], strict=True):
+        assert a.t_end_s == pytest.approx(b.t_start_s)
+    assert plan.num_knots == int(round(ph[-1].t_end_s / plan.dt)) + 1
+    assert plan.num_steps_remaining == 4
+    # the last footstep of the plan is inside the window: final double support to rest
+    res = Planner(cfg).plan(fplan, 3, ComFeetState(0, state.X, np.array([[0.9, 0.125, 0], [0.6, -0.125, 0]]),
+                                                    state.quat_world_foot), from_standing=False)
+    p2 = res.plan
+    assert p2.status == 0, p2.status_reason
+    assert p2.phases[-1].t_end_s - p2.phases[-3].t_end_s == pytest.approx(cfg.final_double_support_s)
+    assert p2.phases[-1].support == p2.phases[-2].support == 0
+    assert p2.is_final and p2.num_steps_remaining == 1 and not plan.is_final
+    X_end = p2.com_state[-1]
+    mid = 0.5 * (p2.phases[-1].p_world_foot_end[0] + p2.phases[-1].p_world_foot_end[1])
+    assert np.linalg.norm(X_end[:2] - mid[:2]) < 0.03  # comes to rest between the feet
+    assert np.linalg.norm(X_end[3:]) < 0.05
+
+
+def test_swing_splines_hit_the_footholds_with_zero_velocity_and_acceleration():
+    fplan, state = straight_walk(4, 0.4)
+    plan = Planner().plan(fplan, 0, state).plan
+    for i in range(3):
+        step = fplan.steps[i]
+        halves = [p for p in plan.phases if p.swing_foot >= 0 and p.step_index == i]
+        assert len(halves) == 2
+        lift, land = halves
+        start = lift.p_world_foot[step.foot]
+        for t, target in ((lift.t_start_s, start), (land.t_end_s, step.p)):
+            ref = plan.swing_reference(t - 1e-12 if t == land.t_end_s else t)
+            np.testing.assert_allclose(ref.p, target, atol=1e-9)
+            np.testing.assert_allclose(ref.v, 0.0, atol=1e-6)
+            np.testing.assert_allclose(ref.a, 0.0, atol=1e-4)
+        # continuous through the apex, which is the clearance above the footholds
+        a = plan.swing_reference(lift.t_end_s - 1e-9)
+        b = plan.swing_reference(land.t_start_s + 1e-9)
+        np.testing.assert_allclose(a.p, b.p, atol=1e-6)
+        np.testing.assert_allclose(a.v, b.v, atol=1e-5)
+        assert a.p[2] == pytest.approx(max(start[2], step.p[2]) + PlannerConfig().swing_clearance_m)
+
+
+def test_orientations_follow_yaw_and_torso_averages_the_feet():
+    """Section II: foot orientation from the footstep yaw; torso yaw the mean of consecutive footsteps'."""
+    w = 0.125
+    steps = (Footstep(0, (0.3, w, 0.0), 0.3), Footstep(1, (0.5, -w + 0.05, 0.0), 0.3))
+    fplan = FootstepPlan(steps, 0.8, 0.15, torso_pitch=0.1)
+    state = ComFeetState(0, np.array([0, 0, 1.0, 0, 0, 0]), np.array([[0, w, 0.0], [0, -w, 0.0]]),
+                         np.array([[0, 0, 0, 1.0]] * 2))
+    plan = Planner().plan(fplan, 0, state).plan
+    land = [p for p in plan.phases if p.swing_foot == 0][-1]
+    q, w_, a = plan.foot_orientation(land.t_end_s, 0)
+    R = quat_to_matrix(q)
+    assert math.atan2(R[1, 0], R[0, 0]) == pytest.approx(0.3)
+    np.testing.assert_allclose(w_, 0, atol=1e-9)
+    qt, _, _ = plan.torso_orientation(land.t_end_s)
+    Rt = quat_to_matrix(qt)
+    assert math.atan2(Rt[1, 0], Rt[0, 0]) == pytest.approx(0.15)  # mean of 0.3 and 0
+    assert math.asin(-Rt[2, 0]) == pytest.approx(0.1)  # the task pitch
+    qt2, _, _ = plan.torso_orientation(plan.duration)
+    assert math.atan2(quat_to_matrix(qt2)[1, 0], quat_to_matrix(qt2)[0, 0]) == pytest.approx(0.3)
+
+
+def test_heel_strike_and_toe_off_cues():
+    fplan, state = straight_walk(4, 0.4, heel_toe=True)
+    cfg = PlannerConfig()
+    plan = Planner(cfg).plan(fplan, 0, state).plan
+    land = [p for p in plan.phases if p.heel_strike]
+    assert len(land) == 3
+    for ph in land:
+        f = ph.swing_foot
+        R = quat_to_matrix(ph.quat_world_foot_end[f])
+        assert math.asin(-R[2, 0]) == pytest.approx(-cfg.heel_strike_pitch_rad)  # toe up
+        heel = ph.p_world_foot_end[f] + R @ np.array([-0.5 * cfg.foot_length_m, 0, 0])
+        assert heel[2] == pytest.approx(fplan.steps[ph.step_index].p[2], abs=1e-9)  # heel on the ground
+        i = plan.phases.index(ph)
+        ds = plan.phases[i + 1]
+        assert ds.support == 0 and ds.cop_foot[f][0] < 0  # CoP on the heel ...
+        t_mid = 0.5 * (ds.t_start_s + ds.t_end_s)
+        nxt = plan.phases[i + 2] if i + 2 < len(plan.phases) else None
+        if nxt is not None:
+            assert ds.toe_off and ds.cop_foot[1 - f][0] > 0  # trailing foot on its toe
+            assert ds.cop_foot[f][0] < plan.cop_foot_at(t_mid, f)[0] < 0  # ... moving to the middle
