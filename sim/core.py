@@ -29,7 +29,8 @@ The plant (documented choices; the controller does not know them exactly):
 Safety fallback (paper-independent, ARCHITECTURE.md "Safety"): when a tick has no fresh command,
 the last command is held (re-evaluated with the current state) for at most `hold_s` (50 ms), then
 the sim switches to joint damping tau = -kd_damp v with kd_damp = `damping_gain_s` x effort
-limit (0.03 s: 26.7 N m s/rad at the knee, 0.75 at the wrists). Before any command: damping.
+limit (0.03 s: 26.7 N m s/rad at the knee, 0.75 at the wrists), capped at I_child / dt (explicit
+stability; 0.1 N m s/rad at the locked wry2). Before any command: damping.
 Both are counted (hold_ticks, damping_ticks).
 
 Sensors (sensors_t) with seeded noise (`NoiseConfig`): joint q, v, tau applied; IMU at the pelvis
@@ -285,7 +286,6 @@ class AtlasSim:
         if self.client < 0:
             raise SimError("cannot connect to PyBullet")
         self._effort = am.effort_limits()
-        self._kd_damp = c.damping_gain_s * self._effort
         self._pushes: list[Push] = list(c.pushes)
         self._build_world()
         self.counters = {"commands_applied": 0, "hold_ticks": 0, "damping_ticks": 0}
@@ -330,6 +330,13 @@ class AtlasSim:
         )
         self.mass = float(self._masses.sum())
         self._mass_list = self._masses.tolist()
+        # Fallback damping gains, capped so that the explicit -kd v on the lightest child link stays
+        # well inside explicit-Euler stability at 1 ms (kd dt / I <= 1; the locked wry2 hands have
+        # I = 1e-4 kg m^2, so their cap is 0.1 N m s/rad).
+        i_min = np.array(
+            [min(pb.getDynamicsInfo(self.robot, j, physicsClientId=cid)[2]) for j in self.joint_ids]
+        )
+        self._kd_damp = np.minimum(c.damping_gain_s * self._effort, i_min / c.dt_s)
         # Inertial offset of the base: T_pelvis_inertial, and its inverse for pelvis <- inertial.
         dyn = pb.getDynamicsInfo(self.robot, -1, physicsClientId=cid)
         self._p_pelvis_inertial, self._q_pelvis_inertial = dyn[3], dyn[4]
@@ -626,6 +633,11 @@ class AtlasSim:
             pelvis_height_m=self._pelvis_height,
             external_force_world=self._push.copy(),
         )
+
+    @property
+    def damping_gains(self) -> np.ndarray:
+        """(30,) fallback joint-damping gains kd_damp [N m s/rad] (tau = -kd_damp v)."""
+        return self._kd_damp.copy()
 
     @property
     def applied_torque(self) -> np.ndarray:

@@ -217,9 +217,7 @@ def test_fallback_holds_then_damps(quiet_sim):
         if i < 50:
             np.testing.assert_allclose(tau, np.clip(hold_tau, -limits, limits), atol=1e-9)
         else:
-            np.testing.assert_allclose(
-                tau, np.clip(-sim.config.damping_gain_s * limits * v, -limits, limits), atol=1e-9
-            )
+            np.testing.assert_allclose(tau, np.clip(-sim.damping_gains * v, -limits, limits), atol=1e-9)
     # A fresh command ends the fallback.
     sim.set_command(stand(sim))
     sim.step()

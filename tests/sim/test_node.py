@@ -80,7 +80,7 @@ def test_no_command_holds_then_damps_and_counts():
     assert c["hold_ticks"] == 50 and c["damping_ticks"] == 150
     # During damping the applied torque is -kd_damp v of the state it was computed from.
     lim = am.effort_limits()
-    kd = node.sim.config.damping_gain_s * lim
+    kd = node.sim.damping_gains
     for k in (160, 250):
         gt = ground_truth_t.decode(commander.ground_truth[k])
         tau_next = np.asarray(sensors_t.decode(sensors[k + 1]).tau_measured)
