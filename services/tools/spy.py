@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import argparse
 import os
-import shutil
 import sys
 from pathlib import Path
 
 from services.common import lcm_util
+from services.tools.lcmbin import lcm_program
 
 REPO = Path(__file__).resolve().parents[2]
 GEN = REPO / "build" / "lcmgen"
@@ -50,9 +50,8 @@ def classpath(gen: Path = GEN, extra: str | None = None) -> str:
 
 
 def spy_command(url: str | None = None) -> list[str]:
-    exe = Path(sys.executable).parent / "lcm-spy"
-    cmd = [str(exe) if exe.exists() else (shutil.which("lcm-spy") or "lcm-spy")]
-    return [*cmd, f"--lcm-url={lcm_util.resolve_url(url)}"]
+    """The wheel's lcm-spy launcher itself (it execs java), not the .venv/bin Python wrapper."""
+    return [lcm_program("lcm-spy"), f"--lcm-url={lcm_util.resolve_url(url)}"]
 
 
 def main(argv=None) -> int:
