@@ -1,0 +1,419 @@
+"""Pure core of the state estimator: `Estimator(config).step(sensors) -> (RobotState | None, status)`.
+
+Paper Section IV-G: the controller needs the root position, velocity, orientation, angular
+velocity and all joint positions and velocities, "gathered by several state estimators" (ref. [14],
+Xinjilefu et al.; the filter family of Bloesch et al. 2012). This core decouples them:
+
+1. Base orientation and angular velocity: `attitude.AttitudeFilter` (IMU quaternion + gyro,
+   gyro bias estimated continuously and, when standing still, from the gyro reading itself).
+2. Contacts: `contact.FootContact` per foot (ankle F/T normal force with hysteresis; NaN and stuck
+   sensors detected, their force replaced by the accelerometer-based estimate).
+3. Base position and velocity: `base_kf.BaseKF`, a filterpy KalmanFilter predicting with the
+   accelerometer (rotated to world, gravity removed) and corrected by stance-foot kinematics: one
+   pinocchio forward kinematics per tick (pelvis fixed at the identity, velocity [0, omega, qdot])
+   gives each sole's position p_P_sole and velocity omega x p_P_sole + J qdot in the pelvis frame.
+4. Joints: positions from the encoders as measured (their noise, ~1e-4 rad, is far below what a
+   filter's lag would cost); velocities optionally low-passed (first order, cutoff
+   `joint_velocity_cutoff_hz`; 0 = pass-through). See EstimatorConfig for the default and why.
+
+Initialization (first valid sample): the robot stands on flat ground. Orientation = the IMU's;
+the stance soles (F/T contact, both if none reads loaded) are assumed on z = 0, which fixes the
+pelvis height by forward kinematics; the pelvis x, y are `initial_x`, `initial_y` (0 unless given);
+velocity 0, biases 0. Every foot's remembered world position is its sole position at that instant.
+
+Bad input (never a NaN published; each problem is counted and named in the status):
+- wrong joint count / malformed arrays: rejected (not applied); if the tick is new, a dead-
+  reckoned state (constant velocity, last joints) is returned so lockstep consumers still get
+  an answer, with status degraded.
+- stale or repeated utime: rejected, no state returned.
+- gap in the ticks (missing sensor messages): predicted over the real elapsed time; counted;
+  a gap longer than max_gap_s resets the base velocity and covariance.
+- NaN/inf IMU parts: the attitude dead-reckons with the last rate, the base filter predicts at
+  constant velocity with inflated process noise; the kinematic update keeps it anchored.
+- NaN joint values: the last good value is used; a leg with a bad joint gives no kinematic
+  measurement.
+- NaN or stuck foot sensor: its normal force comes from the accelerometer fallback.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from services.common import atlas_model as am
+from services.common.pin_model import load_model, sole_frame_ids
+from services.common.state import NQ, NUM_JOINTS, NV, RobotState
+from services.estimator.attitude import AttitudeConfig, AttitudeFilter, matrix_to_quat, quat_to_matrix
+from services.estimator.base_kf import BaseKF, BaseKFConfig
+from services.estimator.contact import ContactConfig, FootContact
+
+LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+STATUS_OK, STATUS_DEGRADED, STATUS_ERROR = 0, 1, 2
+
+TOUCHDOWN_COUNTERS = ("touchdowns_left", "touchdowns_right")
+COUNTER_NAMES = (
+    "ticks", "published", "rejected_joint_count", "rejected_malformed", "rejected_stale",
+    "sensor_gaps", "missed_ticks", "resets", "imu_invalid", "joint_invalid",
+    "ft_invalid_left", "ft_invalid_right", "ft_stuck_left", "ft_stuck_right",
+    "touchdowns_left", "touchdowns_right", "no_stance_ticks", "output_nonfinite",
+)
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    attitude: AttitudeConfig = field(default_factory=AttitudeConfig)
+    base: BaseKFConfig = field(default_factory=BaseKFConfig)
+    contact: ContactConfig = field(default_factory=ContactConfig)
+    initial_x: float = 0.0  # pelvis x at start [m]
+    initial_y: float = 0.0  # pelvis y at start [m]
+    dt_nominal_s: float = 0.001  # sensor period [s]
+    max_gap_s: float = 0.1  # longer sensor gaps reset the base velocity [s]
+    # Joint-velocity low-pass cutoff [Hz], 0 = pass-through. The controller's damping terms want
+    # little lag: 0 keeps the encoder rates as measured (see the module docstring).
+    joint_velocity_cutoff_hz: float = 0.0
+    # Standing-still test for the gyro-bias aid: both feet in contact, every leg joint slower
+    # than still_joint_rate [rad/s], | |f| - g | < still_accel [m/s^2], |omega| < still_gyro [rad/s].
+    still_joint_rate: float = 0.05
+    still_accel: float = 0.3
+    still_gyro: float = 0.03
+    imu_invalid_q_scale: float = 100.0  # process-noise inflation without an accelerometer sample
+    quat_norm_tol: float = 0.05  # |‖quat‖ - 1| above this: the IMU quaternion is invalid
+    degraded_hold_s: float = 0.1  # a problem keeps status "degraded" this long [s]
+
+    def __post_init__(self):
+        if self.dt_nominal_s <= 0 or self.max_gap_s <= self.dt_nominal_s:
+            raise ValueError(f"EstimatorConfig: dt_nominal_s={self.dt_nominal_s} s, "
+                             f"max_gap_s={self.max_gap_s} s")
+        if self.joint_velocity_cutoff_hz < 0:
+            raise ValueError(f"EstimatorConfig: joint_velocity_cutoff_hz={self.joint_velocity_cutoff_hz} < 0")
+
+
+@dataclass
+class EstimatorStatus:
+    status: int  # 0 ok, 1 degraded, 2 error
+    message: str
+    compute_us: float  # compute time of this step [us] (wall clock, for the monitor only)
+    counters: dict[str, int]
+    utime: int = 0
+
+
+@dataclass
+class SensorSample:
+    """One sensors_t sample as numpy arrays (field names and units as in lcmtypes/sensors_t.lcm)."""
+
+    utime: int
+    tick: int
+    num_joints: int
+    q_measured: np.ndarray  # [rad]
+    v_measured: np.ndarray  # [rad/s]
+    tau_measured: np.ndarray  # [N m]
+    quat_world_imu: np.ndarray  # x y z w
+    angular_velocity_imu: np.ndarray  # [rad/s], pelvis frame
+    linear_acceleration_imu: np.ndarray  # specific force [m/s^2], pelvis frame
+    wrench_foot_ft: np.ndarray  # (2, 6) force [N], torque [N m], foot frame
+
+    @classmethod
+    def from_any(cls, s) -> SensorSample:
+        """From a sensors_t message, sim.core.Sensors (fields q, v, tau), or any object with the
+        sensors_t attribute names. Raises ValueError/TypeError/AttributeError if unusable."""
+        if isinstance(s, SensorSample):
+            return s
+        f = np.asarray
+        q = s.q_measured if hasattr(s, "q_measured") else s.q
+        v = s.v_measured if hasattr(s, "v_measured") else s.v
+        tau = s.tau_measured if hasattr(s, "tau_measured") else s.tau
+        return cls(
+            utime=int(s.utime), tick=int(s.tick), num_joints=int(getattr(s, "num_joints", len(q))),
+            q_measured=f(q, dtype=float), v_measured=f(v, dtype=float), tau_measured=f(tau, dtype=float),
+            quat_world_imu=f(s.quat_world_imu, dtype=float),
+            angular_velocity_imu=f(s.angular_velocity_imu, dtype=float),
+            linear_acceleration_imu=f(s.linear_acceleration_imu, dtype=float),
+            wrench_foot_ft=f(s.wrench_foot_ft, dtype=float),
+        )
+
+
+class Estimator:
+    """Floating-base state estimator (module docstring). One instance per sensor stream."""
+
+    def __init__(self, config: EstimatorConfig = EstimatorConfig()):
+        self.config = config
+        self.model = load_model()
+        self.data = self.model.createData()
+        self.sole_ids = sole_frame_ids()
+        self.mass = float(pin.computeTotalMass(self.model))  # [kg]
+        self.attitude = AttitudeFilter(config.attitude)
+        self.base = BaseKF(config.base)
+        self.feet = [FootContact(config.contact) for _ in range(2)]
+        self.leg_joints = [
+            np.array([i for i, n in enumerate(am.JOINT_NAMES) if n.startswith(side)])
+            for side in ("l_leg_", "r_leg_")
+        ]
+        self._legs = np.concatenate(self.leg_joints)
+        self.counters = {k: 0 for k in COUNTER_NAMES}
+        self.initialized = False
+        self.last_utime: int | None = None
+        self.last_state: RobotState | None = None
+        self.q_joints = am.joint_vector(am.nominal_standing_q())  # last good joint angles [rad]
+        self.v_joints = np.zeros(NUM_JOINTS)  # last good joint rates [rad/s]
+        self.v_joints_filtered = np.zeros(NUM_JOINTS)
+        self.p_W_foot = np.zeros((2, 3))  # remembered sole centre of each foot [m]
+        self.p_P_sole = np.zeros((2, 3))  # sole centre in the pelvis frame [m]
+        self.v_P_sole = np.zeros((2, 3))  # sole velocity relative to the pelvis, pelvis frame [m/s]
+        self.still = False
+        self._q_fk = pin.neutral(self.model)
+        self._v_fk = np.zeros(self.model.nv)
+        self._last_problem_utime = -(10**18)
+        self._message = "waiting for the first sensor sample"
+        self._problems: list[str] = []
+        self._error = False
+        self._lp_dt = None
+        self._lp_alpha = 1.0
+        self._f_total_z = self.mass * 9.81  # last total vertical ground force [N]
+
+    # ------------------------------------------------------------------------------ helpers
+    def _problem(self, counter: str | None, text: str) -> None:
+        if counter is not None:
+            self.counters[counter] += 1
+        self._problems.append(text)
+
+    def _status(self, utime: int, t0: float) -> EstimatorStatus:
+        if self._problems:
+            self._message = "; ".join(self._problems)
+            self._last_problem_utime = utime
+        if not self.initialized or self._error:
+            level = STATUS_ERROR
+        elif utime - self._last_problem_utime <= self.config.degraded_hold_s * 1e6:
+            level = STATUS_DEGRADED
+        else:
+            level = STATUS_OK
+            self._message = "ok"
+        compute_us = (time.perf_counter() - t0) * 1e6
+        return EstimatorStatus(level, self._message, compute_us, dict(self.counters), utime)
+
+    def _kinematics(self, omega: np.ndarray, qdot: np.ndarray) -> None:
+        """One forward kinematics, pelvis at the identity: sole positions and velocities (pelvis frame)."""
+        self._q_fk[7:] = self.q_joints
+        self._v_fk[3:6] = omega
+        self._v_fk[6:] = qdot
+        pin.forwardKinematics(self.model, self.data, self._q_fk, self._v_fk)
+        for i, fid in enumerate(self.sole_ids):
+            pin.updateFramePlacement(self.model, self.data, fid)
+            self.p_P_sole[i] = self.data.oMf[fid].translation
+            self.v_P_sole[i] = pin.getFrameVelocity(self.model, self.data, fid, LWA).linear
+
+    def _output(self, utime: int, tick: int) -> RobotState:
+        R = self.attitude.R_world_pelvis
+        q = np.empty(NQ)
+        q[0:3] = self.base.p_W
+        q[3:7] = matrix_to_quat(R)
+        q[7:] = self.q_joints
+        v = np.empty(NV)
+        v[0:3] = R.T @ self.base.v_W
+        v[3:6] = self.attitude.omega
+        v[6:] = self.v_joints_filtered
+        l, r = self.feet
+        st = RobotState(utime=utime, tick=tick, q=q, v=v, contact=np.array([l.contact, r.contact]),
+                        force_z=np.array([l.force_z, r.force_z]), source="estimated")
+        if not math.isfinite(q.sum() + v.sum() + l.force_z + r.force_z):
+            self._problem("output_nonfinite", f"non-finite output at tick {tick}: last good state held")
+            self._error = True
+            if self.last_state is None:
+                raise RuntimeError(f"estimator: non-finite first state at tick {tick}")
+            self._recover()
+            last = self.last_state
+            st = RobotState(utime=utime, tick=tick, q=last.q.copy(), v=last.v.copy(),
+                            contact=last.contact.copy(), force_z=last.force_z.copy(), source="estimated")
+        self.last_state = st
+        self.counters["published"] += 1
+        return st
+
+    def _recover(self) -> None:
+        """Reset the filters to the last good state after a non-finite result (should not happen)."""
+        last = self.last_state
+        self.attitude.reset(quat_to_matrix(last.q[3:7]), np.zeros(3))
+        R = self.attitude.R_world_pelvis
+        self.base.reset(last.q[0:3], R @ last.v[0:3])
+        self.v_joints_filtered[:] = last.v[6:]
+
+    # ------------------------------------------------------------------------------ step
+    def step(self, sensors) -> tuple[RobotState | None, EstimatorStatus]:
+        """Estimate the state for one sensor sample (sensors_t or SensorSample)."""
+        t0 = time.perf_counter()
+        self._problems = []
+        self._error = False
+        self.counters["ticks"] += 1
+        try:
+            s = SensorSample.from_any(sensors)
+        except (ValueError, TypeError, AttributeError) as e:
+            self._problem("rejected_malformed", f"malformed sensor message: {e}")
+            return None, self._status(self.last_utime or 0, t0)
+        utime, tick = s.utime, s.tick
+        if self.last_utime is not None and utime <= self.last_utime:
+            self._problem("rejected_stale", f"stale sensor sample utime {utime} <= last {self.last_utime}")
+            return None, self._status(self.last_utime, t0)
+
+        n = NUM_JOINTS
+        if s.num_joints != n or any(a.shape != (n,) for a in (s.q_measured, s.v_measured, s.tau_measured)):
+            self._problem("rejected_joint_count", f"tick {tick}: num_joints={s.num_joints}, arrays "
+                          f"{s.q_measured.shape} {s.v_measured.shape} {s.tau_measured.shape}, expected {n}")
+            return self._dead_reckon(utime, tick), self._status(utime, t0)
+        if s.quat_world_imu.shape != (4,) or s.angular_velocity_imu.shape != (3,) or \
+                s.linear_acceleration_imu.shape != (3,) or s.wrench_foot_ft.shape != (2, 6):
+            self._problem("rejected_malformed", f"tick {tick}: IMU or F/T array of the wrong shape")
+            return self._dead_reckon(utime, tick), self._status(utime, t0)
+
+        # ---- validity of each sensor group (one sum tells whether everything is finite)
+        quat, gyro, f_imu = s.quat_world_imu, s.angular_velocity_imu, s.linear_acceleration_imu
+        all_finite = math.isfinite(s.q_measured.sum() + s.v_measured.sum() + quat.sum() + gyro.sum()
+                                   + f_imu.sum() + s.wrench_foot_ft.sum())
+        qn2 = float(quat @ quat)
+        quat_ok = math.isfinite(qn2) and abs(math.sqrt(qn2) - 1.0) < self.config.quat_norm_tol
+        if not all_finite:
+            gyro = gyro if math.isfinite(gyro.sum()) else None
+            f_imu = f_imu if math.isfinite(f_imu.sum()) else None
+        if not quat_ok or gyro is None or f_imu is None:
+            bad = [nm for nm, ok in (("quaternion", quat_ok), ("gyro", gyro is not None),
+                                     ("accelerometer", f_imu is not None)) if not ok]
+            self._problem("imu_invalid", f"tick {tick}: IMU {', '.join(bad)} invalid")
+        joints_ok = all_finite or math.isfinite(s.q_measured.sum() + s.v_measured.sum())
+        if not joints_ok:
+            q_ok = np.isfinite(s.q_measured)
+            v_ok = np.isfinite(s.v_measured)
+            bad = [am.JOINT_NAMES[i] for i in np.flatnonzero(~(q_ok & v_ok))]
+            self._problem("joint_invalid", f"tick {tick}: non-finite encoder values for {', '.join(bad[:4])}")
+            leg_ok = [bool(q_ok[ix].all() and v_ok[ix].all()) for ix in self.leg_joints]
+            self.q_joints[q_ok] = s.q_measured[q_ok]
+            self.v_joints[v_ok] = s.v_measured[v_ok]
+        else:
+            leg_ok = [True, True]
+            self.q_joints[:] = s.q_measured
+            self.v_joints[:] = s.v_measured
+        ft_ok = []
+        for i, foot in enumerate(self.feet):
+            side = ("left", "right")[i]
+            ok = foot.check(s.wrench_foot_ft[i])
+            if not ok:
+                if foot.stuck:
+                    self._problem(f"ft_stuck_{side}", f"{side} foot F/T sensor stuck (identical readings)")
+                else:
+                    self._problem(f"ft_invalid_{side}", f"{side} foot F/T sensor non-finite")
+            ft_ok.append(ok)
+
+        if not self.initialized:
+            if not (quat_ok and all(leg_ok)):
+                self._problem(None, f"tick {tick}: cannot initialize without a valid IMU quaternion "
+                              "and leg joint angles")
+                return None, self._status(utime, t0)
+            self._initialize(s, quat, gyro, ft_ok)
+            self.last_utime = utime
+            return self._output(utime, tick), self._status(utime, t0)
+
+        # ---- time step
+        c = self.config
+        dt = (utime - self.last_utime) * 1e-6
+        self.last_utime = utime
+        if dt > 1.5 * c.dt_nominal_s:
+            missed = int(round(dt / c.dt_nominal_s)) - 1
+            self.counters["missed_ticks"] += missed
+            self._problem("sensor_gaps", f"tick {tick}: {missed} sensor samples missing "
+                          f"({dt * 1e3:.1f} ms gap)")
+        if dt > c.max_gap_s:
+            self._problem("resets", f"tick {tick}: gap {dt:.3f} s > max_gap_s: base velocity reset")
+            self.base.reset(self.base.p_W.copy(), np.zeros(3), self.base.b_a.copy())
+            dt = c.dt_nominal_s
+
+        # ---- 1. attitude
+        self.attitude.step(dt, gyro, quat_to_matrix(quat) if quat_ok else None, still=self.still)
+        R = self.attitude.R_world_pelvis
+        omega = self.attitude.omega
+
+        # ---- joint-velocity filter
+        self._filter_joint_velocities(dt)
+
+        # ---- 3a. predict the base
+        self.base.predict(dt, R, f_imu, q_scale=1.0 if f_imu is not None else c.imu_invalid_q_scale)
+
+        # ---- kinematics (one FK) and 2. contacts
+        self._kinematics(omega, self.v_joints)
+        if f_imu is not None:
+            self._f_total_z = self.mass * float(R[2] @ f_imu)
+        fz = [float(s.wrench_foot_ft[i, 2]) if ft_ok[i] else None for i in range(2)]
+        for i in range(2):
+            if fz[i] is None:  # bad sensor: total vertical force from the accelerometer minus the other foot
+                other = fz[1 - i]
+                fz[i] = max(0.0, self._f_total_z - other if other is not None else 0.5 * self._f_total_z)
+        p_W = self.base.p_W
+        Rp = self.p_P_sole @ R.T  # rows: R p_P_sole_i [m]
+        for i, foot in enumerate(self.feet):
+            if foot.update(fz[i]):
+                self.counters[TOUCHDOWN_COUNTERS[i]] += 1
+                self.p_W_foot[i] = p_W + Rp[i]
+
+        # ---- 3b. kinematic measurement from the stance feet, weighted by their normal forces
+        w = [max(f.force_z, 1.0) if f.contact and leg_ok[i] else 0.0 for i, f in enumerate(self.feet)]
+        w_sum = w[0] + w[1]
+        if w_sum > 0.0:
+            Rv = self.v_P_sole @ R.T  # rows: R (omega x p_P_sole_i + J_i qdot) [m/s]
+            a, b = w[0] / w_sum, w[1] / w_sum
+            self.base.update(a * (self.p_W_foot[0] - Rp[0]) + b * (self.p_W_foot[1] - Rp[1]),
+                             -(a * Rv[0] + b * Rv[1]))
+        else:
+            self.counters["no_stance_ticks"] += 1
+
+        # ---- standing-still test for the next attitude step
+        self.still = bool(
+            all(f.contact for f in self.feet) and joints_ok and gyro is not None and f_imu is not None
+            and np.abs(self.v_joints_filtered[self._legs]).max() < c.still_joint_rate
+            and abs(math.sqrt(float(f_imu @ f_imu)) - 9.81) < c.still_accel
+            and np.abs(omega).max() < c.still_gyro
+        )
+        return self._output(utime, tick), self._status(utime, t0)
+
+    def _filter_joint_velocities(self, dt: float) -> None:
+        fc = self.config.joint_velocity_cutoff_hz
+        if fc <= 0.0:
+            self.v_joints_filtered[:] = self.v_joints
+            return
+        if dt != self._lp_dt:
+            self._lp_alpha = 1.0 - np.exp(-2.0 * np.pi * fc * dt)
+            self._lp_dt = dt
+        self.v_joints_filtered += self._lp_alpha * (self.v_joints - self.v_joints_filtered)
+
+    def _initialize(self, s: SensorSample, quat: np.ndarray, gyro, ft_ok: list[bool]) -> None:
+        """First state: standing on z = 0 at (initial_x, initial_y) (module docstring)."""
+        R = quat_to_matrix(quat)
+        self.attitude.reset(R, np.zeros(3))
+        if gyro is not None:
+            self.attitude.omega = gyro.copy()
+        self.v_joints_filtered[:] = self.v_joints
+        self._kinematics(self.attitude.omega, self.v_joints)
+        stance = []
+        for i, foot in enumerate(self.feet):
+            foot.reset(float(s.wrench_foot_ft[i, 2]) if ft_ok[i] else 0.0)
+            if foot.contact:
+                stance.append(i)
+        if not stance:
+            stance = [0, 1]
+            for foot in self.feet:
+                foot.contact = True
+        p_W_sole_rel = self.p_P_sole @ R.T  # R p_P_sole for each foot, rows
+        z = -float(np.mean([p_W_sole_rel[i, 2] for i in stance]))
+        p_W = np.array([self.config.initial_x, self.config.initial_y, z])
+        self.base.reset(p_W, np.zeros(3), np.zeros(3))
+        self.p_W_foot[:] = p_W + p_W_sole_rel
+        self.initialized = True
+
+    def _dead_reckon(self, utime: int, tick: int) -> RobotState | None:
+        """State for a rejected but new tick: constant-velocity prediction, joints held."""
+        if not self.initialized:
+            return None
+        dt = min((utime - self.last_utime) * 1e-6, self.config.max_gap_s)
+        self.last_utime = utime
+        R = self.attitude.R_world_pelvis
+        self.attitude.step(dt, None, None)
+        self.base.predict(dt, R, None, q_scale=self.config.imu_invalid_q_scale)
+        return self._output(utime, tick)

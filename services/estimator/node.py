@@ -1,0 +1,99 @@
+"""LCM shell of the estimator: ATLAS_SENSORS in; ATLAS_STATE (robot_state_t, source "estimated")
+and ESTIMATOR_STATUS (service_status_t) out, one of each per sensor sample, same tick and utime.
+
+    python -m services.estimator --lcm-url URL [--initial-x M --initial-y M]
+
+It never reads ATLAS_GROUND_TRUTH. compute_us in the status is the whole handler time of the
+tick (decode, Estimator.step, encode) [us], wall clock; the message-free part alone is the
+core's (see services/bench/estimator_bench.py for both).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import struct
+import time
+from dataclasses import replace
+
+from services.common import lcm_util
+from services.estimator.core import Estimator, EstimatorConfig
+
+
+class EstimatorNode:
+    """Decode -> Estimator.step -> encode; usable in-process with an lcm.LCM (e.g. memq://)."""
+
+    def __init__(self, lc, config: EstimatorConfig = EstimatorConfig(),
+                 sensors_channel: str = lcm_util.SENSORS, state_channel: str = lcm_util.STATE,
+                 status_channel: str = lcm_util.ESTIMATOR_STATUS,
+                 status_every: int = 1):
+        self.lc = lc
+        self.core = Estimator(config)
+        self.state_channel = state_channel
+        self.status_channel = status_channel
+        self.status_every = max(1, int(status_every))
+        self.rejects = lcm_util.RejectCounter("estimator")
+        self.handled = 0
+        self.subscription = lc.subscribe(sensors_channel, self.on_sensors)
+
+    def on_sensors(self, channel: str, data: bytes) -> None:
+        from atlas_lcm import sensors_t
+
+        t0 = time.perf_counter()
+        try:
+            msg = sensors_t.decode(data)
+        except (ValueError, struct.error) as e:
+            self.rejects.reject("decode", f"{channel}: {e}")
+            msg = None
+        if msg is None:
+            state, status = None, None
+        else:
+            state, status = self.core.step(msg)
+        if state is not None:
+            self.lc.publish(self.state_channel, lcm_util.state_to_msg(state).encode())
+        self.handled += 1
+        if status is None or self.handled % self.status_every == 0 or status.status != 0:
+            counters = dict(status.counters) if status is not None else dict(self.core.counters)
+            counters["rejected_decode"] = self.rejects.counts["decode"]
+            level = status.status if status is not None else 1
+            text = status.message if status is not None else self.rejects.last_message
+            utime = status.utime if status is not None else (self.core.last_utime or 0)
+            compute_us = (time.perf_counter() - t0) * 1e6
+            msg = lcm_util.status_msg("estimator", utime, level, text, compute_us, counters)
+            self.lc.publish(self.status_channel, msg.encode())
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m services.estimator", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--lcm-url", default=None)
+    ap.add_argument("--sensors-channel", default=lcm_util.SENSORS)
+    ap.add_argument("--state-channel", default=lcm_util.STATE)
+    ap.add_argument("--status-channel", default=lcm_util.ESTIMATOR_STATUS)
+    ap.add_argument("--initial-x", type=float, default=0.0, help="pelvis x at start [m]")
+    ap.add_argument("--initial-y", type=float, default=0.0, help="pelvis y at start [m]")
+    ap.add_argument("--joint-velocity-cutoff-hz", type=float, default=None,
+                    help="joint-velocity low-pass cutoff [Hz], 0 = pass-through (default: EstimatorConfig)")
+    ap.add_argument("--status-every", type=int, default=1, help="publish ESTIMATOR_STATUS every N ticks "
+                    "(always when not ok)")
+    args = ap.parse_args(argv)
+    log = lcm_util.setup_logging("estimator")
+    config = EstimatorConfig(initial_x=args.initial_x, initial_y=args.initial_y)
+    if args.joint_velocity_cutoff_hz is not None:
+        config = replace(config, joint_velocity_cutoff_hz=args.joint_velocity_cutoff_hz)
+    lc = lcm_util.make_lcm(args.lcm_url)
+    node = EstimatorNode(lc, config, args.sensors_channel, args.state_channel, args.status_channel,
+                         args.status_every)
+    log.info("estimating from %s on %s -> %s", args.sensors_channel, lcm_util.resolve_url(args.lcm_url),
+             args.state_channel)
+    running = [True]
+    signal.signal(signal.SIGTERM, lambda *_: running.__setitem__(0, False))
+    try:
+        while running[0]:
+            lc.handle_timeout(100)
+    except KeyboardInterrupt:
+        pass
+    c = node.core.counters
+    log.info("handled %d sensor messages, published %d states; counters %s", node.handled, c["published"],
+             {k: v for k, v in c.items() if v})
+    return 0
