@@ -35,6 +35,19 @@ def _bench_core(terrain: str) -> dict:
     sim = AtlasSim(SimConfig(terrain=terrain))
     cmd = _stand(sim)
     step, bare, read, msgs = [], [], [], []
+    real_step, real_read = pb.stepSimulation, sim._read_state
+
+    def timed_step(*args, **kwargs):  # stepSimulation timed inside the real tick
+        t = time.perf_counter()
+        real_step(*args, **kwargs)
+        bare.append(time.perf_counter() - t)
+
+    def timed_read():
+        t = time.perf_counter()
+        real_read()
+        read.append(time.perf_counter() - t)
+
+    pb.stepSimulation, sim._read_state = timed_step, timed_read
     try:
         for _ in range(TICKS):
             t0 = time.perf_counter()
@@ -46,25 +59,19 @@ def _bench_core(terrain: str) -> dict:
             t2 = time.perf_counter()
             step.append(t1 - t0)
             msgs.append(t2 - t1)
-        for _ in range(300):
-            t0 = time.perf_counter()
-            pb.stepSimulation(physicsClientId=sim.client)
-            t1 = time.perf_counter()
-            sim._read_state()
-            t2 = time.perf_counter()
-            bare.append(t1 - t0)
-            read.append(t2 - t1)
     finally:
+        pb.stepSimulation = real_step
         sim.close()
     total = np.asarray(step) + np.asarray(msgs)
+    overhead = total - np.asarray(bare)
     return {
         "tick_us": _stats(list(total)),
-        "step_us": _stats(step),
         "stepSimulation_us": _stats(bare),
+        "python_overhead_us": _stats(list(overhead)),
         "read_state_us": _stats(read),
         "messages_us": _stats(msgs),
         "steps_per_s": float(1.0 / np.median(total)),
-        "python_overhead_fraction": float(1.0 - np.median(bare) / np.median(total)),
+        "python_overhead_fraction": float(np.median(overhead / total)),
     }
 
 
