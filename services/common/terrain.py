@@ -238,8 +238,14 @@ def slope(
             (0.5 * landing_length, hw, 0.5 * (rise - bottom)),
         )
     )
-    params = dict(angle=angle, start_x=start_x, ramp_length=ramp_length, landing_length=landing_length,
-                  width=width, rise=rise)
+    params = dict(
+        angle=angle,
+        start_x=start_x,
+        ramp_length=ramp_length,
+        landing_length=landing_length,
+        width=width,
+        rise=rise,
+    )
     return Terrain("slope", boxes, params)
 
 
@@ -262,11 +268,14 @@ def stairs(
         top = (i + 1) * height
         length = run if (i < count - 1 or landing_length <= 0) else run + landing_length
         boxes.append(
-            Box((start_x + i * run + 0.5 * length, 0.0, 0.5 * (top + bottom)),
-                (0.5 * length, hw, 0.5 * (top - bottom)))
+            Box(
+                (start_x + i * run + 0.5 * length, 0.0, 0.5 * (top + bottom)),
+                (0.5 * length, hw, 0.5 * (top - bottom)),
+            )
         )
-    params = dict(height=height, run=run, count=count, start_x=start_x, landing_length=landing_length,
-                  width=width)
+    params = dict(
+        height=height, run=run, count=count, start_x=start_x, landing_length=landing_length, width=width
+    )
     return Terrain("stairs", boxes, params)
 
 
@@ -294,20 +303,35 @@ def rough(
     boxes = [_floor()]
     mean = 0.0
     for i in range(n_rows):
-        mean = float(np.clip(mean + rng.uniform(-height_step, height_step) + 0.5 * height_step * (i < 3),
-                             0.0, max_height))
+        mean = float(
+            np.clip(
+                mean + rng.uniform(-height_step, height_step) + 0.5 * height_step * (i < 3), 0.0, max_height
+            )
+        )
         for j in range(n_cols):
             top = max(0.01, mean + rng.uniform(-jitter, jitter))
             roll, pitch = rng.uniform(-max_tilt, max_tilt, size=2)
             cx = start_x + (i + 0.5) * cell
             cy = -0.5 * width + (j + 0.5) * cell
             boxes.append(
-                Box((cx, cy, 0.5 * (top + bottom)),
+                Box(
+                    (cx, cy, 0.5 * (top + bottom)),
                     (0.5 * cell + overlap, 0.5 * cell + overlap, 0.5 * (top - bottom)),
-                    (float(roll), float(pitch), 0.0))
+                    (float(roll), float(pitch), 0.0),
+                )
             )
-    params = dict(seed=seed, start_x=start_x, length=length, width=width, cell=cell, max_height=max_height,
-                  height_step=height_step, jitter=jitter, max_tilt=max_tilt, overlap=overlap)
+    params = dict(
+        seed=seed,
+        start_x=start_x,
+        length=length,
+        width=width,
+        cell=cell,
+        max_height=max_height,
+        height_step=height_step,
+        jitter=jitter,
+        max_tilt=max_tilt,
+        overlap=overlap,
+    )
     return Terrain("rough", boxes, params)
 
 
