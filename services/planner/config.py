@@ -55,7 +55,7 @@ class SolverSettings:
     """DDP settings (II-C, II-D)."""
 
     max_iterations: int = 30
-    tol_rel: float = 1e-6  # stop when |J_prev - J| <= tol_rel |J| + tol_abs (cost-to-go at X0)
+    tol_rel: float = 1e-4  # stop when |J_prev - J| <= tol_rel |J| + tol_abs (cost-to-go at X0)
     tol_abs: float = 1e-9
     # True: full DDP backward pass of II-C (with V_X f_XX, V_X f_uX, V_X f_uu); False: iLQR
     # (Gauss-Newton, those terms dropped). Default iLQR, measured: from the LQR initialisation of

@@ -112,19 +112,32 @@ def lqr_at(Xs: np.ndarray, us: np.ndarray, pz: float, dt: float, m: float, Q: np
 def rollout(prob: Problem, policy: Policy, du: np.ndarray | None = None, alpha: float = 0.0
             ) -> tuple[np.ndarray, np.ndarray] | None:
     """Forward pass (II-D): u_new = (u - alpha du) - K (X_new - X), X_new,0 = X0. None if the COM
-    falls to the support height (the model is singular there)."""
+    falls to the support height (the model is singular there). Pure-float loop: a knot costs a few
+    microseconds, less than the numpy call overhead of a vectorised step."""
     N, dt, m = prob.N, prob.dt, prob.m
     g = GRAVITY_MPS2
-    Xb, ub, Kb = policy.X, policy.u, policy.K
-    uff = ub if du is None else ub - alpha * du
-    pz = prob.pz
-    Xn = np.empty((N + 1, 6))
-    un = np.empty((N, 3))
-    Xn[0] = prob.X0
+    uff = policy.u if du is None else policy.u - alpha * du
+    Kl = np.asarray(policy.K).reshape(N, 18).tolist()
+    Xbl = np.asarray(policy.X).tolist()
+    ul = uff.tolist()
+    pz = prob.pz.tolist()
+    Xn = [None] * (N + 1)
+    un = [None] * N
     x, y, z, vx, vy, vz = (float(v) for v in prob.X0)
+    Xn[0] = [x, y, z, vx, vy, vz]
     for t in range(N):
-        u = uff[t] - Kb[t] @ (Xn[t] - Xb[t])
-        px, py, fz = float(u[0]), float(u[1]), float(u[2])
+        xb = Xbl[t]
+        d0 = x - xb[0]
+        d1 = y - xb[1]
+        d2 = z - xb[2]
+        d3 = vx - xb[3]
+        d4 = vy - xb[4]
+        d5 = vz - xb[5]
+        k = Kl[t]
+        ub = ul[t]
+        px = ub[0] - (k[0] * d0 + k[1] * d1 + k[2] * d2 + k[3] * d3 + k[4] * d4 + k[5] * d5)
+        py = ub[1] - (k[6] * d0 + k[7] * d1 + k[8] * d2 + k[9] * d3 + k[10] * d4 + k[11] * d5)
+        fz = ub[2] - (k[12] * d0 + k[13] * d1 + k[14] * d2 + k[15] * d3 + k[16] * d4 + k[17] * d5)
         zz = z - pz[t]
         if zz < 0.05:
             return None
@@ -135,18 +148,11 @@ def rollout(prob: Problem, policy: Policy, du: np.ndarray | None = None, alpha: 
         x += vx * dt
         y += vy * dt
         z += vz * dt
-        un[t, 0] = px
-        un[t, 1] = py
-        un[t, 2] = fz
-        Xn[t + 1, 0] = x
-        Xn[t + 1, 1] = y
-        Xn[t + 1, 2] = z
-        Xn[t + 1, 3] = vx
-        Xn[t + 1, 4] = vy
-        Xn[t + 1, 5] = vz
+        un[t] = [px, py, fz]
+        Xn[t + 1] = [x, y, z, vx, vy, vz]
     if not math.isfinite(x + y + z + vx + vy + vz):
         return None
-    return Xn, un
+    return np.array(Xn), np.array(un)
 
 
 def total_cost(prob: Problem, X: np.ndarray, u: np.ndarray, P: np.ndarray) -> float:
@@ -263,8 +269,9 @@ class DDP:
             S = Minv @ Hh[6:, :7]  # [K | du]
             S_all[t] = S
             V = Hh[:6, :7] - Hh[:6, 7:] @ S
-            V[:, :6] += V[:, :6].T
-            V[:, :6] *= 0.5
+            if not t & 15:  # V_XX is symmetric up to round-off: re-symmetrise now and then
+                V[:, :6] += V[:, :6].T
+                V[:, :6] *= 0.5
             d0, d1_, d2_ = S[:, 6].tolist()
             dV1 += d0 * q0 + d1_ * q1 + d2_ * q2
         K = S_all[:, :, :6]
@@ -310,6 +317,12 @@ class DDP:
                 status = "Quu not positive definite at the largest regularisation"
                 break
             Kn, du, dV1, dV2 = bw
+            if it > 1 and 0.5 * dV1 <= s.tol_rel * abs(J) + s.tol_abs:
+                # the full step would change the cost-to-go at X0 by about dV1 / 2 (exact for an LQ
+                # problem): converged without another forward pass; keep the gains of this pass
+                K = Kn
+                converged = True
+                break
             accepted = False
             for alpha in s.line_search:
                 traj = rollout(prob, Policy(X, u, Kn), du, alpha)

@@ -32,7 +32,7 @@ import numpy as np
 
 from services.common.walking_plan import STATUS_INVALID_FOOTSTEPS, STATUS_OK, WalkingPlan
 from services.planner.config import PlannerConfig
-from services.planner.core import ComFeetState, FootstepPlan, Planner
+from services.planner.core import ComFeetState, FootstepError, FootstepPlan, Planner, validate_footsteps
 
 log = logging.getLogger("planner")
 
@@ -209,10 +209,29 @@ class PlannerNode:
             return
         walking = self.last_good is not None and self.state is not None and not self.last_good.is_finished(
             self.last_good.rel_time(self.state.utime))
-        if self.state is None or walking:
-            self.pending = fplan  # planned at the first state / applied at the next touchdown
+        if self.state is None:
+            self.pending = fplan  # planned at the first state
+            return
+        if walking:
+            # applied at the next touchdown; checked now against the feet as they will be then
+            try:
+                validate_footsteps(fplan, 0, self._feet_after_current_step(), self.planner.config)
+            except FootstepError as e:
+                self._refuse(fplan, str(e))
+                return
+            self.last_plan_id = fplan.plan_id
+            self.pending = fplan
             return
         self._start_plan(fplan, from_standing=True)
+
+    def _feet_after_current_step(self) -> np.ndarray:
+        """Sole positions at the next double support of the plan in force (2, 3) [m]."""
+        plan = self.last_good
+        i = plan.phase_index(plan.rel_time(self.state.utime))
+        for ph in plan.phases[i:]:
+            if ph.swing_foot < 0:
+                return ph.p_world_foot_end
+        return plan.phases[-1].p_world_foot_end
 
     def _on_controller_status(self, channel, data):
         from atlas_lcm import controller_status_t

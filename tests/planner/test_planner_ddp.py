@@ -15,15 +15,21 @@ from services.planner.demo import straight_walk
 
 def test_cost_decreases_monotonically_and_converges():
     fplan, state = straight_walk(4, 0.35)
-    res = Planner().plan(fplan, 0, state)
-    sol = res.solution
+    sol = Planner().plan(fplan, 0, state).solution
     h = np.array(sol.cost_history)
     assert sol.converged and sol.status == "ok"
-    assert len(h) >= 3
+    assert len(h) >= 2
     assert np.all(np.diff(h) < 0), h  # every accepted iteration lowers the cost
     assert h[-1] < 1e-2 * h[0]  # the LQR initial trajectory is far from optimal
-    assert (h[-2] - h[-1]) <= 1e-5 * h[-1]  # and the cost-to-go stopped changing
-    assert sol.iterations < 15
+    assert sol.iterations < 10
+    # stopped where the cost-to-go no longer changes: iterating much longer gains < 0.1 %
+    tight = PlannerConfig(solver=SolverSettings(tol_rel=1e-10, max_iterations=60))
+    best = Planner(tight).plan(fplan, 0, state).solution
+    assert best.converged
+    h2 = np.array(best.cost_history)
+    assert np.all(np.diff(h2) < 0)
+    assert (h2[-2] - h2[-1]) <= 1e-8 * h2[-1]  # converges (the changes vanish)
+    assert best.cost <= sol.cost <= best.cost * (1 + 1e-3)
 
 
 def test_full_ddp_and_ilqr_reach_the_same_optimum():

@@ -70,7 +70,6 @@ def step_up_plan(height=0.2):
 
 def test_step_up_gives_a_smooth_rise_in_com_height():
     fplan, state = step_up_plan(0.2)
-    heights = {}
     res = Planner(PlannerConfig(), height_fn=lambda x, y: 0.2 if x > 0.2 else 0.0).plan(fplan, 0, state)
     plan, sol = res.plan, res.solution
     assert plan.status == 0 and sol.converged
@@ -87,7 +86,6 @@ def test_step_up_gives_a_smooth_rise_in_com_height():
     # the rise happens while stepping up, not before the first step or after the end
     t_first_lift = plan.phases[1].t_start_s
     assert np.ptp(z[: int(t_first_lift / plan.dt) // 2]) < 0.01
-    heights["apex"] = max(c[0] for p in plan.phases if p.swing_foot == 0 for c in [p.swing_coeffs[2]])
     # the first swing clears the block: apex above the block top plus the clearance
     apex = plan.phases[1].p_world_foot_end[0][2]
     assert apex == pytest.approx(0.2 + PlannerConfig().swing_clearance_m)
@@ -98,7 +96,8 @@ def _walk(**overrides):
     steps = list(fplan.steps)
     for i, s in overrides.get("steps", {}).items():
         steps[i] = s
-    return FootstepPlan(tuple(steps), overrides.get("period", 0.8), overrides.get("ds", 0.15), plan_id=5), state
+    fplan = FootstepPlan(tuple(steps), overrides.get("period", 0.8), overrides.get("ds", 0.15), plan_id=5)
+    return fplan, state
 
 
 @pytest.mark.parametrize("case, keyword", [

@@ -1,0 +1,177 @@
+"""The planner node in process over memq:// (STYLE #14): FOOTSTEP_PLAN in, WALKING_PLAN out."""
+
+import time
+
+import lcm
+import numpy as np
+import pytest
+from atlas_lcm import controller_status_t, ground_truth_t, robot_state_t, service_status_t, walking_plan_t
+
+from services.common.walking_plan import WalkingPlan
+from services.planner.core import Footstep, FootstepPlan, Planner
+from services.planner.demo import straight_walk
+from services.planner.node import NodeOptions, PlannerNode
+
+W = 0.125
+
+
+def gt_msg(utime, com=(0.0, 0.0, 1.0), vcom=(0.0, 0.0, 0.0), feet=((0.0, W, 0.0), (0.0, -W, 0.0))):
+    st = robot_state_t()
+    st.utime = utime
+    st.tick = utime // 1000
+    st.nq, st.nv = 37, 36
+    st.q = [0.0] * 37
+    st.q[6] = 1.0
+    st.q[2] = 0.85
+    st.v = [0.0] * 36
+    st.contact = [True, True]
+    st.force_z_foot = [850.0, 850.0]
+    st.source = "ground_truth"
+    m = ground_truth_t()
+    m.utime = utime
+    m.tick = utime // 1000
+    m.state = st
+    m.p_world_com = list(com)
+    m.v_world_com = list(vcom)
+    m.p_world_foot = [list(f) for f in feet]
+    m.quat_world_foot = [[0.0, 0.0, 0.0, 1.0]] * 2
+    m.wrench_world_foot = [[0.0] * 6] * 2
+    m.foot_contact = [True, True]
+    m.non_foot_contact = False
+    m.pelvis_height_above_ground_m = 0.85
+    m.external_force_world = [0.0, 0.0, 0.0]
+    return m
+
+
+class Bus:
+    def __init__(self, options):
+        self.lc = lcm.LCM("memq://")
+        self.plans = []
+        self.status = []
+        self.lc.subscribe("WALKING_PLAN", lambda c, d: self.plans.append(d))
+        self.lc.subscribe("PLANNER_STATUS", lambda c, d: self.status.append(service_status_t.decode(d)))
+        self.node = PlannerNode(self.lc, Planner(), options)
+
+    def send(self, channel, msg):
+        self.lc.publish(channel, msg.encode())
+        self.drain()
+
+    def drain(self, wait_for_plans=None, timeout_s=20.0):
+        t_end = time.monotonic() + timeout_s
+        while True:
+            while self.lc.handle_timeout(0) > 0:
+                pass
+            self.node.poll()
+            if self.lc.handle_timeout(1) > 0:
+                continue
+            if wait_for_plans is None or len(self.plans) >= wait_for_plans or time.monotonic() > t_end:
+                return
+
+
+@pytest.fixture
+def bus():
+    b = Bus(NodeOptions(lockstep=True, touchdown_source="schedule"))
+    yield b
+    b.node.close()
+
+
+def test_footstep_plan_is_answered_with_a_walking_plan_that_round_trips(bus):
+    fplan, _ = straight_walk(5, 0.3)
+    bus.send("ATLAS_GROUND_TRUTH", gt_msg(2_000_000))
+    bus.send("FOOTSTEP_PLAN", fplan.to_lcm())
+    assert len(bus.plans) == 1
+    msg = walking_plan_t.decode(bus.plans[0])
+    plan = WalkingPlan.from_lcm(msg)
+    assert plan.status == 0, plan.status_reason
+    assert plan.plan_id == fplan.plan_id and plan.t0_utime == 2_000_000 and plan.utime == 2_000_000
+    assert plan.iterations > 0 and plan.solve_ms > 0 and plan.num_knots > 100
+    assert plan.num_steps_remaining == 4
+    assert plan.to_lcm().encode() == bus.plans[0]  # exact round trip through LCM
+    np.testing.assert_allclose(plan.com_state[0], [0, 0, 1.0, 0, 0, 0])
+    assert bus.status and bus.status[-1].service == "planner" and bus.status[-1].status == 0
+
+    # the schedule (no controller) marks the first touchdown: a replan over the next 3 steps
+    t_td = max(p.t_end_s for p in plan.phases if p.swing_foot >= 0 and p.step_index == 0)
+    td_utime = plan.t0_utime + int(round(t_td * 1e6))
+    X = plan.com_reference(t_td)
+    bus.send("ATLAS_GROUND_TRUTH", gt_msg(td_utime - 1000, X[:3], X[3:]))
+    assert len(bus.plans) == 1
+    bus.send("ATLAS_GROUND_TRUTH", gt_msg(td_utime, X[:3], X[3:], feet=((0.3, W, 0.0), (0.0, -W, 0.0))))
+    assert len(bus.plans) == 2
+    p2 = WalkingPlan.from_lcm(bus.plans[1])
+    assert p2.status == 0 and p2.replan_index > plan.replan_index
+    assert p2.num_steps_remaining == 3 and p2.t0_utime == td_utime
+    assert p2.phases[1].step_index == 1 and p2.phases[1].swing_foot == fplan.steps[1].foot
+    assert p2.iterations <= plan.iterations  # warm start
+
+
+def test_bad_footsteps_are_refused_and_the_last_good_plan_stays():
+    bus = Bus(NodeOptions(lockstep=True, touchdown_source="controller"))
+    fplan, _ = straight_walk(4, 0.3)
+    bus.send("ATLAS_GROUND_TRUTH", gt_msg(0))
+    bus.send("FOOTSTEP_PLAN", fplan.to_lcm())
+    good = bus.node.last_good
+    assert good is not None and good.status == 0
+    bad_steps = list(fplan.steps)
+    bad_steps[1] = Footstep(1, (2.0, -W, 0.0), 0.0)
+    bad = FootstepPlan(tuple(bad_steps), 0.8, 0.15, plan_id=fplan.plan_id + 1)
+    n = len(bus.plans)
+    bus.send("FOOTSTEP_PLAN", bad.to_lcm())
+    assert len(bus.plans) == n + 1
+    refused = WalkingPlan.from_lcm(bus.plans[-1])
+    assert refused.status == 1 and "too long" in refused.status_reason and refused.plan_id == bad.plan_id
+    assert bus.node.last_good is good and bus.node.fplan is not bad
+    assert bus.status[-1].status != 0 and "too long" in bus.status[-1].message
+    # NaN and out-of-order plan ids too; the node keeps running
+    nan_steps = list(fplan.steps)
+    nan_steps[0] = Footstep(0, (float("nan"), W, 0.0), 0.0)
+    bus.send("FOOTSTEP_PLAN", FootstepPlan(tuple(nan_steps), 0.8, 0.15, plan_id=fplan.plan_id + 2).to_lcm())
+    assert WalkingPlan.from_lcm(bus.plans[-1]).status == 1
+    bus.send("FOOTSTEP_PLAN", FootstepPlan(fplan.steps, 0.8, 0.15, plan_id=0).to_lcm())
+    last = WalkingPlan.from_lcm(bus.plans[-1])
+    assert last.status == 1 and "out of order" in last.status_reason
+    assert bus.node.last_good is good
+    bus.node.close()
+
+
+def test_controller_touchdown_triggers_a_replan():
+    b = Bus(NodeOptions(lockstep=True, touchdown_source="controller"))
+    try:
+        fplan, _ = straight_walk(4, 0.3)
+        b.send("ATLAS_GROUND_TRUTH", gt_msg(0))
+        b.send("FOOTSTEP_PLAN", fplan.to_lcm())
+        assert len(b.plans) == 1
+        cs = controller_status_t()
+        cs.utime = 1_000_000
+        cs.touchdown_foot = -1
+        cs.contact = [True, True]
+        cs.p_world_com_desired = cs.p_world_com_measured = cs.a_world_com_desired = [0.0] * 3
+        cs.p_world_swing_desired = [0.0] * 3
+        b.send("CONTROLLER_STATUS", cs)
+        assert len(b.plans) == 1
+        cs.touchdown_foot = 1 - fplan.steps[0].foot  # the wrong foot: ignored
+        b.send("CONTROLLER_STATUS", cs)
+        assert len(b.plans) == 1 and b.node.counters["touchdowns_ignored"] == 1
+        b.send("ATLAS_GROUND_TRUTH", gt_msg(1_500_000, (0.1, -0.08, 1.0), (0.3, 0.0, 0.0),
+                                            feet=((0.3, W, 0.0), (0.0, -W, 0.0))))
+        cs.touchdown_foot = fplan.steps[0].foot
+        b.send("CONTROLLER_STATUS", cs)
+        assert len(b.plans) == 2
+        p2 = WalkingPlan.from_lcm(b.plans[1])
+        assert p2.status == 0 and p2.t0_utime == 1_500_000 and p2.num_steps_remaining == 2
+        np.testing.assert_allclose(p2.com_state[0], [0.1, -0.08, 1.0, 0.3, 0.0, 0.0])
+    finally:
+        b.node.close()
+
+
+def test_worker_thread_mode_serves_the_plan():
+    b = Bus(NodeOptions(lockstep=False, touchdown_source="schedule"))
+    try:
+        fplan, _ = straight_walk(3, 0.3)
+        b.send("ATLAS_GROUND_TRUTH", gt_msg(0))
+        b.lc.publish("FOOTSTEP_PLAN", fplan.to_lcm().encode())
+        b.drain(wait_for_plans=1)
+        assert len(b.plans) == 1
+        assert WalkingPlan.from_lcm(b.plans[0]).status == 0
+    finally:
+        b.node.close()
