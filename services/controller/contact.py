@@ -7,8 +7,9 @@ Rules (paper IV-D, II-E, and the brief's early/late touchdown):
     reaching down (handled by the core) and is forced into contact after `late_touchdown_timeout_s`.
   * lift-off: a foot in contact leaves the QP when the schedule says it swings (and it has not
     touched down early in the same swing).
-  * ramps: a new contact's Fz upper bound rises from fz_min to its full value over `ramp_s`; before a
-    scheduled lift-off it falls over `liftoff_ramp_s`. No step change of the feasible wrench set, so
+  * ramps: a new contact's Fz upper bound rises from fz_min to the robot's weight over `ramp_s` (then
+    to its full value); before a scheduled lift-off it falls from the foot's QP force at the start of
+    the ramp to fz_min over `liftoff_ramp_s`. No step change of the feasible wrench set, so
     no torque spike; the wFd / wTaud penalties smooth the rest.
   * landing foot (IV-D): while lightly loaded it keeps tracking the landing orientation; once Fz
     exceeds `landing_release_fz` orientation tracking is released (zero angular acceleration, or free
@@ -45,6 +46,8 @@ class ContactManager:
     def __init__(self, cfg: ContactConfig, mass: float, sole_length: float):
         self.cfg = cfg
         self.fz_full = cfg.fz_max_factor * mass * GRAVITY
+        self.weight = mass * GRAVITY
+        self.fz_ramp_start = np.full(2, np.nan)  # QP Fz when the lift-off ramp started [N]
         self.x_toe = 0.5 * sole_length - cfg.cop_margin_m
         self.x_heel = -0.5 * sole_length + cfg.cop_margin_m
         self.in_contact = np.zeros(2, dtype=bool)
@@ -61,7 +64,11 @@ class ContactManager:
             self.in_contact[i] = bool(ref.support[i]) or force_z[i] > self.cfg.touchdown_fz
         self.initialised = True
 
-    def update(self, t: float, ref: TickReference, force_z: np.ndarray) -> list[FootDecision]:
+    def update(self, t: float, ref: TickReference, force_z: np.ndarray,
+               fz_qp_prev: np.ndarray | None = None) -> list[FootDecision]:
+        """Decide the contacts of this tick. force_z: measured normal force per foot [N];
+        fz_qp_prev: each foot's Fz in the last QP solution [N] (start of a lift-off ramp)."""
+        self._fz_prev = np.zeros(2) if fz_qp_prev is None else fz_qp_prev
         cfg = self.cfg
         if not self.initialised:
             self._start(ref, force_z)
@@ -86,6 +93,7 @@ class ContactManager:
             elif not ref.support[i] and not early_ok:
                 self.in_contact[i] = False  # scheduled lift-off
                 self.t_loaded[i] = np.inf
+                self.fz_ramp_start[i] = np.nan
             if self.in_contact[i]:
                 self.t_late[i] = np.inf
                 self._stance(i, t, ref, force_z[i], d)
@@ -103,11 +111,17 @@ class ContactManager:
     def _stance(self, i: int, t: float, ref: TickReference, fz: float, d: FootDecision) -> None:
         cfg = self.cfg
         d.in_contact = True
-        ramp_in = 1.0 if cfg.ramp_s <= 0 else min(1.0, (t - self.t_touchdown[i]) / cfg.ramp_s)
-        ramp_out = 1.0
-        if np.isfinite(ref.liftoff_in_s[i]) and cfg.liftoff_ramp_s > 0:
-            ramp_out = float(np.clip(ref.liftoff_in_s[i] / cfg.liftoff_ramp_s, 0.0, 1.0))
-        d.fz_max = cfg.fz_min + (self.fz_full - cfg.fz_min) * max(0.0, min(ramp_in, ramp_out))
+        fz_max = self.fz_full
+        if cfg.ramp_s > 0 and t - self.t_touchdown[i] < cfg.ramp_s:
+            fz_max = cfg.fz_min + (self.weight - cfg.fz_min) * (t - self.t_touchdown[i]) / cfg.ramp_s
+        if np.isfinite(ref.liftoff_in_s[i]) and ref.liftoff_in_s[i] <= cfg.liftoff_ramp_s:
+            if np.isnan(self.fz_ramp_start[i]):
+                self.fz_ramp_start[i] = max(float(self._fz_prev[i]), cfg.fz_min)
+            s = float(np.clip(ref.liftoff_in_s[i] / max(cfg.liftoff_ramp_s, 1e-9), 0.0, 1.0))
+            fz_max = min(fz_max, cfg.fz_min + (self.fz_ramp_start[i] - cfg.fz_min) * s)
+        else:
+            self.fz_ramp_start[i] = np.nan
+        d.fz_max = fz_max
         cop = np.array(ref.cop[i], dtype=float)
         since = t - self.t_touchdown[i]
         if fz > cfg.landing_release_fz and not np.isfinite(self.t_loaded[i]):

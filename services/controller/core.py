@@ -135,7 +135,7 @@ class Controller:
         st.model_us = (t_model - t_start) * 1e6
         try:
             ref = self._reference(reference, t)
-            decisions = self.contacts.update(t, ref, force_z)
+            decisions = self.contacts.update(t, ref, force_z, self.F_prev[:, 2])
             prob = self._assemble(q, v, ref, decisions)
         except Exception as e:  # noqa: BLE001 - never crash the 1 kHz loop; report and fall back
             cmd = self._fallback(q, v, st, f"assembly error: {type(e).__name__}: {e}", [])

@@ -204,7 +204,7 @@ class OsqpSolver(QpSolver):
             self._key = p.key
         else:
             self._solver.update(q=p.g, l=lo, u=hi, Px=p.H[self._Hidx], Ax=A[self._Aidx])
-        res = self._solver.solve()
+        res = self._solver.solve(raise_error=False)
         st = res.info.status_val
         if st not in (1,):  # only OSQP_SOLVED is accepted
             x = None if res.x is None else np.asarray(res.x, dtype=float)

@@ -1,0 +1,63 @@
+"""In-process closed loop with the PyBullet simulator: the proof that the torques are right.
+
+The controller never imports the simulator; only this test joins them (ground-truth state, the sim's
+measured normal force per foot, no sensor noise).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.common.state import RobotState
+from services.controller.references import BalanceTarget
+
+from .conftest import make_controller
+
+sim_core = pytest.importorskip("sim.core")
+
+
+def run(robot, target, seconds, **sections):
+    sim = sim_core.AtlasSim(sim_core.SimConfig(noise=sim_core.NoiseConfig.off()))
+    sim.reset()
+    ctrl = make_controller(robot, **sections)
+    log = {"com_err": [], "fell": False, "foot_z": [], "status": [], "tau": []}
+    try:
+        for _ in range(int(seconds * 1000)):
+            gt = sim.ground_truth()
+            st = RobotState(gt.utime, gt.tick, gt.q, gt.v, gt.foot_contact, gt.wrench_world_foot[:, 2],
+                            "ground_truth")
+            cmd, status = ctrl.step(st, target)
+            assert np.all(np.isfinite(cmd.tau))
+            sim.set_command(sim_core.JointCommand(cmd.tau, cmd.kp, cmd.kd, cmd.q_d, cmd.v_d, cmd.sensor_tick,
+                                                  "controller"))
+            sim.step()
+            log["com_err"].append(np.linalg.norm(gt.p_world_com - status.p_world_com_desired))
+            log["foot_z"].append(gt.p_world_foot[:, 2].copy())
+            log["status"].append(status.qp_status)
+            log["tau"].append(cmd.tau.copy())
+            if gt.fell:
+                log["fell"] = True
+                break
+    finally:
+        sim.close()
+    return {k: np.array(v) if isinstance(v, list) else v for k, v in log.items()}
+
+
+def test_stands_in_pybullet(robot):
+    log = run(robot, BalanceTarget(), 2.5)
+    assert not log["fell"]
+    assert np.all(log["status"] == 0)
+    assert np.max(log["com_err"][100:]) < 0.01  # COM within 1 cm of the target
+
+
+def test_weight_shift_and_one_foot_lift(robot):
+    """Shift onto the left foot (2 s), lift the right foot 5 cm (1 s), hold: contact change without spikes."""
+    log = run(robot, BalanceTarget(one_foot=0, lift_height_m=0.05), 3.6)
+    assert not log["fell"]
+    assert np.all(log["status"] == 0)
+    assert np.max(log["com_err"][100:]) < 0.01
+    assert log["foot_z"][-1, 1] > 0.04  # right foot up
+    assert abs(log["foot_z"][-1, 0]) < 0.005  # left foot still on the ground
+    dtau = np.abs(np.diff(log["tau"], axis=0)).max(axis=1)
+    assert np.max(dtau[1990:2100]) < 30.0  # lift-off: no torque spike [N m per tick]

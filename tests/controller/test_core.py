@@ -1,0 +1,125 @@
+"""Controller.step: determinism, bad input, infeasible QP, joint-limit push-back, config loading."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from services.controller.config import ConfigError, ControllerConfig, load_config
+from services.controller.core import MODE_FALLBACK, MODE_HOLD, QP_BAD_STATE, QP_OK
+
+from .conftest import make_controller, nominal_state
+
+
+def test_same_state_gives_same_torques_twice(robot):
+    st = nominal_state(robot)
+    a, b = make_controller(robot), make_controller(robot)
+    cmd_a, st_a = a.step(st)
+    cmd_b, st_b = b.step(st)
+    assert st_a.qp_status == QP_OK and st_b.qp_status == QP_OK
+    assert np.array_equal(cmd_a.tau, cmd_b.tau)
+    a.reset()
+    cmd_c, _ = a.step(st)
+    assert np.array_equal(cmd_a.tau, cmd_c.tau)
+    assert np.all(np.isfinite(cmd_a.tau)) and np.any(np.abs(cmd_a.tau) > 10.0)
+
+
+def test_command_answers_the_state_tick(robot):
+    c = make_controller(robot)
+    cmd, st = c.step(nominal_state(robot, tick=42))
+    assert cmd.sensor_tick == 42 and cmd.utime == 42000 and st.sensor_tick == 42
+
+
+@pytest.mark.parametrize("bad", ["nan_q", "nan_v", "short_q", "quat", "nan_force"])
+def test_bad_state_holds_last_command_and_reports(robot, bad):
+    c = make_controller(robot)
+    good, _ = c.step(nominal_state(robot, tick=0))
+    st = nominal_state(robot, tick=1)
+    if bad == "nan_q":
+        st.q[10] = np.nan
+    elif bad == "nan_v":
+        st.v[3] = np.inf
+    elif bad == "short_q":
+        st.q = st.q[:30]
+    elif bad == "quat":
+        st.q[3:7] = [0.0, 0.0, 0.0, 2.0]
+    else:
+        st.force_z = np.array([np.nan, 0.0])
+    cmd, status = c.step(st)
+    assert status.qp_status == QP_BAD_STATE and status.mode == MODE_HOLD
+    assert status.qp_status_text and status.rejected_state_count == 1
+    assert np.array_equal(cmd.tau, good.tau) and cmd.sensor_tick == 1
+    # The next good state is served normally again.
+    cmd, status = c.step(nominal_state(robot, tick=2))
+    assert status.qp_status == QP_OK
+
+
+def test_bad_first_state_gives_finite_damping_command(robot):
+    c = make_controller(robot)
+    st = nominal_state(robot)
+    st.q[:] = np.nan
+    cmd, status = c.step(st)
+    assert status.qp_status == QP_BAD_STATE
+    assert np.all(np.isfinite(cmd.tau)) and np.all(cmd.kd > 0)
+
+
+def test_infeasible_qp_gives_fallback_without_nan(robot):
+    # Minimum normal force above the maximum: no wrench satisfies III-C.
+    c = make_controller(robot, contact={"fz_min": 1e5})
+    cmd, status = c.step(nominal_state(robot))
+    assert status.mode == MODE_FALLBACK and status.qp_status != QP_OK and status.fallback_count == 1
+    assert np.all(np.isfinite(cmd.tau)) and np.all(np.abs(cmd.tau) <= c.tau_max + 1e-9)
+    assert np.all(cmd.kd > 0)
+    # The fallback is gravity compensation: the knees carry a load.
+    from services.controller.robot import atlas_robot_model  # noqa: F401
+
+    knee = list(robot.joint_names).index("l_leg_kny")
+    assert abs(cmd.tau[knee]) > 5.0
+
+
+@pytest.mark.parametrize("solver", ["daqp", "quadprog", "osqp"])
+def test_every_solver_runs_a_tick(robot, solver):
+    c = make_controller(robot, solver={"name": solver})
+    cmd, st = c.step(nominal_state(robot))
+    assert st.qp_status == QP_OK and st.solver == solver
+    ref = make_controller(robot)
+    cmd_ref, _ = ref.step(nominal_state(robot))
+    assert np.max(np.abs(cmd.tau - cmd_ref.tau)) < 1e-2
+
+
+@pytest.mark.parametrize("side", ["upper", "lower"])
+def test_joint_limit_term_pushes_the_right_way(robot, side):
+    j = list(robot.joint_names).index("l_arm_elx")  # an arm joint: not needed by any Cartesian task
+    lo, hi = robot.q_lower[j], robot.q_upper[j]
+    dq = np.zeros(30)
+    target = hi - 0.01 * (hi - lo) if side == "upper" else lo + 0.01 * (hi - lo)
+    dq[j] = target - robot.q_nominal[7 + j]
+    c = make_controller(robot, gains={"kp_posture": 0.0})
+    c.step(nominal_state(robot, dq=dq))
+    qdd = c.last_solution[0][6 + j]
+    assert (qdd < -1.0) if side == "upper" else (qdd > 1.0)
+
+
+def test_config_file_overrides_and_validation(tmp_path):
+    p = tmp_path / "c.json"
+    p.write_text(json.dumps({"weights": {"w_comdd": 2.0}, "solver": {"name": "quadprog"}}))
+    cfg = load_config(p)
+    assert cfg.weights.w_comdd == 2.0 and cfg.solver.name == "quadprog"
+    assert cfg.weights.w_Taud == ControllerConfig().weights.w_Taud  # Table I default kept
+    p.write_text(json.dumps({"weights": {"w_nope": 1.0}}))
+    with pytest.raises(ConfigError, match="w_nope"):
+        load_config(p)
+    p.write_text(json.dumps({"weights": {"w_comdd": -1.0}}))
+    with pytest.raises(ConfigError, match="w_comdd"):
+        load_config(p)
+    with pytest.raises(ConfigError, match="solver.name"):
+        load_config(solver={"name": "cplex"})
+
+
+def test_table_one_defaults():
+    w = ControllerConfig().weights
+    assert (w.w_qdd, w.w_comdd, w.w_utorso_wd, w.w_footdd) == (1e-1, 6e-1, 1.0, 1.0)
+    assert (w.w_comF, w.w_comTau, w.w_regF, w.w_regTau) == (1e-2, 1e-2, 1e-6, 1e-6)
+    assert (w.w_w, w.w_cop, w.w_Fd, w.w_Taud) == (1e-3, 8e-3, 1e-3, 1e-1)

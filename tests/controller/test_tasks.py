@@ -1,0 +1,146 @@
+"""Each cost block and constraint of Section III-B/C on a small case with a known answer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from services.controller import tasks
+from services.controller.robot import Kinematics
+
+M_KG = 100.0
+
+
+def test_com_force_rows_balance_weight():
+    R = [np.eye(3), pin.utils.rpyToMatrix(0.0, 0.0, 0.5)]
+    A, b = tasks.com_force_rows(R, M_KG, np.zeros(3))
+    F = np.zeros(12)
+    F[2] = F[8] = 0.5 * M_KG * tasks.GRAVITY  # vertical forces: yaw does not change the sole z axis
+    assert np.allclose(A @ F, b)
+    A, b = tasks.com_force_rows(R, M_KG, np.array([1.0, 0.0, 0.0]))
+    assert b[0] == pytest.approx(M_KG)  # F = m (comdd + g)
+    assert not np.allclose(A @ F, b)
+
+
+def test_com_torque_rows_lever_arm():
+    # One foot 0.1 m in front of the COM pushing up with 100 N: torque about the COM is -10 N m about y.
+    A, b = tasks.com_torque_rows([np.eye(3)], [np.array([0.1, 0.0, 0.0])], np.array([0.0, 0.0, 1.0]),
+                                 np.zeros(3))
+    F = np.array([0.0, 0.0, 100.0, 0.0, 0.0, 0.0])
+    assert np.allclose(A @ F, [0.0, -10.0, 0.0])
+    # A pure moment maps through the sole rotation.
+    R = pin.utils.rpyToMatrix(0.0, 0.0, np.pi / 2)
+    A, _ = tasks.com_torque_rows([R], [np.zeros(3)], np.zeros(3), np.zeros(3))
+    assert np.allclose(A @ np.array([0, 0, 0, 1.0, 0, 0]), [0.0, 1.0, 0.0])
+
+
+def test_cop_rows_zero_at_desired_cop():
+    p = np.array([0.05, -0.02])
+    A, b = tasks.cop_rows(p)
+    fz = 300.0
+    # CoP (px, py) = (-My/Fz, Mx/Fz)  ->  My = -px Fz, Mx = py Fz
+    F = np.array([0.0, 0.0, fz, p[1] * fz, -p[0] * fz, 0.0])
+    assert np.allclose(A @ F, b)
+    F_off = np.array([0.0, 0.0, fz, 0.0, 0.0, 0.0])  # CoP at the sole centre
+    assert np.linalg.norm(A @ F_off - b) == pytest.approx(fz * np.linalg.norm(p))
+
+
+def test_weight_rows():
+    A, b = tasks.weight_rows(0.7)
+    F = np.zeros(12)
+    F[2], F[8] = 700.0, 300.0
+    assert np.allclose(A @ F, b)
+    F[2], F[8] = 500.0, 500.0
+    assert abs((A @ F)[0]) > 100.0
+
+
+def _feasible(C, lo, hi, F):
+    y = C @ F
+    return bool(np.all(y >= lo - 1e-9) and np.all(y <= hi + 1e-9))
+
+
+def test_wrench_constraints_friction_cop_fz_torsion():
+    d_lo, d_hi = np.array([-0.15, -0.1]), np.array([0.15, 0.1])
+    C, lo, hi = tasks.wrench_constraints(0.5, 10.0, 1000.0, d_lo, d_hi, 0.02)
+    fz = 400.0
+    ok = np.array([100.0, -100.0, fz, 0.05 * fz, -0.1 * fz, 5.0])  # CoP (0.1, 0.05)
+    assert _feasible(C, lo, hi, ok)
+    for k, bad_value in ((0, 0.6 * fz), (1, -0.6 * fz), (4, -0.2 * fz), (4, 0.2 * fz), (3, 0.15 * fz),
+                         (3, -0.15 * fz), (5, 10.0), (5, -10.0)):
+        bad = ok.copy()
+        bad[k] = bad_value
+        assert not _feasible(C, lo, hi, bad), (k, bad_value)
+    low = ok.copy()
+    low[:] *= 5.0 / fz  # fz = 5 N < fz_min
+    assert not _feasible(C, lo, hi, low)
+    high = ok * 3.0  # fz = 1200 N > fz_max
+    assert not _feasible(C, lo, hi, high)
+
+
+def test_joint_limit_push_back_direction():
+    lo, hi = np.array([-1.0]), np.array([1.0])
+    gain, margin = 10.0, 0.05
+    acc = lambda q: tasks.joint_limit_acc(np.array([q]), lo, hi, gain, margin, 200.0)[0][0]
+    assert acc(0.0) == 0.0 and acc(0.8) == 0.0  # far from the limits: off
+    assert acc(0.9001) == pytest.approx(0.0, abs=0.1)  # continuous where it switches on (s = 0.95)
+    assert acc(0.92) < 0.0 and acc(-0.92) > 0.0  # near the upper limit: push down; lower: push up
+    assert acc(0.99) < acc(0.97) < 0.0  # grows towards the limit
+    assert acc(1.2) < 0.0 and acc(-1.2) > 0.0  # past the limit: keeps pushing back (clipped)
+    assert abs(acc(1.2)) <= 200.0
+    # The paper's curve (IV-F), shifted by its value at the margin.
+    s = (0.96 + 1.0) / 2.0
+    expected = -gain * (np.tan(np.pi * (s - 0.5)) - np.tan(np.pi * (0.5 - margin)))
+    assert acc(0.96) == pytest.approx(expected)
+
+
+def test_orientation_pd_direction():
+    R_star = pin.utils.rpyToMatrix(0.0, 0.0, 0.1)
+    wd = tasks.orientation_pd(np.eye(3), np.zeros(3), R_star, np.zeros(3), np.zeros(3), 10.0, 1.0)
+    assert np.allclose(wd, [0.0, 0.0, 1.0], atol=1e-9)
+    wd = tasks.orientation_pd(np.eye(3), np.array([0.0, 0.0, 1.0]), np.eye(3), np.zeros(3), np.zeros(3),
+                              10.0, 2.0)
+    assert np.allclose(wd, [0.0, 0.0, -2.0])
+
+
+def test_linear_pd():
+    a = tasks.linear_pd(np.array([1.0, 0, 0]), np.zeros(3), np.zeros(3), np.array([0, 1.0, 0]),
+                        np.array([0, 0, 3.0]), 4.0, 2.0)
+    assert np.allclose(a, [-4.0, 2.0, 3.0])
+
+
+def test_kinematics_bias_accelerations_match_pinocchio(robot):
+    """J qdd + J'v of every task (feet, torso, COM, sole point) against pinocchio's forward pass."""
+    rng = np.random.default_rng(3)
+    m = robot.model
+    q = pin.neutral(m)
+    q[7:] = robot.q_nominal[7:] + 0.1 * rng.standard_normal(m.nv - 6)
+    q[3:7] = pin.Quaternion(pin.utils.rpyToMatrix(0.1, -0.05, 0.3)).coeffs()
+    v = rng.standard_normal(m.nv)
+    qdd = rng.standard_normal(m.nv)
+    kin = Kinematics(robot)
+    kin.update(q, v)
+    d = m.createData()
+    pin.forwardKinematics(m, d, q, v, qdd)
+    pin.updateFramePlacements(m, d)
+    pin.centerOfMass(m, d, q, v, qdd)
+    for i, fid in enumerate(kin.foot_ids):
+        a = pin.getFrameClassicalAcceleration(m, d, fid, pin.LOCAL_WORLD_ALIGNED).vector
+        assert np.allclose(kin.J_W_foot[i] @ qdd + kin.a_bias_W_foot[i], a, atol=1e-9)
+        # A point 0.1 m forward on the sole.
+        r = kin.R_W_foot[i][:, 0] * 0.1
+        J, b = tasks.point_rows(kin.J_W_foot[i], kin.a_bias_W_foot[i], kin.v_W_foot[i][3:], r)
+        fr = pin.Frame("pt", m.frames[fid].parentJoint, fid, m.frames[fid].placement * pin.SE3(np.eye(3),
+                       np.array([0.1, 0.0, 0.0])), pin.FrameType.OP_FRAME)
+        m2 = pin.Model(m)
+        pid = m2.addFrame(fr)
+        d2 = m2.createData()
+        pin.forwardKinematics(m2, d2, q, v, qdd)
+        pin.updateFramePlacements(m2, d2)
+        a_pt = pin.getFrameClassicalAcceleration(m2, d2, pid, pin.LOCAL_WORLD_ALIGNED).linear
+        assert np.allclose(J @ qdd + b, a_pt, atol=1e-9)
+    a_t = pin.getFrameClassicalAcceleration(m, d, kin.torso_id, pin.LOCAL_WORLD_ALIGNED).angular
+    assert np.allclose(kin.J_W_torso_ang @ qdd + kin.a_bias_W_torso_ang, a_t, atol=1e-9)
+    assert np.allclose(kin.J_com @ qdd + kin.a_bias_com, d.acom[0], atol=1e-9)
+    h = pin.computeCentroidalMomentum(m, m.createData(), q, v)
+    assert np.allclose(kin.k_com, h.angular, atol=1e-9)
