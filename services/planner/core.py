@@ -352,29 +352,34 @@ class Planner:
         cfg = self.config
         dt = cfg.dt_s
         m = cfg.mass_kg
-        starts = [p.t_start_s for p in phases]
+        t = np.arange(N + 1) * dt
+        # phase of each knot: t_start <= t < t_end (the last phase also holds the knots after it)
+        starts = np.array([p.t_start_s for p in phases])
+        idx = np.clip(np.searchsorted(starts, t + 1e-9, side="right") - 1, 0, len(phases) - 1)
         pts = np.empty((N + 1, 3))
         pz = np.empty(N + 1)
-        idx = 0
-        for k in range(N + 1):
-            t = k * dt
-            while idx + 1 < len(phases) and t >= starts[idx + 1] - 1e-9:
-                idx += 1
-            ph = phases[idx]
-            pz[k] = support_height_of(phases, idx, t)
+        for i, ph in enumerate(phases):
+            sel = idx == i
+            if not np.any(sel):
+                continue
             s = ph.stance_foot
             if s >= 0:
-                pts[k, :2] = ph.p_world_foot[s][:2]
-            else:
-                a, b = ds_ramp_endpoints(phases, idx)
-                feet = ph.p_world_foot_end
-                mid = 0.5 * (feet[0] + feet[1])
-                pa = mid if (a is None or (idx == 0 and from_standing)) else feet[a]
-                pb = mid if b is None else feet[b]
-                T = ph.duration
-                tau = min(max((t - ph.t_start_s) / T, 0.0), 1.0) if T > 0 else 1.0
-                pts[k, :2] = pa[:2] + tau * (pb[:2] - pa[:2])
-            pts[k, 2] = pz[k]
+                pts[sel, :2] = ph.p_world_foot[s][:2]
+                pz[sel] = ph.p_world_foot[s][2]
+                continue
+            a, b = ds_ramp_endpoints(phases, i)
+            feet = ph.p_world_foot_end
+            mid = 0.5 * (feet[0] + feet[1])
+            pa = mid if (a is None or (i == 0 and from_standing)) else feet[a]
+            pb = mid if b is None else feet[b]
+            T = ph.duration
+            tau = np.clip((t[sel] - ph.t_start_s) / T, 0.0, 1.0) if T > 0 else np.ones(int(sel.sum()))
+            pts[sel, :2] = pa[:2] + tau[:, None] * (pb[:2] - pa[:2])
+            # pz: the shared rule of WalkingPlan.support_height (same endpoints, same ramp)
+            za = support_height_of(phases, i, ph.t_start_s)
+            zb = support_height_of(phases, i, ph.t_end_s)
+            pz[sel] = za + tau * (zb - za)
+        pts[:, 2] = pz
         Xref = np.zeros((N + 1, 6))
         Xref[:, :2] = pts[:, :2]
         Xref[:, 2] = pz + cfg.com_height_m

@@ -383,6 +383,19 @@ class PlannerNode:
             self.poll()
 
 
+def nominal_com_height() -> float:
+    """COM height above the mean sole height in the model's nominal stance [m] (pinocchio)."""
+    from atlas_lcm import robot_state_t
+
+    from services.common import atlas_model as am
+
+    msg = robot_state_t()
+    msg.q = am.nominal_configuration().tolist()
+    msg.v = [0.0] * (len(msg.q) - 1)
+    st = PinocchioStateAdapter()(msg)
+    return float(st.X[2] - st.p_world_foot[:, 2].mean())
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="DDP COM planner service (paper Section II)")
     ap.add_argument("--lcm-url", default=None)
@@ -390,7 +403,8 @@ def main(argv=None) -> int:
     ap.add_argument("--lockstep", action="store_true", help="solve synchronously (deterministic)")
     ap.add_argument("--touchdown-source", choices=("auto", "controller", "schedule"), default="auto")
     ap.add_argument("--mass", type=float, default=None, help="point mass [kg] (default: the model's total)")
-    ap.add_argument("--com-height", type=float, default=None, help="nominal COM height above the sole [m]")
+    ap.add_argument("--com-height", type=float, default=None,
+                    help="nominal COM height above the stance sole [m] (default: the model's nominal stance)")
     ap.add_argument("--duration", type=float, default=None, help="stop after this wall time [s]")
     ap.add_argument("--log-level", default="INFO")
     args = ap.parse_args(argv)
@@ -409,6 +423,11 @@ def main(argv=None) -> int:
             pass
     if args.com_height is not None:
         kw["com_height_m"] = args.com_height
+    else:
+        try:
+            kw["com_height_m"] = nominal_com_height()
+        except Exception as e:  # the config default stays
+            log.warning("nominal COM height from the model failed (%s): using the default", e)
     node = PlannerNode(make_lcm(args.lcm_url), Planner(PlannerConfig(**kw)),
                        NodeOptions(args.state, args.lockstep, args.touchdown_source))
     log.info("planner up: state %s, %s, touchdowns %s, m %.1f kg, COM height %.3f m", args.state,

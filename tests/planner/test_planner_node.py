@@ -175,3 +175,32 @@ def test_worker_thread_mode_serves_the_plan():
         assert WalkingPlan.from_lcm(b.plans[0]).status == 0
     finally:
         b.node.close()
+
+
+def test_estimated_state_mode_uses_pinocchio_com_and_soles():
+    from services.common import atlas_model as am
+    from services.planner.node import PinocchioStateAdapter
+
+    b = Bus(NodeOptions(state_source="estimated", lockstep=True, touchdown_source="controller"))
+    try:
+        st = robot_state_t()
+        st.utime, st.tick, st.nq, st.nv = 10_000, 10, 37, 36
+        st.q = am.nominal_configuration().tolist()
+        st.v = [0.0] * 36
+        st.contact = [True, True]
+        st.force_z_foot = [850.0, 850.0]
+        st.source = "estimated"
+        b.send("ATLAS_STATE", st)
+        cfs = PinocchioStateAdapter()(st)
+        assert abs(cfs.p_world_foot[0, 2]) < 1e-6 and cfs.p_world_foot[0, 1] > 0 > cfs.p_world_foot[1, 1]
+        y = cfs.p_world_foot[:, 1]
+        x0 = cfs.p_world_foot[0, 0]
+        steps = (Footstep(0, (x0 + 0.3, y[0], 0.0), 0.0), Footstep(1, (x0 + 0.3, y[1], 0.0), 0.0))
+        b.send("FOOTSTEP_PLAN", FootstepPlan(steps, 0.8, 0.15, plan_id=7).to_lcm())
+        assert len(b.plans) == 1
+        plan = WalkingPlan.from_lcm(b.plans[0])
+        assert plan.status == 0, plan.status_reason
+        np.testing.assert_allclose(plan.com_state[0], cfs.X, atol=1e-12)
+        np.testing.assert_allclose(plan.phases[0].p_world_foot, cfs.p_world_foot, atol=1e-12)
+    finally:
+        b.node.close()
