@@ -169,3 +169,58 @@ def world_velocity(q: np.ndarray, v: np.ndarray) -> np.ndarray:
         if np.isfinite(q[k, 3]):
             out[k] = quat_to_matrix(q[k, 3:7]) @ v[k, 0:3]
     return out
+
+
+def load_lcm_log(path: str | Path) -> dict[str, np.ndarray]:
+    """A log in the same format from an LCM log file (ATLAS_SENSORS + ATLAS_GROUND_TRUTH, e.g. the
+    scenario command's lcm-logger output); ticks present on both channels, in tick order."""
+    import lcm
+    from atlas_lcm import ground_truth_t, sensors_t
+
+    sensors, truth = {}, {}
+    for ev in lcm.EventLog(str(path), "r"):
+        if ev.channel == "ATLAS_SENSORS":
+            m = sensors_t.decode(ev.data)
+            sensors[m.tick] = m
+        elif ev.channel == "ATLAS_GROUND_TRUTH":
+            m = ground_truth_t.decode(ev.data)
+            truth[m.tick] = m
+    ticks = sorted(set(sensors) & set(truth))
+    out = {k: [] for k in ("utime", "tick", "q", "v", "tau", "quat", "gyro", "accel", "wrench",
+                           "gt_q", "gt_v", "gt_contact", "gt_wrench", "gt_fell")}
+    for t in ticks:
+        s, g = sensors[t], truth[t]
+        for key, val in (("utime", s.utime), ("tick", s.tick), ("q", s.q_measured), ("v", s.v_measured),
+                         ("tau", s.tau_measured), ("quat", s.quat_world_imu),
+                         ("gyro", s.angular_velocity_imu),
+                         ("accel", s.linear_acceleration_imu), ("wrench", s.wrench_foot_ft),
+                         ("gt_q", g.state.q), ("gt_v", g.state.v), ("gt_contact", g.foot_contact),
+                         ("gt_wrench", g.wrench_world_foot),
+                         ("gt_fell", g.non_foot_contact or g.pelvis_height_above_ground_m < 0.55)):
+            out[key].append(val)
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+def errors(log: dict[str, np.ndarray], res: dict[str, np.ndarray], skip: int = 0) -> dict[str, float]:
+    """Estimate-vs-truth metrics over ticks >= skip (positions relative to the start) [m, m/s, rad]."""
+    import pinocchio as pin
+
+    from services.estimator.attitude import quat_to_matrix
+
+    q, v, gq, gv = res["q"], res["v"], log["gt_q"], log["gt_v"]
+    e_p = (q[:, :3] - q[0, :3]) - (gq[:, :3] - gq[0, :3])
+    e_v = world_velocity(q, v) - world_velocity(gq, gv)
+    att = np.array([np.linalg.norm(pin.log3(quat_to_matrix(q[k, 3:7]).T @ quat_to_matrix(gq[k, 3:7])))
+                    for k in range(skip, len(q), 10)])
+    sl = slice(skip, None)
+    return {
+        "drift_max_m": float(np.linalg.norm(e_p[sl], axis=1).max()),
+        "horizontal_rmse_m": float(np.sqrt((e_p[sl, :2] ** 2).sum(1).mean())),
+        "height_rmse_m": float(np.sqrt((e_p[sl, 2] ** 2).mean())),
+        "height_abs_max_m": float(np.abs(q[sl, 2] - gq[sl, 2]).max()),
+        "velocity_rmse_mps": float(np.sqrt((e_v[sl] ** 2).sum(1).mean())),
+        "attitude_max_rad": float(att.max()),
+        "omega_rmse_radps": float(np.sqrt(((v[sl, 3:6] - gv[sl, 3:6]) ** 2).sum(1).mean())),
+        "joint_v_rmse_radps": float(np.sqrt(((v[sl, 6:] - gv[sl, 6:]) ** 2).mean())),
+        "distance_m": float(np.linalg.norm(gq[-1, :2] - gq[0, :2])),
+    }

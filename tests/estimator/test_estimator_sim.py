@@ -1,0 +1,192 @@
+"""The estimator on recorded simulator runs (sensor noise ON) against the simulator's ground truth.
+
+Logs are recorded in process with sim.core.AtlasSim on first use and cached under
+build/estimator_logs/ (estimator_logs.py). The walking check runs on a walking log given by
+$ESTIMATOR_WALK_LOG (an .npz in the estimator_logs format, or an LCM log with ATLAS_SENSORS and
+ATLAS_GROUND_TRUTH) or build/estimator_logs/walk.{npz,lcmlog}; it is skipped without one.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import estimator_logs as L
+import numpy as np
+import pytest
+
+from services.estimator.contact import ContactConfig
+from services.estimator.core import STATUS_DEGRADED, STATUS_OK, Estimator, EstimatorConfig, SensorSample
+
+SETTLE = 20  # ticks: the first samples, before the feet have loaded, are not scored
+
+
+def _sim_available() -> str | None:
+    try:
+        import sim.core  # noqa: F401
+    except Exception as e:  # the simulator is another engineer's part; say why we skip
+        return f"sim.core not importable: {e}"
+    return None
+
+
+needs_sim = pytest.mark.skipif(_sim_available() is not None, reason=str(_sim_available()))
+
+
+@pytest.fixture(scope="module")
+def logs():
+    cache: dict[str, dict] = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = L.load(name)
+            assert not cache[name]["gt_fell"].any(), f"scenario {name}: the robot fell while recording"
+        return cache[name]
+
+    return get
+
+
+@pytest.fixture(scope="module")
+def runs(logs):
+    cache: dict[str, tuple] = {}
+
+    def get(name):
+        if name not in cache:
+            res = L.run_estimator(logs(name))
+            cache[name] = (res, L.errors(logs(name), res, skip=SETTLE))
+        return cache[name]
+
+    return get
+
+
+@needs_sim
+def test_standing_drift_below_1cm_over_10s(logs, runs):
+    log = logs("stand")
+    assert log["utime"][-1] >= 10_000_000
+    res, err = runs("stand")
+    assert err["drift_max_m"] < 0.01, err
+    assert err["height_abs_max_m"] < 0.01, err  # absolute: the soles started on z = 0
+    assert err["velocity_rmse_mps"] < 0.01, err
+    assert err["attitude_max_rad"] < 5e-3, err
+    assert err["omega_rmse_radps"] < 5e-3, err  # gyro noise is 2e-3 per axis; the bias is removed
+    assert np.all(res["status"][SETTLE:] == STATUS_OK)
+    assert np.array_equal(res["contact"][SETTLE:], log["gt_contact"][SETTLE:])
+    assert np.all(np.abs(res["force_z"][SETTLE:] - log["gt_wrench"][SETTLE:, :, 2]) < 30.0)
+
+
+@needs_sim
+@pytest.mark.parametrize("name", ["sway", "push"])
+def test_scripted_motion_tracked(logs, runs, name):
+    """Swaying by PD setpoints (5 cm sideways, 3 cm down) and a pushed stand."""
+    log = logs(name)
+    res, err = runs(name)
+    moved = np.ptp(log["gt_q"][:, :3], axis=0).max()
+    assert moved > 0.015, f"{name}: the pelvis moved only {moved:.3f} m: not a motion test"
+    assert err["drift_max_m"] < 0.01, err
+    assert err["velocity_rmse_mps"] < 0.02, err
+    assert err["attitude_max_rad"] < 5e-3, err
+    assert np.all(np.isfinite(res["q"])) and np.all(np.isfinite(res["v"]))
+
+
+@needs_sim
+def test_contact_switching_reanchors_the_feet(logs):
+    """Wide weight shift with contact thresholds that make each foot lift off and touch down
+    again (it stays on the ground): the re-anchored footholds must not make the estimate drift."""
+    log = logs("shift")
+    cfg = EstimatorConfig(contact=ContactConfig(fz_on_n=500.0, fz_off_n=300.0))
+    res = L.run_estimator(log, Estimator(cfg))
+    err = L.errors(log, res, skip=SETTLE)
+    counters = res["statuses"][-1].counters
+    assert counters["touchdowns_left"] >= 3 and counters["touchdowns_right"] >= 3, counters
+    assert not res["contact"][SETTLE:].all(axis=1).all()  # there were single-support phases
+    assert err["drift_max_m"] < 0.01, err
+    assert err["velocity_rmse_mps"] < 0.02, err
+
+
+@needs_sim
+def test_bad_input_on_a_sim_log_degrades_gracefully(logs):
+    """NaN IMU and encoder samples, 25 missing sensor messages, a right F/T sensor stuck for 2 s."""
+    log = logs("sway")
+    stuck = {}
+
+    def corrupt(k, s: SensorSample):
+        if k % 500 == 250:  # a burst of NaN every 0.5 s
+            s.angular_velocity_imu = np.full(3, np.nan)
+            s.linear_acceleration_imu = np.array([np.nan, 0.0, np.inf])
+        if k % 700 == 350:
+            s.q_measured = s.q_measured.copy()
+            s.q_measured[am_index("l_leg_kny")] = np.nan
+        if 3000 <= k < 3025:
+            return None  # no sensor message for 25 ticks
+        if 5000 <= k < 7000:
+            stuck.setdefault("w", s.wrench_foot_ft[1].copy())
+            s.wrench_foot_ft = s.wrench_foot_ft.copy()
+            s.wrench_foot_ft[1] = stuck["w"]
+        return s
+
+    res = L.run_estimator(log, corrupt=corrupt)
+    err = L.errors(log, _fill_missing(res), skip=SETTLE)
+    st = res["statuses"]
+    c = st[-1].counters
+    assert c["imu_invalid"] >= 19 and c["joint_invalid"] >= 13, c
+    assert c["sensor_gaps"] == 1 and c["missed_ticks"] == 25, c
+    assert c["ft_stuck_right"] > 1900, c
+    published = ~np.isnan(res["q"][:, 0])
+    assert published.sum() == len(log["utime"]) - 25
+    assert np.all(np.isfinite(res["q"][published])) and np.all(np.isfinite(res["v"][published]))
+    assert np.all(np.isfinite(res["force_z"][published]))
+    assert res["status"][3025] == STATUS_DEGRADED and res["status"][6000] == STATUS_DEGRADED
+    assert "stuck" in st[6000 - 25].message
+    assert res["contact"][5100:7000, 1].all()  # the fallback force keeps the right foot in stance
+    assert err["drift_max_m"] < 0.015, err
+    assert err["velocity_rmse_mps"] < 0.05, err
+
+
+def am_index(name: str) -> int:
+    from services.common import atlas_model as am
+
+    return am.JOINT_INDEX[name]
+
+
+def _fill_missing(res):
+    """Hold the last state over ticks without one (for scoring only)."""
+    out = dict(res)
+    for key in ("q", "v"):
+        a = res[key].copy()
+        for k in range(1, len(a)):
+            if np.isnan(a[k, 0]):
+                a[k] = a[k - 1]
+        out[key] = a
+    return out
+
+
+def _walk_log_path() -> Path | None:
+    env = os.environ.get("ESTIMATOR_WALK_LOG")
+    if env:
+        return Path(env)
+    for name in ("walk.npz", "walk.lcmlog"):
+        p = L.CACHE / name
+        if p.exists():
+            return p
+    return None
+
+
+def test_walking_accuracy():
+    """Issue 6 walking check: horizontal RMSE (relative to the start) < 5 cm, height < 2 cm,
+    velocity RMSE < 0.1 m/s, on a walking run (the paper's 10 m walk)."""
+    path = _walk_log_path()
+    if path is None:
+        pytest.skip("no walking log: set ESTIMATOR_WALK_LOG or put build/estimator_logs/walk.npz|lcmlog "
+                    "(needs the walking controller)")
+    if path.suffix == ".npz":
+        with np.load(path) as f:
+            log = dict(f)
+    else:
+        log = L.load_lcm_log(path)
+    assert len(log["utime"]) > 1000, f"{path}: only {len(log['utime'])} paired ticks"
+    res = L.run_estimator(log)
+    err = L.errors(log, res, skip=SETTLE)
+    assert err["distance_m"] > 1.0, f"{path}: the robot walked {err['distance_m']:.2f} m only"
+    assert err["horizontal_rmse_m"] < 0.05, err
+    assert err["height_rmse_m"] < 0.02, err
+    assert err["velocity_rmse_mps"] < 0.1, err
+    assert np.all(np.isfinite(res["q"])) and np.all(np.isfinite(res["v"]))
