@@ -264,6 +264,7 @@ class Monitor:
         self.status_counters: dict[str, dict[str, int]] = {}
         self.status_last: dict[str, dict] = {}
         self.sensor_ticks_unanswered = 0
+        self.sensor_ticks_republished = 0
         self.commands_unmatched = 0  # answer a tick never seen, or seen and already answered
         self.wall_first = math.nan
         self.wall_last = math.nan
@@ -301,8 +302,11 @@ class Monitor:
             st.decode_errors += 1
 
     def _on_sensors(self, tick: int, wall_s: float) -> None:
-        if tick not in self.pending:
-            self.pending[tick] = wall_s
+        # a republished tick (the sim repeats tick 0 until its first answer) restarts the clock:
+        # the latency is from the publication the command answered, not from the startup wait
+        if tick in self.pending:
+            self.sensor_ticks_republished += 1
+        self.pending[tick] = wall_s
         if len(self.pending) > self.max_pending:
             self.pending.pop(next(iter(self.pending)))
             self.sensor_ticks_unanswered += 1
@@ -364,6 +368,7 @@ class Monitor:
             "unknown_channels": sorted(ch for ch, s in self.channels.items() if s.type_name == "unknown"),
             "latency_ms": lat,
             "sensor_ticks_unanswered": self.sensor_ticks_unanswered,
+            "sensor_ticks_republished": self.sensor_ticks_republished,
             "commands_unmatched": self.commands_unmatched,
             "controller_tick_ms": self.controller.stats(window),
             "replan_ms": self.replan.stats(window),

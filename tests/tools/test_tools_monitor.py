@@ -112,6 +112,7 @@ def test_monitor_counts_rates_jitter_latency_and_misses_exactly():
     assert lat["over_tick_period"] == 19  # k % 50 == 0 among 0..999, but 500 was never answered
     assert s["sensor_ticks_unanswered"] == 1
     assert s["commands_unmatched"] == 1
+    assert s["sensor_ticks_republished"] == 0
 
     ctl = s["controller_tick_ms"]
     assert ctl["count"] == 1000 and ctl["deadline_misses"] == 10 and ctl["max"] == pytest.approx(0.6)
@@ -124,6 +125,17 @@ def test_monitor_counts_rates_jitter_latency_and_misses_exactly():
     assert s["channels"]["SOMEONE_ELSES"]["count"] == 100
     assert s["channels"]["SOMEONE_ELSES"]["rate_hz"] is None  # no utime to trust
     json.dumps(s)  # JSON-able as is
+
+
+def test_a_republished_sensor_tick_restarts_its_latency_clock():
+    mon = Monitor()
+    for wall in (0.0, 0.1, 0.2):  # the sim repeats tick 0 every 0.1 s until answered
+        mon.handle(lcm_util.SENSORS, synthlog.sensors_msg(0).encode(), wall)
+    c = joint_command_t()
+    mon.handle(lcm_util.COMMAND, c.encode(), 0.2005)
+    s = mon.summary()
+    assert s["latency_ms"]["max"] == pytest.approx(0.5)
+    assert s["sensor_ticks_republished"] == 2 and s["sensor_ticks_unanswered"] == 0
 
 
 def test_budgets_are_options_and_misses_follow_them():
