@@ -2,9 +2,8 @@
 
 Holds the model's nominal standing posture with joint-space PD, computed by the simulator from
 the gains in the command (tau = kp (q_d - q) + kd (v_d - v)), plus a constant feedforward that
-compensates the gravity torques of the nominal posture in double support (split evenly between
-the legs by a least-squares contact-force guess). It only proves the process plumbing; the
-paper's balance comes from the QP controller.
+holds the nominal posture against gravity in double support (static_double_support_torques).
+It only proves the process plumbing; the paper's balance comes from the QP controller.
 """
 
 from __future__ import annotations
@@ -21,8 +20,8 @@ from services.common.state import NUM_JOINTS, RobotState
 class StandPDGains:
     kp_leg: float = 3000.0  # [N m / rad]
     kd_leg: float = 60.0  # [N m s / rad]
-    kp_upper: float = 800.0  # back, neck, arms [N m / rad]
-    kd_upper: float = 20.0  # [N m s / rad]
+    kp_upper: float = 3000.0  # back, neck, arms [N m / rad]
+    kd_upper: float = 30.0  # [N m s / rad]
 
 
 @dataclass
@@ -36,6 +35,30 @@ class JointCommand:
     v_desired: np.ndarray
 
 
+def static_double_support_torques(q: np.ndarray) -> np.ndarray:
+    """Joint torques that hold configuration q at rest on both soles.
+
+    Static floating-base dynamics g(q) = S^T tau + J_c^T F (paper Sec. III-A with qdd = v = 0):
+    the 6 base rows fix the total contact wrench; we take the minimum-norm F that meets them
+    (an even split between the feet in the nominal posture), then tau from the 30 joint rows.
+    """
+    import pinocchio as pin
+
+    from services.common import pin_model
+
+    model = pin_model.load_model()
+    data = model.createData()
+    g = pin.computeGeneralizedGravity(model, data, q)
+    pin.computeJointJacobians(model, data, q)
+    pin.updateFramePlacements(model, data)
+    J = np.vstack([
+        pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        for fid in pin_model.sole_frame_ids()
+    ])  # fmt: skip
+    F = np.linalg.lstsq(J[:, :6].T, g[:6], rcond=None)[0]
+    return g[6:] - J[:, 6:].T @ F
+
+
 class StandPD:
     def __init__(self, gains: StandPDGains = StandPDGains()):
         names = atlas_model.JOINT_NAMES
@@ -46,7 +69,7 @@ class StandPD:
         self.kp = np.where(is_leg, gains.kp_leg, gains.kp_upper)
         self.kd = np.where(is_leg, gains.kd_leg, gains.kd_upper)
         self.v_desired = np.zeros(NUM_JOINTS)
-        self.tau_ff = np.zeros(NUM_JOINTS)
+        self.tau_ff = static_double_support_torques(atlas_model.nominal_configuration())
 
     def step(self, state: RobotState) -> JointCommand:
         state.validate()
