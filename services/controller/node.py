@@ -1,0 +1,192 @@
+"""LCM shell of the QP controller: state in, ATLAS_COMMAND + CONTROLLER_STATUS out (paper III, IV).
+
+    python -m services.controller [--lcm-url URL] [--state ground_truth|estimated] [--config PATH]
+                                  [--solver NAME] [--form reduced|full] [--mode balance|walk]
+                                  [--sway-lateral-m M] [--sway-vertical-m M] [--sway-hz HZ]
+                                  [--one-foot left|right] [--lift-height-m M] [--shift-s S]
+
+--state ground_truth subscribes ATLAS_GROUND_TRUTH and uses its .state; --state estimated subscribes
+ATLAS_STATE. There is no fallback from one to the other. Every state message is answered exactly
+once with a command whose sensor_tick is the state's tick (lockstep): a state that fails to decode
+or validate is answered with the held last safe command and an error status.
+--mode walk follows the newest WALKING_PLAN with status 0 (standing balance until the first one);
+--mode balance tracks the balance target given by the options.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import time
+
+import numpy as np
+
+from services.common import lcm_util
+from services.common.state import RobotState
+from services.controller.config import load_config
+from services.controller.core import Command, Controller, Status
+from services.controller.references import BalanceTarget
+
+log = logging.getLogger("controller")
+
+
+def command_msg(cmd: Command, source: str = "controller"):
+    from atlas_lcm import joint_command_t
+
+    msg = joint_command_t()
+    msg.utime = int(cmd.utime)
+    msg.sensor_tick = int(cmd.sensor_tick)
+    msg.num_joints = len(cmd.tau)
+    msg.tau_commanded = cmd.tau.tolist()
+    msg.kp = cmd.kp.tolist()
+    msg.kd = cmd.kd.tolist()
+    msg.q_desired = cmd.q_d.tolist()
+    msg.v_desired = cmd.v_d.tolist()
+    msg.source = source
+    return msg
+
+
+def status_msg(st: Status):
+    from atlas_lcm import controller_status_t
+
+    m = controller_status_t()
+    m.utime = int(st.utime)
+    m.sensor_tick = int(st.sensor_tick)
+    m.mode = int(st.mode)
+    m.support = int(min(st.support, 2))
+    m.contact = [bool(c) for c in st.contact]
+    m.touchdown_count = int(st.touchdown_count)
+    m.touchdown_foot = int(st.touchdown_foot)
+    m.plan_replan_index = int(st.plan_replan_index)
+    m.qp_status = int(st.qp_status)
+    m.qp_status_text = st.qp_status_text
+    m.solver = st.solver
+    m.tick_us = float(st.tick_us)
+    m.model_us = float(st.model_us)
+    m.assembly_us = float(st.assembly_us)
+    m.solve_us = float(st.solve_us)
+    m.fallback_count = int(st.fallback_count)
+    m.rejected_state_count = int(st.rejected_state_count)
+    m.p_world_com_desired = [float(x) for x in st.p_world_com_desired]
+    m.p_world_com_measured = [float(x) for x in st.p_world_com_measured]
+    m.a_world_com_desired = [float(x) for x in st.a_world_com_desired]
+    m.p_world_swing_desired = [float(x) for x in st.p_world_swing_desired]
+    return m
+
+
+def raw_state(msg) -> RobotState:
+    """robot_state_t -> RobotState without validation (the core validates and holds on bad input)."""
+    return RobotState(utime=int(msg.utime), tick=int(msg.tick), q=np.asarray(msg.q, dtype=float),
+                      v=np.asarray(msg.v, dtype=float), contact=np.asarray(msg.contact, dtype=bool),
+                      force_z=np.asarray(msg.force_z_foot, dtype=float), source=msg.source)
+
+
+def balance_target(args) -> BalanceTarget:
+    foot = {"none": -1, "left": 0, "right": 1}[args.one_foot]
+    return BalanceTarget(sway_lateral_m=args.sway_lateral_m, sway_vertical_m=args.sway_vertical_m,
+                         sway_hz=args.sway_hz, one_foot=foot, lift_height_m=args.lift_height_m,
+                         shift_s=args.shift_s, lift_s=args.lift_s)
+
+
+class ControllerNode:
+    """Decode -> Controller.step -> encode. Kept apart from main() so tests can drive it on memq://."""
+
+    def __init__(self, lc, controller: Controller, state_source: str, mode: str, target: BalanceTarget,
+                 state_channel: str | None = None):
+        from atlas_lcm import ground_truth_t, robot_state_t, walking_plan_t
+
+        self.lc = lc
+        self.ctrl = controller
+        self.mode = mode
+        self.target = target
+        self.plan = None
+        self.ticks = 0
+        self.rejects = lcm_util.RejectCounter("controller")
+        self._gt, self._rs, self._wp = ground_truth_t, robot_state_t, walking_plan_t
+        self.state_source = state_source
+        default = lcm_util.GROUND_TRUTH if state_source == "ground_truth" else lcm_util.STATE
+        self.state_channel = state_channel or default
+        lc.subscribe(self.state_channel, self.on_state)
+        if mode == "walk":
+            lc.subscribe(lcm_util.WALKING_PLAN, self.on_plan)
+
+    def on_plan(self, channel, data):
+        from services.common.walking_plan import WalkingPlan
+
+        try:
+            plan = WalkingPlan.from_lcm(self._wp.decode(data))
+        except Exception as e:  # noqa: BLE001 - a bad plan must not stop the 1 kHz loop
+            self.rejects.reject("bad_plan", str(e))
+            return
+        if plan.status != 0:
+            log.warning("walking plan %d refused (%s): keeping the previous plan", plan.replan_index,
+                        plan.status_reason)
+            return
+        self.plan = plan
+
+    def on_state(self, channel, data):
+        t0 = time.perf_counter()
+        try:
+            gt = self.state_source == "ground_truth"
+            msg = self._gt.decode(data).state if gt else self._rs.decode(data)
+            st = raw_state(msg)
+        except Exception as e:  # noqa: BLE001
+            # Undecodable: we do not know its tick; nothing can be answered reliably.
+            self.rejects.reject("undecodable_state", str(e))
+            return
+        if st.source and st.source != self.state_source:
+            self.rejects.reject("wrong_source", f"state source {st.source!r} on {channel}")
+        reference = self.plan if (self.mode == "walk" and self.plan is not None) else self.target
+        cmd, status = self.ctrl.step(st, reference)
+        if status.qp_status == 1:
+            self.rejects.reject("bad_state", status.qp_status_text)
+        self.lc.publish(lcm_util.COMMAND, command_msg(cmd).encode())
+        status.tick_us = (time.perf_counter() - t0) * 1e6  # decode + step + encode
+        self.lc.publish(lcm_util.CONTROLLER_STATUS, status_msg(status).encode())
+        self.ticks += 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m services.controller", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--lcm-url", default=None)
+    ap.add_argument("--state", choices=["ground_truth", "estimated"], default="ground_truth")
+    ap.add_argument("--config", default=None, help="JSON overrides of ControllerConfig")
+    ap.add_argument("--solver", default=None, choices=["daqp", "quadprog", "osqp", "proxsuite"])
+    ap.add_argument("--form", default=None, choices=["reduced", "full"])
+    ap.add_argument("--mode", choices=["balance", "walk"], default="walk")
+    ap.add_argument("--sway-lateral-m", type=float, default=0.0, help="lateral sine amplitude [m]")
+    ap.add_argument("--sway-vertical-m", type=float, default=0.0, help="vertical sine amplitude [m]")
+    ap.add_argument("--sway-hz", type=float, default=0.25, help="sway frequency [Hz]")
+    ap.add_argument("--one-foot", choices=["none", "left", "right"], default="none",
+                    help="shift the weight onto this foot, then lift the other")
+    ap.add_argument("--lift-height-m", type=float, default=0.05)
+    ap.add_argument("--shift-s", type=float, default=2.0, help="weight-shift duration [s]")
+    ap.add_argument("--lift-s", type=float, default=1.0, help="foot-lift duration [s]")
+    ap.add_argument("--log-level", default="INFO")
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    lcm_util.setup_logging("controller", args.log_level)
+    solver = {k: v for k, v in (("name", args.solver), ("form", args.form)) if v is not None}
+    cfg = load_config(args.config, **({"solver": solver} if solver else {}))
+    ctrl = Controller(cfg)
+    lc = lcm_util.make_lcm(args.lcm_url)
+    node = ControllerNode(lc, ctrl, args.state, args.mode, balance_target(args))
+    log.info("QP controller (%s, %s form) on %s, state from %s, mode %s", cfg.solver.name, cfg.solver.form,
+             lcm_util.resolve_url(args.lcm_url), node.state_channel, args.mode)
+    running = [True]
+    signal.signal(signal.SIGTERM, lambda *_: running.__setitem__(0, False))
+    try:
+        while running[0]:
+            lc.handle_timeout(100)
+    except KeyboardInterrupt:
+        pass
+    log.info("answered %d states, %d fallbacks, %d rejected", node.ticks, ctrl.fallback_count,
+             ctrl.rejected_count)
+    if node.rejects.total:
+        log.warning("rejected messages: %s", dict(node.rejects.counts))
+    return 0
