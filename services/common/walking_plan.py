@@ -133,26 +133,37 @@ def slerp(q0, q1, s: float) -> np.ndarray:
 def slerp_motion(q0, q1, t: float, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Orientation, world angular velocity [rad/s] and acceleration [rad/s^2] at time t [s] moving
     from q0 at t0 to q1 at t1 along the slerp geodesic with minimum-jerk timing (zero angular
-    velocity and acceleration at both ends)."""
-    q0 = np.asarray(q0, dtype=float)
-    q1 = np.asarray(q1, dtype=float)
+    velocity and acceleration at both ends). Scalar code: a few microseconds per call."""
+    ax, ay, az, aw = (float(v) for v in q0)
+    bx, by, bz, bw = (float(v) for v in q1)
     T = t1 - t0
     tau = (t - t0) / T if T > 0 else 1.0
     s, ds, dds = _min_jerk(tau)
-    d = float(q0 @ q1)
+    d = ax * bx + ay * by + az * bz + aw * bw
     if d < 0.0:
-        q1, d = -q1, -d
-    # rotation from q0 to q1 in the world frame: r = q1 * q0^-1, angle th about axis n (world)
-    q0inv = np.array([-q0[0], -q0[1], -q0[2], q0[3]])
-    r = quat_mul(q1, q0inv)
-    sin_half = math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
-    th = 2.0 * math.atan2(sin_half, r[3])
+        bx, by, bz, bw, d = -bx, -by, -bz, -bw, -d
+    # rotation from q0 to q1 in the world frame: r = q1 * q0^-1 = exp(th n / 2)
+    rx = -bw * ax + bx * aw - by * az + bz * ay
+    ry = -bw * ay + bx * az + by * aw - bz * ax
+    rz = -bw * az - bx * ay + by * ax + bz * aw
+    rw = bw * aw + bx * ax + by * ay + bz * az
+    sin_half = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if d > 0.9999995 or sin_half < 1e-12:
+        q = np.array([ax + s * (bx - ax), ay + s * (by - ay), az + s * (bz - az), aw + s * (bw - aw)])
+        q /= math.sqrt(float(q @ q))
+    else:
+        th2 = math.acos(min(1.0, d))
+        st = math.sin(th2)
+        c0 = math.sin((1.0 - s) * th2) / st
+        c1 = math.sin(s * th2) / st
+        q = np.array([c0 * ax + c1 * bx, c0 * ay + c1 * by, c0 * az + c1 * bz, c0 * aw + c1 * bw])
     if sin_half < 1e-12 or T <= 0:
-        zero = np.zeros(3)
-        return (q1.copy() if tau >= 1.0 else slerp(q0, q1, s)), zero, zero.copy()
-    n = r[:3] / sin_half
-    w_scale = th / T
-    return slerp(q0, q1, s), n * (ds * w_scale), n * (dds * w_scale / T)
+        return q, np.zeros(3), np.zeros(3)
+    th = 2.0 * math.atan2(sin_half, rw)
+    k = th / (T * sin_half)
+    w = k * ds
+    al = k * dds / T
+    return q, np.array([rx * w, ry * w, rz * w]), np.array([rx * al, ry * al, rz * al])
 
 
 # --------------------------------------------------------------------------------------------------
@@ -304,6 +315,10 @@ class WalkingPlan:
         self.com_control = np.asarray(self.com_control, dtype=float).reshape(-1, 3)
         self.com_gain = np.asarray(self.com_gain, dtype=float).reshape(-1, 3, 6)
         self._starts = [p.t_start_s for p in self.phases]
+        # float copies for the 1 kHz policy evaluation
+        self._Xl = self.com_state.tolist()
+        self._ul = self.com_control.tolist()
+        self._Kl = self.com_gain.reshape(-1, 18).tolist()
 
     # ---------------------------------------------------------------- LCM
     @property
@@ -430,17 +445,24 @@ class WalkingPlan:
         desired COM acceleration [m/s^2] from the point-mass dynamics (Section II) under that u:
         the controller's desired COM acceleration (IV-B). Returns (u = (px, py, Fz), a_world_com)."""
         k, a = self._knot(t)
-        if a == 0.0:
-            Xp, u0, K = self.com_state[k], self.com_control[k], self.com_gain[k]
-        else:
-            b = 1.0 - a
-            Xp = b * self.com_state[k] + a * self.com_state[k + 1]
-            u0 = b * self.com_control[k] + a * self.com_control[k + 1]
-            K = b * self.com_gain[k] + a * self.com_gain[k + 1]
-        X = np.asarray(X, dtype=float)
-        u = u0 - K @ (X - Xp)
+        k1 = k + 1 if a > 0.0 else k
+        b = 1.0 - a
+        Xa, Xb = self._Xl[k], self._Xl[k1]
+        ua, ub = self._ul[k], self._ul[k1]
+        Ka, Kb = self._Kl[k], self._Kl[k1]
+        X = [float(v) for v in X]
+        dX = [X[i] - (b * Xa[i] + a * Xb[i]) for i in range(6)]
+        u = [0.0, 0.0, 0.0]
+        for r in range(3):
+            acc = b * ua[r] + a * ub[r]
+            o = 6 * r
+            for c in range(6):
+                acc -= (b * Ka[o + c] + a * Kb[o + c]) * dX[c]
+            u[r] = acc
         pz = self.support_height(t)
-        return u, point_mass_acceleration(X, u, pz, self.mass_kg)
+        w = u[2] / (self.mass_kg * (X[2] - pz))
+        acc = np.array([(X[0] - u[0]) * w, (X[1] - u[1]) * w, u[2] / self.mass_kg - GRAVITY_MPS2])
+        return np.array(u), acc
 
     # ---------------------------------------------------------------- feet and torso
     def swing_reference(self, t: float) -> SwingReference | None:
