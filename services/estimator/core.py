@@ -25,7 +25,9 @@ Bad input (never a NaN published; each problem is counted and named in the statu
 - wrong joint count / malformed arrays: rejected (not applied); if the tick is new, a dead-
   reckoned state (constant velocity, last joints) is returned so lockstep consumers still get
   an answer, with status degraded.
-- stale or repeated utime: rejected, no state returned.
+- the same tick again (same tick and utime as the last one; the sim republishes tick 0 until the
+  first command): answered again with the same state, counted as "repeated".
+- older utime, or the same utime with another tick: rejected as stale, no state returned.
 - gap in the ticks (missing sensor messages): predicted over the real elapsed time; counted;
   a gap longer than max_gap_s resets the base velocity and covariance.
 - NaN/inf IMU parts: the attitude dead-reckons with the last rate, the base filter predicts at
@@ -56,7 +58,7 @@ STATUS_OK, STATUS_DEGRADED, STATUS_ERROR = 0, 1, 2
 
 TOUCHDOWN_COUNTERS = ("touchdowns_left", "touchdowns_right")
 COUNTER_NAMES = (
-    "ticks", "published", "rejected_joint_count", "rejected_malformed", "rejected_stale",
+    "ticks", "published", "repeated", "rejected_joint_count", "rejected_malformed", "rejected_stale",
     "sensor_gaps", "missed_ticks", "resets", "imu_invalid", "joint_invalid",
     "ft_invalid_left", "ft_invalid_right", "ft_stuck_left", "ft_stuck_right",
     "touchdowns_left", "touchdowns_right", "no_stance_ticks", "output_nonfinite",
@@ -252,6 +254,12 @@ class Estimator:
             self._problem("rejected_malformed", f"malformed sensor message: {e}")
             return None, self._status(self.last_utime or 0, t0)
         utime, tick = s.utime, s.tick
+        if (utime == self.last_utime and self.last_state is not None and tick == self.last_state.tick
+                and self.last_state.utime == utime):
+            # the same tick again (the sim republishes tick 0 until its first command arrives):
+            # answer it again with the same state, so a consumer that missed it is not stalled
+            self.counters["repeated"] += 1
+            return self.last_state, self._status(utime, t0)
         if self.last_utime is not None and utime <= self.last_utime:
             self._problem("rejected_stale", f"stale sensor sample utime {utime} <= last {self.last_utime}")
             return None, self._status(self.last_utime, t0)

@@ -88,9 +88,18 @@ def main(argv=None) -> int:
              args.state_channel)
     running = [True]
     signal.signal(signal.SIGTERM, lambda *_: running.__setitem__(0, False))
+    errors = 0
     try:
         while running[0]:
-            lc.handle_timeout(100)
+            try:
+                lc.handle_timeout(100)
+                errors = 0
+            except OSError:
+                # select() interrupted by a signal (the SIGTERM handler runs right after this and
+                # ends the loop); a persistent failure is re-raised
+                errors += 1
+                if errors > 10:
+                    raise
     except KeyboardInterrupt:
         pass
     c = node.core.counters

@@ -8,6 +8,7 @@ import time
 
 import lcm
 import numpy as np
+import pytest
 from atlas_lcm import robot_state_t, sensors_t, service_status_t
 
 from services.common import atlas_model as am
@@ -104,3 +105,45 @@ def test_node_process_runs_over_udpm():
         proc.terminate()
         out, _ = proc.communicate(timeout=20)
     assert proc.returncode == 0, out.decode(errors="replace")
+
+
+@pytest.mark.slow
+def test_closed_loop_over_lcm_sim_estimator_stand_pd():
+    """sim (lockstep, noise on) + estimator + stand_pd on ATLAS_STATE as three processes: every
+    sensor tick gets an estimated state, and the estimate follows the ground truth."""
+    from atlas_lcm import ground_truth_t
+
+    url = lcm_util.unique_test_url()
+    py = sys.executable
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT) for cmd in (
+        [py, "-m", "services.estimator", "--lcm-url", url],
+        [py, "-m", "services.stand_pd", "--lcm-url", url, "--state", "estimated"],
+        [py, "-m", "sim", "--lcm-url", url, "--duration", "3", "--seed", "3"],
+    )]
+    lc = lcm_util.make_lcm(url)
+    col = _Collector(lc)
+    truth = {}
+    lc.subscribe(lcm_util.GROUND_TRUTH, lambda c, d: truth.__setitem__(ground_truth_t.decode(d).tick,
+                                                                      ground_truth_t.decode(d)))
+    try:
+        deadline = time.monotonic() + 240.0
+        while procs[2].poll() is None and time.monotonic() < deadline:
+            lc.handle_timeout(50)
+        assert procs[2].poll() == 0, procs[2].communicate(timeout=5)[0].decode(errors="replace")[-3000:]
+        for _ in range(50):
+            lc.handle_timeout(20)
+    finally:
+        for p in procs[:2]:
+            p.terminate()
+        outs = [p.communicate(timeout=20)[0].decode(errors="replace") for p in procs]
+    # estimator and sim must exit cleanly (stand_pd's own shutdown is not this test's business)
+    assert procs[0].returncode == 0 and procs[2].returncode == 0, "\n".join(o[-2000:] for o in outs)
+    est = {s.tick: s for s in col.states}
+    assert max(truth) >= 2990 and set(range(max(truth) + 1)) <= set(est)
+    ticks = sorted(set(est) & set(truth))
+    gq = np.array([truth[k].state.q for k in ticks])
+    eq = np.array([est[k].q for k in ticks])
+    drift = (eq[:, :3] - eq[0, :3]) - (gq[:, :3] - gq[0, :3])
+    assert np.abs(drift).max() < 0.01
+    assert np.abs(eq[:, 2] - gq[:, 2]).max() < 0.01
+    assert gq[-1, 2] > 0.8  # still standing on the estimated state

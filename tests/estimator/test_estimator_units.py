@@ -199,6 +199,9 @@ def test_stale_and_malformed_samples_are_rejected():
     _run(est, 10, rng)
     st, status = est.step(_standing_sample(5, rng))
     assert st is None and status.counters["rejected_stale"] == 1
+    last, _ = est.step(_standing_sample(10, rng))
+    again, status = est.step(_standing_sample(10, rng))  # the sim's startup republish of a tick
+    assert again is last and status.counters["repeated"] == 1 and status.counters["rejected_stale"] == 1
     st, status = est.step(object())
     assert st is None and status.counters["rejected_malformed"] == 1
 
