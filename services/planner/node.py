@@ -10,6 +10,8 @@
   again at every touchdown: the controller's (CONTROLLER_STATUS.touchdown_foot >= 0) or, when no
   controller runs, the plan's own schedule (the end of the swing). `auto` uses the controller's
   touchdowns once a CONTROLLER_STATUS has been seen, else the schedule.
+* FOOTSTEP_PLAN.utime is the walk's start time: a plan whose utime lies ahead of the newest state is
+  held and planned from the first state at or after it (deterministic in lockstep).
 * The solve runs on a worker thread so message handling never blocks and the newest plan is always
   served; `--lockstep` solves synchronously inside the handler instead (deterministic: the lead's
   scenario runner uses it). All LCM calls stay on the main thread (one LCM object per thread).
@@ -182,8 +184,8 @@ class PlannerNode:
             return
         self.state = st
         self.counters["states"] += 1
-        if self.pending is not None and (self.last_good is None
-                                         or self.last_good.is_finished(self.last_good.rel_time(st.utime))):
+        if self.pending is not None and st.utime >= self.pending.utime and (
+                self.last_good is None or self.last_good.is_finished(self.last_good.rel_time(st.utime))):
             self._start_plan(self.pending, from_standing=True)
         elif self._use_schedule_touchdowns():
             self._schedule_touchdown(st.utime)
@@ -209,8 +211,10 @@ class PlannerNode:
             return
         walking = self.last_good is not None and self.state is not None and not self.last_good.is_finished(
             self.last_good.rel_time(self.state.utime))
-        if self.state is None:
-            self.pending = fplan  # planned at the first state
+        if self.state is None or fplan.utime > self.state.utime:
+            # planned at the first state at or after the plan's utime (its start time): in lockstep
+            # the controller waits at that tick for this plan, so the answer is deterministic
+            self.pending = fplan
             return
         if walking:
             # applied at the next touchdown; checked now against the feet as they will be then
