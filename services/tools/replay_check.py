@@ -51,6 +51,7 @@ class CheckResult:
     extra: list = field(default_factory=list)
     masked: dict = field(default_factory=dict)
     outputs_before_first_input: int = 0
+    inputs_skipped_republished: int = 0
     wall_time_s: float = 0.0
     note: str = ""
 
@@ -66,6 +67,7 @@ class CheckResult:
             "extra": len(self.extra), "first_mismatches": self.mismatched[:10],
             "first_missing": self.missing[:10], "first_extra": self.extra[:10],
             "masked_fields": self.masked, "outputs_before_first_input": self.outputs_before_first_input,
+            "inputs_skipped_republished": self.inputs_skipped_republished,
             "wall_time_s": self.wall_time_s, "note": self.note,
         }  # fmt: skip
 
@@ -197,23 +199,32 @@ def run_check(log_path: str | Path, spec: registry.ServiceSpec, url: str | None 
     res = CheckResult(service=spec.name, log=str(log_path), note=spec.note, masked=dict(spec.masked))
     ins, outs = set(spec.inputs), set(spec.outputs)
 
-    # steps[i] = (input event, [(channel, utime) of the outputs logged before the next input])
+    # steps[i] = (input event, [((channel, utime), bytes) of the outputs logged before the next input])
     steps: list[tuple] = []
-    expected: dict[tuple[str, int], list[bytes]] = defaultdict(list)
     for ev in read_events(log_path):
         if ev.channel in ins:
-            if max_inputs is not None and len(steps) >= max_inputs:
-                break
             steps.append((ev, []))
         elif ev.channel in outs:
             if not steps:
                 res.outputs_before_first_input += 1
                 continue
-            key = (ev.channel, peek_utime(ev.data))
-            expected[key].append(ev.data)
-            steps[-1][1].append(key)
+            steps[-1][1].append(((ev.channel, peek_utime(ev.data)), ev.data))
     if not steps:
         raise ReplayCheckError(f"{log_path}: no events on the input channels {sorted(ins)} of {spec.name}")
+    # An input republished unanswered (the sim repeats tick 0 until the first command: the live
+    # service was not subscribed yet) is not replayed -- the live service never saw it.
+    kept = []
+    for i, (ev, outs_i) in enumerate(steps):
+        nxt = steps[i + 1][0] if i + 1 < len(steps) else None
+        if not outs_i and nxt is not None and nxt.channel == ev.channel and nxt.data == ev.data:
+            res.inputs_skipped_republished += 1
+        else:
+            kept.append((ev, outs_i))
+    steps = kept[:max_inputs] if max_inputs is not None else kept
+    expected: dict[tuple[str, int], list[bytes]] = defaultdict(list)
+    for _, outs_i in steps:
+        for key, data in outs_i:
+            expected[key].append(data)
     res.expected = sum(len(v) for v in expected.values())
 
     import lcm
@@ -228,7 +239,8 @@ def run_check(log_path: str | Path, spec: registry.ServiceSpec, url: str | None 
         svc.wait_ready(first_timeout_s)
         need: dict[tuple[str, int], int] = defaultdict(int)
         given_up: set = set()
-        for i, (ev, keys) in enumerate(steps):
+        for i, (ev, outs_i) in enumerate(steps):
+            keys = [key for key, _ in outs_i]
             lc.publish(ev.channel, ev.data)
             res.inputs_published += 1
             for k in keys:
@@ -302,6 +314,9 @@ def main(argv=None) -> int:
           f"identical {res.identical}, mismatched {len(res.mismatched)}, missing {len(res.missing)}, "
           f"extra {len(res.extra)}  ({res.wall_time_s:.1f} s wall)")  # fmt: skip
     print(f"  masked fields (wall-clock measurements, not compared): {masked}")
+    if res.inputs_skipped_republished:
+        n = res.inputs_skipped_republished
+        print(f"  {n} unanswered inputs, republished identically right after: not replayed")
     if res.outputs_before_first_input:
         print(f"  {res.outputs_before_first_input} logged outputs precede the first input: not compared")
     for m in res.mismatched[:5]:

@@ -85,6 +85,17 @@ def test_replay_check_stand_pd_on_a_synthetic_log(tmp_path, synth_log):
     assert res.identical == 98
 
 
+def test_replay_check_skips_an_unanswered_republished_input(tmp_path, synth_log):
+    """The sim repeats tick 0 until answered; a service not yet up left the first copy unanswered."""
+    events = [(e.timestamp_us, e.channel, e.data) for e in read_events(synth_log)]
+    gt0 = next(e for e in events if e[1] == lcm_util.GROUND_TRUTH)
+    log = tmp_path / "republished.log"
+    lcmlog.write_events(log, [gt0, gt0] + events)  # two unanswered copies, then the answered one
+    res = run_check(log, registry.get("stand_pd"), max_inputs=20)
+    assert res.ok, res.to_dict()
+    assert res.inputs_skipped_republished == 2 and res.identical == 20
+
+
 def test_masking_zeroes_only_the_named_fields():
     from services.tools import synthlog
 
