@@ -99,6 +99,8 @@ def read_log(path: str | Path) -> LogData:
             ch = ev.channel
             if ch == lcm_util.GROUND_TRUTH:
                 m = ground_truth_t.decode(ev.data)
+                if d.gt_tick and m.tick <= d.gt_tick[-1]:
+                    continue  # tick 0 is republished while the sim waits for its first command
                 q, v = m.state.q, m.state.v
                 R = _quat_to_R(*q[3:7])
                 d.gt_t.append(m.utime * 1e-6)
