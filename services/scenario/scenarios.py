@@ -5,7 +5,13 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from services.common import atlas_model, lcm_util
+from services.common.terrain import make_terrain
+from services.footsteps import astar
+from services.footsteps.core import FootstepError, curved, straight, to_lcm
 from services.scenario.runner import ProcSpec
+
+WALK_START_S = 0.5  # sim time the footstep plan starts [s]: the controller settles first
 
 
 class ScenarioError(ValueError):
@@ -62,6 +68,144 @@ def _balance(description: str, default_duration: float, *controller_args: str):
     return build
 
 
+def _start_feet() -> tuple[tuple[float, float], tuple[float, float]]:
+    """(x, y) of the left and right sole centres in the nominal stance."""
+    import pinocchio as pin
+
+    from services.common import pin_model
+
+    model = pin_model.load_model()
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, atlas_model.nominal_configuration())
+    out = [tuple(data.oMf[f].translation[:2]) for f in pin_model.sole_frame_ids()]
+    return out[0], out[1]
+
+
+def footstep_publisher(msg, repeat_s: float = 20.0):
+    """on_started hook: publish the FOOTSTEP_PLAN every 0.2 s of wall time until the planner has
+    acknowledged it (PLANNER_STATUS footstep_plans >= 1) or repeat_s passes. The planner ignores
+    repeats of a plan_id; the controller (lockstep) answers no state before it has one."""
+    import threading
+    import time
+
+    from atlas_lcm import service_status_t
+
+    data = msg.encode()
+
+    def run(url):
+        lc = lcm_util.make_lcm(url)
+        acked = threading.Event()
+
+        def on_status(_c, raw):
+            st = service_status_t.decode(raw)
+            counters = dict(zip(st.counter_name, st.counter_value, strict=False))
+            if counters.get("footstep_plans", 0) >= 1:
+                acked.set()
+
+        lc.subscribe(lcm_util.PLANNER_STATUS, on_status)
+        t_end = time.monotonic() + repeat_s
+        while not acked.is_set() and time.monotonic() < t_end:
+            lc.publish(lcm_util.FOOTSTEP_PLAN, data)
+            lc.handle_timeout(200)
+        # a few more, for the controller and the logger
+        for _ in range(3):
+            lc.publish(lcm_util.FOOTSTEP_PLAN, data)
+            lc.handle_timeout(100)
+
+    def start(url):
+        threading.Thread(target=run, args=(url,), daemon=True).start()
+
+    return start
+
+
+@dataclass(frozen=True)
+class WalkDefaults:
+    steps: int = 10
+    step_length: float = 0.45
+    step_width: float = 0.22
+    period: float = 0.8
+    double_support: float = 0.15
+    heel_toe: bool = False
+    torso_pitch: float = 0.0
+    yaw_per_step: float = 0.0
+    terrain: str = "flat"
+    goal_x: float | None = None  # terrain walks: A* footsteps to this x [m]
+    push_mid_stride: tuple | None = None  # (step index, lateral force [N], duration [s]) when no --push
+
+
+def _terrain_opts(args, name: str) -> dict:
+    if name == "slope":
+        return {"angle": args.slope if args.slope is not None else 0.4}
+    if name == "stairs":
+        return {"height": args.stair_height if args.stair_height is not None else 0.2,
+                "run": args.stair_run if args.stair_run is not None else 0.4, "count": 5}  # fmt: skip
+    if name == "rough":
+        return {"seed": args.seed}
+    return {}
+
+
+def _terrain_sim_args(name: str, opts: dict) -> list[str]:
+    keys = {"angle": "--slope", "height": "--stair-height", "run": "--stair-run", "count": "--stair-count"}
+    out = []
+    for k, v in opts.items():
+        if k in keys:
+            out += [keys[k], str(v)]
+    return out
+
+
+def _walk(description: str, d: WalkDefaults):
+    def build(args) -> Scenario:
+        source, est = _state_services(args)
+        terrain_name = args.terrain or d.terrain
+        opts = _terrain_opts(args, terrain_name)
+        n = args.steps or d.steps
+        L = args.step_length or d.step_length
+        W = args.step_width or d.step_width
+        period = args.period or d.period
+        left, right = _start_feet()
+        if terrain_name == "flat" and d.yaw_per_step:
+            steps = curved(n, L, d.yaw_per_step, W, start_x=left[0])
+        elif terrain_name == "flat":
+            steps = straight(n, L, W, start_x=left[0])
+        else:
+            terrain = make_terrain(terrain_name, **opts)
+            goal = d.goal_x if d.goal_x is not None else _default_goal(terrain_name, opts)
+            try:
+                steps = astar.plan_footsteps(terrain, left, right, goal_x=goal)
+            except FootstepError as e:
+                raise ScenarioError(f"footstep planning failed: {e}") from e
+            if args.steps:
+                steps = steps[: args.steps]
+        msg = to_lcm(steps, int(WALK_START_S * 1e6), 1, period, d.double_support, d.torso_pitch, d.heel_toe)
+        duration = args.duration or (WALK_START_S + 0.8 + len(steps) * period + 2.0)
+        sim_args = _terrain_sim_args(terrain_name, opts)
+        if d.push_mid_stride and not args.push:
+            k, fy, dur = d.push_mid_stride
+            t_push = WALK_START_S + 0.8 + (k + 0.5) * period  # middle of step k's single support
+            sim_args += ["--push", f"{t_push:.3f}:0,{fy},0:{dur}"]
+        planner = ProcSpec("planner", ["services.planner", "--state", source, "--lockstep",
+                                       "--touchdown-source", "controller"])  # fmt: skip
+        return Scenario(
+            description=f"{description}: {len(steps)} footsteps, period {period} s",
+            duration_s=duration,
+            terrain=terrain_name,
+            state_source=source,
+            sim_args=sim_args,
+            services=est + [planner, _controller(args, source, "--mode", "walk", "--lockstep-plan")],
+            on_started=footstep_publisher(msg),
+        )
+
+    return build
+
+
+def _default_goal(name: str, opts: dict) -> float:
+    if name == "stairs":
+        return 1.0 + opts["count"] * opts["run"] + 0.4  # onto the top landing
+    if name == "slope":
+        return 1.0 + 2 * 3.0 + 1.5 + 1.0  # up, across the landing, down, and off the ramp
+    return 12.5  # rough: across the 12 m field
+
+
 SCENARIOS: dict[str, Callable] = {
     "stand_pd": _stand_pd,
     "run-sim": _stand_pd,  # until walking lands: the default job of `make run-sim`
@@ -69,11 +213,35 @@ SCENARIOS: dict[str, Callable] = {
     "sway": _balance(
         "QP balance: COM follows a 5 cm lateral and a 3 cm vertical sine at 0.5 Hz",
         8.0,
-        "--sway-lateral-m", "0.05", "--sway-vertical-m", "0.03", "--sway-hz", "0.5",
+        "--sway-lateral-m",
+        "0.05",
+        "--sway-vertical-m",
+        "0.03",
+        "--sway-hz",
+        "0.5",
     ),  # fmt: skip
+    "flat": _walk("flat ground, 0.45 m steps", WalkDefaults()),
+    "long_steps": _walk(
+        "flat ground, 0.8 m steps with heel-strike and toe push-off",
+        WalkDefaults(step_length=0.8, heel_toe=True),
+    ),
+    "fast": _walk(
+        "flat ground, 0.8 m steps at 0.7 s (1.14 m/s)",
+        WalkDefaults(step_length=0.8, period=0.7, heel_toe=True),
+    ),
+    "turn": _walk(
+        "curved path, 0.3 rad yaw per step", WalkDefaults(steps=10, step_length=0.35, yaw_per_step=0.3)
+    ),
+    "slope": _walk("up and down a 0.4 rad slope (A* footsteps)", WalkDefaults(terrain="slope")),
+    "stairs": _walk("climbing 0.2 m risers 0.4 m apart (A* footsteps)", WalkDefaults(terrain="stairs")),
+    "rough": _walk("seeded rough terrain, A* footsteps over 12 m", WalkDefaults(terrain="rough")),
+    "push": _walk("flat walk pushed sideways mid-stride", WalkDefaults(push_mid_stride=(4, 120.0, 0.1))),
     "one_foot": _balance(
         "QP balance: shift the weight onto the left foot, lift the right 5 cm, hold 3 s, put it down",
         9.0,
-        "--one-foot", "left", "--lift-height-m", "0.05",
+        "--one-foot",
+        "left",
+        "--lift-height-m",
+        "0.05",
     ),  # fmt: skip
 }
