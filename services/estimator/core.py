@@ -12,9 +12,17 @@ Xinjilefu et al.; the filter family of Bloesch et al. 2012). This core decouples
    accelerometer (rotated to world, gravity removed) and corrected by stance-foot kinematics: one
    pinocchio forward kinematics per tick (pelvis fixed at the identity, velocity [0, omega, qdot])
    gives each sole's position p_P_sole and velocity omega x p_P_sole + J qdot in the pelvis frame.
-4. Joints: positions from the encoders as measured (their noise, ~1e-4 rad, is far below what a
-   filter's lag would cost); velocities optionally low-passed (first order, cutoff
-   `joint_velocity_cutoff_hz`; 0 = pass-through). See EstimatorConfig for the default and why.
+4. Joints: positions from the encoders as measured (their noise, 2e-4 rad in the sim, is far
+   below what a filter's lag would cost); velocities optionally low-passed (first order, cutoff
+   `joint_velocity_cutoff_hz`). Default pass-through: the encoder-rate noise (5e-3 rad/s in the
+   sim) is already small against the controller's damping terms, and a 50 Hz filter, which would
+   halve it, adds ~3 ms of lag to the stance-leg damping of paper Section IV. On hardware with
+   noisier rates, set the cutoff (the filtered rates then also feed the standing-still test).
+
+Known limitation: the sole centre is taken as the stationary point of a stance foot, which holds
+for a flat foot; while a foot rolls on its toe (paper Section IV-E toe-off) or heel, that point
+moves by up to a few cm. The force weighting hands the measurement to the other foot as the
+rolling foot unloads, which bounds the error; anchoring at the centre of pressure would remove it.
 
 Initialization (first valid sample): the robot stands on flat ground. Orientation = the IMU's;
 the stance soles (F/T contact, both if none reads loaded) are assumed on z = 0, which fixes the
@@ -74,8 +82,8 @@ class EstimatorConfig:
     initial_y: float = 0.0  # pelvis y at start [m]
     dt_nominal_s: float = 0.001  # sensor period [s]
     max_gap_s: float = 0.1  # longer sensor gaps reset the base velocity [s]
-    # Joint-velocity low-pass cutoff [Hz], 0 = pass-through. The controller's damping terms want
-    # little lag: 0 keeps the encoder rates as measured (see the module docstring).
+    # Joint-velocity low-pass cutoff [Hz], 0 = pass-through (module docstring, item 4: the sim's
+    # 5e-3 rad/s rate noise does not justify the lag of a filter).
     joint_velocity_cutoff_hz: float = 0.0
     # Standing-still test for the gyro-bias aid: both feet in contact, every leg joint slower
     # than still_joint_rate [rad/s], | |f| - g | < still_accel [m/s^2], |omega| < still_gyro [rad/s].

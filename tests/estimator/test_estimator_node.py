@@ -123,8 +123,8 @@ def test_closed_loop_over_lcm_sim_estimator_stand_pd():
     lc = lcm_util.make_lcm(url)
     col = _Collector(lc)
     truth = {}
-    lc.subscribe(lcm_util.GROUND_TRUTH, lambda c, d: truth.__setitem__(ground_truth_t.decode(d).tick,
-                                                                      ground_truth_t.decode(d)))
+    raw_truth = []
+    lc.subscribe(lcm_util.GROUND_TRUTH, lambda c, d: raw_truth.append(d))  # decoded after the run
     try:
         deadline = time.monotonic() + 240.0
         while procs[2].poll() is None and time.monotonic() < deadline:
@@ -138,8 +138,16 @@ def test_closed_loop_over_lcm_sim_estimator_stand_pd():
         outs = [p.communicate(timeout=20)[0].decode(errors="replace") for p in procs]
     # estimator and sim must exit cleanly (stand_pd's own shutdown is not this test's business)
     assert procs[0].returncode == 0 and procs[2].returncode == 0, "\n".join(o[-2000:] for o in outs)
+    for d in raw_truth:
+        m = ground_truth_t.decode(d)
+        truth[m.tick] = m
     est = {s.tick: s for s in col.states}
-    assert max(truth) >= 2990 and set(range(max(truth) + 1)) <= set(est)
+    # this test process may drop a few UDP packets under load; the estimator's own counters may not
+    assert max(truth) >= 2990 and len(est) >= 0.95 * (max(truth) + 1)
+    last = max(col.statuses, key=lambda m: m.utime)
+    counters = dict(zip(last.counter_name, last.counter_value, strict=True))
+    assert last.utime >= 2_900_000 and counters["published"] == last.utime // 1000 + 1, counters
+    assert counters["rejected_stale"] == 0 and counters["rejected_joint_count"] == 0, counters
     ticks = sorted(set(est) & set(truth))
     gq = np.array([truth[k].state.q for k in ticks])
     eq = np.array([est[k].q for k in ticks])
