@@ -20,7 +20,7 @@ import numpy as np
 
 from services.controller import tasks
 from services.controller.config import ControllerConfig
-from services.controller.contact import FREE_PITCH, HOLD, TOE, TRACK, ContactManager, FootDecision
+from services.controller.contact import FREE_PITCH, HOLD, TOE, ContactManager, FootDecision
 from services.controller.formulation import IdProblem
 from services.controller.qp import QpResult, make_solver
 from services.controller.references import BalanceReference, BalanceTarget, TickReference
@@ -105,6 +105,23 @@ class Controller:
         self.last_solution: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.last_reference: TickReference | None = None
         self._zeros = np.zeros(self.na)
+        # Preallocated per-tick buffers and constants of the assembly.
+        w2 = self.w2
+        self._struct: dict = {}
+        self._Aq = np.zeros((18, self.nv))  # COM 3 + torso 3 + two feet x 6
+        self._bq = np.zeros(18)
+        self._wq = np.zeros(18)
+        self._wq[0:3] = w2.w_comdd
+        self._wq[3:6] = w2.w_utorso_wd
+        self._wq_diag = np.full(self.nv, w2.w_qdd)
+        self._wq_diag[:6] = w2.w_base_qdd
+        self._wq_diag[6:][self._legs] = w2.w_qdd_legs
+        self._q_nom_j = self.robot.q_nominal[7:].copy()
+        self._wtau = np.full(self.na, w2.w_regTau + w2.w_Taud)
+        self._tau_star_scale = w2.w_Taud / (w2.w_regTau + w2.w_Taud)
+        self._F_star_scale = w2.w_Fd / (w2.w_regF + w2.w_Fd)
+        self._z3 = np.zeros(3)
+        self._g_vec = np.array([0.0, 0.0, tasks.GRAVITY])
         # Wrench constraint template (III-C), the same for each foot except the Fz upper bound.
         cc = self.cfg.contact
         self._C1, self._l1, self._u1 = tasks.wrench_constraints(
@@ -141,9 +158,9 @@ class Controller:
             cmd = self._fallback(q, v, st, f"assembly error: {type(e).__name__}: {e}", [])
             st.tick_us = (time.perf_counter() - t_start) * 1e6
             return cmd, st
+        qp = prob.build(self.form)
         t_asm = time.perf_counter()
         st.assembly_us = (t_asm - t_model) * 1e6
-        qp = prob.build(self.form)
         try:
             res = self.solver.solve(qp)
         except Exception as e:  # noqa: BLE001
@@ -225,48 +242,93 @@ class Controller:
             self._plan_obj = reference
         return self._plan_ref.evaluate(t, kin, self.cfg.gains)
 
+    def _structure(self, contact_idx: tuple) -> dict:
+        """Per contact configuration, built once: F-block templates, constraint rows and patterns."""
+        key = contact_idx
+        if key in self._struct:
+            return self._struct[key]
+        w = self.w2
+        nc = len(contact_idx)
+        nF = 6 * nc
+        r1 = self._C1.shape[0]
+        C_F = np.zeros((r1 * nc, nF))
+        pat = np.zeros((r1 * nc, nF), dtype=bool)
+        for k in range(nc):
+            C_F[r1 * k : r1 * k + r1, 6 * k : 6 * k + 6] = self._C1
+            pat[r1 * k : r1 * k + r1, 6 * k : 6 * k + 6] = True
+        # F rows: AcomF (3), AcomTau (3), Acop (2 per foot), Aw (1 in double support).
+        n_rows = (6 + 2 * nc + (1 if nc == 2 else 0)) if nc else 0
+        A_F = np.zeros((n_rows, nF))
+        w_F = np.zeros(n_rows)
+        if nc:
+            w_F[0:3] = w.w_comF
+            w_F[3:6] = w.w_comTau
+            w_F[6 : 6 + 2 * nc] = w.w_cop
+            if nc == 2:
+                w_F[-1] = w.w_w
+        st = dict(C_F=C_F, pat=pat, l_F=np.tile(self._l1, nc), u_F=np.tile(self._u1, nc), A_F=A_F,
+                  b_F=np.zeros(n_rows), w_F=w_F, wF_diag=np.full(nF, w.w_regF + w.w_Fd), nF=nF,
+                  idx=np.array(contact_idx, dtype=int))
+        self._struct[key] = st
+        return st
+
     def _assemble(self, q, v, ref: TickReference, dec: list[FootDecision]) -> IdProblem:
+        """Cost blocks (III-B) and constraints (III-C) of this tick, written into preallocated buffers."""
         kin, cfg = self.kin, self.cfg
         w, g = self.w2, cfg.gains
-        nv, na = self.nv, self.na
-        contact_idx = [i for i in range(2) if dec[i].in_contact]
+        contact_idx = tuple(i for i in range(2) if dec[i].in_contact)
         nc = len(contact_idx)
-        rows_A, rows_b, rows_w = [], [], []
-
-        def add(A, b, weight):
-            rows_A.append(A)
-            rows_b.append(b)
-            rows_w.append(np.full(len(b), weight) if np.isscalar(weight) else weight)
-
+        S = self._structure(contact_idx)
+        Aq, bq, wq = self._Aq, self._bq, self._wq
         # COM acceleration (III-B.1 with Jcom): x**_com from the plan's policy or the balance PD.
-        add(*tasks.cartesian_rows(kin.J_com, kin.a_bias_com, ref.comdd), w.w_comdd)
+        Aq[0:3] = kin.J_com
+        bq[0:3] = ref.comdd - kin.a_bias_com
         # Upper-torso orientation (IV-C).
         wd_torso = tasks.orientation_pd(kin.R_W_torso, kin.w_W_torso, ref.R_torso, ref.w_torso,
                                         ref.wd_torso, g.kp_torso, g.kd_torso)
-        add(*tasks.cartesian_rows(kin.J_W_torso_ang, kin.a_bias_W_torso_ang, wd_torso), w.w_utorso_wd)
+        Aq[3:6] = kin.J_W_torso_ang
+        bq[3:6] = wd_torso - kin.a_bias_W_torso_ang
+        r = 6
         for i in range(2):
             J6, b6, v6, R = kin.J_W_foot[i], kin.a_bias_W_foot[i], kin.v_W_foot[i], kin.R_W_foot[i]
             d = dec[i]
             if d.in_contact:
                 # Stance foot: zero acceleration of its reference point, heavy soft cost (III-B.1).
-                r_W = R[:, 0] * d.ref_x
-                Jp, bp = tasks.point_rows(J6, b6, v6[3:], r_W)
-                v_point = v6[:3] + np.cross(v6[3:], r_W)
-                add(Jp, -g.kd_stance_foot * v_point - bp, w.w_stance_footdd)
+                w6 = w.w_stance_footdd
+                if d.ref_x != 0.0:
+                    r_W = R[:, 0] * d.ref_x
+                    Jp, bp = tasks.point_rows(J6, b6, v6[3:], r_W)
+                    v_point = v6[:3] + tasks.cross(v6[3:], r_W)
+                else:
+                    Jp, bp, v_point = J6[:3], b6[:3], v6[:3]
+                Aq[r : r + 3] = Jp
+                bq[r : r + 3] = -g.kd_stance_foot * v_point - bp
+                wq[r : r + 3] = w6
+                r += 3
                 if d.angular == HOLD:
-                    add(J6[3:], -g.kd_stance_foot * v6[3:] - b6[3:], w.w_stance_footdd)
+                    Aq[r : r + 3] = J6[3:]
+                    bq[r : r + 3] = -g.kd_stance_foot * v6[3:] - b6[3:]
+                    wq[r : r + 3] = w6
+                    r += 3
                 elif d.angular == TOE:
-                    add(J6[3:], R @ np.array([0.0, g.toe_off_pitch_acc, 0.0]) - b6[3:], w.w_stance_footdd)
+                    Aq[r : r + 3] = J6[3:]
+                    bq[r : r + 3] = R @ np.array([0.0, g.toe_off_pitch_acc, 0.0]) - b6[3:]
+                    wq[r : r + 3] = w6
+                    r += 3
                 elif d.angular == FREE_PITCH:
                     # Angular rows about the sole x and z axes only: pitch left to the ground.
                     Rt = R.T[[0, 2]]
-                    add(Rt @ J6[3:], -Rt @ b6[3:], w.w_stance_footdd)
-                elif d.angular == TRACK and self.R_landing[i] is not None:
-                    wd = tasks.orientation_pd(R, v6[3:], self.R_landing[i], np.zeros(3), np.zeros(3),
-                                              g.kp_swing, g.kd_swing)
-                    add(J6[3:], wd - b6[3:], w.w_footdd)
-                else:
-                    add(J6[3:], -b6[3:], w.w_stance_footdd)
+                    Aq[r : r + 2] = Rt @ J6[3:]
+                    bq[r : r + 2] = -Rt @ b6[3:]
+                    wq[r : r + 2] = w6
+                    r += 2
+                else:  # TRACK: lightly loaded landing foot keeps its landing orientation (IV-D)
+                    R_star = self.R_landing[i] if self.R_landing[i] is not None else R
+                    wd = tasks.orientation_pd(R, v6[3:], R_star, self._z3, self._z3, g.kp_swing, g.kd_swing)
+                    Aq[r : r + 3] = J6[3:]
+                    bq[r : r + 3] = wd - b6[3:]
+                    wq[r : r + 3] = w.w_footdd
+                    r += 3
             else:
                 s = ref.swing[i]
                 if s is None:
@@ -276,78 +338,62 @@ class Controller:
                     # Late touchdown: keep reaching down from where the foot is, at late_reach_velocity.
                     v_star = np.array([0.0, 0.0, -cfg.contact.late_reach_velocity])
                     p_star = np.array([s.p[0], s.p[1], kin.p_W_foot[i][2]])
-                    a_star = np.zeros(3)
-                acc = tasks.linear_pd(kin.p_W_foot[i], v6[:3], p_star, v_star, a_star, g.kp_swing, g.kd_swing)
-                wd = tasks.orientation_pd(R, v6[3:], s.R, s.w, s.wd, g.kp_swing, g.kd_swing)
+                    a_star = self._z3
+                Aq[r : r + 6] = J6
+                bq[r : r + 3] = tasks.linear_pd(kin.p_W_foot[i], v6[:3], p_star, v_star, a_star,
+                                                g.kp_swing, g.kd_swing) - b6[:3]
+                bq[r + 3 : r + 6] = tasks.orientation_pd(R, v6[3:], s.R, s.w, s.wd, g.kp_swing,
+                                                         g.kd_swing) - b6[3:]
+                wq[r : r + 6] = w.w_footdd
                 self.R_landing[i] = s.R
-                add(J6, np.concatenate([acc, wd]) - b6, w.w_footdd)
-        A_q = np.vstack(rows_A)
-        b_q = np.concatenate(rows_b)
-        w_q = np.concatenate(rows_w)
+                r += 6
 
         # Direct joint tracking (Astate): posture PD, plus the joint-limit push-back (IV-F).
         qj, vj = q[7:], v[6:]
-        qdd_star = np.zeros(nv)
-        qdd_star[6:] = self._kp_posture * (self.robot.q_nominal[7:] - qj) - g.kd_posture * vj
-        wq_diag = np.full(nv, w.w_qdd)
-        wq_diag[6:][self._legs] = w.w_qdd_legs
-        wq_diag[:6] = w.w_base_qdd
+        qdd_star = np.zeros(self.nv)
+        qdd_star[6:] = self._kp_posture * (self._q_nom_j - qj) - g.kd_posture * vj
+        wq_diag = self._wq_diag.copy()
         push, active = tasks.joint_limit_acc(qj, self.robot.q_lower, self.robot.q_upper, g.joint_limit_gain,
                                              g.joint_limit_margin, g.joint_limit_max_acc)
-        if np.any(active):
+        if active.any():
             # Combine the two quadratic terms on the active joints: weights add, targets average.
             wj = wq_diag[6:]
             tot = wj + active * w.w_joint_limit
             qdd_star[6:] = (wj * qdd_star[6:] + active * w.w_joint_limit * push) / tot
             wq_diag[6:] = tot
 
-        # Wrench blocks: AcomF, AcomTau, Acop, Aw, regularisation + wFd.
-        nF = 6 * nc
-        R_c = [kin.R_W_foot[i] for i in contact_idx]
-        p_c = [kin.p_W_foot[i] for i in contact_idx]
-        F_rows, F_b, F_w = [], [], []
+        # Wrench blocks: AcomF, AcomTau, Acop, Aw; regularisation + wFd on the diagonal.
+        A_F, b_F = S["A_F"], S["b_F"]
         if nc:
-            A, b = tasks.com_force_rows(R_c, self.mass, ref.comdd)
-            F_rows.append(A), F_b.append(b), F_w.append(np.full(3, w.w_comF))
-            A, b = tasks.com_torque_rows(R_c, p_c, kin.p_W_com, -g.kd_angular_momentum * kin.k_com)
-            F_rows.append(A), F_b.append(b), F_w.append(np.full(3, w.w_comTau))
+            c = kin.p_W_com
             for k, i in enumerate(contact_idx):
-                A1, b1 = tasks.cop_rows(dec[i].cop)
-                A = np.zeros((2, nF))
-                A[:, 6 * k : 6 * k + 6] = A1
-                F_rows.append(A), F_b.append(b1), F_w.append(np.full(2, w.w_cop))
-            if nc == 2 and ref.weight_left is not None:
-                A, b = tasks.weight_rows(ref.weight_left)
-                F_rows.append(A), F_b.append(b), F_w.append(np.full(1, w.w_w))
-            A_F = np.vstack(F_rows)
-            b_F = np.concatenate(F_b)
-            w_F = np.concatenate(F_w)
-        else:
-            A_F, b_F, w_F = np.zeros((0, 0)), np.zeros(0), np.zeros(0)
-        wF_diag = np.full(nF, w.w_regF + w.w_Fd)
-        F_star = (w.w_Fd / (w.w_regF + w.w_Fd)) * self.F_prev[contact_idx].reshape(-1)
-
-        # Torque: regularisation + change since the last tick (wTaud, IV-E).
+                R = kin.R_W_foot[i]
+                cols = slice(6 * k, 6 * k + 6)
+                A_F[0:3, 6 * k : 6 * k + 3] = R  # AcomF
+                A_F[3:6, 6 * k : 6 * k + 3] = tasks.skew(kin.p_W_foot[i] - c) @ R  # AcomTau
+                A_F[3:6, 6 * k + 3 : 6 * k + 6] = R
+                A1, _ = tasks.cop_rows(dec[i].cop)  # Acop (sole frame)
+                A_F[6 + 2 * k : 8 + 2 * k, cols] = A1
+            b_F[0:3] = self.mass * (ref.comdd + self._g_vec)
+            b_F[3:6] = -g.kd_angular_momentum * kin.k_com
+            if nc == 2:
+                wl = 0.5 if ref.weight_left is None else ref.weight_left
+                A_F[-1, 2], A_F[-1, 8] = 1.0 - wl, -wl
+                S["w_F"][-1] = 0.0 if ref.weight_left is None else w.w_w
+        F_star = self._F_star_scale * self.F_prev[S["idx"]].reshape(-1)
         if self.tau_prev is None:
-            self.tau_prev = self._gravity_torque(q, contact_idx)
-        wtau = np.full(na, w.w_regTau + w.w_Taud)
-        tau_star = (w.w_Taud / (w.w_regTau + w.w_Taud)) * self.tau_prev
-
-        # Constraints on the wrenches (III-C), one block per foot.
-        r1 = self._C1.shape[0]
-        C_F = np.zeros((r1 * nc, nF))
-        pat = np.zeros((r1 * nc, nF), dtype=bool)
-        l_F = np.tile(self._l1, nc)
-        u_F = np.tile(self._u1, nc)
+            self.tau_prev = self._gravity_torque(q, list(contact_idx))
+        tau_star = self._tau_star_scale * self.tau_prev
+        u_F = S["u_F"].copy()
         for k, i in enumerate(contact_idx):
-            C_F[r1 * k : r1 * k + r1, 6 * k : 6 * k + 6] = self._C1
-            pat[r1 * k : r1 * k + r1, 6 * k : 6 * k + 6] = True
-            u_F[r1 * k + 4] = dec[i].fz_max
-        Jc = kin.J_local_foot[contact_idx].reshape(nF, nv)
-        return IdProblem(M=kin.M, h=kin.h, Jc=Jc, A_q=A_q, b_q=b_q, w_q=w_q, wq_diag=wq_diag,
-                         qdd_star=qdd_star, A_F=A_F, b_F=b_F, w_F=w_F, wF_diag=wF_diag, F_star=F_star,
-                         wtau=wtau, tau_star=tau_star, tau_min=-self.tau_max, tau_max=self.tau_max,
-                         C_F=C_F, l_F=l_F, u_F=u_F, C_F_pattern=pat, contacts=tuple(contact_idx))
+            u_F[self._C1.shape[0] * k + 4] = dec[i].fz_max  # Fz upper bound (ramps)
+        nF = S["nF"]
+        Jc = kin.J_local_foot[S["idx"]].reshape(nF, self.nv)
+        return IdProblem(M=kin.M, h=kin.h, Jc=Jc, A_q=Aq[:r], b_q=bq[:r], w_q=wq[:r], wq_diag=wq_diag,
+                         qdd_star=qdd_star, A_F=A_F, b_F=b_F, w_F=S["w_F"], wF_diag=S["wF_diag"],
+                         F_star=F_star, wtau=self._wtau, tau_star=tau_star, tau_min=-self.tau_max,
+                         tau_max=self.tau_max, C_F=S["C_F"], l_F=S["l_F"], u_F=u_F, C_F_pattern=S["pat"],
+                         contacts=contact_idx)
 
     def _command(self, state, qdd, tau, dec: list[FootDecision]) -> Command:
         """QP torque, plus explicit stance-leg damping about the QP's planned velocity (IV-E)."""

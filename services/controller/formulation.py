@@ -28,6 +28,19 @@ import numpy as np
 
 from services.controller.qp import QpProblem
 
+_PATTERNS: dict = {}  # (form, contacts, rows) -> (H pattern, A pattern)
+_INF: dict = {}
+
+
+def _inf_vec(n: int, sign: float) -> np.ndarray:
+    """A cached read-only (n,) vector of sign * inf (no simple bounds in the reduced form)."""
+    k = (n, sign)
+    if k not in _INF:
+        a = np.full(n, sign * np.inf)
+        a.flags.writeable = False
+        _INF[k] = a
+    return _INF[k]
+
 
 @dataclass
 class IdProblem:
@@ -72,11 +85,11 @@ class IdProblem:
     def _cost_qF(self):
         Wq = self.A_q * self.w_q[:, None]
         Hqq = self.A_q.T @ Wq
-        Hqq[np.diag_indices_from(Hqq)] += self.wq_diag
+        Hqq.flat[:: Hqq.shape[0] + 1] += self.wq_diag
         gq = -(Wq.T @ self.b_q) - self.wq_diag * self.qdd_star
         WF = self.A_F * self.w_F[:, None]
         HFF = self.A_F.T @ WF
-        HFF[np.diag_indices_from(HFF)] += self.wF_diag
+        HFF.flat[:: HFF.shape[0] + 1] += self.wF_diag
         gF = -(WF.T @ self.b_F) - self.wF_diag * self.F_star
         return Hqq, gq, HFF, gF
 
@@ -104,17 +117,20 @@ class IdProblem:
         ub = np.full(n, np.inf)
         lb[it] = self.tau_min
         ub[it] = self.tau_max
-        Hpat = np.zeros((n, n), dtype=bool)
-        Hpat[:nv, :nv] = True
-        Hpat[it, it] = True
-        Hpat[nv + na :, nv + na :] = True
-        Apat = np.zeros((m, n), dtype=bool)
-        Apat[:nv, :nv] = True
-        Apat[6 + np.arange(na), it] = True
-        Apat[:nv, nv + na :] = True
-        Apat[nv:, nv + na :] = True if self.C_F_pattern is None else self.C_F_pattern
-        return QpProblem(H, g, A, l, u, nv, lb, ub, key=("full", self.contacts, r), H_pattern=Hpat,
-                         A_pattern=Apat)
+        key = ("full", self.contacts, r)
+        if key not in _PATTERNS:  # structural nonzeros: fixed per structure, built once
+            Hpat = np.zeros((n, n), dtype=bool)
+            Hpat[:nv, :nv] = True
+            Hpat[it, it] = True
+            Hpat[nv + na :, nv + na :] = True
+            Apat = np.zeros((m, n), dtype=bool)
+            Apat[:nv, :nv] = True
+            Apat[6 + np.arange(na), it] = True
+            Apat[:nv, nv + na :] = True
+            Apat[nv:, nv + na :] = True if self.C_F_pattern is None else self.C_F_pattern
+            _PATTERNS[key] = (Hpat, Apat)
+        Hpat, Apat = _PATTERNS[key]
+        return QpProblem(H, g, A, l, u, nv, lb, ub, key=key, H_pattern=Hpat, A_pattern=Apat)
 
     def reduced(self) -> QpProblem:
         """x = [qdd, F]; tau = T x + h_a with T = [M_a, -J_a^T] (actuated rows of the dynamics)."""
@@ -138,12 +154,15 @@ class IdProblem:
         A[6 + na :, nv:] = self.C_F
         l = np.concatenate([-self.h[:6], self.tau_min - ha, self.l_F])
         u = np.concatenate([-self.h[:6], self.tau_max - ha, self.u_F])
-        Apat = np.ones((m, n), dtype=bool)
-        Apat[6 + na :, :nv] = False
-        if self.C_F_pattern is not None:
-            Apat[6 + na :, nv:] = self.C_F_pattern
-        return QpProblem(H, g, A, l, u, 6, np.full(n, -np.inf), np.full(n, np.inf),
-                         key=("reduced", self.contacts, r), H_pattern=None, A_pattern=Apat)
+        key = ("reduced", self.contacts, r)
+        if key not in _PATTERNS:
+            Apat = np.ones((m, n), dtype=bool)
+            Apat[6 + na :, :nv] = False
+            if self.C_F_pattern is not None:
+                Apat[6 + na :, nv:] = self.C_F_pattern
+            _PATTERNS[key] = (None, Apat)
+        return QpProblem(H, g, A, l, u, 6, _inf_vec(n, -1.0), _inf_vec(n, 1.0), key=key, H_pattern=None,
+                         A_pattern=_PATTERNS[key][1])
 
     def tau_map(self) -> np.ndarray:
         """T (na, nv + nF) with tau = T [qdd; F] + h_a (actuated rows of M qdd + h = S^T tau + J^T F)."""
@@ -167,8 +186,8 @@ class IdProblem:
         JF = self.Jc.T @ F
         r = Mq + self.h - JF
         r[6:] -= tau
-        scale = np.linalg.norm(Mq) + np.linalg.norm(self.h) + np.linalg.norm(JF) + 1.0
-        return float(np.linalg.norm(r) / scale)
+        scale = np.sqrt(Mq @ Mq) + np.sqrt(self.h @ self.h) + np.sqrt(JF @ JF) + 1.0
+        return float(np.sqrt(r @ r) / scale)
 
     def cost(self, qdd: np.ndarray, tau: np.ndarray, F: np.ndarray) -> float:
         """The task cost sum_k w_k ||A_k X - b_k||^2 (for tests and solver comparisons)."""

@@ -89,8 +89,9 @@ class BalanceTarget:
     """Balance without a planner: a COM reference (position, velocity, acceleration) over the feet.
 
     Stand (defaults), a lateral / vertical sine sway about the start COM, or a weight shift onto one
-    foot followed by lifting the other foot by lift_height_m. Times are relative to the first tick
-    the target is used at.
+    foot followed by lifting the other foot by lift_height_m; with a finite hold_s the foot is then
+    lowered (its swing progress runs 0 -> 1, so the contact logic sees an ordinary touchdown) and the
+    weight shifted back. Times are relative to the first tick the target is used at.
     """
 
     com_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # target COM - start COM [m]
@@ -100,7 +101,8 @@ class BalanceTarget:
     one_foot: int = -1  # -1 stand on both; 0 / 1: shift onto this foot and lift the other
     lift_height_m: float = 0.05  # [m]
     shift_s: float = 2.0  # weight-shift duration [s]
-    lift_s: float = 1.0  # lift duration [s]
+    lift_s: float = 1.0  # lift duration [s] (and lowering duration)
+    hold_s: float = math.inf  # time the foot stays up before it is put down again [s]
     ramp_s: float = 1.0  # sway amplitude ramps in over this [s]
     stance_inset_m: float = 0.02  # COM target for one-foot stance: inboard of the sole centre by this [m]
     torso_pitch: float = 0.0  # desired upper-torso pitch [rad]
@@ -126,6 +128,9 @@ class BalanceReference:
             if nrm > 1e-6:
                 p[:2] += target.stance_inset_m * inward / nrm
             self.com_stance = np.array([p[0], p[1], self.com0[2]])
+        # End of lowering the lifted foot (inf if it stays up).
+        self._t_lower = target.shift_s + target.lift_s + target.hold_s
+        self._t_down = self._t_lower + target.lift_s
 
     def com_reference(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(p*, v*, a*) of the COM at time t [m, m/s, m/s^2]."""
@@ -135,7 +140,12 @@ class BalanceReference:
         v = np.zeros(3)
         a = np.zeros(3)
         if tg.one_foot in (0, 1):
-            x, dx, ddx = _smooth_d(s / tg.shift_s)
+            back = s - self._t_down
+            if back > 0.0:  # shift back to the start COM after the foot is down again
+                x, dx, ddx = _smooth_d(back / tg.shift_s)
+                x, dx, ddx = 1.0 - x, -dx, -ddx
+            else:
+                x, dx, ddx = _smooth_d(s / tg.shift_s)
             d = self.com_stance - self.com0
             p += x * d
             v += dx / tg.shift_s * d
@@ -167,18 +177,22 @@ class BalanceReference:
         weight = weight_share(pc, p_feet[0], p_feet[1])
         if tg.one_foot in (0, 1):
             sw = 1 - tg.one_foot
-            liftoff[sw] = tg.shift_s - s
+            liftoff[sw] = tg.shift_s - s if s < tg.shift_s else np.inf
             if s >= tg.shift_s:
-                support[sw] = False
-                x, dx, ddx = _smooth_d((s - tg.shift_s) / tg.lift_s)
+                if s < self._t_lower:
+                    x, dx, ddx = _smooth_d((s - tg.shift_s) / tg.lift_s)
+                else:  # lowering: progress 0 -> 1 towards touchdown
+                    x, dx, ddx = _smooth_d((s - self._t_lower) / tg.lift_s)
+                    x, dx, ddx = 1.0 - x, -dx, -ddx
+                    progress[sw] = min(1.0, (s - self._t_lower) / tg.lift_s)
                 h = tg.lift_height_m
                 p = self.p_feet0[sw] + np.array([0.0, 0.0, h * x])
                 v = np.array([0.0, 0.0, h * dx / tg.lift_s])
                 a = np.array([0.0, 0.0, h * ddx / tg.lift_s**2])
                 swing[sw] = SwingSample(p, v, a, self.R_feet0[sw])
-                progress[sw] = 0.0  # lifting only: no touchdown expected
-            if s >= tg.shift_s:
-                weight = None  # single support
+                if s < self._t_down:
+                    support[sw] = False
+                    weight = None  # single support
         return TickReference(mode=1, support=(support[0], support[1]), comdd=comdd, p_com=pc,
                              R_torso=self.R_torso, swing=swing, swing_progress=progress,
                              cop=np.zeros((2, 2)), weight_left=weight, liftoff_in_s=liftoff)

@@ -15,7 +15,15 @@ GRAVITY = 9.81  # [m/s^2]
 
 def skew(v: np.ndarray) -> np.ndarray:
     """[v]x such that skew(v) @ w = v x w."""
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for 3-vectors (np.cross costs ~100 us per tick in this loop)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def cartesian_rows(J: np.ndarray, a_bias: np.ndarray, a_star: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -28,7 +36,7 @@ def point_rows(J6: np.ndarray, a_bias6: np.ndarray, w: np.ndarray, r_W: np.ndarr
     a_point = (J_lin - [r]x J_ang) qdd + a_lin + alpha_bias x r + w x (w x r) (classical)."""
     S = skew(r_W)
     J = J6[:3] - S @ J6[3:]
-    bias = a_bias6[:3] - S @ a_bias6[3:] + np.cross(w, np.cross(w, r_W))
+    bias = a_bias6[:3] - S @ a_bias6[3:] + cross(w, cross(w, r_W))
     return J, bias
 
 

@@ -61,3 +61,16 @@ def test_weight_shift_and_one_foot_lift(robot):
     assert abs(log["foot_z"][-1, 0]) < 0.005  # left foot still on the ground
     dtau = np.abs(np.diff(log["tau"], axis=0)).max(axis=1)
     assert np.max(dtau[1990:2100]) < 30.0  # lift-off: no torque spike [N m per tick]
+
+
+def test_lift_and_put_the_foot_down_again(robot):
+    """Lift-off and touchdown from the schedule confirmed by force: ramps, no torque spike, no fall."""
+    target = BalanceTarget(one_foot=0, lift_height_m=0.04, shift_s=1.0, lift_s=0.5, hold_s=0.2)
+    log = run(robot, target, 3.4)
+    assert not log["fell"]
+    assert np.all(log["status"] == 0)
+    assert np.max(log["com_err"][100:]) < 0.015
+    assert np.max(log["foot_z"][:, 1]) > 0.03  # it was up
+    assert abs(log["foot_z"][-1, 1]) < 0.005  # and is down again
+    dtau = np.abs(np.diff(log["tau"], axis=0)).max(axis=1)
+    assert np.max(dtau[900:]) < 30.0  # [N m per tick] through lift-off and touchdown

@@ -1,0 +1,83 @@
+"""Contact switching (schedule + measured force + ramps) on synthetic references."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.controller.config import ContactConfig
+from services.controller.contact import TOE, ContactManager
+from services.controller.references import TickReference
+
+MASS = 100.0
+W = MASS * 9.81
+
+
+def ref(support, progress=(0.0, 0.0), liftoff=(np.inf, np.inf), toe=(False, False), heel=(False, False)):
+    return TickReference(mode=2, support=support, comdd=np.zeros(3), p_com=np.zeros(3), R_torso=np.eye(3),
+                         swing=[None, None], swing_progress=np.array(progress, dtype=float),
+                         cop=np.zeros((2, 2)), weight_left=None, liftoff_in_s=np.array(liftoff, dtype=float),
+                         toe_off=toe, heel_strike=heel)
+
+
+def test_touchdown_ramp_early_and_late():
+    cfg = ContactConfig()
+    cm = ContactManager(cfg, MASS, 0.3)
+    d = cm.update(0.0, ref((True, True)), np.array([W / 2, W / 2]))
+    assert d[0].in_contact and d[1].in_contact and d[0].fz_max > W
+    # Scheduled lift-off of the right foot.
+    d = cm.update(0.1, ref((True, False), progress=(0.0, 0.0)), np.array([W, 0.0]))
+    assert not d[1].in_contact
+    # Force during early swing is not a touchdown (a scuff).
+    d = cm.update(0.2, ref((True, False), progress=(0.0, 0.3)), np.array([W, 200.0]))
+    assert not d[1].in_contact
+    # Early touchdown: force late in the swing -> contact, with a ramped Fz bound.
+    d = cm.update(0.3, ref((True, False), progress=(0.0, 0.8)), np.array([W, 200.0]))
+    assert d[1].in_contact and d[1].touchdown and cm.touchdown_count == 1
+    assert d[1].fz_max < 0.1 * W
+    d = cm.update(0.3 + cfg.ramp_s / 2, ref((True, False), progress=(0.0, 0.9)), np.array([W, 200.0]))
+    assert d[1].in_contact and 0.3 * W < d[1].fz_max < 0.7 * W  # half way up the ramp
+    d = cm.update(0.5, ref((True, True)), np.array([W, 200.0]))
+    assert d[1].fz_max > W
+
+
+def test_late_touchdown_reaches_then_times_out():
+    cfg = ContactConfig()
+    cm = ContactManager(cfg, MASS, 0.3)
+    cm.update(0.0, ref((True, False)), np.array([W, 0.0]))
+    d = cm.update(0.5, ref((True, True)), np.array([W, 0.0]))  # scheduled, not measured
+    assert not d[1].in_contact and d[1].late
+    d = cm.update(0.5 + cfg.late_touchdown_timeout_s / 2, ref((True, True)), np.array([W, 0.0]))
+    assert d[1].late
+    d = cm.update(0.5 + cfg.late_touchdown_timeout_s / 2 + 0.01, ref((True, True)), np.array([W, 100.0]))
+    assert d[1].in_contact and d[1].touchdown  # measured: contact
+    cm2 = ContactManager(cfg, MASS, 0.3)
+    cm2.update(0.0, ref((True, False)), np.array([W, 0.0]))
+    cm2.update(0.5, ref((True, True)), np.array([W, 0.0]))
+    d = cm2.update(0.5 + cfg.late_touchdown_timeout_s, ref((True, True)), np.array([W, 0.0]))
+    assert d[1].in_contact  # timed out: taken as contact (ramped)
+
+
+def test_liftoff_ramp_from_current_force_and_toe_off():
+    cfg = ContactConfig()
+    cm = ContactManager(cfg, MASS, 0.3)
+    cm.update(0.0, ref((True, True)), np.array([W / 2, W / 2]))
+    d = cm.update(0.1, ref((True, True), liftoff=(np.inf, cfg.liftoff_ramp_s)), np.array([W / 2, W / 2]),
+                  np.array([W / 2, 300.0]))
+    assert d[1].fz_max == 300.0  # the ramp starts at the foot's current QP force
+    d = cm.update(0.1, ref((True, True), liftoff=(np.inf, cfg.liftoff_ramp_s / 2)), np.array([W / 2, 150]),
+                  np.array([W / 2, 150.0]))
+    assert d[1].fz_max == cfg.fz_min + 0.5 * (300.0 - cfg.fz_min)
+    d = cm.update(0.1, ref((True, True), toe=(False, True)), np.array([W / 2, W / 2]))
+    assert d[1].angular == TOE and d[1].ref_x > 0.1 and d[1].cop[0] == d[1].ref_x  # toe push-off (II-E)
+
+
+def test_heel_strike_moves_cop_from_heel_to_middle():
+    cfg = ContactConfig()
+    cm = ContactManager(cfg, MASS, 0.3)
+    cm.update(0.0, ref((True, False)), np.array([W, 0.0]))
+    d = cm.update(0.5, ref((True, True), heel=(False, True)), np.array([W, 100.0]))
+    assert d[1].touchdown and d[1].cop[0] < -0.1  # at the heel
+    d = cm.update(0.5 + cfg.heel_to_mid_s / 2, ref((True, True)), np.array([W, 300.0]))
+    assert -0.1 < d[1].cop[0] < 0.0
+    d = cm.update(0.5 + cfg.heel_to_mid_s + 0.01, ref((True, True)), np.array([W, 300.0]))
+    assert d[1].cop[0] == 0.0
