@@ -65,7 +65,8 @@ def run_one(name: str, args) -> dict:
         sim_argv.append("--gui")
     if args.render_every:
         sim_argv += ["--render-every", str(args.render_every), "--render-dir", str(run_dir / "frames")]
-    procs = [ProcSpec("sim", sim_argv, is_sim=True)] + sc.services
+    monitor = ProcSpec("monitor", ["services.monitor", "--out", str(run_dir / "timing_live.json")])
+    procs = [ProcSpec("sim", sim_argv, is_sim=True), monitor] + sc.services
     timeout = args.timeout or max(120.0, sc.duration_s * 60.0)
     res = run_stack(
         procs, run_dir, url, sc.duration_s, timeout, on_started=sc.on_started, progress=not args.quiet
@@ -81,6 +82,10 @@ def run_one(name: str, args) -> dict:
     r = report_mod.compute_report(data, name, sc.terrain, sc.state_source, res.wall_time_s, str(res.lcm_log),
                                   [str(p) for p in plots])  # fmt: skip
     r["returncodes"] = res.returncodes
+    from services.monitor.node import _clean, summarize_log
+
+    r["timing"] = summarize_log(res.lcm_log)  # the monitor's numbers from the logger's timestamps
+    r = _clean(r)  # NaN/inf -> null: the report is strict JSON
     (run_dir / "report.json").write_text(json.dumps(r, indent=2))
     if args.out:
         Path(args.out).write_text(json.dumps(r, indent=2))

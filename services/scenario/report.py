@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from services.common import lcm_util
+from services.tools.lcmlog import LogError, read_events
 
 FALL_PELVIS_HEIGHT_M = 0.55
 FOOTHOLD_TOLERANCE_M = 0.05
@@ -30,10 +31,6 @@ REPORT_KEYS = (
     "swing_foot_rmse_m", "qp_tick_ms", "qp_deadline_misses", "ddp_solve_ms", "ddp_deadline_misses",
     "estimator_pos_rmse_m", "estimator_vel_rmse_mps", "lcm_log", "plots",
 )  # fmt: skip
-
-
-class LogError(RuntimeError):
-    """A log that cannot be read (truncated or corrupt): carries the byte offset."""
 
 
 def stats_ms(values_ms) -> dict | None:
@@ -76,7 +73,6 @@ def _quat_to_R(qx, qy, qz, qw) -> np.ndarray:
 
 
 def read_log(path: str | Path) -> LogData:
-    import lcm
     from atlas_lcm import (
         controller_status_t,
         footstep_plan_t,
@@ -87,15 +83,11 @@ def read_log(path: str | Path) -> LogData:
         walking_plan_t,
     )
 
-    path = Path(path)
-    if not path.exists():
-        raise LogError(f"{path}: no such log")
     d = LogData()
-    log = lcm.EventLog(str(path), "r")
     offset = 0
     try:
-        for ev in log:
-            offset = log.tell()
+        for ev in read_events(path):  # raises LogError with the byte offset on a damaged log
+            offset = ev.offset
             ch = ev.channel
             if ch == lcm_util.GROUND_TRUTH:
                 m = ground_truth_t.decode(ev.data)
@@ -131,10 +123,8 @@ def read_log(path: str | Path) -> LogData:
                 d.sim_status.append(service_status_t.decode(ev.data))
             elif ch not in (lcm_util.SENSORS, lcm_util.COMMAND):
                 d.unknown_channels[ch] += 1
-    except (OSError, ValueError) as e:
-        raise LogError(f"{path}: cannot read event after byte offset {offset}: {e}") from e
-    finally:
-        log.close()
+    except ValueError as e:  # a message that does not decode as its channel's type
+        raise LogError(f"{path}: event at byte offset {offset} does not decode: {e}") from e
     return d
 
 
@@ -239,13 +229,6 @@ def compute_report(d: LogData, scenario: str, terrain: str, state_source: str, w
     if d.sim_status:
         last = d.sim_status[-1]
         r["sim_counters"] = dict(zip(last.counter_name, last.counter_value, strict=False))
-    if d.timing:
-        t = d.timing[-1]
-        r["timing"] = {
-            "channels": {c: {"rate_hz": hz, "jitter_ms": j, "count": n}
-                         for c, hz, j, n in zip(t.channel, t.rate_hz, t.jitter_ms, t.count, strict=False)},
-            "latency_ms": {"p50": t.latency_ms_p50, "p99": t.latency_ms_p99, "max": t.latency_ms_max},
-        }  # fmt: skip
     if d.unknown_channels:
         r["unknown_channels"] = dict(d.unknown_channels)
     return r

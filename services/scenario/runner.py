@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from services.common import lcm_util
+from services.tools.lcmbin import lcm_program
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -47,11 +48,6 @@ def new_run_dir(name: str, base: Path | None = None) -> Path:
         i += 1
     d.mkdir(parents=True)
     return d
-
-
-def _bin(name: str) -> str:
-    cand = Path(sys.executable).parent / name
-    return str(cand) if cand.exists() else name
 
 
 class Progress(threading.Thread):
@@ -105,7 +101,7 @@ def run_stack(
     lcm_log = run_dir / "lcm.log"
     env = dict(os.environ, LCM_DEFAULT_URL=url, PYTHONUNBUFFERED="1")
     logger = subprocess.Popen(
-        [_bin("lcm-logger"), "-q", "-f", f"--lcm-url={url}", "--flush-interval=200", str(lcm_log)],
+        [lcm_program("lcm-logger"), "-q", "-f", f"--lcm-url={url}", "--flush-interval=200", str(lcm_log)],
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=open(run_dir / "lcm-logger.log", "w"),

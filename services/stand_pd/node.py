@@ -62,7 +62,10 @@ def main(argv=None) -> None:
     signal.signal(signal.SIGTERM, lambda *_: running.__setitem__(0, False))
     try:
         while running[0]:
-            lc.handle_timeout(100)
+            try:
+                lc.handle_timeout(100)
+            except OSError:  # EINTR when SIGTERM interrupts the wait
+                continue
     except KeyboardInterrupt:
         pass
     if rejects.total:

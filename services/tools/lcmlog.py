@@ -15,7 +15,10 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from services.scenario.report import LogError
+
+class LogError(RuntimeError):
+    """A log that cannot be read (truncated or corrupt): the message names the byte offset."""
+
 
 SYNC = 0xEDA1DA01
 _HEADER = struct.Struct(">IqqII")  # sync, event number, timestamp [us], channel len, data len

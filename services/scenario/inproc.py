@@ -1,0 +1,202 @@
+"""In-process lockstep walk: AtlasSim + QP controller core + DDP planner core in ONE process.
+
+A development and test harness (no LCM): the same cores as the services, called in the order the
+lockstep protocol of docs/CONTRACTS.md gives them, so a walk can be debugged, profiled and plotted
+quickly. The scenario command runs the real multi-process stack; this is its fast twin.
+
+    python -m services.scenario.inproc --steps 4 --step-length 0.4 [--terrain stairs] [--png out.png]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.common import atlas_model
+from services.common.state import RobotState
+
+
+@dataclass
+class WalkResult:
+    t: list = field(default_factory=list)
+    com: list = field(default_factory=list)
+    com_desired: list = field(default_factory=list)
+    feet: list = field(default_factory=list)
+    swing_desired: list = field(default_factory=list)
+    support: list = field(default_factory=list)
+    contact: list = field(default_factory=list)
+    touchdowns: list = field(default_factory=list)  # (t, foot, p_world_sole)
+    fell: bool = False
+    fell_t: float | None = None
+    plans: int = 0
+    fallbacks: int = 0
+    qp_failures: int = 0
+    wall_s: float = 0.0
+
+
+def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain="flat", terrain_opts=None,
+             duration_s=None, start_s=0.5, seed=0, noise=False, pushes=(), controller_config=None,
+             progress=False, stop_on_fall=True) -> WalkResult:  # fmt: skip
+    from services.controller.core import Controller
+    from services.planner.config import PlannerConfig
+    from services.planner.core import ComFeetState, FootstepPlan, Planner
+    from services.planner.core import Footstep as PFootstep
+    from services.planner.node import nominal_com_height
+    from sim.core import AtlasSim, JointCommand, NoiseConfig, Push, SimConfig
+
+    cfg = SimConfig(terrain=terrain, terrain_opts=terrain_opts or {}, seed=seed,
+                    noise=NoiseConfig() if noise else NoiseConfig.off(),
+                    pushes=tuple(Push.parse(p) if isinstance(p, str) else p for p in pushes))  # fmt: skip
+    sim = AtlasSim(cfg)
+    sim.reset()
+    ctrl = Controller(controller_config) if controller_config is not None else Controller()
+    planner = Planner(PlannerConfig(mass_kg=atlas_model.total_mass(), com_height_m=nominal_com_height()))
+    fplan = FootstepPlan(
+        tuple(PFootstep(s.foot, (s.x, s.y, s.z), s.yaw, s.pitch, s.roll) for s in steps),
+        period_s, double_support_s, 0.0, heel_toe, 1, int(start_s * 1e6),
+    )  # fmt: skip
+    duration_s = duration_s or (start_s + 0.8 + len(steps) * period_s + 2.0)
+    res = WalkResult()
+    plan = None
+    next_step = 0
+    replan = 0
+    t_wall = time.monotonic()
+    n_ticks = int(round(duration_s / cfg.dt_s))
+    for k in range(n_ticks):
+        gt = sim.ground_truth()
+        st = RobotState(gt.utime, gt.tick, gt.q, gt.v, gt.foot_contact.copy(),
+                        gt.wrench_world_foot[:, 2].copy(), "ground_truth")  # fmt: skip
+        cfs = ComFeetState(gt.utime, np.concatenate([gt.p_world_com, gt.v_world_com]), gt.p_world_foot,
+                           gt.quat_world_foot)  # fmt: skip
+        if plan is None and gt.utime >= fplan.utime:
+            replan += 1
+            r = planner.plan(fplan, 0, cfs, True, None, replan)
+            if r.plan.status != 0:
+                raise RuntimeError(f"planner refused the footsteps: {r.plan.status_reason}")
+            plan = r.plan
+            res.plans += 1
+        cmd, status = ctrl.step(st, plan if plan is not None else None)
+        if status.qp_status != 0:
+            res.qp_failures += 1
+        if status.touchdown_foot >= 0 and plan is not None:
+            res.touchdowns.append((gt.t if hasattr(gt, "t") else gt.utime * 1e-6, status.touchdown_foot,
+                                   gt.p_world_foot[status.touchdown_foot].copy()))  # fmt: skip
+            if next_step < len(fplan.steps) and fplan.steps[next_step].foot == status.touchdown_foot:
+                next_step += 1
+                if next_step < len(fplan.steps):
+                    replan += 1
+                    r = planner.plan(fplan, next_step, cfs, False, plan, replan)
+                    if r.plan.status == 0:
+                        plan = r.plan
+                        res.plans += 1
+        sim.set_command(JointCommand(cmd.tau, cmd.kp, cmd.kd, cmd.q_d, cmd.v_d, sensor_tick=gt.tick))
+        sim.step()
+        res.t.append(gt.utime * 1e-6)
+        res.com.append(gt.p_world_com.copy())
+        res.com_desired.append(np.asarray(status.p_world_com_desired, dtype=float).copy())
+        res.feet.append(gt.p_world_foot.copy())
+        res.swing_desired.append(np.asarray(status.p_world_swing_desired, dtype=float).copy())
+        res.support.append(status.support)
+        res.contact.append(gt.foot_contact.copy())
+        if gt.fell and not res.fell:
+            res.fell, res.fell_t = True, gt.utime * 1e-6
+            if stop_on_fall:
+                break
+        if progress and k % 1000 == 0:
+            print(
+                f"t={gt.utime * 1e-6:5.2f} s  com {np.round(gt.p_world_com, 3)}  support {status.support}  "
+                f"touchdowns {len(res.touchdowns)}  wall {time.monotonic() - t_wall:5.1f} s",
+                flush=True,
+            )
+    res.fallbacks = ctrl.fallback_count
+    res.wall_s = time.monotonic() - t_wall
+    sim.close()
+    return res
+
+
+def plot(res: WalkResult, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = np.asarray(res.t)
+    com, comd = np.asarray(res.com), np.asarray(res.com_desired)
+    feet, swd = np.asarray(res.feet), np.asarray(res.swing_desired)
+    fig, ax = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
+    for i, lab in enumerate("xyz"):
+        ax[i].plot(t, com[:, i], "b", label="com")
+        ax[i].plot(t, comd[:, i], "b--", label="com desired")
+        ax[i].plot(t, feet[:, 0, i], "r", label="left")
+        ax[i].plot(t, feet[:, 1, i], "g", label="right")
+        ax[i].plot(t, swd[:, i], "k:", label="swing desired")
+        ax[i].set_ylabel(lab)
+        ax[i].grid(alpha=0.3)
+    ax[0].legend(fontsize=7, ncol=5)
+    ax[3].plot(t, res.support, label="support (0 ds, 1 left, 2 right)")
+    ax[3].plot(t, np.asarray(res.contact)[:, 0] * 0.9, "r", label="left contact")
+    ax[3].plot(t, np.asarray(res.contact)[:, 1] * 0.8, "g", label="right contact")
+    ax[3].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    from services.common.terrain import make_terrain
+    from services.footsteps import astar
+    from services.footsteps.core import straight
+
+    ap = argparse.ArgumentParser(prog="python -m services.scenario.inproc", description=__doc__)
+    ap.add_argument("--steps", type=int, default=4)
+    ap.add_argument("--step-length", type=float, default=0.4)
+    ap.add_argument("--step-width", type=float, default=0.22)
+    ap.add_argument("--period", type=float, default=0.8)
+    ap.add_argument("--double-support", type=float, default=0.15)
+    ap.add_argument("--heel-toe", action="store_true")
+    ap.add_argument("--terrain", default="flat")
+    ap.add_argument("--goal-x", type=float, default=None)
+    ap.add_argument("--push", action="append", default=[])
+    ap.add_argument("--duration", type=float, default=None)
+    ap.add_argument("--png", default=None)
+    args = ap.parse_args(argv)
+    import pinocchio as pin
+
+    from services.common import pin_model
+
+    model = pin_model.load_model()
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, atlas_model.nominal_configuration())
+    left, right = (tuple(data.oMf[f].translation[:2]) for f in pin_model.sole_frame_ids())
+    opts = {}
+    if args.terrain == "flat":
+        steps = straight(args.steps, args.step_length, args.step_width, start_x=left[0])
+    else:
+        opts = {"stairs": {"height": 0.2, "run": 0.4, "count": 5}, "slope": {"angle": 0.4}}.get(
+            args.terrain, {}
+        )
+        steps = astar.plan_footsteps(
+            make_terrain(args.terrain, **opts), left, right, goal_x=args.goal_x or 2.8
+        )
+        steps = steps[: args.steps]
+    res = run_walk(steps, args.period, args.double_support, args.heel_toe, args.terrain, opts, args.duration,
+                   pushes=args.push, progress=True)  # fmt: skip
+    print(
+        f"fell={res.fell} at {res.fell_t}  touchdowns={len(res.touchdowns)}/{len(steps)}  plans={res.plans}  "
+        f"fallbacks={res.fallbacks}  qp_failures={res.qp_failures}  wall {res.wall_s:.1f} s"
+    )
+    for (t, f, p), s in zip(res.touchdowns, steps, strict=False):
+        print(
+            f"  t={t:5.2f} foot {f} at {np.round(p, 3)}  planned foot {s.foot} at {np.round(s.p, 3)}  "
+            f"err {np.linalg.norm(p[:2] - s.p[:2]):.3f} m"
+        )
+    if args.png:
+        plot(res, args.png)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
