@@ -38,6 +38,7 @@ class FootDecision:
     angular: str = HOLD  # stance-task angular rows: hold | track | free_pitch | toe
     ref_x: float = 0.0  # reference point on the sole x axis [m]
     cop: np.ndarray | None = None  # desired CoP in the sole frame [m]
+    track_blend: float = 1.0  # TRACK: share of the landing-orientation PD in the angular target [0, 1]
     late: bool = False  # scheduled contact not yet measured: reach down
     touchdown: bool = False  # touchdown detected at this tick
 
@@ -139,6 +140,10 @@ class ContactManager:
             d.angular = FREE_PITCH if np.isfinite(self.t_loaded[i]) else TRACK
         elif landing and not np.isfinite(self.t_loaded[i]):
             d.angular = TRACK  # lightly loaded landing foot keeps its orientation tracking (IV-D)
+        elif landing and cfg.ramp_s > 0 and t - self.t_loaded[i] < cfg.ramp_s:
+            # Released once loaded, but blended out over ramp_s so the angular target does not jump.
+            d.angular = TRACK
+            d.track_blend = 1.0 - (t - self.t_loaded[i]) / cfg.ramp_s
         else:
             d.angular = HOLD
         d.cop = cop

@@ -325,9 +325,10 @@ class Controller:
                 else:  # TRACK: lightly loaded landing foot keeps its landing orientation (IV-D)
                     R_star = self.R_landing[i] if self.R_landing[i] is not None else R
                     wd = tasks.orientation_pd(R, v6[3:], R_star, self._z3, self._z3, g.kp_swing, g.kd_swing)
+                    hold = -g.kd_stance_foot * v6[3:]
                     Aq[r : r + 3] = J6[3:]
-                    bq[r : r + 3] = wd - b6[3:]
-                    wq[r : r + 3] = w.w_footdd
+                    bq[r : r + 3] = d.track_blend * wd + (1.0 - d.track_blend) * hold - b6[3:]
+                    wq[r : r + 3] = w6
                     r += 3
             else:
                 s = ref.swing[i]

@@ -74,3 +74,55 @@ def test_lift_and_put_the_foot_down_again(robot):
     assert abs(log["foot_z"][-1, 1]) < 0.005  # and is down again
     dtau = np.abs(np.diff(log["tau"], axis=0)).max(axis=1)
     assert np.max(dtau[900:]) < 30.0  # [N m per tick] through lift-off and touchdown
+
+
+def test_walks_four_steps_with_the_planner_in_process(robot):
+    """The planner's WalkingPlan (DDP policy, swing splines, schedule) tracked in PyBullet: four 0.2 m
+    steps, replanning at each touchdown the controller detects; footholds within 3 cm, no fall."""
+    planner_core = pytest.importorskip("services.planner.core")
+    import dataclasses
+
+    from services.footsteps.core import straight
+    from services.planner.config import PlannerConfig
+
+    # COM height of this Atlas's nominal stance (the planner's default is 1.0 m).
+    planner = planner_core.Planner(dataclasses.replace(PlannerConfig(), com_height_m=0.86))
+    steps = [planner_core.Footstep(s.foot, (s.x, s.y, s.z), s.yaw, s.pitch, s.roll) for s in straight(4, 0.2)]
+    fplan = planner_core.FootstepPlan(tuple(steps), plan_id=1)
+    sim = sim_core.AtlasSim(sim_core.SimConfig(noise=sim_core.NoiseConfig.off()))
+    sim.reset()
+    ctrl = make_controller(robot)
+
+    def cfs(gt):
+        return planner_core.ComFeetState(gt.utime, np.concatenate([gt.p_world_com, gt.v_world_com]),
+                                         gt.p_world_foot, gt.quat_world_foot)
+
+    plan = planner.plan(fplan, 0, cfs(sim.ground_truth()), True, None, 1).plan
+    assert plan.status == 0, plan.status_reason
+    next_step, landed = 0, []
+    try:
+        for _ in range(int((plan.duration + 1.0) * 1000)):
+            gt = sim.ground_truth()
+            assert not gt.fell
+            st = RobotState(gt.utime, gt.tick, gt.q, gt.v, gt.foot_contact, gt.wrench_world_foot[:, 2],
+                            "ground_truth")
+            cmd, status = ctrl.step(st, plan)
+            assert status.qp_status == 0, status.qp_status_text
+            sim.set_command(sim_core.JointCommand(cmd.tau, cmd.kp, cmd.kd, cmd.q_d, cmd.v_d, cmd.sensor_tick,
+                                                  "controller"))
+            sim.step()
+            if status.touchdown_foot >= 0 and next_step < len(steps) and \
+                    steps[next_step].foot == status.touchdown_foot:
+                foot = status.touchdown_foot
+                landed.append(np.linalg.norm(gt.p_world_foot[foot, :2] - steps[next_step].p[:2]))
+                next_step += 1
+                if next_step < len(steps):
+                    new = planner.plan(fplan, next_step, cfs(gt), False, plan, next_step + 1).plan
+                    assert new.status == 0, new.status_reason
+                    plan = new
+        gt = sim.ground_truth()
+    finally:
+        sim.close()
+    assert next_step == 4
+    assert max(landed) < 0.03
+    assert gt.p_world_com[0] > 0.4  # walked forward ~0.5 m
