@@ -11,6 +11,12 @@ once with a command whose sensor_tick is the state's tick (lockstep): a state th
 or validate is answered with the held last safe command and an error status.
 --mode walk follows the newest WALKING_PLAN with status 0 (standing balance until the first one);
 --mode balance tracks the balance target given by the options.
+
+--lockstep-plan (docs/CONTRACTS.md, "Walking in lockstep"): CONTROLLER_STATUS is published before
+ATLAS_COMMAND, and after answering the walk's start tick (the first state at or after
+FOOTSTEP_PLAN.utime) and every touchdown tick, the next state is held (not answered) until the
+WALKING_PLAN computed from that tick (plan.utime == that state's utime) arrives, at most
+--plan-wait-s of wall time (then it goes on with the plan it has; counted as plan_wait_timeout).
 """
 
 from __future__ import annotations
@@ -86,15 +92,15 @@ def balance_target(args) -> BalanceTarget:
     foot = {"none": -1, "left": 0, "right": 1}[args.one_foot]
     return BalanceTarget(sway_lateral_m=args.sway_lateral_m, sway_vertical_m=args.sway_vertical_m,
                          sway_hz=args.sway_hz, one_foot=foot, lift_height_m=args.lift_height_m,
-                         shift_s=args.shift_s, lift_s=args.lift_s)
+                         shift_s=args.shift_s, lift_s=args.lift_s, hold_s=args.hold_s)
 
 
 class ControllerNode:
     """Decode -> Controller.step -> encode. Kept apart from main() so tests can drive it on memq://."""
 
     def __init__(self, lc, controller: Controller, state_source: str, mode: str, target: BalanceTarget,
-                 state_channel: str | None = None):
-        from atlas_lcm import ground_truth_t, robot_state_t, walking_plan_t
+                 state_channel: str | None = None, lockstep_plan: bool = False, plan_wait_s: float = 2.0):
+        from atlas_lcm import footstep_plan_t, ground_truth_t, robot_state_t, walking_plan_t
 
         self.lc = lc
         self.ctrl = controller
@@ -108,8 +114,51 @@ class ControllerNode:
         default = lcm_util.GROUND_TRUTH if state_source == "ground_truth" else lcm_util.STATE
         self.state_channel = state_channel or default
         lc.subscribe(self.state_channel, self.on_state)
+        self.lockstep_plan = lockstep_plan and mode == "walk"
+        self.plan_wait_s = plan_wait_s
+        self.awaited_utime: int | None = None  # plan.utime we wait for before answering more states
+        self.wait_started = 0.0
+        self.held: list = []  # states received while waiting for a plan
+        self.walk_start_utime: int | None = None
+        self.walk_started = False
+        self.plan_waits = 0
+        self.plan_wait_timeouts = 0
+        self._fp = footstep_plan_t
         if mode == "walk":
             lc.subscribe(lcm_util.WALKING_PLAN, self.on_plan)
+        if self.lockstep_plan:
+            lc.subscribe(lcm_util.FOOTSTEP_PLAN, self.on_footstep_plan)
+
+    def on_footstep_plan(self, channel, data):
+        try:
+            msg = self._fp.decode(data)
+        except Exception as e:  # noqa: BLE001
+            self.rejects.reject("bad_footstep_plan", str(e))
+            return
+        if self.walk_start_utime is None or int(msg.utime) != self.walk_start_utime:
+            self.walk_start_utime = int(msg.utime)
+            self.walk_started = False
+
+    def _await_plan(self, utime: int) -> None:
+        if self.plan is not None and self.plan.utime == utime:
+            return  # already here
+        self.awaited_utime = utime
+        self.wait_started = time.monotonic()
+        self.plan_waits += 1
+
+    def _release(self) -> None:
+        self.awaited_utime = None
+        held, self.held = self.held, []
+        for channel, data in held:
+            self.on_state(channel, data)
+
+    def poll(self) -> None:
+        """Main-loop check of the bounded plan wait (wall clock)."""
+        if self.awaited_utime is not None and time.monotonic() - self.wait_started > self.plan_wait_s:
+            self.plan_wait_timeouts += 1
+            log.warning("no WALKING_PLAN for utime %d within %.1f s: going on with the current plan",
+                        self.awaited_utime, self.plan_wait_s)
+            self._release()
 
     def on_plan(self, channel, data):
         from services.common.walking_plan import WalkingPlan
@@ -124,8 +173,13 @@ class ControllerNode:
                         plan.status_reason)
             return
         self.plan = plan
+        if self.awaited_utime is not None and plan.utime == self.awaited_utime:
+            self._release()
 
     def on_state(self, channel, data):
+        if self.awaited_utime is not None:
+            self.held.append((channel, data))
+            return
         t0 = time.perf_counter()
         try:
             gt = self.state_source == "ground_truth"
@@ -141,10 +195,19 @@ class ControllerNode:
         cmd, status = self.ctrl.step(st, reference)
         if status.qp_status == 1:
             self.rejects.reject("bad_state", status.qp_status_text)
-        self.lc.publish(lcm_util.COMMAND, command_msg(cmd).encode())
+        cmd_bytes = command_msg(cmd).encode()
         status.tick_us = (time.perf_counter() - t0) * 1e6  # decode + step + encode
+        # Status first (CONTRACTS: the planner replans from the touchdown it reports), then the command.
         self.lc.publish(lcm_util.CONTROLLER_STATUS, status_msg(status).encode())
+        self.lc.publish(lcm_util.COMMAND, cmd_bytes)
         self.ticks += 1
+        if self.lockstep_plan and status.qp_status != 1:
+            if (self.walk_start_utime is not None and not self.walk_started
+                    and st.utime >= self.walk_start_utime):
+                self.walk_started = True
+                self._await_plan(st.utime)
+            elif status.touchdown_foot >= 0 and self.plan is not None:
+                self._await_plan(st.utime)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -164,6 +227,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--lift-height-m", type=float, default=0.05)
     ap.add_argument("--shift-s", type=float, default=2.0, help="weight-shift duration [s]")
     ap.add_argument("--lift-s", type=float, default=1.0, help="foot-lift duration [s]")
+    ap.add_argument("--hold-s", type=float, default=3.0, help="time the lifted foot stays up [s]")
+    ap.add_argument("--lockstep-plan", action="store_true",
+                    help="wait for the plan computed from the start / touchdown tick before going on")
+    ap.add_argument("--plan-wait-s", type=float, default=2.0, help="bound of that wait (wall clock) [s]")
     ap.add_argument("--log-level", default="INFO")
     return ap
 
@@ -175,18 +242,22 @@ def main(argv=None) -> int:
     cfg = load_config(args.config, **({"solver": solver} if solver else {}))
     ctrl = Controller(cfg)
     lc = lcm_util.make_lcm(args.lcm_url)
-    node = ControllerNode(lc, ctrl, args.state, args.mode, balance_target(args))
+    node = ControllerNode(lc, ctrl, args.state, args.mode, balance_target(args),
+                          lockstep_plan=args.lockstep_plan, plan_wait_s=args.plan_wait_s)
     log.info("QP controller (%s, %s form) on %s, state from %s, mode %s", cfg.solver.name, cfg.solver.form,
              lcm_util.resolve_url(args.lcm_url), node.state_channel, args.mode)
     running = [True]
     signal.signal(signal.SIGTERM, lambda *_: running.__setitem__(0, False))
     try:
         while running[0]:
-            lc.handle_timeout(100)
+            lc.handle_timeout(10)
+            node.poll()
     except KeyboardInterrupt:
         pass
     log.info("answered %d states, %d fallbacks, %d rejected", node.ticks, ctrl.fallback_count,
              ctrl.rejected_count)
+    if node.plan_waits:
+        log.info("waited for %d plans, %d timeouts", node.plan_waits, node.plan_wait_timeouts)
     if node.rejects.total:
         log.warning("rejected messages: %s", dict(node.rejects.counts))
     return 0

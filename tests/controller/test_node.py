@@ -37,3 +37,46 @@ def test_node_answers_each_state_once(robot):
     assert all(np.all(np.isfinite(c.tau_commanded)) for c in cmds)
     assert cmds[1].tau_commanded == cmds[0].tau_commanded  # held
     assert node.ticks == 3
+
+
+def test_lockstep_plan_holds_the_next_state_until_the_plan_of_the_start_tick(robot):
+    import lcm
+    from atlas_lcm import ground_truth_t, joint_command_t
+
+    from services.common.walking_plan import WalkingPhase, WalkingPlan
+    from services.planner.core import Footstep, FootstepPlan
+
+    lc = lcm.LCM("memq://")
+    args = build_parser().parse_args(["--mode", "walk", "--lockstep-plan"])
+    c = make_controller(robot)
+    node = ControllerNode(lc, c, "ground_truth", "walk", balance_target(args), lockstep_plan=True,
+                          plan_wait_s=30.0)
+    cmds = []
+    lc.subscribe(lcm_util.COMMAND, lambda ch, d: cmds.append(joint_command_t.decode(d).sensor_tick))
+    fp = FootstepPlan((Footstep(1, (0.1, -0.11, 0.0), 0.0),), utime=1000, plan_id=1)
+    lc.publish(lcm_util.FOOTSTEP_PLAN, fp.to_lcm().encode())
+    lc.handle_timeout(50)
+
+    def publish_state(tick):
+        gt = ground_truth_t()
+        st = nominal_state(robot, tick=tick)
+        gt.utime, gt.tick, gt.state = st.utime, st.tick, lcm_util.state_to_msg(st)
+        lc.publish(lcm_util.GROUND_TRUTH, gt.encode())
+        for _ in range(2):
+            lc.handle_timeout(20)
+
+    for tick in range(3):
+        publish_state(tick)
+    assert cmds == [0, 1]  # tick 1 (utime 1000) is the start: tick 2 waits for its plan
+    c.step(nominal_state(robot, tick=0))
+    n = 50
+    feet = c.kin.p_W_foot.copy()
+    com = np.concatenate([c.kin.p_W_com, np.zeros(3)])
+    phase = WalkingPhase(0.0, 1.0, 0, -1, 0, feet, p_world_foot_end=feet)
+    plan = WalkingPlan(utime=1000, t0_utime=1000, dt=0.01, mass_kg=robot.mass, com_state=np.tile(com, (n, 1)),
+                       com_control=np.tile([com[0], com[1], robot.mass * 9.81], (n, 1)),
+                       com_gain=np.zeros((n, 3, 6)), phases=[phase])
+    lc.publish(lcm_util.WALKING_PLAN, plan.to_lcm().encode())
+    for _ in range(3):
+        lc.handle_timeout(20)
+    assert cmds == [0, 1, 2] and node.plan_waits == 1 and node.plan_wait_timeouts == 0
