@@ -81,8 +81,13 @@ class QpSolver:
 
 
 class DaqpSolver(QpSolver):
-    """daqp dense active-set solver. Workspace (daqp.Model) set up once per key, then updated in place;
-    warm-started from the previous active set when the key is unchanged."""
+    """daqp dense active-set solver, called through the stateless daqp.solve.
+
+    Measured (build/bench, Atlas reduced form, n = 42..48, m = 47..58): daqp.solve 50-110 us against
+    100-140 us for a daqp.Model set up once and updated in place with the new H and A each tick
+    (updating H and A refactorises anyway, and the Model path copies more); the working set of the
+    previous tick did not save iterations (one iteration per tick from the equality start), so no
+    warm start is passed. Simple bounds are handed over only when a variable has one (full form)."""
 
     name = "daqp"
 
@@ -90,40 +95,34 @@ class DaqpSolver(QpSolver):
         import daqp
 
         self._daqp = daqp
-        self.warm_start = warm_start
         self.reset()
 
     def reset(self) -> None:
         self._key = None
-        self._model = None
         self._sense = None
+        self._with_bounds = True
 
     def solve(self, p: QpProblem) -> QpResult:
         n, m = p.n, p.A.shape[0]
-        bu = np.concatenate([np.minimum(p.ub, INF), np.minimum(p.u, INF)])
-        bl = np.concatenate([np.maximum(p.lb, -INF), np.maximum(p.l, -INF)])
-        if self._key != p.key or self._model is None:
-            sense = np.zeros(n + m, dtype=np.int32)
-            sense[n : n + p.n_eq] = 5  # equality
+        if self._key != p.key:
+            self._with_bounds = bool(np.any(np.isfinite(p.lb)) or np.any(np.isfinite(p.ub)))
+            k = n if self._with_bounds else 0
+            sense = np.zeros(k + m, dtype=np.int32)
+            sense[k : k + p.n_eq] = 5  # equality
             self._sense = sense
-            self._model = self._daqp.Model()
-            H = np.ascontiguousarray(p.H)
-            flag, _ = self._model.setup(H, p.g, np.ascontiguousarray(p.A), bu, bl, sense)
-            if flag < 0:
-                self._model = None
-                return QpResult(None, 100 + abs(int(flag)), f"daqp setup failed ({flag})")
             self._key = p.key
+        if self._with_bounds:
+            bu = np.concatenate([np.minimum(p.ub, INF), np.minimum(p.u, INF)])
+            bl = np.concatenate([np.maximum(p.lb, -INF), np.maximum(p.l, -INF)])
         else:
-            # Same structure: update the numbers; daqp keeps its working set (warm start) unless
-            # the sense array is passed again, which resets it to the equalities only.
-            kw = {} if self.warm_start else {"sense": self._sense}
-            self._model.update(H=np.ascontiguousarray(p.H), f=p.g, A=np.ascontiguousarray(p.A),
-                               bupper=bu, blower=bl, **kw)
-        x, _fval, flag, info = self._model.solve()
+            bu = np.minimum(p.u, INF)
+            bl = np.maximum(p.l, -INF)
+        if np.any(bl > bu):  # daqp does not report crossed bounds as infeasible
+            return QpResult(None, 199, "daqp: lower bound above upper bound (infeasible)")
+        x, _fval, flag, info = self._daqp.solve(p.H, p.g, p.A, bu, bl, self._sense)
         if flag < 1:
-            self.reset()
             return QpResult(None, 100 + abs(int(flag)), f"daqp exitflag {flag}")
-        return QpResult(np.asarray(x, dtype=float).copy(), 0, "solved", int(info.get("iterations", 0)))
+        return QpResult(np.asarray(x, dtype=float), 0, "solved", int(info.get("iterations", 0)))
 
 
 class QuadprogSolver(QpSolver):
