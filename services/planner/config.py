@@ -93,7 +93,11 @@ class PlannerConfig:
     """Model, schedule and geometry of the planner (Section II)."""
 
     mass_kg: float = 173.2  # point mass m [kg] (the lead passes the model's total mass)
-    com_height_m: float = 1.0  # nominal COM height above the stance sole [m]
+    # Walking COM height above the stance sole [m]: ~0.1 m below the nominal stance's 0.876 m, so the
+    # bent knees leave the swing leg the reach it needs at touchdown (measured in the in-process walk:
+    # 0.876 m stretches the swing knee straight and the heel lands short at 0.4 m steps; 0.78 m with
+    # cop_offset_x_m = 0.05 walks 10 x 0.45 m).
+    com_height_m: float = 0.78
     dt_s: float = 0.01  # knot spacing [s]
     horizon_steps: int = 3  # footsteps optimised per replan (IV-A)
     first_double_support_s: float = 0.8  # weight shift before the first step from standing [s]
@@ -102,6 +106,10 @@ class PlannerConfig:
     terrain_samples: int = 12  # height queries along the swing line when a terrain is given
     heel_strike_pitch_rad: float = 0.10  # landing foot toe-up pitch with heel_toe (II-E 1) [rad]
     heel_toe_margin_m: float = 0.03  # heel/toe CoP cue this far inside the sole edge [m]
+    # CoP reference point of a flat stance foot, forward of the sole centre along the foot [m]:
+    # the COM then passes further forward over each foot, which shortens the reach the swing leg
+    # needs at touchdown (Atlas's COM sits ~8 cm ahead of its hips in the stance).
+    cop_offset_x_m: float = 0.05
     # Foot pitch: "terrain" uses the footstep's own terrain pitch/roll (exact on slopes, flat on
     # stairs); "height_change" is the paper's rule (II, IV-D): 0 roll, pitch from the height change
     # between consecutive footsteps along the heading.

@@ -343,7 +343,20 @@ class Planner:
         if not window and final:
             # nothing left to step: come to rest between the feet
             ph0.t_end_s = max(ph0.t_end_s, cfg.final_double_support_s)
+        if cfg.cop_offset_x_m:
+            for ph in phases:  # flat stance feet: the controller's CoP target is the same point
+                for f in (0, 1):
+                    if not ph.cop_foot[f].any():
+                        ph.cop_foot[f] = (cfg.cop_offset_x_m, 0.0)
         return phases, len(window)
+
+    def _cop_offset(self, quat_world_foot) -> np.ndarray:
+        """World xy of the CoP reference offset (cop_offset_x_m along the foot's heading) [m]."""
+        d = self.config.cop_offset_x_m
+        if d == 0.0:
+            return np.zeros(2)
+        yaw = yaw_of_quat(quat_world_foot)
+        return d * np.array([math.cos(yaw), math.sin(yaw)])
 
     # ---------------------------------------------------------------- references
     def references(self, phases: list[WalkingPhase], N: int, from_standing: bool
@@ -364,12 +377,15 @@ class Planner:
                 continue
             s = ph.stance_foot
             if s >= 0:
-                pts[sel, :2] = ph.p_world_foot[s][:2]
+                pts[sel, :2] = ph.p_world_foot[s][:2] + self._cop_offset(ph.quat_world_foot[s])
                 pz[sel] = ph.p_world_foot[s][2]
                 continue
             a, b = ds_ramp_endpoints(phases, i)
-            feet = ph.p_world_foot_end
-            mid = 0.5 * (feet[0] + feet[1])
+            feet = ph.p_world_foot_end.copy()
+            for f in (0, 1):
+                feet[f, :2] += self._cop_offset(ph.quat_world_foot_end[f])
+            # between the soles (standing start, final rest): the sole centres' midpoint, no offset
+            mid = 0.5 * (ph.p_world_foot_end[0] + ph.p_world_foot_end[1])
             pa = mid if (a is None or (i == 0 and from_standing)) else feet[a]
             pb = mid if b is None else feet[b]
             T = ph.duration

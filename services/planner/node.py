@@ -408,7 +408,7 @@ def main(argv=None) -> int:
     ap.add_argument("--touchdown-source", choices=("auto", "controller", "schedule"), default="auto")
     ap.add_argument("--mass", type=float, default=None, help="point mass [kg] (default: the model's total)")
     ap.add_argument("--com-height", type=float, default=None,
-                    help="nominal COM height above the stance sole [m] (default: the model's nominal stance)")
+                    help="walking COM height above the stance sole [m] (default: PlannerConfig.com_height_m)")
     ap.add_argument("--duration", type=float, default=None, help="stop after this wall time [s]")
     ap.add_argument("--log-level", default="INFO")
     args = ap.parse_args(argv)
@@ -427,11 +427,6 @@ def main(argv=None) -> int:
             pass
     if args.com_height is not None:
         kw["com_height_m"] = args.com_height
-    else:
-        try:
-            kw["com_height_m"] = nominal_com_height()
-        except Exception as e:  # the config default stays
-            log.warning("nominal COM height from the model failed (%s): using the default", e)
     node = PlannerNode(make_lcm(args.lcm_url), Planner(PlannerConfig(**kw)),
                        NodeOptions(args.state, args.lockstep, args.touchdown_source))
     log.info("planner up: state %s, %s, touchdowns %s, m %.1f kg, COM height %.3f m", args.state,

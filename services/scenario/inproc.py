@@ -40,12 +40,12 @@ class WalkResult:
 
 def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain="flat", terrain_opts=None,
              duration_s=None, start_s=0.5, seed=0, noise=False, pushes=(), controller_config=None,
-             progress=False, stop_on_fall=True) -> WalkResult:  # fmt: skip
+             progress=False, stop_on_fall=True, com_height_m=None, planner_config=None,
+             cop_offset_x_m=None) -> WalkResult:  # fmt: skip
     from services.controller.core import Controller
     from services.planner.config import PlannerConfig
     from services.planner.core import ComFeetState, FootstepPlan, Planner
     from services.planner.core import Footstep as PFootstep
-    from services.planner.node import nominal_com_height
     from sim.core import AtlasSim, JointCommand, NoiseConfig, Push, SimConfig
 
     cfg = SimConfig(terrain=terrain, terrain_opts=terrain_opts or {}, seed=seed,
@@ -54,7 +54,12 @@ def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain
     sim = AtlasSim(cfg)
     sim.reset()
     ctrl = Controller(controller_config) if controller_config is not None else Controller()
-    planner = Planner(PlannerConfig(mass_kg=atlas_model.total_mass(), com_height_m=nominal_com_height()))
+    kw = {"mass_kg": atlas_model.total_mass()}
+    if com_height_m is not None:
+        kw["com_height_m"] = com_height_m
+    if cop_offset_x_m is not None:
+        kw["cop_offset_x_m"] = cop_offset_x_m
+    planner = Planner(planner_config or PlannerConfig(**kw))
     fplan = FootstepPlan(
         tuple(PFootstep(s.foot, (s.x, s.y, s.z), s.yaw, s.pitch, s.roll) for s in steps),
         period_s, double_support_s, 0.0, heel_toe, 1, int(start_s * 1e6),
@@ -164,6 +169,8 @@ def main(argv=None) -> int:
     ap.add_argument("--push", action="append", default=[])
     ap.add_argument("--duration", type=float, default=None)
     ap.add_argument("--png", default=None)
+    ap.add_argument("--com-height", type=float, default=None, help="planner COM height above the soles [m]")
+    ap.add_argument("--cop-offset", type=float, default=None, help="planner CoP offset along the foot [m]")
     args = ap.parse_args(argv)
     import pinocchio as pin
 
@@ -185,7 +192,8 @@ def main(argv=None) -> int:
         )
         steps = steps[: args.steps]
     res = run_walk(steps, args.period, args.double_support, args.heel_toe, args.terrain, opts, args.duration,
-                   pushes=args.push, progress=True)  # fmt: skip
+                   pushes=args.push, progress=True, com_height_m=args.com_height,
+                   cop_offset_x_m=args.cop_offset)  # fmt: skip
     print(
         f"fell={res.fell} at {res.fell_t}  touchdowns={len(res.touchdowns)}/{len(steps)}  plans={res.plans}  "
         f"fallbacks={res.fallbacks}  qp_failures={res.qp_failures}  wall {res.wall_s:.1f} s"

@@ -24,8 +24,9 @@ def sole_corners(p, quat):
     """(4, 2) xy corners of a sole centred at p with orientation quat."""
     R = quat_to_matrix(quat)
     hl, hw = 0.5 * FOOT_LENGTH_M, 0.5 * FOOT_WIDTH_M
-    return np.array([(p + R @ np.array([sx * hl, sy * hw, 0.0]))[:2]
-                     for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))])
+    return np.array(
+        [(p + R @ np.array([sx * hl, sy * hw, 0.0]))[:2] for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))]
+    )
 
 
 def support_polygon(phase, t):
@@ -52,19 +53,29 @@ def test_planned_cop_stays_inside_the_support_polygon(step_length):
             outside.append((t, cop))
     assert not outside, outside[:5]
     # and the CoP deviation from the foot centre (the ankle torque) stays small in single support
-    dev = [np.linalg.norm(plan.com_control[k, :2] - ph.p_world_foot[ph.stance_foot][:2])
-           for k in range(plan.num_knots - 1) if (ph := plan.phase_at(k * plan.dt)).stance_foot >= 0]
+    dev = [
+        np.linalg.norm(plan.com_control[k, :2] - ph.p_world_foot[ph.stance_foot][:2])
+        for k in range(plan.num_knots - 1)
+        if (ph := plan.phase_at(k * plan.dt)).stance_foot >= 0
+    ]
     assert max(dev) < 0.25 * FOOT_WIDTH_M
 
 
 def step_up_plan(height=0.2):
     """Two steps onto a block of `height` [m] 0.4 m ahead, then one more on top."""
     w = 0.125
-    steps = (Footstep(0, (0.4, w, height), 0.0), Footstep(1, (0.8, -w, height), 0.0),
-             Footstep(0, (0.8, w, height), 0.0))
+    steps = (
+        Footstep(0, (0.4, w, height), 0.0),
+        Footstep(1, (0.8, -w, height), 0.0),
+        Footstep(0, (0.8, w, height), 0.0),
+    )
     fplan = FootstepPlan(steps, 0.8, 0.15, plan_id=3)
-    state = ComFeetState(0, np.array([0, 0, 1.0, 0, 0, 0]), np.array([[0, w, 0.0], [0, -w, 0.0]]),
-                         np.array([[0, 0, 0, 1.0]] * 2))
+    state = ComFeetState(
+        0,
+        np.array([0, 0, PlannerConfig().com_height_m, 0, 0, 0]),
+        np.array([[0, w, 0.0], [0, -w, 0.0]]),
+        np.array([[0, 0, 0, 1.0]] * 2),
+    )
     return fplan, state
 
 
@@ -76,8 +87,9 @@ def test_step_up_gives_a_smooth_rise_in_com_height():
     z = plan.com_state[:, 2]
     zd = plan.com_state[:, 5]
     zdd = np.diff(zd) / plan.dt
-    assert z[0] == pytest.approx(1.0)
-    assert z[-1] == pytest.approx(1.2, abs=0.01)  # ends at the nominal height above the block
+    h = PlannerConfig().com_height_m
+    assert z[0] == pytest.approx(h)
+    assert z[-1] == pytest.approx(h + 0.2, abs=0.01)  # ends at the nominal height above the block
     assert np.all(np.diff(z) > -1e-3)  # rises without dipping
     assert np.max(np.abs(zdd)) < 0.2 * GRAVITY_MPS2  # smooth: bounded vertical acceleration
     assert np.max(np.abs(np.diff(zdd))) * plan.dt < 0.05 * GRAVITY_MPS2  # no jumps
@@ -100,16 +112,19 @@ def _walk(**overrides):
     return fplan, state
 
 
-@pytest.mark.parametrize("case, keyword", [
-    ({"steps": {1: Footstep(1, (1.3, -0.125, 0.0), 0.0)}}, "too long"),
-    ({"steps": {0: Footstep(0, (0.3, 0.125, 0.35), 0.0)}}, "too high"),
-    ({"steps": {1: Footstep(0, (0.6, 0.125, 0.0), 0.0)}}, "out of order"),
-    ({"steps": {2: Footstep(0, (float("nan"), 0.125, 0.0), 0.0)}}, "non-finite"),
-    ({"steps": {1: Footstep(1, (0.6, 0.3, 0.0), 0.0)}}, "crosses"),
-    ({"steps": {1: Footstep(2, (0.6, -0.125, 0.0), 0.0)}}, "foot 2"),
-    ({"period": float("nan")}, "non-finite timing"),
-    ({"ds": 0.9}, "double support"),
-])
+@pytest.mark.parametrize(
+    "case, keyword",
+    [
+        ({"steps": {1: Footstep(1, (1.3, -0.125, 0.0), 0.0)}}, "too long"),
+        ({"steps": {0: Footstep(0, (0.3, 0.125, 0.35), 0.0)}}, "too high"),
+        ({"steps": {1: Footstep(0, (0.6, 0.125, 0.0), 0.0)}}, "out of order"),
+        ({"steps": {2: Footstep(0, (float("nan"), 0.125, 0.0), 0.0)}}, "non-finite"),
+        ({"steps": {1: Footstep(1, (0.6, 0.3, 0.0), 0.0)}}, "crosses"),
+        ({"steps": {1: Footstep(2, (0.6, -0.125, 0.0), 0.0)}}, "foot 2"),
+        ({"period": float("nan")}, "non-finite timing"),
+        ({"ds": 0.9}, "double support"),
+    ],
+)
 def test_bad_footsteps_are_refused_with_a_reason(case, keyword):
     fplan, state = _walk(**case)
     plan = Planner().plan(fplan, 0, state).plan
@@ -143,8 +158,12 @@ def test_schedule_timing_and_phases():
     assert plan.num_knots == int(round(ph[-1].t_end_s / plan.dt)) + 1
     assert plan.num_steps_remaining == 4
     # the last footstep of the plan is inside the window: final double support to rest
-    res = Planner(cfg).plan(fplan, 3, ComFeetState(0, state.X, np.array([[0.9, 0.125, 0], [0.6, -0.125, 0]]),
-                                                    state.quat_world_foot), from_standing=False)
+    res = Planner(cfg).plan(
+        fplan,
+        3,
+        ComFeetState(0, state.X, np.array([[0.9, 0.125, 0], [0.6, -0.125, 0]]), state.quat_world_foot),
+        from_standing=False,
+    )
     p2 = res.plan
     assert p2.status == 0, p2.status_reason
     assert p2.phases[-1].t_end_s - p2.phases[-3].t_end_s == pytest.approx(cfg.final_double_support_s)
@@ -183,8 +202,12 @@ def test_orientations_follow_yaw_and_torso_averages_the_feet():
     w = 0.125
     steps = (Footstep(0, (0.3, w, 0.0), 0.3), Footstep(1, (0.5, -w + 0.05, 0.0), 0.3))
     fplan = FootstepPlan(steps, 0.8, 0.15, torso_pitch=0.1)
-    state = ComFeetState(0, np.array([0, 0, 1.0, 0, 0, 0]), np.array([[0, w, 0.0], [0, -w, 0.0]]),
-                         np.array([[0, 0, 0, 1.0]] * 2))
+    state = ComFeetState(
+        0,
+        np.array([0, 0, 1.0, 0, 0, 0]),
+        np.array([[0, w, 0.0], [0, -w, 0.0]]),
+        np.array([[0, 0, 0, 1.0]] * 2),
+    )
     plan = Planner().plan(fplan, 0, state).plan
     land = [p for p in plan.phases if p.swing_foot == 0][-1]
     q, w_, a = plan.foot_orientation(land.t_end_s, 0)
