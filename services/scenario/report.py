@@ -2,7 +2,8 @@
 
 Definitions (ARCHITECTURE.md): `fell` -- a body other than the feet touched the terrain, or the
 pelvis came within 0.55 m of the ground beneath it; `steps_completed` -- touchdowns within 5 cm
-(horizontal) of the planned foothold; `distance_m` -- the pelvis's horizontal displacement from
+(horizontal) of the planned foothold (the foothold: the sole centre 0.1 s after contact onset, once
+the foot has rolled flat); `distance_m` -- the pelvis's horizontal displacement from
 start to end; `avg_speed_mps` -- that distance over the time from the first lift-off to the last
 touchdown; RMSEs over the whole walk, desired from the plan (as the controller reports it) and
 actual from ground truth.
@@ -128,17 +129,31 @@ def read_log(path: str | Path) -> LogData:
     return d
 
 
+SETTLE_S = 0.1  # a touchdown's foothold is where the sole is this long after contact onset [s]
+MIN_AIR_S = 0.05  # a contact gap shorter than this is a scuff within one stance, not a step [s]
+
+
 def _touchdowns(d: LogData):
-    """(time, foot, position) of every contact onset, and (time, foot) of every lift-off."""
+    """(time, foot, foothold) of every touchdown and (time, foot) of every lift-off, from ground
+    truth contact. The foothold is the sole centre SETTLE_S after contact onset: a heel strike first
+    touches with the foot still pitched, the foot then rolls flat onto its foothold."""
     downs, ups = [], []
     c = np.asarray(d.contact, dtype=bool)
     feet = np.asarray(d.feet)
-    for k in range(1, len(c)):
-        for f in (0, 1):
-            if c[k, f] and not c[k - 1, f]:
-                downs.append((d.gt_t[k], f, feet[k, f]))
-            elif c[k - 1, f] and not c[k, f]:
-                ups.append((d.gt_t[k], f))
+    t = np.asarray(d.gt_t)
+    for f in (0, 1):
+        k_up = None
+        for k in range(1, len(c)):
+            if c[k - 1, f] and not c[k, f]:
+                k_up = k
+            elif c[k, f] and not c[k - 1, f] and k_up is not None:
+                if t[k] - t[k_up] >= MIN_AIR_S:
+                    ups.append((t[k_up], f))
+                    k_s = min(int(np.searchsorted(t, t[k] + SETTLE_S)), len(t) - 1)
+                    downs.append((t[k], f, feet[k_s, f]))
+                k_up = None
+    downs.sort(key=lambda e: e[0])
+    ups.sort(key=lambda e: e[0])
     return downs, ups
 
 
