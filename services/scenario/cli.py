@@ -16,6 +16,10 @@ from services.scenario import report as report_mod
 from services.scenario.runner import ProcSpec, new_run_dir, run_stack
 from services.scenario.scenarios import SCENARIOS, ScenarioError
 
+# `make scenarios`: the walking set of issue 5, then the balance and plumbing checks
+ALL_ORDER = ("flat", "long_steps", "fast", "turn", "slope", "stairs", "rough", "push",
+             "stand", "sway", "one_foot", "stand_pd")  # fmt: skip
+
 
 def common_parser(prog: str) -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
@@ -115,16 +119,19 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     names = [args.name]
     if args.name == "all":
-        names = sorted(n for n in SCENARIOS if n not in ("run-sim",))
+        names = list(ALL_ORDER)
     results = []
-    try:
-        for n in names:
+    for n in names:
+        try:
             r = run_one(n, args)
-            results.append(r)
+        except (ScenarioError, report_mod.LogError, RuntimeError) as e:
+            print(f"scenario {n}: error: {e}", file=sys.stderr)
+            if args.name != "all":
+                return 2
+            r = {"scenario": n, "fell": None, "error": str(e)}
+        results.append(r)
+        if "error" not in r or r.get("sim_time_s") is not None:
             print(summary(r))
-    except (ScenarioError, report_mod.LogError) as e:
-        print(f"scenario: error: {e}", file=sys.stderr)
-        return 2
     if args.name == "all":
         from services.scenario.table import write_table
 

@@ -131,14 +131,16 @@ class WalkDefaults:
     terrain: str = "flat"
     goal_x: float | None = None  # terrain walks: A* footsteps to this x [m]
     push_mid_stride: tuple | None = None  # (step index, lateral force [N], duration [s]) when no --push
+    stair_count: int = 5
 
 
-def _terrain_opts(args, name: str) -> dict:
+def _terrain_opts(args, name: str, d: WalkDefaults | None = None) -> dict:
     if name == "slope":
         return {"angle": args.slope if args.slope is not None else 0.4}
     if name == "stairs":
         return {"height": args.stair_height if args.stair_height is not None else 0.2,
-                "run": args.stair_run if args.stair_run is not None else 0.4, "count": 5}  # fmt: skip
+                "run": args.stair_run if args.stair_run is not None else 0.4,
+                "count": d.stair_count if d is not None else 5}  # fmt: skip
     if name == "rough":
         return {"seed": args.seed}
     return {}
@@ -157,7 +159,7 @@ def _walk(description: str, d: WalkDefaults):
     def build(args) -> Scenario:
         source, est = _state_services(args)
         terrain_name = args.terrain or d.terrain
-        opts = _terrain_opts(args, terrain_name)
+        opts = _terrain_opts(args, terrain_name, d)
         n = args.steps or d.steps
         L = args.step_length or d.step_length
         W = args.step_width or d.step_width
@@ -207,8 +209,8 @@ def _default_goal(name: str, opts: dict) -> float:
 
 
 SCENARIOS: dict[str, Callable] = {
+    "run-sim": None,  # set below: the default walk of `make run-sim`
     "stand_pd": _stand_pd,
-    "run-sim": _stand_pd,  # until walking lands: the default job of `make run-sim`
     "stand": _balance("QP balance standing still (add --push T:FX,FY,FZ:DUR to disturb it)", 10.0),
     "sway": _balance(
         "QP balance: COM follows a 5 cm lateral and a 3 cm vertical sine at 0.5 Hz",
@@ -235,6 +237,10 @@ SCENARIOS: dict[str, Callable] = {
     "slope": _walk("up and down a 0.4 rad slope (A* footsteps)", WalkDefaults(terrain="slope")),
     "stairs": _walk("climbing 0.2 m risers 0.4 m apart (A* footsteps)", WalkDefaults(terrain="stairs")),
     "rough": _walk("seeded rough terrain, A* footsteps over 12 m", WalkDefaults(terrain="rough")),
+    "ci_walk": _walk(
+        "CI-sized walk: flat steps, then up one 0.2 m stair (A* footsteps)",
+        WalkDefaults(terrain="stairs", stair_count=1, goal_x=1.6),
+    ),
     "push": _walk("flat walk pushed sideways mid-stride", WalkDefaults(push_mid_stride=(4, 120.0, 0.1))),
     "one_foot": _balance(
         "QP balance: shift the weight onto the left foot, lift the right 5 cm, hold 3 s, put it down",
@@ -245,3 +251,5 @@ SCENARIOS: dict[str, Callable] = {
         "0.05",
     ),  # fmt: skip
 }
+
+SCENARIOS["run-sim"] = SCENARIOS["flat"]
