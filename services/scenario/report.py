@@ -213,9 +213,12 @@ def compute_report(d: LogData, scenario: str, terrain: str, state_source: str, w
             if i is None or m.mode == 0:
                 continue
             com_err.append(np.sum((np.asarray(m.p_world_com_desired) - com[i]) ** 2))
-            if m.support in (1, 2) and m.mode == 2:
+            sw_d = np.asarray(m.p_world_swing_desired)
+            # a swing reference exists (the controller sends zeros when the plan has no swing foot,
+            # e.g. a late touchdown reaching down in double support)
+            if m.support in (1, 2) and m.mode == 2 and sw_d.any():
                 swing = 1 if m.support == 1 else 0
-                swing_err.append(np.sum((np.asarray(m.p_world_swing_desired) - feet[i, swing]) ** 2))
+                swing_err.append(np.sum((sw_d - feet[i, swing]) ** 2))
         r["com_rmse_m"] = float(math.sqrt(np.mean(com_err))) if com_err else None
         if com_err:  # mean COM error over the last 0.5 s (at rest after a balance task)
             tail = com_err[-500:]
