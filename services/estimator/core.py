@@ -65,11 +65,13 @@ LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 STATUS_OK, STATUS_DEGRADED, STATUS_ERROR = 0, 1, 2
 
 TOUCHDOWN_COUNTERS = ("touchdowns_left", "touchdowns_right")
+SLIP_COUNTERS = ("slips_left", "slips_right")
 COUNTER_NAMES = (
     "ticks", "published", "repeated", "rejected_joint_count", "rejected_malformed", "rejected_stale",
     "sensor_gaps", "missed_ticks", "resets", "imu_invalid", "joint_invalid",
     "ft_invalid_left", "ft_invalid_right", "ft_stuck_left", "ft_stuck_right",
-    "touchdowns_left", "touchdowns_right", "no_stance_ticks", "output_nonfinite",
+    "touchdowns_left", "touchdowns_right", "slips_left", "slips_right", "no_stance_ticks",
+    "output_nonfinite",
 )
 
 
@@ -363,17 +365,22 @@ class Estimator:
                 other = fz[1 - i]
                 fz[i] = max(0.0, self._f_total_z - other if other is not None else 0.5 * self._f_total_z)
         p_W = self.base.p_W
+        v_W = self.base.v_W
         Rp = self.p_P_sole @ R.T  # rows: R p_P_sole_i [m]
+        Rv = self.v_P_sole @ R.T  # rows: R (omega x p_P_sole_i + J_i qdot) [m/s]
         for i, foot in enumerate(self.feet):
             if foot.update(fz[i]):
                 self.counters[TOUCHDOWN_COUNTERS[i]] += 1
+            d = v_W + Rv[i]  # predicted world velocity of the sole [m/s]
+            if foot.update_anchor(math.sqrt(float(d @ d))) == "slip":
+                self.counters[SLIP_COUNTERS[i]] += 1
+            if not foot.anchored:  # not (yet) a stationary point: its foothold follows the kinematics
                 self.p_W_foot[i] = p_W + Rp[i]
 
-        # ---- 3b. kinematic measurement from the stance feet, weighted by their normal forces
-        w = [max(f.force_z, 1.0) if f.contact and leg_ok[i] else 0.0 for i, f in enumerate(self.feet)]
+        # ---- 3b. kinematic measurement from the anchored feet, weighted by their normal forces
+        w = [max(f.force_z, 1.0) if f.anchored and leg_ok[i] else 0.0 for i, f in enumerate(self.feet)]
         w_sum = w[0] + w[1]
         if w_sum > 0.0:
-            Rv = self.v_P_sole @ R.T  # rows: R (omega x p_P_sole_i + J_i qdot) [m/s]
             a, b = w[0] / w_sum, w[1] / w_sum
             self.base.update(a * (self.p_W_foot[0] - Rp[0]) + b * (self.p_W_foot[1] - Rp[1]),
                              -(a * Rv[0] + b * Rv[1]))
@@ -415,7 +422,7 @@ class Estimator:
         if not stance:
             stance = [0, 1]
             for foot in self.feet:
-                foot.contact = True
+                foot.contact = foot.anchored = True
         p_W_sole_rel = self.p_P_sole @ R.T  # R p_P_sole for each foot, rows
         z = -float(np.mean([p_W_sole_rel[i, 2] for i in stance]))
         p_W = np.array([self.config.initial_x, self.config.initial_y, z])
