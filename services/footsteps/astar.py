@@ -18,10 +18,11 @@ from __future__ import annotations
 
 import heapq
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from services.common.atlas_model import FOOT_SOLE
 from services.footsteps.core import Footstep, FootstepError, surface_rpy
 
 
@@ -35,8 +36,10 @@ class AStarConfig:
     max_residual: float = 0.012  # sole plane-fit residual [m]
     max_tilt: float = 0.45  # [rad] (the 0.4 rad slope must pass)
     max_step_height: float = 0.22  # [m]
-    sole_length: float = 0.30  # sampled patch [m] (slightly inside the sole)
-    sole_width: float = 0.14  # [m] (the inner part of the sole that carries load)
+    # sampled patch [m]: the whole sole plus a margin, so no part of the foot hangs over an edge
+    # (a 0.30 m patch once put a 0.327 m sole's heel 1.4 cm over a stair edge)
+    sole_length: float = field(default_factory=lambda: FOOT_SOLE.length + 0.03)
+    sole_width: float = field(default_factory=lambda: FOOT_SOLE.width)
     w_dz: float = 2.0
     w_tilt: float = 2.0
     w_res: float = 20.0
