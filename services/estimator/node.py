@@ -1,5 +1,7 @@
 """LCM shell of the estimator: ATLAS_SENSORS in; ATLAS_STATE (robot_state_t, source "estimated")
-and ESTIMATOR_STATUS (service_status_t) out, one of each per sensor sample, same tick and utime.
+and ESTIMATOR_STATUS (service_status_t) out: a state for every sensor sample (same tick and utime),
+a status on the first sample, every --status-every samples (10 by default) and whenever the status
+is not ok.
 
     python -m services.estimator --lcm-url URL [--initial-x M --initial-y M]
 
@@ -52,7 +54,7 @@ class EstimatorNode:
         if state is not None:
             self.lc.publish(self.state_channel, lcm_util.state_to_msg(state).encode())
         self.handled += 1
-        if status is None or self.handled % self.status_every == 0 or status.status != 0:
+        if status is None or (self.handled - 1) % self.status_every == 0 or status.status != 0:
             counters = dict(status.counters) if status is not None else dict(self.core.counters)
             counters["rejected_decode"] = self.rejects.counts["decode"]
             level = status.status if status is not None else 1
@@ -74,8 +76,10 @@ def main(argv=None) -> int:
     ap.add_argument("--initial-y", type=float, default=0.0, help="pelvis y at start [m]")
     ap.add_argument("--joint-velocity-cutoff-hz", type=float, default=None,
                     help="joint-velocity low-pass cutoff [Hz], 0 = pass-through (default: EstimatorConfig)")
-    ap.add_argument("--status-every", type=int, default=1, help="publish ESTIMATOR_STATUS every N ticks "
-                    "(always when not ok)")
+    ap.add_argument("--status-every", type=int, default=10,
+                    help="publish ESTIMATOR_STATUS on the first and then every N-th tick, and on every tick "
+                    "that is not ok (default 10: encoding the status costs ~60 us, a third of a tick's "
+                    "estimator time; its compute_us is then a 1-in-N sample)")
     args = ap.parse_args(argv)
     log = lcm_util.setup_logging("estimator")
     config = EstimatorConfig(initial_x=args.initial_x, initial_y=args.initial_y)

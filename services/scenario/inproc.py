@@ -41,7 +41,10 @@ class WalkResult:
 def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain="flat", terrain_opts=None,
              duration_s=None, start_s=0.5, seed=0, noise=False, pushes=(), controller_config=None,
              progress=False, stop_on_fall=True, com_height_m=None, planner_config=None,
-             cop_offset_x_m=None) -> WalkResult:  # fmt: skip
+             cop_offset_x_m=None, record=None, torso_pitch=0.0) -> WalkResult:  # fmt: skip
+    """record: optional callable record(sensors, ground_truth) called once per tick with the sim's
+    sensor sample (noise as configured) and ground truth of that tick, before the step (the
+    estimator tests record walking logs with it)."""
     from services.controller.core import Controller
     from services.planner.config import PlannerConfig
     from services.planner.core import ComFeetState, FootstepPlan, Planner
@@ -62,7 +65,7 @@ def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain
     planner = Planner(planner_config or PlannerConfig(**kw))
     fplan = FootstepPlan(
         tuple(PFootstep(s.foot, (s.x, s.y, s.z), s.yaw, s.pitch, s.roll) for s in steps),
-        period_s, double_support_s, 0.0, heel_toe, 1, int(start_s * 1e6),
+        period_s, double_support_s, torso_pitch, heel_toe, 1, int(start_s * 1e6),
     )  # fmt: skip
     duration_s = duration_s or (start_s + 0.8 + len(steps) * period_s + 2.0)
     res = WalkResult()
@@ -73,6 +76,8 @@ def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain
     n_ticks = int(round(duration_s / cfg.dt_s))
     for k in range(n_ticks):
         gt = sim.ground_truth()
+        if record is not None:
+            record(sim.sensors(), gt)
         st = RobotState(gt.utime, gt.tick, gt.q, gt.v, gt.foot_contact.copy(),
                         gt.wrench_world_foot[:, 2].copy(), "ground_truth")  # fmt: skip
         cfs = ComFeetState(gt.utime, np.concatenate([gt.p_world_com, gt.v_world_com]), gt.p_world_foot,
@@ -170,6 +175,8 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=None)
     ap.add_argument("--png", default=None)
     ap.add_argument("--com-height", type=float, default=None, help="planner COM height above the soles [m]")
+    ap.add_argument("--torso-pitch", type=float, default=0.0, help="[rad], forward positive")
+    ap.add_argument("--reach", type=float, default=None, help="A* max forward step [m]")
     ap.add_argument("--cop-offset", type=float, default=None, help="planner CoP offset along the foot [m]")
     args = ap.parse_args(argv)
     import pinocchio as pin
@@ -187,13 +194,14 @@ def main(argv=None) -> int:
         opts = {"stairs": {"height": 0.2, "run": 0.4, "count": 5}, "slope": {"angle": 0.4}}.get(
             args.terrain, {}
         )
+        cfg = astar.AStarConfig(**({"reach": args.reach} if args.reach else {}))
         steps = astar.plan_footsteps(
-            make_terrain(args.terrain, **opts), left, right, goal_x=args.goal_x or 2.8
+            make_terrain(args.terrain, **opts), left, right, goal_x=args.goal_x or 2.8, cfg=cfg
         )
         steps = steps[: args.steps]
     res = run_walk(steps, args.period, args.double_support, args.heel_toe, args.terrain, opts, args.duration,
                    pushes=args.push, progress=True, com_height_m=args.com_height,
-                   cop_offset_x_m=args.cop_offset)  # fmt: skip
+                   cop_offset_x_m=args.cop_offset, torso_pitch=args.torso_pitch)  # fmt: skip
     print(
         f"fell={res.fell} at {res.fell_t}  touchdowns={len(res.touchdowns)}/{len(steps)}  plans={res.plans}  "
         f"fallbacks={res.fallbacks}  qp_failures={res.qp_failures}  wall {res.wall_s:.1f} s"

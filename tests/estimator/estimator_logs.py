@@ -103,6 +103,70 @@ def record(sc: Scenario) -> dict[str, np.ndarray]:
     return {k: np.asarray(v) for k, v in out.items()}
 
 
+LOG_KEYS = ("utime", "tick", "q", "v", "tau", "quat", "gyro", "accel", "wrench",
+            "gt_q", "gt_v", "gt_contact", "gt_wrench", "gt_fell")
+WALK_SOURCES = ("sim", "services/controller", "services/planner", "services/common", "services/footsteps",
+                "services/scenario/inproc.py")
+
+
+def record_walk(steps: int = 10, step_length_m: float = 0.45, seed: int = 1) -> dict[str, np.ndarray]:
+    """A straight walk on flat ground (the flat scenario's footsteps: `steps` x `step_length_m`, 0.22 m
+    wide, 0.8 s period) by the in-process lockstep harness services.scenario.inproc.run_walk, the
+    controller on ground truth, sensor noise ON; the sensor sample and ground truth of every tick."""
+    import pinocchio as pin
+
+    from services.common import pin_model
+    from services.footsteps.core import straight
+    from services.scenario.inproc import run_walk
+
+    model = pin_model.load_model()
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, am.nominal_configuration())
+    left_x = float(data.oMf[pin_model.sole_frame_ids()[0]].translation[0])
+    out = {k: [] for k in LOG_KEYS}
+
+    def rec(s, g):
+        for key, val in (("utime", s.utime), ("tick", s.tick), ("q", s.q), ("v", s.v), ("tau", s.tau),
+                         ("quat", s.quat_world_imu), ("gyro", s.angular_velocity_imu),
+                         ("accel", s.linear_acceleration_imu), ("wrench", s.wrench_foot_ft),
+                         ("gt_q", g.q), ("gt_v", g.v), ("gt_contact", g.foot_contact),
+                         ("gt_wrench", g.wrench_world_foot), ("gt_fell", g.fell)):
+            out[key].append(np.array(val, copy=True) if isinstance(val, np.ndarray) else val)
+
+    res = run_walk(straight(steps, step_length_m, 0.22, start_x=left_x), noise=True, seed=seed, record=rec,
+                   stop_on_fall=True)
+    if res.fell:
+        raise RuntimeError(f"the in-process walk fell at t = {res.fell_t} s: no walking log")
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+def _tree_hash(rels) -> str:
+    h = hashlib.sha1()
+    for rel in rels:
+        p = REPO / rel
+        files = sorted(p.rglob("*.py")) if p.is_dir() else [p]
+        for f in files:
+            h.update(str(f.relative_to(REPO)).encode())
+            h.update(f.read_bytes() if f.exists() else b"")
+    return h.hexdigest()[:10]
+
+
+def load_walk(steps: int = 10) -> dict[str, np.ndarray]:
+    """The walking log of record_walk(steps), cached under build/estimator_logs/ by a hash of the
+    simulator, controller, planner and harness sources (a change there re-records it)."""
+    key = hashlib.sha1(json.dumps([steps, LOG_VERSION, _tree_hash(WALK_SOURCES)]).encode()).hexdigest()[:12]
+    path = CACHE / f"walk{steps}-{key}.npz"
+    if path.exists():
+        with np.load(path) as f:
+            return dict(f)
+    data = record_walk(steps)
+    CACHE.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez_compressed(tmp, **data)
+    tmp.replace(path)
+    return data
+
+
 def load(name: str) -> dict[str, np.ndarray]:
     """The cached log of SCENARIOS[name], recorded on first use."""
     sc = SCENARIOS[name]

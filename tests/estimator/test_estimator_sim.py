@@ -1,9 +1,11 @@
 """The estimator on recorded simulator runs (sensor noise ON) against the simulator's ground truth.
 
 Logs are recorded in process with sim.core.AtlasSim on first use and cached under
-build/estimator_logs/ (estimator_logs.py). The walking check runs on a walking log given by
+build/estimator_logs/ (estimator_logs.py). The walking check runs on the walking log given by
 $ESTIMATOR_WALK_LOG (an .npz in the estimator_logs format, or an LCM log with ATLAS_SENSORS and
-ATLAS_GROUND_TRUTH) or build/estimator_logs/walk.{npz,lcmlog}; it is skipped without one.
+ATLAS_GROUND_TRUTH, e.g. a scenario run's lcm.log), else build/estimator_logs/walk.{npz,lcmlog} if
+present, else a walk recorded in process (services.scenario.inproc.run_walk: the flat scenario's
+$ESTIMATOR_WALK_STEPS footsteps, 10 by default, ~30 s to record, then cached).
 """
 
 from __future__ import annotations
@@ -170,23 +172,37 @@ def _walk_log_path() -> Path | None:
     return None
 
 
-def test_walking_accuracy():
-    """Issue 6 walking check: horizontal RMSE (relative to the start) < 5 cm, height < 2 cm,
-    velocity RMSE < 0.1 m/s, on a walking run (the paper's 10 m walk)."""
+@pytest.fixture(scope="module")
+def walk_log():
     path = _walk_log_path()
     if path is None:
-        pytest.skip("no walking log: set ESTIMATOR_WALK_LOG or put build/estimator_logs/walk.npz|lcmlog "
-                    "(needs the walking controller)")
+        steps = int(os.environ.get("ESTIMATOR_WALK_STEPS", "10"))
+        return f"in-process walk, {steps} steps", L.load_walk(steps)
     if path.suffix == ".npz":
         with np.load(path) as f:
-            log = dict(f)
-    else:
-        log = L.load_lcm_log(path)
-    assert len(log["utime"]) > 1000, f"{path}: only {len(log['utime'])} paired ticks"
+            return str(path), dict(f)
+    return str(path), L.load_lcm_log(path)
+
+
+@needs_sim
+def test_walking_accuracy(walk_log):
+    """Issue 6 walking check: horizontal RMSE (relative to the start) < 5 cm, height < 2 cm,
+    velocity RMSE < 0.1 m/s, on a walking run (the paper's 10 m walk; 10 x 0.45 m steps, ~4 m,
+    by default) with sensor noise on."""
+    name, log = walk_log
+    assert len(log["utime"]) > 1000, f"{name}: only {len(log['utime'])} paired ticks"
+    assert not log["gt_fell"].any(), f"{name}: the robot fell"
     res = L.run_estimator(log)
     err = L.errors(log, res, skip=SETTLE)
-    assert err["distance_m"] > 1.0, f"{path}: the robot walked {err['distance_m']:.2f} m only"
+    assert err["distance_m"] > 3.0, f"{name}: the robot walked {err['distance_m']:.2f} m only"
     assert err["horizontal_rmse_m"] < 0.05, err
     assert err["height_rmse_m"] < 0.02, err
     assert err["velocity_rmse_mps"] < 0.1, err
     assert np.all(np.isfinite(res["q"])) and np.all(np.isfinite(res["v"]))
+    counters = res["statuses"][-1].counters
+    assert counters["touchdowns_left"] + counters["touchdowns_right"] >= 10, counters
+    # the published contact flags follow the true foot contacts (hysteresis lag and light
+    # scuffs aside) and the published normal forces the true ones
+    assert (res["contact"][SETTLE:] == log["gt_contact"][SETTLE:]).mean() > 0.95
+    fz_err = np.abs(res["force_z"][SETTLE:] - log["gt_wrench"][SETTLE:, :, 2])
+    assert np.median(fz_err) < 10.0, np.median(fz_err)
