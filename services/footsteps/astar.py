@@ -46,6 +46,7 @@ class AStarConfig:
     w_lat: float = 2.0
     corridor: float = 0.30  # |y| of a sole centre stays within this of the path (y = 0) [m]
     max_expansions: int = 60000
+    square_up: bool = True  # end with the feet side by side (else: as soon as the front foot is there)
     heuristic_weight: float = 2.0  # weighted A* (>1: faster, within this factor of the optimum)
 
 
@@ -91,7 +92,8 @@ def plan_footsteps(
     cfg: AStarConfig = AStarConfig(),
     first_foot: int = 1,
 ) -> list[Footstep]:
-    """Footsteps from the start stance until both feet stand at x >= goal_x, side by side."""
+    """Footsteps from the start stance until both feet stand at x >= goal_x, side by side (or, with
+    cfg.square_up False, until the front foot stands at x >= goal_x)."""
     r = cfg.res
     L0 = (round(start_left[0] / r), round(start_left[1] / r))
     R0 = (round(start_right[0] / r), round(start_right[1] / r))
@@ -117,7 +119,7 @@ def plan_footsteps(
     while openq:
         _, _, s = heapq.heappop(openq)
         (lx, ly), (rx, ry), mover = s
-        if min(lx, rx) >= gx and abs(lx - rx) <= 1:
+        if (min(lx, rx) >= gx and abs(lx - rx) <= 1) if cfg.square_up else max(lx, rx) >= gx:
             return _unwind(s, parent, ev, r)
         expansions += 1
         if expansions > cfg.max_expansions:

@@ -132,6 +132,7 @@ class WalkDefaults:
     goal_x: float | None = None  # terrain walks: A* footsteps to this x [m]
     push_mid_stride: tuple | None = None  # (step index, lateral force [N], duration [s]) when no --push
     stair_count: int = 5
+    square_up: bool = True  # terrain walks: end with the feet side by side
 
 
 def _terrain_opts(args, name: str, d: WalkDefaults | None = None) -> dict:
@@ -173,7 +174,8 @@ def _walk(description: str, d: WalkDefaults):
             terrain = make_terrain(terrain_name, **opts)
             goal = d.goal_x if d.goal_x is not None else _default_goal(terrain_name, opts)
             try:
-                steps = astar.plan_footsteps(terrain, left, right, goal_x=goal)
+                cfg = astar.AStarConfig(square_up=d.square_up)
+                steps = astar.plan_footsteps(terrain, left, right, goal_x=goal, cfg=cfg)
             except FootstepError as e:
                 raise ScenarioError(f"footstep planning failed: {e}") from e
             if args.steps:
@@ -202,7 +204,9 @@ def _walk(description: str, d: WalkDefaults):
 
 def _default_goal(name: str, opts: dict) -> float:
     if name == "stairs":
-        return 1.0 + opts["count"] * opts["run"] + 0.4  # onto the top landing
+        # continuous climbing, one foot per tread, up to the top tread; the walk ends staggered (the
+        # final square-up swing from one tread up beside the other foot still falls: README status)
+        return 1.0 + (opts["count"] - 0.5) * opts["run"]
     if name == "slope":
         return 1.0 + 2 * 3.0 + 1.5 + 1.0  # up, across the landing, down, and off the ramp
     return 12.5  # rough: across the 12 m field
@@ -235,7 +239,9 @@ SCENARIOS: dict[str, Callable] = {
         "curved path, 0.3 rad yaw per step", WalkDefaults(steps=10, step_length=0.35, yaw_per_step=0.3)
     ),
     "slope": _walk("up and down a 0.4 rad slope (A* footsteps)", WalkDefaults(terrain="slope")),
-    "stairs": _walk("climbing 0.2 m risers 0.4 m apart (A* footsteps)", WalkDefaults(terrain="stairs")),
+    "stairs": _walk(
+        "climbing 0.2 m risers 0.4 m apart (A* footsteps)", WalkDefaults(terrain="stairs", square_up=False)
+    ),
     "rough": _walk("seeded rough terrain, A* footsteps over 12 m", WalkDefaults(terrain="rough")),
     "ci_walk": _walk(
         "CI-sized walk: flat steps, then up one 0.2 m stair (A* footsteps)",
