@@ -20,7 +20,11 @@ bias converges in ~5 s.
 Standing-still aid: when the caller says the robot is still (both feet loaded, joints at rest),
 the true body rate is ~0, so the gyro reading itself is the bias; b_hat then also relaxes towards
 omega_gyro with time constant tau_still (0.5 s by default), which makes the first second of a
-standing start already bias-free.
+standing start already bias-free. "Joints at rest" still allows a slow real rotation (measured:
+the pelvis pitching at 0.03 rad/s while the robot settles after a walk, absorbed as bias and
+giving a 12 mrad attitude error), so the estimator passes the true rate from the leg kinematics
+(rate_error: the rate at which the planted feet appear to rotate, i.e. omega - true rate) and the
+aid relaxes b_hat towards b_hat + rate_error.
 
 The published angular velocity is omega_gyro - b_hat (pelvis frame): the k_p e term corrects the
 attitude and is not a physical rate.
@@ -71,8 +75,13 @@ class AttitudeFilter:
         self.initialized = True
 
     def step(self, dt: float, omega_gyro: np.ndarray | None, R_meas: np.ndarray | None,
-             still: bool = False) -> None:
+             still: bool = False, rate_error: np.ndarray | None = None) -> None:
         """Advance by dt [s]. omega_gyro [rad/s] or R_meas may be None (sensor invalid).
+
+        still: the standing-still aid (module docstring). rate_error [rad/s], pelvis frame: the
+        leg kinematics' measure of (omega - true rate) (the planted feet's apparent rotation rate);
+        the aid then relaxes b_hat towards b_hat + rate_error instead of towards omega_gyro, so a
+        slow real rotation of a "still" robot is not taken for bias.
 
         Without a gyro sample the last corrected rate is held (dead reckoning); without an
         orientation sample the gyro is integrated open loop and the bias is not updated.
@@ -87,7 +96,8 @@ class AttitudeFilter:
             if omega_gyro is not None:
                 self.b_gyro -= c.k_i * dt * e
         if still and omega_gyro is not None:
-            self.b_gyro += (min(dt / c.tau_still_s, 1.0)) * (omega_gyro - self.b_gyro)
+            target = omega_gyro if rate_error is None else self.b_gyro + rate_error
+            self.b_gyro += (min(dt / c.tau_still_s, 1.0)) * (target - self.b_gyro)
         if np.abs(self.b_gyro).max() > c.max_bias:
             np.clip(self.b_gyro, -c.max_bias, c.max_bias, out=self.b_gyro)
         if omega_gyro is not None:

@@ -28,11 +28,13 @@ H = [[I, 0, 0], [0, I, 0]]. For a stance foot i whose sole centre was at p_W_foo
 touched down (it is assumed not to move while in contact):
     position  p_W = p_W_foot_i - R p_P_sole_i(q)                  (forward kinematics, pelvis frame)
     velocity  v_W = -R (omega x p_P_sole_i(q) + J_i(q) qdot)       (zero foot velocity)
-Both stance feet are blended, weighted by their normal forces (a lightly loaded foot is the one
+Both anchored stance feet are blended, weighted by their normal forces (a lightly loaded foot is the one
 about to lift or just touching). Measurement noise R_meas = diag(sigma_p^2 I, sigma_v^2 I):
 sigma_p = 5 mm (encoder noise ~1e-3 rad over a ~1 m leg, sole compliance and ground penetration of
-a few mm, attitude error ~1 mrad times the leg length); sigma_v = 0.05 m/s (joint-rate noise
-~0.02-0.05 rad/s through a ~1 m lever, gyro noise times the leg length, and impact transients).
+a few mm, attitude error ~1 mrad times the leg length); sigma_v = 0.03 m/s (joint-rate noise
+~0.005-0.05 rad/s through a ~1 m lever, gyro noise times the leg length, and impact transients).
+When no foot is an anchor but some foot touches the ground, only the velocity row is used
+(update_velocity, H_v = [0, I, 0], std sigma_v_unanchored = 0.1 m/s).
 """
 
 from __future__ import annotations
@@ -51,6 +53,9 @@ class BaseKFConfig:
     sigma_ba: float = 0.01  # accelerometer-bias random walk [m/s^2/sqrt(s)]
     sigma_p: float = 0.005  # kinematic position measurement std [m]
     sigma_v: float = 0.03  # kinematic velocity measurement std [m/s]
+    # velocity-only measurement of a foot in contact but not (yet) an anchor [m/s] (core module
+    # docstring: without it a wrong velocity after a sensor gap would keep every foot unanchored)
+    sigma_v_unanchored: float = 0.1
     sigma_p0: float = 0.002  # initial position std [m] (the soles are on z = 0 at start)
     sigma_v0: float = 0.05  # initial velocity std [m/s] (the robot starts at rest)
     sigma_ba0: float = 0.2  # initial accelerometer-bias std [m/s^2]
@@ -66,6 +71,10 @@ class BaseKF:
         kf.H[:, :6] = np.eye(6)
         kf.R = np.diag([config.sigma_p**2] * 3 + [config.sigma_v**2] * 3)
         self.kf = kf
+        self._H_v = np.zeros((3, 9))
+        self._H_v[:, 3:6] = np.eye(3)
+        self._R_v = np.eye(3) * config.sigma_v_unanchored**2
+        self._z_v = np.zeros((3, 1))
         self._F = np.eye(9)
         self._B = np.zeros((9, 3))
         self._Q = np.zeros((9, 9))
@@ -124,6 +133,11 @@ class BaseKF:
         self._z[0:3, 0] = p_W_meas
         self._z[3:6, 0] = v_W_meas
         self.kf.update(self._z, H=self.kf.H)  # H given: filterpy skips reshaping z
+
+    def update_velocity(self, v_W_meas: np.ndarray) -> None:
+        """Velocity-only kinematic measurement [m/s] (world frame), std sigma_v_unanchored."""
+        self._z_v[:, 0] = v_W_meas
+        self.kf.update(self._z_v, R=self._R_v, H=self._H_v)
 
     @property
     def p_W(self) -> np.ndarray:

@@ -97,10 +97,11 @@ class FootContact:
             self.contact = fz > self.config.fz_on_n
         return self.contact and not was
 
-    def update_anchor(self, speed: float) -> str | None:
+    def update_anchor(self, speed: float, allow_slip: bool = True) -> str | None:
         """Anchor state after this tick's `update`, given the sole's world speed [m/s] predicted
         from the base velocity and the leg kinematics. Returns "anchored" on the tick the foot
-        becomes an anchor, "slip" on the tick an anchored foot is released, else None."""
+        becomes an anchor, "slip" on the tick an anchored foot is released, else None.
+        allow_slip False: the predicted speed is not trusted (just after a sensor gap), no release."""
         c = self.config
         if not self.contact:
             self.anchored = False
@@ -116,7 +117,7 @@ class FootContact:
             else:
                 self._anchor_count = 0
             return None
-        if speed > c.v_slip_mps:
+        if speed > c.v_slip_mps and allow_slip:
             self._anchor_count += 1
             if self._anchor_count >= c.slip_ticks:
                 self.anchored = False

@@ -5,13 +5,20 @@ velocity and all joint positions and velocities, "gathered by several state esti
 Xinjilefu et al.; the filter family of Bloesch et al. 2012). This core decouples them:
 
 1. Base orientation and angular velocity: `attitude.AttitudeFilter` (IMU quaternion + gyro,
-   gyro bias estimated continuously and, when standing still, from the gyro reading itself).
+   gyro bias estimated continuously and, when standing still, from the gyro reading minus the
+   pelvis rate the planted legs' kinematics give).
 2. Contacts: `contact.FootContact` per foot (ankle F/T normal force with hysteresis; NaN and stuck
    sensors detected, their force replaced by the accelerometer-based estimate).
 3. Base position and velocity: `base_kf.BaseKF`, a filterpy KalmanFilter predicting with the
    accelerometer (rotated to world, gravity removed) and corrected by stance-foot kinematics: one
    pinocchio forward kinematics per tick (pelvis fixed at the identity, velocity [0, omega, qdot])
    gives each sole's position p_P_sole and velocity omega x p_P_sole + J qdot in the pelvis frame.
+   Only anchored feet (contact.py, "Stance anchor": loaded and still for 10 ms, released while
+   slipping) give the position + velocity measurement; an unanchored foot's remembered sole
+   position follows the kinematics every tick, so it anchors where it settled, not where its heel
+   or edge first struck. While no foot is anchored but one touches the ground, its zero velocity
+   alone is measured (loose std), which also re-converges the velocity after a sensor gap (without
+   it a wrong predicted velocity would keep every foot from anchoring).
 4. Joints: positions from the encoders as measured (their noise, 2e-4 rad in the sim, is far
    below what a filter's lag would cost); velocities optionally low-passed (first order, cutoff
    `joint_velocity_cutoff_hz`). Default pass-through: the encoder-rate noise (5e-3 rad/s in the
@@ -37,7 +44,9 @@ Bad input (never a NaN published; each problem is counted and named in the statu
   first command): answered again with the same state, counted as "repeated".
 - older utime, or the same utime with another tick: rejected as stale, no state returned.
 - gap in the ticks (missing sensor messages): predicted over the real elapsed time; counted;
-  a gap longer than max_gap_s resets the base velocity and covariance.
+  the attitude takes the measured IMU orientation (one gyro sample integrated over the gap can be
+  tens of mrad off); for gap_slip_holdoff_ticks no foot is released as slipping (the predicted
+  velocity is poor); a gap longer than max_gap_s resets the base velocity and covariance.
 - NaN/inf IMU parts: the attitude dead-reckons with the last rate, the base filter predicts at
   constant velocity with inflated process noise; the kinematic update keeps it anchored.
 - NaN joint values: the last good value is used; a leg with a bad joint gives no kinematic
@@ -95,6 +104,9 @@ class EstimatorConfig:
     imu_invalid_q_scale: float = 100.0  # process-noise inflation without an accelerometer sample
     quat_norm_tol: float = 0.05  # |‖quat‖ - 1| above this: the IMU quaternion is invalid
     degraded_hold_s: float = 0.1  # a problem keeps status "degraded" this long [s]
+    # after a sensor gap the predicted base velocity is poor: no foot is called slipping for this
+    # many ticks (module docstring, item 3) [ticks]
+    gap_slip_holdoff_ticks: int = 50
 
     def __post_init__(self):
         if self.dt_nominal_s <= 0 or self.max_gap_s <= self.dt_nominal_s:
@@ -175,6 +187,7 @@ class Estimator:
         self.p_W_foot = np.zeros((2, 3))  # remembered sole centre of each foot [m]
         self.p_P_sole = np.zeros((2, 3))  # sole centre in the pelvis frame [m]
         self.v_P_sole = np.zeros((2, 3))  # sole velocity relative to the pelvis, pelvis frame [m/s]
+        self.w_P_sole = np.zeros((2, 3))  # foot angular velocity omega + J_w qdot, pelvis frame [rad/s]
         self.still = False
         self._q_fk = pin.neutral(self.model)
         self._v_fk = np.zeros(self.model.nv)
@@ -185,6 +198,8 @@ class Estimator:
         self._lp_dt = None
         self._lp_alpha = 1.0
         self._f_total_z = self.mass * 9.81  # last total vertical ground force [N]
+        self._slip_holdoff = 0  # ticks left without slip detection (after a sensor gap)
+        self._still_rate_error = np.zeros(3)  # for the attitude's standing-still aid [rad/s]
 
     # ------------------------------------------------------------------------------ helpers
     def _problem(self, counter: str | None, text: str) -> None:
@@ -215,7 +230,9 @@ class Estimator:
         for i, fid in enumerate(self.sole_ids):
             pin.updateFramePlacement(self.model, self.data, fid)
             self.p_P_sole[i] = self.data.oMf[fid].translation
-            self.v_P_sole[i] = pin.getFrameVelocity(self.model, self.data, fid, LWA).linear
+            m = pin.getFrameVelocity(self.model, self.data, fid, LWA)
+            self.v_P_sole[i] = m.linear
+            self.w_P_sole[i] = m.angular
 
     def _output(self, utime: int, tick: int) -> RobotState:
         R = self.attitude.R_world_pelvis
@@ -335,6 +352,7 @@ class Estimator:
         dt = (utime - self.last_utime) * 1e-6
         self.last_utime = utime
         if dt > 1.5 * c.dt_nominal_s:
+            self._slip_holdoff = c.gap_slip_holdoff_ticks
             missed = int(round(dt / c.dt_nominal_s)) - 1
             self.counters["missed_ticks"] += missed
             self._problem("sensor_gaps", f"tick {tick}: {missed} sensor samples missing "
@@ -344,8 +362,12 @@ class Estimator:
             self.base.reset(self.base.p_W.copy(), np.zeros(3), self.base.b_a.copy())
             dt = c.dt_nominal_s
 
-        # ---- 1. attitude
-        self.attitude.step(dt, gyro, quat_to_matrix(quat) if quat_ok else None, still=self.still)
+        # ---- 1. attitude (after a sensor gap the measured orientation replaces the one-sample
+        # integration of the gyro over the whole gap)
+        R_meas = quat_to_matrix(quat) if quat_ok else None
+        self.attitude.step(dt, gyro, R_meas, still=self.still, rate_error=self._still_rate_error)
+        if self._slip_holdoff == c.gap_slip_holdoff_ticks and R_meas is not None:
+            self.attitude.R_world_pelvis = R_meas
         R = self.attitude.R_world_pelvis
         omega = self.attitude.omega
 
@@ -372,7 +394,7 @@ class Estimator:
             if foot.update(fz[i]):
                 self.counters[TOUCHDOWN_COUNTERS[i]] += 1
             d = v_W + Rv[i]  # predicted world velocity of the sole [m/s]
-            if foot.update_anchor(math.sqrt(float(d @ d))) == "slip":
+            if foot.update_anchor(math.sqrt(float(d @ d)), allow_slip=self._slip_holdoff == 0) == "slip":
                 self.counters[SLIP_COUNTERS[i]] += 1
             if not foot.anchored:  # not (yet) a stationary point: its foothold follows the kinematics
                 self.p_W_foot[i] = p_W + Rp[i]
@@ -386,6 +408,12 @@ class Estimator:
                              -(a * Rv[0] + b * Rv[1]))
         else:
             self.counters["no_stance_ticks"] += 1
+            w = [max(f.force_z, 1.0) if f.contact and leg_ok[i] else 0.0 for i, f in enumerate(self.feet)]
+            w_sum = w[0] + w[1]
+            if w_sum > 0.0:  # touching but not yet anchored feet: their velocity only
+                self.base.update_velocity(-(w[0] * Rv[0] + w[1] * Rv[1]) / w_sum)
+        if self._slip_holdoff > 0:
+            self._slip_holdoff -= 1
 
         # ---- standing-still test for the next attitude step
         self.still = bool(
@@ -394,6 +422,8 @@ class Estimator:
             and abs(math.sqrt(float(f_imu @ f_imu)) - 9.81) < c.still_accel
             and np.abs(omega).max() < c.still_gyro
         )
+        if self.still:  # the planted feet's apparent rotation rate = omega - true pelvis rate
+            self._still_rate_error = 0.5 * (self.w_P_sole[0] + self.w_P_sole[1])
         return self._output(utime, tick), self._status(utime, t0)
 
     def _filter_joint_velocities(self, dt: float) -> None:
