@@ -109,6 +109,10 @@ def summary(r: dict) -> str:
         f"speed {f(r['avg_speed_mps'])} m/s",
         f"  COM RMSE {f(r['com_rmse_m'])} m; swing RMSE {f(r['swing_foot_rmse_m'])} m; "
         f"QP tick p50 {f(qp.get('p50'))} ms p99 {f(qp.get('p99'))} ms",
+        f"  real-time factor {f((r.get('timing') or {}).get('real_time_factor'), '{:.2f}')}; "
+        f"QP ticks over 0.5 ms {r.get('qp_deadline_misses')}; "
+        f"replans over 50 ms {r.get('ddp_deadline_misses')}; "
+        f"sim deadline misses {(r.get('sim_counters') or {}).get('realtime_deadline_misses')}",
         f"  report {Path(r['lcm_log']).parent / 'report.json'}",
     ]
     return "\n".join(lines)

@@ -187,7 +187,11 @@ def _walk(description: str, d: WalkDefaults):
             k, fy, dur = d.push_mid_stride
             t_push = WALK_START_S + 0.8 + (k + 0.5) * period  # middle of step k's single support
             sim_args += ["--push", f"{t_push:.3f}:0,{fy},0:{dur}"]
-        planner = ProcSpec("planner", ["services.planner", "--state", source, "--lockstep",
+        # lockstep: the planner solves in its handler and the controller waits for each replan
+        # (deterministic); realtime: the planner's worker thread, the controller uses the newest plan
+        lock = [] if args.realtime else ["--lockstep"]
+        lock_plan = [] if args.realtime else ["--lockstep-plan"]
+        planner = ProcSpec("planner", ["services.planner", "--state", source, *lock,
                                        "--touchdown-source", "controller"])  # fmt: skip
         return Scenario(
             description=f"{description}: {len(steps)} footsteps, period {period} s",
@@ -195,7 +199,7 @@ def _walk(description: str, d: WalkDefaults):
             terrain=terrain_name,
             state_source=source,
             sim_args=sim_args,
-            services=est + [planner, _controller(args, source, "--mode", "walk", "--lockstep-plan")],
+            services=est + [planner, _controller(args, source, "--mode", "walk", *lock_plan)],
             on_started=footstep_publisher(msg),
         )
 
