@@ -13,6 +13,7 @@ limits) -> command. Bad state: hold the last safe command. Failed QP: fallback c
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -21,13 +22,16 @@ import numpy as np
 from services.controller import tasks
 from services.controller.config import ControllerConfig
 from services.controller.contact import FREE_PITCH, HOLD, TOE, ContactManager, FootDecision
-from services.controller.formulation import IdProblem
+from services.controller.formulation import IdProblem, ReducedForm
 from services.controller.qp import QpResult, make_solver
 from services.controller.references import BalanceReference, BalanceTarget, TickReference
 from services.controller.robot import Kinematics, RobotModel, atlas_robot_model
 
 MODE_HOLD, MODE_BALANCE, MODE_WALK, MODE_FALLBACK = 0, 1, 2, 3
 QP_OK, QP_BAD_STATE, QP_FAILED, QP_CHECK_FAILED = 0, 1, 2, 3
+# Feet in contact (left, right) -> indices of the contact wrenches in the QP.
+_CONTACT_IDX = {(True, True): (0, 1), (True, False): (0,), (False, True): (1,), (False, False): ()}
+_SUPPORT = {(True, True): 0, (True, False): 1, (False, True): 2, (False, False): 3}  # Status.support
 
 
 @dataclass
@@ -116,6 +120,42 @@ class Controller:
         self._wq_diag = np.full(self.nv, w2.w_qdd)
         self._wq_diag[:6] = w2.w_base_qdd
         self._wq_diag[6:][self._legs] = w2.w_qdd_legs
+        self._wq_diag.flags.writeable = False  # shared by every tick's IdProblem unless a joint limit is near
+        # Fast path (`_assemble`): task-row weights per contact flags, b_q / x** / qdd* / tau* buffers.
+        self._wq_std = {}
+        for flags in _CONTACT_IDX:
+            wq = np.empty(18)
+            wq[0:3], wq[3:6] = w2.w_comdd, w2.w_utorso_wd
+            for i in range(2):
+                wq[6 + 6 * i : 12 + 6 * i] = w2.w_stance_footdd if flags[i] else w2.w_footdd
+            wq.flags.writeable = False
+            self._wq_std[flags] = wq
+        self._x_task = np.zeros(18)
+        self._bq_std = np.zeros(18)
+        self._qdd_star = np.zeros(self.nv)
+        self._tmp_na = np.zeros(self.na)
+        self._tau_star = np.zeros(self.na)
+        self._tau_min = -self.tau_max
+        self._q_range = r.q_upper - r.q_lower
+        self._cop_tpl = tasks.cop_rows(np.zeros(2))[0]
+        self._reduced_form = ReducedForm()
+        self.use_reference_assembly = False  # tests: build with _assemble_reference + IdProblem.build
+        # Checks and command, per contact flags: the torque rejection threshold, stance-leg damping
+        # (IV-E) and the swing-leg mask of the friction feed-forward (None: no swing leg).
+        self._tau_reject = self.tau_max + 1e-6 * np.maximum(1.0, self.tau_max)
+        self._kd_stance, self._swing_mask = {}, {}
+        for flags in _CONTACT_IDX:
+            kd = self._zeros.copy()
+            swing = np.zeros(self.na, dtype=bool)
+            for i in range(2):
+                if flags[i] and self.cfg.gains.stance_leg_kd > 0.0:
+                    kd[self.leg_masks[i]] = self.cfg.gains.stance_leg_kd
+                if not flags[i]:
+                    swing |= self.leg_masks[i]
+            kd.flags.writeable = False
+            swing.flags.writeable = False
+            self._kd_stance[flags] = kd
+            self._swing_mask[flags] = swing if swing.any() else None
         self._q_nom_j = self.robot.q_nominal[7:].copy()
         self._wtau = np.full(self.na, w2.w_regTau + w2.w_Taud)
         self._tau_star_scale = w2.w_Taud / (w2.w_regTau + w2.w_Taud)
@@ -153,12 +193,16 @@ class Controller:
         try:
             ref = self._reference(reference, t)
             decisions = self.contacts.update(t, ref, force_z, self.F_prev[:, 2])
-            prob = self._assemble(q, v, ref, decisions)
+            if self.use_reference_assembly:
+                prob = self._assemble_reference(q, v, ref, decisions)
+                qp = prob.build(self.form)
+            else:
+                prob = self._assemble(q, v, ref, decisions)
+                qp = self._reduced_form.build(prob) if self.form == "reduced" else prob.full()
         except Exception as e:  # noqa: BLE001 - never crash the 1 kHz loop; report and fall back
             cmd = self._fallback(q, v, st, f"assembly error: {type(e).__name__}: {e}", [])
             st.tick_us = (time.perf_counter() - t_start) * 1e6
             return cmd, st
-        qp = prob.build(self.form)
         t_asm = time.perf_counter()
         st.assembly_us = (t_asm - t_model) * 1e6
         try:
@@ -169,37 +213,37 @@ class Controller:
         st.solve_us = (t_solve - t_asm) * 1e6
         self.last_problem = prob
         self.last_reference = ref
-        contact_idx = [i for i in range(2) if decisions[i].in_contact]
+        d0, d1 = decisions
+        contact_idx = list(prob.contacts)
         st.mode = ref.mode
         st.plan_replan_index = ref.replan_index
-        st.contact = (bool(decisions[0].in_contact), bool(decisions[1].in_contact))
-        st.support = {(True, True): 0, (True, False): 1, (False, True): 2}.get(st.contact, 3)
+        st.contact = (bool(d0.in_contact), bool(d1.in_contact))
+        st.support = _SUPPORT[st.contact]
         st.touchdown_count = self.contacts.touchdown_count
-        td = [i for i in range(2) if decisions[i].touchdown]
-        st.touchdown_foot = td[0] if td else -1
+        st.touchdown_foot = 0 if d0.touchdown else (1 if d1.touchdown else -1)
         st.p_world_com_desired = ref.p_com
         st.p_world_com_measured = kin.p_W_com.copy()
         st.a_world_com_desired = ref.comdd
-        sw = [s for s in ref.swing if s is not None]
-        st.p_world_swing_desired = sw[0].p.copy() if sw else np.zeros(3)
+        sw = ref.swing[0] if ref.swing[0] is not None else ref.swing[1]
+        st.p_world_swing_desired = sw.p.copy() if sw is not None else np.zeros(3)
         if not res.ok:
             cmd = self._fallback(q, v, st, f"QP {res.text} (code {res.status})", contact_idx)
         else:
             qdd, tau, F = prob.split(res.x, self.form)
             st.eom_residual = prob.eom_residual(qdd, tau, F)
-            tol = 1e-6 * np.maximum(1.0, self.tau_max)
-            if (not np.all(np.isfinite(tau)) or st.eom_residual > self.cfg.solver.check_residual
-                    or np.any(np.abs(tau) > self.tau_max + tol)):
+            # A non-finite sum means a non-finite torque; a finite torque whose sum overflows is far
+            # beyond the limits and rejected by the next test with the same message.
+            if (not math.isfinite(tau.sum()) or st.eom_residual > self.cfg.solver.check_residual
+                    or np.any(np.abs(tau) > self._tau_reject)):
                 cmd = self._fallback(q, v, st, f"QP solution rejected: EOM residual {st.eom_residual:.2e}, "
                                      f"max |tau|/limit {np.max(np.abs(tau) / self.tau_max):.3f}", contact_idx)
             else:
                 self.last_solution = (qdd, tau, F)
                 st.qp_status, st.qp_status_text = QP_OK, "solved"
-                cmd = self._command(state, qdd, np.clip(tau, -self.tau_max, self.tau_max), decisions)
+                cmd = self._command(state, qdd, self._clip_tau(tau), st.contact)
                 self.tau_prev = cmd.tau.copy()
                 self.F_prev[:] = 0.0
-                for k, i in enumerate(contact_idx):
-                    self.F_prev[i] = F[6 * k : 6 * k + 6]
+                self._structure(prob.contacts)["F_prev"][:] = F
                 self.last_command = cmd
         st.fallback_count, st.rejected_state_count = self.fallback_count, self.rejected_count
         st.tick_us = (time.perf_counter() - t_start) * 1e6
@@ -219,9 +263,13 @@ class Controller:
             return f"state tick {tick}: q{q.shape} v{v.shape}, expected ({m.nq},) ({m.nv},)"
         if fz.shape != (2,):
             return f"state tick {state.tick}: force_z shape {fz.shape}, expected (2,)"
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(np.isfinite(fz))):
+        # A finite sum means finite values; only a non-finite sum (NaN, inf, or an overflow of finite
+        # values) needs the element-wise test.
+        if not math.isfinite(q.sum() + v.sum() + fz.sum()) and not (
+                np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(np.isfinite(fz))):
             return f"state tick {state.tick}: non-finite value in q, v or force_z"
-        n = np.linalg.norm(q[3:7])
+        quat = q[3:7]
+        n = math.sqrt(quat @ quat)  # = np.linalg.norm
         if abs(n - 1.0) > 1e-3:
             return f"state tick {state.tick}: base quaternion norm {n:.6f}"
         return ""
@@ -269,11 +317,225 @@ class Controller:
         st = dict(C_F=C_F, pat=pat, l_F=np.tile(self._l1, nc), u_F=np.tile(self._u1, nc), A_F=A_F,
                   b_F=np.zeros(n_rows), w_F=w_F, wF_diag=np.full(nF, w.w_regF + w.w_Fd), nF=nF,
                   idx=np.array(contact_idx, dtype=int))
+        # Fast path: views of the stacked contact Jacobians and last wrenches (contacts in order, so
+        # the fancy index of the reference is a plain view), and per-tick buffers.
+        J, Fp = self.kin.J_local_foot, self.F_prev
+        if contact_idx == (0, 1):
+            st["Jc"], st["F_prev"] = J.reshape(12, self.nv), Fp.reshape(12)
+        elif nc == 1:
+            st["Jc"], st["F_prev"] = J[contact_idx[0]], Fp[contact_idx[0]]
+        else:
+            st["Jc"], st["F_prev"] = J[:0].reshape(0, self.nv), Fp[:0].reshape(0)
+        st["F_star"] = np.zeros(nF)
+        st["u_F_tick"] = st["u_F"].copy()
         self._struct[key] = st
         return st
 
     def _assemble(self, q, v, ref: TickReference, dec: list[FootDecision]) -> IdProblem:
-        """Cost blocks (III-B) and constraints (III-C) of this tick, written into preallocated buffers."""
+        """Cost blocks (III-B) and constraints (III-C) of this tick, written into preallocated buffers.
+
+        The same numbers as `_assemble_reference` (same floating-point operations in the same order),
+        with fewer numpy calls: on the usual tick every foot is a 6-row task (stance foot held, toe-off
+        or landing-orientation tracking about the sole centre; swing foot on its spline), and then the
+        stacked qdd rows are Kinematics.J_task as it is and b_q = x** - a_task in one subtraction."""
+        kin, cfg = self.kin, self.cfg
+        w, g = self.w2, cfg.gains
+        d0, d1 = dec
+        flags = (bool(d0.in_contact), bool(d1.in_contact))
+        contact_idx = _CONTACT_IDX[flags]
+        nc = len(contact_idx)
+        S = self._structure(contact_idx)
+        standard = True
+        for i in range(2):
+            d = dec[i]
+            if d.in_contact:
+                if d.ref_x != 0.0 or d.angular == FREE_PITCH:
+                    standard = False
+            elif ref.swing[i] is None:
+                standard = False
+        if standard:
+            A_q, b_q, w_q = self._task_rows_standard(ref, dec, flags)
+        else:
+            A_q, b_q, w_q = self._task_rows_general(ref, dec)
+
+        # Direct joint tracking (Astate): posture PD, plus the joint-limit push-back (IV-F).
+        qj, vj = q[7:], v[6:]
+        qdd_star, tmp = self._qdd_star, self._tmp_na
+        qs = qdd_star[6:]
+        np.subtract(self._q_nom_j, qj, out=tmp)
+        np.multiply(self._kp_posture, tmp, out=qs)
+        np.multiply(g.kd_posture, vj, out=tmp)
+        qs -= tmp
+        wq_diag = self._wq_diag
+        # The push-back is active where the normalised position s is within the margin of a limit:
+        # the same test as tasks.joint_limit_acc, which is only evaluated when a joint is active.
+        np.subtract(qj, self.robot.q_lower, out=tmp)
+        tmp /= self._q_range
+        if np.any(tmp < g.joint_limit_margin) or np.any(tmp > 1.0 - g.joint_limit_margin):
+            rb = self.robot
+            push, active = tasks.joint_limit_acc(qj, rb.q_lower, rb.q_upper, g.joint_limit_gain,
+                                                 g.joint_limit_margin, g.joint_limit_max_acc)
+            # Combine the two quadratic terms on the active joints: weights add, targets average.
+            wq_diag = self._wq_diag.copy()
+            wj = wq_diag[6:]
+            tot = wj + active * w.w_joint_limit
+            qdd_star[6:] = (wj * qdd_star[6:] + active * w.w_joint_limit * push) / tot
+            wq_diag[6:] = tot
+
+        # Wrench blocks: AcomF, AcomTau, Acop, Aw; regularisation + wFd on the diagonal.
+        A_F, b_F = S["A_F"], S["b_F"]
+        if nc:
+            c = kin.p_W_com
+            cop_tpl = self._cop_tpl
+            for k, i in enumerate(contact_idx):
+                R = kin.R_W_foot[i]
+                c6 = 6 * k
+                A_F[0:3, c6 : c6 + 3] = R  # AcomF
+                A_F[3:6, c6 : c6 + 3] = tasks.skew(kin.p_W_foot[i] - c) @ R  # AcomTau
+                A_F[3:6, c6 + 3 : c6 + 6] = R
+                # Acop (sole frame), tasks.cop_rows: p*_x Fz + My = 0, p*_y Fz - Mx = 0.
+                A_F[6 + 2 * k : 8 + 2 * k, c6 : c6 + 6] = cop_tpl
+                cop = dec[i].cop
+                A_F[6 + 2 * k, c6 + 2] = cop[0]
+                A_F[7 + 2 * k, c6 + 2] = cop[1]
+            np.add(ref.comdd, self._g_vec, out=b_F[0:3])
+            b_F[0:3] *= self.mass
+            np.multiply(-g.kd_angular_momentum, kin.k_com, out=b_F[3:6])
+            if nc == 2:
+                wl = 0.5 if ref.weight_left is None else ref.weight_left
+                A_F[-1, 2], A_F[-1, 8] = 1.0 - wl, -wl
+                S["w_F"][-1] = 0.0 if ref.weight_left is None else w.w_w
+        F_star = S["F_star"]
+        np.multiply(self._F_star_scale, S["F_prev"], out=F_star)
+        if self.tau_prev is None:
+            self.tau_prev = self._gravity_torque(q, list(contact_idx))
+        tau_star = self._tau_star
+        np.multiply(self._tau_star_scale, self.tau_prev, out=tau_star)
+        u_F = S["u_F_tick"]
+        r1 = self._C1.shape[0]
+        for k, i in enumerate(contact_idx):
+            u_F[r1 * k + 4] = dec[i].fz_max  # Fz upper bound (ramps)
+        return IdProblem(M=kin.M, h=kin.h, Jc=S["Jc"], A_q=A_q, b_q=b_q, w_q=w_q, wq_diag=wq_diag,
+                         qdd_star=qdd_star, A_F=A_F, b_F=b_F, w_F=S["w_F"], wF_diag=S["wF_diag"],
+                         F_star=F_star, wtau=self._wtau, tau_star=tau_star, tau_min=self._tau_min,
+                         tau_max=self.tau_max, C_F=S["C_F"], l_F=S["l_F"], u_F=u_F, C_F_pattern=S["pat"],
+                         contacts=contact_idx)
+
+    def _task_rows_standard(self, ref: TickReference, dec: list[FootDecision], flags: tuple):
+        """Acceleration rows on qdd (III-B.1, IV-B..D) when every foot is a 6-row task (or none is in
+        the way): A_q = Kinematics.J_task, b_q = x** - a_task, w_q cached per contact flags."""
+        kin, g = self.kin, self.cfg.gains
+        x = self._x_task
+        x[0:3] = ref.comdd  # COM acceleration (III-B.1 with Jcom)
+        x[3:6] = tasks.orientation_pd(kin.R_W_torso, kin.w_W_torso, ref.R_torso, ref.w_torso,  # IV-C
+                                      ref.wd_torso, g.kp_torso, g.kd_torso)
+        for i in range(2):
+            d = dec[i]
+            r = 6 + 6 * i
+            v6, R = kin.v_W_foot[i], kin.R_W_foot[i]
+            if d.in_contact:
+                # Stance foot: zero acceleration of the sole centre, heavy soft cost (III-B.1).
+                if d.angular == HOLD:
+                    np.multiply(-g.kd_stance_foot, v6, out=x[r : r + 6])
+                    continue
+                np.multiply(-g.kd_stance_foot, v6[:3], out=x[r : r + 3])
+                if d.angular == TOE:
+                    x[r + 3 : r + 6] = R @ np.array([0.0, g.toe_off_pitch_acc, 0.0])
+                else:  # TRACK: lightly loaded landing foot keeps its landing orientation (IV-D)
+                    R_star = self.R_landing[i] if self.R_landing[i] is not None else R
+                    wd = tasks.orientation_pd(R, v6[3:], R_star, self._z3, self._z3, g.kp_swing, g.kd_swing)
+                    hold = -g.kd_stance_foot * v6[3:]
+                    x[r + 3 : r + 6] = d.track_blend * wd + (1.0 - d.track_blend) * hold
+            else:
+                s = ref.swing[i]
+                p_star, v_star, a_star = s.p, s.v, s.a
+                if d.late:
+                    # Late touchdown: keep reaching down from where the foot is, at late_reach_velocity.
+                    v_star = np.array([0.0, 0.0, -self.cfg.contact.late_reach_velocity])
+                    p_star = np.array([s.p[0], s.p[1], kin.p_W_foot[i][2]])
+                    a_star = self._z3
+                x[r : r + 3] = tasks.linear_pd(kin.p_W_foot[i], v6[:3], p_star, v_star, a_star,
+                                               g.kp_swing, g.kd_swing)
+                x[r + 3 : r + 6] = tasks.orientation_pd(R, v6[3:], s.R, s.w, s.wd, g.kp_swing, g.kd_swing)
+                self.R_landing[i] = s.R
+        bq = self._bq_std
+        np.subtract(x, kin.a_task, out=bq)
+        return kin.J_task, bq, self._wq_std[flags]
+
+    def _task_rows_general(self, ref: TickReference, dec: list[FootDecision]):
+        """Acceleration rows on qdd for any foot task (sole reference point off centre, free pitch, no
+        task), row by row into the (18, nv) buffer, as `_assemble_reference` does."""
+        kin, cfg = self.kin, self.cfg
+        w, g = self.w2, cfg.gains
+        Aq, bq, wq = self._Aq, self._bq, self._wq
+        Aq[0:3] = kin.J_com
+        bq[0:3] = ref.comdd - kin.a_bias_com
+        wd_torso = tasks.orientation_pd(kin.R_W_torso, kin.w_W_torso, ref.R_torso, ref.w_torso,
+                                        ref.wd_torso, g.kp_torso, g.kd_torso)
+        Aq[3:6] = kin.J_W_torso_ang
+        bq[3:6] = wd_torso - kin.a_bias_W_torso_ang
+        r = 6
+        for i in range(2):
+            J6, b6, v6, R = kin.J_W_foot[i], kin.a_bias_W_foot[i], kin.v_W_foot[i], kin.R_W_foot[i]
+            d = dec[i]
+            if d.in_contact:
+                w6 = w.w_stance_footdd
+                if d.ref_x != 0.0:
+                    r_W = R[:, 0] * d.ref_x
+                    Jp, bp = tasks.point_rows(J6, b6, v6[3:], r_W)
+                    v_point = v6[:3] + tasks.cross(v6[3:], r_W)
+                else:
+                    Jp, bp, v_point = J6[:3], b6[:3], v6[:3]
+                Aq[r : r + 3] = Jp
+                bq[r : r + 3] = -g.kd_stance_foot * v_point - bp
+                wq[r : r + 3] = w6
+                r += 3
+                if d.angular == HOLD:
+                    Aq[r : r + 3] = J6[3:]
+                    bq[r : r + 3] = -g.kd_stance_foot * v6[3:] - b6[3:]
+                    wq[r : r + 3] = w6
+                    r += 3
+                elif d.angular == TOE:
+                    Aq[r : r + 3] = J6[3:]
+                    bq[r : r + 3] = R @ np.array([0.0, g.toe_off_pitch_acc, 0.0]) - b6[3:]
+                    wq[r : r + 3] = w6
+                    r += 3
+                elif d.angular == FREE_PITCH:
+                    Rt = R.T[[0, 2]]
+                    Aq[r : r + 2] = Rt @ J6[3:]
+                    bq[r : r + 2] = -Rt @ b6[3:]
+                    wq[r : r + 2] = w6
+                    r += 2
+                else:  # TRACK
+                    R_star = self.R_landing[i] if self.R_landing[i] is not None else R
+                    wd = tasks.orientation_pd(R, v6[3:], R_star, self._z3, self._z3, g.kp_swing, g.kd_swing)
+                    hold = -g.kd_stance_foot * v6[3:]
+                    Aq[r : r + 3] = J6[3:]
+                    bq[r : r + 3] = d.track_blend * wd + (1.0 - d.track_blend) * hold - b6[3:]
+                    wq[r : r + 3] = w6
+                    r += 3
+            else:
+                s = ref.swing[i]
+                if s is None:
+                    continue  # neither scheduled to swing nor in contact (flight): no foot task
+                p_star, v_star, a_star = s.p, s.v, s.a
+                if d.late:
+                    v_star = np.array([0.0, 0.0, -cfg.contact.late_reach_velocity])
+                    p_star = np.array([s.p[0], s.p[1], kin.p_W_foot[i][2]])
+                    a_star = self._z3
+                Aq[r : r + 6] = J6
+                bq[r : r + 3] = tasks.linear_pd(kin.p_W_foot[i], v6[:3], p_star, v_star, a_star,
+                                                g.kp_swing, g.kd_swing) - b6[:3]
+                bq[r + 3 : r + 6] = tasks.orientation_pd(R, v6[3:], s.R, s.w, s.wd, g.kp_swing,
+                                                         g.kd_swing) - b6[3:]
+                wq[r : r + 6] = w.w_footdd
+                self.R_landing[i] = s.R
+                r += 6
+        return Aq[:r], bq[:r], wq[:r]
+
+    def _assemble_reference(self, q, v, ref: TickReference, dec: list[FootDecision]) -> IdProblem:
+        """Cost blocks (III-B) and constraints (III-C) of this tick, plainly (the slow reference of
+        `_assemble`; used by the tests and when `use_reference_assembly` is set)."""
         kin, cfg = self.kin, self.cfg
         w, g = self.w2, cfg.gains
         contact_idx = tuple(i for i in range(2) if dec[i].in_contact)
@@ -396,26 +658,23 @@ class Controller:
                          tau_max=self.tau_max, C_F=S["C_F"], l_F=S["l_F"], u_F=u_F, C_F_pattern=S["pat"],
                          contacts=contact_idx)
 
-    def _command(self, state, qdd, tau, dec: list[FootDecision]) -> Command:
+    def _clip_tau(self, tau: np.ndarray) -> np.ndarray:
+        """np.clip(tau, -tau_max, tau_max), without np.clip's Python-level overhead (same min(max()))."""
+        return np.minimum(np.maximum(tau, self._tau_min), self.tau_max)
+
+    def _command(self, state, qdd, tau, contact: tuple[bool, bool]) -> Command:
         """QP torque, plus explicit stance-leg damping about the QP's planned velocity (IV-E)."""
-        kd = self._zeros.copy()
-        if self.cfg.gains.stance_leg_kd > 0.0:
-            for i in range(2):
-                if dec[i].in_contact:
-                    kd[self.leg_masks[i]] = self.cfg.gains.stance_leg_kd
+        kd = self._kd_stance[contact].copy()
         vj = state.v[6:]
         g = self.cfg.gains
         if g.swing_friction_comp > 0.0:
             # Swing-leg joints carry torques of the order of the plant's dry friction: feed it forward
             # in the direction of the planned motion so the spline is tracked (not in the paper).
-            swing = np.zeros(self.na, dtype=bool)
-            for i in range(2):
-                if not dec[i].in_contact:
-                    swing |= self.leg_masks[i]
-            if swing.any():
+            swing = self._swing_mask[contact]
+            if swing is not None:
                 v_plan = vj + qdd[6:] * g.friction_comp_horizon_s
                 tau = tau + swing * (g.swing_friction_comp * np.tanh(v_plan / g.friction_comp_vel_eps))
-                tau = np.clip(tau, -self.tau_max, self.tau_max)
+                tau = self._clip_tau(tau)
         return Command(int(state.utime), int(state.tick), tau, self._zeros.copy(), kd,
                        state.q[7:].copy(), vj + qdd[6:] * self.cfg.dt)
 

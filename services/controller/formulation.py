@@ -18,10 +18,16 @@ Full form: x = [qdd, tau, F], 36 equalities, tau limits as simple bounds.
 Reduced form: x = [qdd, F]; tau = M_a qdd + h_a - J_a^T F eliminated through the na actuated rows,
 the 6 floating-base rows kept as equalities, torque limits become rows on [qdd, F]. The reduced
 problem is the full one with tau substituted: same cost (up to a constant), same constraints.
+
+`IdProblem.reduced()` / `full()` build the QP plainly (new arrays, stacking); they are the reference.
+The controller's 1 kHz path uses `ReducedForm.build()`, which computes the very same numbers with the
+same floating-point operations in the same order, into buffers kept per structure (tests compare
+the two bit for bit on recorded states).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -186,8 +192,8 @@ class IdProblem:
         JF = self.Jc.T @ F
         r = Mq + self.h - JF
         r[6:] -= tau
-        scale = np.sqrt(Mq @ Mq) + np.sqrt(self.h @ self.h) + np.sqrt(JF @ JF) + 1.0
-        return float(np.sqrt(r @ r) / scale)
+        scale = math.sqrt(Mq @ Mq) + math.sqrt(self.h @ self.h) + math.sqrt(JF @ JF) + 1.0
+        return math.sqrt(r @ r) / scale
 
     def cost(self, qdd: np.ndarray, tau: np.ndarray, F: np.ndarray) -> float:
         """The task cost sum_k w_k ||A_k X - b_k||^2 (for tests and solver comparisons)."""
@@ -195,3 +201,100 @@ class IdProblem:
         rF = self.A_F @ F - self.b_F
         return float(self.w_q @ rq**2 + self.wq_diag @ (qdd - self.qdd_star) ** 2 + self.w_F @ rF**2
                      + self.wF_diag @ (F - self.F_star) ** 2 + self.wtau @ (tau - self.tau_star) ** 2)
+
+
+class ReducedForm:
+    """The reduced form of an IdProblem (see IdProblem.reduced, the reference), built into buffers kept
+    per structure key (contacts, wrench rows): the cost Hessian and gradient are written directly
+
+        H = T' W T  +  blockdiag(A_q' W_q A_q + diag(wq_diag),  A_F' W_F A_F + diag(wF_diag))
+        g = T' W (h_a - tau*) + [-(A_q' W_q b_q) - wq_diag qdd*;  -(A_F' W_F b_F) - wF_diag F*]
+
+    with T = [M_a, -J_a^T] taken as a view of the constraint matrix's torque-limit rows (no hstack,
+    no concatenation, no allocation per tick). Same operations in the same order as the reference, so
+    the result is identical to it, not merely close.
+
+    The returned QpProblem's arrays are these buffers: valid until the next build with the same key.
+    """
+
+    def __init__(self):
+        self._ws: dict = {}
+
+    def _workspace(self, p: IdProblem, key: tuple) -> dict:
+        nv, na, nF = p.nv, p.na, p.nF
+        n = nv + nF
+        r = p.C_F.shape[0]
+        m = 6 + na + r
+        kq = p.A_q.shape[0]
+        kf = p.A_F.shape[0]
+        Apat = np.ones((m, n), dtype=bool)
+        Apat[6 + na :, :nv] = False
+        if p.C_F_pattern is not None:
+            Apat[6 + na :, nv:] = p.C_F_pattern
+        Hqq = np.zeros((nv, nv))
+        HFF = np.zeros((nF, nF))
+        A = np.zeros((m, n))
+        ws = dict(H=np.zeros((n, n)), g=np.zeros(n), A=A, l=np.zeros(m), u=np.zeros(m),
+                  Hqq=Hqq, Hqq_diag=Hqq.reshape(-1)[:: nv + 1], HFF=HFF, HFF_diag=HFF.reshape(-1)[:: nF + 1],
+                  gq=np.zeros(nv), gq2=np.zeros(nv), gF=np.zeros(nF), gF2=np.zeros(nF),
+                  Wq=np.zeros((max(kq, 18), nv)), WF=np.zeros((kf, nF)), WT=np.zeros((na, n)),
+                  dtau=np.zeros(na), T=A[6 : 6 + na], lb=_inf_vec(n, -1.0), ub=_inf_vec(n, 1.0),
+                  Apat=Apat, kf=kf)
+        self._ws[key] = ws
+        return ws
+
+    def build(self, p: IdProblem) -> QpProblem:
+        nv = p.nv
+        key = ("reduced", p.contacts, p.C_F.shape[0])
+        ws = self._ws.get(key)
+        if ws is None or ws["kf"] != p.A_F.shape[0]:
+            ws = self._workspace(p, key)
+        H, g, A, lo, up = ws["H"], ws["g"], ws["A"], ws["l"], ws["u"]
+        # Cost on qdd: A_q' W_q A_q + diag, -(A_q' W_q b_q) - wq_diag qdd*.
+        kq = p.A_q.shape[0]
+        if kq > ws["Wq"].shape[0]:
+            ws["Wq"] = np.zeros((kq, nv))
+        Wq = ws["Wq"][:kq]
+        np.multiply(p.A_q, p.w_q[:, None], out=Wq)
+        Hqq = ws["Hqq"]
+        np.matmul(p.A_q.T, Wq, out=Hqq)
+        ws["Hqq_diag"] += p.wq_diag
+        gq, gq2 = ws["gq"], ws["gq2"]
+        np.matmul(Wq.T, p.b_q, out=gq)
+        np.negative(gq, out=gq)
+        np.multiply(p.wq_diag, p.qdd_star, out=gq2)
+        gq -= gq2
+        # Cost on F.
+        WF, HFF, gF, gF2 = ws["WF"], ws["HFF"], ws["gF"], ws["gF2"]
+        np.multiply(p.A_F, p.w_F[:, None], out=WF)
+        np.matmul(p.A_F.T, WF, out=HFF)
+        ws["HFF_diag"] += p.wF_diag
+        np.matmul(WF.T, p.b_F, out=gF)
+        np.negative(gF, out=gF)
+        np.multiply(p.wF_diag, p.F_star, out=gF2)
+        gF -= gF2
+        # Constraint matrix: rows 0..nv-1 are [M, -J^T] (floating base rows, then T), then the wrench rows.
+        A[:nv, :nv] = p.M
+        np.negative(p.Jc.T, out=A[:nv, nv:])
+        A[nv:, nv:] = p.C_F
+        T, WT = ws["T"], ws["WT"]
+        # Torque cost through tau = T x + h_a: T' W T and T' W (h_a - tau*).
+        np.multiply(T, p.wtau[:, None], out=WT)
+        np.matmul(T.T, WT, out=H)
+        H[:nv, :nv] += Hqq
+        H[nv:, nv:] += HFF
+        ha = p.h[6:]
+        dtau = ws["dtau"]
+        np.subtract(ha, p.tau_star, out=dtau)
+        np.matmul(WT.T, dtau, out=g)
+        g[:nv] += gq
+        g[nv:] += gF
+        # Bounds: floating-base equalities, torque limits on T x, wrench rows.
+        np.negative(p.h[:6], out=lo[:6])
+        up[:6] = lo[:6]
+        np.subtract(p.tau_min, ha, out=lo[6:nv])
+        np.subtract(p.tau_max, ha, out=up[6:nv])
+        lo[nv:] = p.l_F
+        up[nv:] = p.u_F
+        return QpProblem(H, g, A, lo, up, 6, ws["lb"], ws["ub"], key=key, H_pattern=None,
+                         A_pattern=ws["Apat"])

@@ -110,13 +110,17 @@ class DaqpSolver(QpSolver):
             sense = np.zeros(k + m, dtype=np.int32)
             sense[k : k + p.n_eq] = 5  # equality
             self._sense = sense
+            self._bu, self._bl = np.zeros(k + m), np.zeros(k + m)  # bounds handed over, reused per key
             self._key = p.key
+        bu, bl = self._bu, self._bl
         if self._with_bounds:
-            bu = np.concatenate([np.minimum(p.ub, INF), np.minimum(p.u, INF)])
-            bl = np.concatenate([np.maximum(p.lb, -INF), np.maximum(p.l, -INF)])
+            np.minimum(p.ub, INF, out=bu[:n])
+            np.minimum(p.u, INF, out=bu[n:])
+            np.maximum(p.lb, -INF, out=bl[:n])
+            np.maximum(p.l, -INF, out=bl[n:])
         else:
-            bu = np.minimum(p.u, INF)
-            bl = np.maximum(p.l, -INF)
+            np.minimum(p.u, INF, out=bu)
+            np.maximum(p.l, -INF, out=bl)
         if np.any(bl > bu):  # daqp does not report crossed bounds as infeasible
             return QpResult(None, 199, "daqp: lower bound above upper bound (infeasible)")
         x, _fval, flag, info = self._daqp.solve(p.H, p.g, p.A, bu, bl, self._sense)

@@ -80,7 +80,14 @@ def atlas_robot_model() -> RobotModel:
 
 
 class Kinematics:
-    """Per-tick pinocchio quantities. Call update(q, v) once per tick, then read the attributes."""
+    """Per-tick pinocchio quantities. Call update(q, v) once per tick, then read the attributes.
+
+    The Cartesian task Jacobians and their bias accelerations are stacked in one buffer each, in the
+    order the QP stacks its acceleration rows (III-B.1): `J_task` (18, nv) = [J_com (3); upper-torso
+    angular (3); left foot [linear; angular] (6); right foot (6)] and `a_task` (18,) likewise, so that
+    the usual tick (every foot a 6-row task) uses them as they are. The named attributes (J_com,
+    J_W_torso_ang, J_W_foot, a_bias_*) are views into these stacks: valid until the next update.
+    """
 
     def __init__(self, robot: RobotModel):
         self.robot = robot
@@ -91,51 +98,56 @@ class Kinematics:
         self.torso_id = m.getFrameId(robot.torso_frame)
         nv = m.nv
         self.mass = robot.mass
+        self.J_task = np.zeros((18, nv))
+        self.a_task = np.zeros(18)
         # Feet (index 0 left, 1 right).
         self.R_W_foot = np.zeros((2, 3, 3))
         self.p_W_foot = np.zeros((2, 3))
         self.J_local_foot = np.zeros((2, 6, nv))  # sole-frame Jacobian (twist in the sole frame)
-        self.J_W_foot = np.zeros((2, 6, nv))  # world-aligned: [linear; angular] in world axes
-        self.a_bias_W_foot = np.zeros((2, 6))  # classical J'v, world axes
+        self.J_W_foot = self.J_task[6:18].reshape(2, 6, nv)  # world-aligned: [linear; angular] in world axes
+        self.a_bias_W_foot = self.a_task[6:18].reshape(2, 6)  # classical J'v, world axes
         self.v_W_foot = np.zeros((2, 6))  # [linear; angular] world axes
         # Upper torso.
         self.R_W_torso = np.eye(3)
-        self.J_W_torso_ang = np.zeros((3, nv))
-        self.a_bias_W_torso_ang = np.zeros(3)
+        self.J_W_torso_ang = self.J_task[3:6]
+        self.a_bias_W_torso_ang = self.a_task[3:6]
         self.w_W_torso = np.zeros(3)
         # COM and centroidal momentum.
         self.p_W_com = np.zeros(3)
         self.v_W_com = np.zeros(3)
-        self.J_com = np.zeros((3, nv))
-        self.a_bias_com = np.zeros(3)
+        self.J_com = self.J_task[0:3]
+        self.a_bias_com = self.a_task[0:3]
         self.k_com = np.zeros(3)  # centroidal angular momentum [N m s]
         self.M = np.zeros((nv, nv))
         self.h = np.zeros(nv)
+        # Views used by update(): the world-aligned foot Jacobians are R @ (local linear, local angular),
+        # computed for both feet and both halves in one batched product.
+        self._R4 = self.R_W_foot[:, None]  # (2, 1, 3, 3)
+        self._Jl4 = self.J_local_foot.reshape(2, 2, 3, nv)
+        self._JW4 = self.J_task[6:18].reshape(2, 2, 3, nv)
+        self._Jt = np.zeros((6, nv))
 
     def update(self, q: np.ndarray, v: np.ndarray) -> None:
         m, d = self.model, self.data
         pin.computeAllTerms(m, d, q, v)  # M, nle, J, Jcom, com, vcom, Ag, hg, data.a (qdd = 0)
         pin.updateFramePlacements(m, d)
         pin.centerOfMass(m, d, pin.KinematicLevel.ACCELERATION, False)  # acom with qdd = 0 (uses data.a)
-        self.M[:] = d.M
+        self.M[:] = d.M.T  # d.M is full, symmetric and column-major: its transpose is a plain copy
         self.h[:] = d.nle
+        oMf = d.oMf
         for i, fid in enumerate(self.foot_ids):
-            oMf = d.oMf[fid]
-            R = oMf.rotation
-            self.R_W_foot[i] = R
-            self.p_W_foot[i] = oMf.translation
-            Jl = pin.getFrameJacobian(m, d, fid, LOCAL)
-            self.J_local_foot[i] = Jl
-            self.J_W_foot[i, :3] = R @ Jl[:3]
-            self.J_W_foot[i, 3:] = R @ Jl[3:]
+            X = oMf[fid]
+            self.R_W_foot[i] = X.rotation
+            self.p_W_foot[i] = X.translation
+            self.J_local_foot[i] = pin.getFrameJacobian(m, d, fid, LOCAL)
             self.a_bias_W_foot[i] = pin.getFrameClassicalAcceleration(m, d, fid, LWA).vector
-        self.v_W_foot[:] = self.J_W_foot @ v
-        oMt = d.oMf[self.torso_id]
-        self.R_W_torso = oMt.rotation.copy()
-        Jt = pin.getFrameJacobian(m, d, self.torso_id, LOCAL)
-        self.J_W_torso_ang[:] = self.R_W_torso @ Jt[3:]
+        np.matmul(self._R4, self._Jl4, out=self._JW4)  # J_W_foot = [R J_lin; R J_ang]
+        np.matmul(self.J_W_foot, v, out=self.v_W_foot)
+        self.R_W_torso[:] = oMf[self.torso_id].rotation
+        self._Jt[:] = pin.getFrameJacobian(m, d, self.torso_id, LOCAL)
+        np.matmul(self.R_W_torso, self._Jt[3:], out=self.J_W_torso_ang)
         self.a_bias_W_torso_ang[:] = pin.getFrameClassicalAcceleration(m, d, self.torso_id, LWA).angular
-        self.w_W_torso[:] = self.J_W_torso_ang @ v
+        np.dot(self.J_W_torso_ang, v, out=self.w_W_torso)
         self.p_W_com[:] = d.com[0]
         self.v_W_com[:] = d.vcom[0]
         self.J_com[:] = d.Jcom
