@@ -16,7 +16,10 @@ import numpy as np
 
 from services.common.state import NQ, NV, RobotState, StateError
 
-DEFAULT_URL = "udpm://239.255.76.67:7667?ttl=0"
+# recv_buf_size: 4 MB socket buffers (the kernel's rmem_max here): with the default 208 kB a
+# process descheduled for ~0.1 s on 2 busy cores dropped 0.3-1 % of the 1 kHz state messages.
+RECV_BUF_BYTES = 4 * 1024 * 1024
+DEFAULT_URL = f"udpm://239.255.76.67:7667?ttl=0&recv_buf_size={RECV_BUF_BYTES}"
 
 # Channel names (docs/CONTRACTS.md).
 SENSORS = "ATLAS_SENSORS"
@@ -43,6 +46,8 @@ def resolve_url(url: str | None = None) -> str:
             url += ("&" if "?" in url else "?") + "ttl=0"
         elif m.group(1) != "0":
             raise ValueError(f"LCM URL {url!r}: ttl must be 0 (packets must not leave the machine)")
+        if "recv_buf_size=" not in url:
+            url += f"&recv_buf_size={RECV_BUF_BYTES}"
     return url
 
 
@@ -56,7 +61,7 @@ def unique_test_url(seed: int | None = None) -> str:
     """A multicast URL on a fresh port (ttl=0), so concurrent runs never cross-talk."""
     rng = random.Random(seed if seed is not None else (os.getpid() * 7919) ^ random.getrandbits(32))
     port = rng.randrange(20000, 60000)
-    return f"udpm://239.255.76.67:{port}?ttl=0"
+    return f"udpm://239.255.76.67:{port}?ttl=0&recv_buf_size={RECV_BUF_BYTES}"
 
 
 class RejectCounter:

@@ -35,6 +35,7 @@ from services.controller.core import Command, Controller, Status
 from services.controller.references import BalanceTarget
 
 log = logging.getLogger("controller")
+PLAN_STATE_SLACK_US = 50_000  # a replan from a state this much older than the awaited tick still counts
 
 
 def command_msg(cmd: Command, source: str = "controller"):
@@ -173,7 +174,14 @@ class ControllerNode:
                         plan.status_reason)
             return
         self.plan = plan
-        if self.awaited_utime is not None and plan.utime == self.awaited_utime:
+        # The plan computed from the awaited tick releases the wait. If the planner missed that
+        # tick's state (a dropped datagram) it plans from its newest older state: accept that too
+        # rather than stall (not bit-reproducible then, but the walk goes on).
+        if self.awaited_utime is not None and (self.awaited_utime - PLAN_STATE_SLACK_US
+                                               <= plan.utime <= self.awaited_utime):
+            if plan.utime != self.awaited_utime:
+                log.warning("plan from utime %d answers the wait for %d (planner missed a state)",
+                            plan.utime, self.awaited_utime)
             self._release()
 
     def on_state(self, channel, data):
@@ -250,7 +258,10 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: running.__setitem__(0, False))
     try:
         while running[0]:
-            lc.handle_timeout(10)
+            try:
+                lc.handle_timeout(10)
+            except OSError:  # EINTR when SIGTERM interrupts the wait
+                continue
             node.poll()
     except KeyboardInterrupt:
         pass

@@ -29,9 +29,7 @@ def sim_log(tmp_path_factory) -> Path:
     recorded by the scenario runner's process stack (lcm-logger included)."""
     if not (REPO / "sim" / "__main__.py").exists() or importlib.util.find_spec("pybullet") is None:
         pytest.skip("the simulator (python -m sim) is not there yet")
-    from services.scenario import runner
     from services.scenario.runner import ProcSpec, run_stack
-    from services.tools.lcmbin import lcm_program
 
     d = tmp_path_factory.mktemp("sim_run")
     procs = [
@@ -39,12 +37,9 @@ def sim_log(tmp_path_factory) -> Path:
         ProcSpec("monitor", ["services.monitor", "--out", str(d / "timing.json"), "--period-s", "0.5"]),
         ProcSpec("sim", ["sim", "--duration", str(SIM_SECONDS)], is_sim=True),
     ]
-    with pytest.MonkeyPatch.context() as mp:
-        # the runner's .venv/bin/lcm-logger wrapper SIGKILLs the logger on SIGINT (truncated log):
-        # until the runner uses the real program, give it the real one here
-        real_bin = runner._bin
-        mp.setattr(runner, "_bin", lambda name: lcm_program(name) if name == "lcm-logger" else real_bin(name))
-        res = run_stack(procs, d, lcm_util.unique_test_url(), SIM_SECONDS, timeout_s=60, progress=False)
+    # the runner starts the real lcm-logger (services.tools.lcmbin), not the .venv/bin wrapper that
+    # SIGKILLs it on SIGINT and truncates the log
+    res = run_stack(procs, d, lcm_util.unique_test_url(), SIM_SECONDS, timeout_s=60, progress=False)
     assert res.sim_exit_ok, f"sim failed: see {d}/sim.log:\n" + (d / "sim.log").read_text()[-2000:]
     assert res.lcm_log.exists() and res.lcm_log.stat().st_size > 0
     return res.lcm_log
