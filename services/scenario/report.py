@@ -234,15 +234,21 @@ def compute_report(d: LogData, scenario: str, terrain: str, state_source: str, w
         ticks = np.asarray(d.gt_tick)
         idx = {t: i for i, t in enumerate(ticks)}
         pel_v = np.asarray(d.pelvis_v)
-        pe, ve = [], []
-        for tk, (p, v) in d.est.items():
+        pe, pa, ve = [], [], []
+        offset = None  # position error relative to the start (issue 6): the initial error removed
+        for tk, (p, v) in sorted(d.est.items()):
             i = idx.get(tk)
             if i is None:
                 continue
-            pe.append(np.sum((p - pel[i]) ** 2))
+            err = p - pel[i]
+            if offset is None:
+                offset = err.copy()
+            pe.append(np.sum((err - offset) ** 2))
+            pa.append(np.sum(err**2))
             ve.append(np.sum((v - pel_v[i]) ** 2))
         if pe:
             r["estimator_pos_rmse_m"] = float(math.sqrt(np.mean(pe)))
+            r["estimator_pos_rmse_abs_m"] = float(math.sqrt(np.mean(pa)))
             r["estimator_vel_rmse_mps"] = float(math.sqrt(np.mean(ve)))
     if d.sim_status:
         last = d.sim_status[-1]
