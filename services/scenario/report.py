@@ -6,7 +6,9 @@ pelvis came within 0.55 m of the ground beneath it; `steps_completed` -- touchdo
 the foot has rolled flat); `distance_m` -- the pelvis's horizontal displacement from
 start to end; `avg_speed_mps` -- that distance over the time from the first lift-off to the last
 touchdown; RMSEs over the whole walk, desired from the plan (as the controller reports it) and
-actual from ground truth.
+actual from ground truth. The estimator's position RMSE is relative to the start (its initial error
+removed, issue 6; the absolute one is estimator_pos_rmse_abs_m), its velocity RMSE absolute, both
+for the pelvis in the world frame.
 """
 
 from __future__ import annotations
