@@ -234,7 +234,7 @@ class Controller:
             # A non-finite sum means a non-finite torque; a finite torque whose sum overflows is far
             # beyond the limits and rejected by the next test with the same message.
             if (not math.isfinite(tau.sum()) or st.eom_residual > self.cfg.solver.check_residual
-                    or np.any(np.abs(tau) > self._tau_reject)):
+                    or (np.abs(tau) > self._tau_reject).any()):
                 cmd = self._fallback(q, v, st, f"QP solution rejected: EOM residual {st.eom_residual:.2e}, "
                                      f"max |tau|/limit {np.max(np.abs(tau) / self.tau_max):.3f}", contact_idx)
             else:
@@ -368,10 +368,11 @@ class Controller:
         qs -= tmp
         wq_diag = self._wq_diag
         # The push-back is active where the normalised position s is within the margin of a limit:
-        # the same test as tasks.joint_limit_acc, which is only evaluated when a joint is active.
+        # the same test as tasks.joint_limit_acc (min(s) < margin or max(s) > 1 - margin is any(s < margin
+        # or s > 1 - margin)), which is only evaluated when a joint is active.
         np.subtract(qj, self.robot.q_lower, out=tmp)
         tmp /= self._q_range
-        if np.any(tmp < g.joint_limit_margin) or np.any(tmp > 1.0 - g.joint_limit_margin):
+        if tmp.min() < g.joint_limit_margin or tmp.max() > 1.0 - g.joint_limit_margin:
             rb = self.robot
             push, active = tasks.joint_limit_acc(qj, rb.q_lower, rb.q_upper, g.joint_limit_gain,
                                                  g.joint_limit_margin, g.joint_limit_max_acc)

@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import logging
 import signal
+import struct
 import time
 
 import numpy as np
@@ -87,6 +88,74 @@ def raw_state(msg) -> RobotState:
     return RobotState(utime=int(msg.utime), tick=int(msg.tick), q=np.asarray(msg.q, dtype=float),
                       v=np.asarray(msg.v, dtype=float), contact=np.asarray(msg.contact, dtype=bool),
                       force_z=np.asarray(msg.force_z_foot, dtype=float), source=msg.source)
+
+
+# ---- 1 kHz codecs: the same bytes / values as the lcm-gen classes, without their per-field Python work.
+# They follow lcmtypes/robot_state_t, ground_truth_t, joint_command_t and controller_status_t field for
+# field (tests/controller/test_node.py compares them with the generated encode / decode).
+_FP: dict = {}
+
+
+def _fingerprint(name: str) -> bytes:
+    if name not in _FP:
+        import atlas_lcm
+
+        _FP[name] = getattr(atlas_lcm, name)._get_packed_fingerprint()
+    return _FP[name]
+
+
+def decode_state(data: bytes, ground_truth: bool) -> RobotState:
+    """robot_state_t (or the .state of a ground_truth_t) -> RobotState, like raw_state(decode(data)),
+    with q and v read in one np.frombuffer. Raises ValueError / struct.error on a malformed message."""
+    if ground_truth:
+        if data[:8] != _fingerprint("ground_truth_t"):
+            raise ValueError("Decode error: not a ground_truth_t")
+        off = 24  # fingerprint, utime, tick; the nested robot_state_t carries no fingerprint
+    else:
+        if data[:8] != _fingerprint("robot_state_t"):
+            raise ValueError("Decode error: not a robot_state_t")
+        off = 8
+    utime, tick, nq, nv = struct.unpack_from(">qqii", data, off)
+    if nq < 0 or nv < 0:
+        raise ValueError(f"Decode error: nq {nq}, nv {nv}")
+    off += 24
+    qv = np.frombuffer(data, ">f8", nq + nv, off).astype(np.float64)
+    off += 8 * (nq + nv)
+    c0, c1, fz0, fz1, n_src = struct.unpack_from(">2b2dI", data, off)
+    off += 22
+    source = data[off : off + n_src][:-1].decode("utf-8", "replace")
+    return RobotState(utime=utime, tick=tick, q=qv[:nq], v=qv[nq:], contact=np.array([c0 != 0, c1 != 0]),
+                      force_z=np.array([fz0, fz1]), source=source)
+
+
+def _string(s: str) -> bytes:
+    b = s.encode("utf-8")
+    return struct.pack(">I", len(b) + 1) + b + b"\0"
+
+
+def encode_command(cmd: Command, source: str = "controller") -> bytes:
+    """command_msg(cmd, source).encode(): the five joint arrays packed big-endian in one numpy call."""
+    n = len(cmd.tau)
+    arrays = (cmd.tau, cmd.kp, cmd.kd, cmd.q_d, cmd.v_d)
+    if any(len(a) != n for a in arrays):
+        raise ValueError(f"command arrays of lengths {[len(a) for a in arrays]}, expected {n}")
+    head = struct.pack(">qqi", int(cmd.utime), int(cmd.sensor_tick), n)
+    return b"".join((_fingerprint("joint_command_t"), head, np.concatenate(arrays).astype(">f8").tobytes(),
+                     _string(source)))
+
+
+def encode_status(st: Status) -> bytes:
+    """status_msg(st).encode() in one struct.pack."""
+    text, solver = st.qp_status_text.encode("utf-8"), st.solver.encode("utf-8")
+    c = st.contact
+    return struct.pack(
+        f">8sqqbb2bibqiI{len(text)}sxI{len(solver)}sxddddii12d", _fingerprint("controller_status_t"),
+        int(st.utime), int(st.sensor_tick), int(st.mode), int(min(st.support, 2)), bool(c[0]), bool(c[1]),
+        int(st.touchdown_count), int(st.touchdown_foot), int(st.plan_replan_index), int(st.qp_status),
+        len(text) + 1, text, len(solver) + 1, solver, float(st.tick_us), float(st.model_us),
+        float(st.assembly_us), float(st.solve_us), int(st.fallback_count), int(st.rejected_state_count),
+        *st.p_world_com_desired[:3], *st.p_world_com_measured[:3], *st.a_world_com_desired[:3],
+        *st.p_world_swing_desired[:3])
 
 
 def balance_target(args) -> BalanceTarget:
@@ -190,9 +259,7 @@ class ControllerNode:
             return
         t0 = time.perf_counter()
         try:
-            gt = self.state_source == "ground_truth"
-            msg = self._gt.decode(data).state if gt else self._rs.decode(data)
-            st = raw_state(msg)
+            st = decode_state(data, self.state_source == "ground_truth")
         except Exception as e:  # noqa: BLE001
             # Undecodable: we do not know its tick; nothing can be answered reliably.
             self.rejects.reject("undecodable_state", str(e))
@@ -203,10 +270,10 @@ class ControllerNode:
         cmd, status = self.ctrl.step(st, reference)
         if status.qp_status == 1:
             self.rejects.reject("bad_state", status.qp_status_text)
-        cmd_bytes = command_msg(cmd).encode()
+        cmd_bytes = encode_command(cmd)
         status.tick_us = (time.perf_counter() - t0) * 1e6  # decode + step + encode
         # Status first (CONTRACTS: the planner replans from the touchdown it reports), then the command.
-        self.lc.publish(lcm_util.CONTROLLER_STATUS, status_msg(status).encode())
+        self.lc.publish(lcm_util.CONTROLLER_STATUS, encode_status(status))
         self.lc.publish(lcm_util.COMMAND, cmd_bytes)
         self.ticks += 1
         if self.lockstep_plan and status.qp_status != 1:

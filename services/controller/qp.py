@@ -65,7 +65,7 @@ class QpResult:
 
     @property
     def ok(self) -> bool:
-        return self.status == 0 and self.x is not None and bool(np.all(np.isfinite(self.x)))
+        return self.status == 0 and self.x is not None and bool(np.isfinite(self.x).all())
 
 
 class QpSolver:
@@ -121,7 +121,7 @@ class DaqpSolver(QpSolver):
         else:
             np.minimum(p.u, INF, out=bu)
             np.maximum(p.l, -INF, out=bl)
-        if np.any(bl > bu):  # daqp does not report crossed bounds as infeasible
+        if (bl > bu).any():  # daqp does not report crossed bounds as infeasible
             return QpResult(None, 199, "daqp: lower bound above upper bound (infeasible)")
         x, _fval, flag, info = self._daqp.solve(p.H, p.g, p.A, bu, bl, self._sense)
         if flag < 1:

@@ -80,3 +80,48 @@ def test_lockstep_plan_holds_the_next_state_until_the_plan_of_the_start_tick(rob
     for _ in range(3):
         lc.handle_timeout(20)
     assert cmds == [0, 1, 2] and node.plan_waits == 1 and node.plan_wait_timeouts == 0
+
+
+def test_fast_codecs_match_the_generated_lcm_classes(robot):
+    """decode_state / encode_command / encode_status: the very bytes and values of lcm-gen's code."""
+    import struct
+
+    import pytest
+    from atlas_lcm import ground_truth_t
+
+    from services.controller.node import (
+        command_msg,
+        decode_state,
+        encode_command,
+        encode_status,
+        raw_state,
+        status_msg,
+    )
+
+    c = make_controller(robot)
+    rng = np.random.default_rng(3)
+    st = nominal_state(robot, tick=7, dq=0.05 * rng.standard_normal(30), v=0.2 * rng.standard_normal(36))
+    st.contact = np.array([True, False])
+    st.force_z = np.array([812.5, 3.25])
+    cmd, status = c.step(st)
+    status.qp_status_text = "solved ünïcode"
+    status.support = 3  # clamped to 2 in the message, as status_msg does
+    rs = lcm_util.state_to_msg(st)
+    rs.source = "estimated"
+    gt = ground_truth_t()
+    gt.utime, gt.tick, gt.state = st.utime + 1, st.tick + 1, rs
+    for data, is_gt in ((gt.encode(), True), (rs.encode(), False)):
+        fast = decode_state(data, is_gt)
+        slow = raw_state(ground_truth_t.decode(data).state if is_gt else type(rs).decode(data))
+        for f in ("utime", "tick", "source"):
+            assert getattr(fast, f) == getattr(slow, f)
+        for f in ("q", "v", "contact", "force_z"):
+            a, b = getattr(fast, f), getattr(slow, f)
+            assert a.dtype == b.dtype and np.array_equal(a, b)
+        with pytest.raises((ValueError, struct.error)):
+            decode_state(data, not is_gt)  # wrong type: fingerprint mismatch
+        with pytest.raises((ValueError, struct.error)):
+            decode_state(data[:60], is_gt)  # truncated
+    assert encode_command(cmd) == command_msg(cmd).encode()
+    assert encode_command(cmd, "bench") == command_msg(cmd, "bench").encode()
+    assert encode_status(status) == status_msg(status).encode()
