@@ -1,5 +1,5 @@
 """The CI-sized walk of issue 5 over LCM (sim + planner + controller as processes, lockstep):
-flat steps, then up one 0.2 m stair; and the whole stack's lockstep determinism."""
+flat steps, then up two 0.2 m risers one foot per tread; and the whole stack's lockstep determinism."""
 
 import json
 import subprocess
@@ -23,15 +23,15 @@ def _run(name, out, *args):
 
 
 @pytest.mark.slow
-def test_ci_walk_climbs_one_stair_without_falling(tmp_path):
+def test_ci_walk_climbs_stairs_without_falling(tmp_path):
     r, proc = _run("ci_walk", tmp_path / "r.json")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert r["fell"] is False
     assert r["steps_planned"] >= 4
     assert r["steps_completed"] == r["steps_planned"]  # every touchdown within 5 cm of its foothold
-    assert r["distance_m"] > 1.2
+    assert r["distance_m"] > 1.0
     assert r["sim_counters"]["lockstep_timeouts"] == 0
-    # the last footholds are on the stair top (0.2 m): read the feet from the ground truth log
+    # the walk ends with one foot on each tread (0.2 m and 0.4 m): the feet from the ground truth log
     from atlas_lcm import ground_truth_t
 
     last = None
@@ -40,7 +40,7 @@ def test_ci_walk_climbs_one_stair_without_falling(tmp_path):
             last = ev.data
     gt = ground_truth_t.decode(last)
     feet = np.asarray(gt.p_world_foot)
-    assert np.all(np.abs(feet[:, 2] - 0.2) < 0.02), feet
+    assert sorted(np.round(feet[:, 2], 2)) == [0.2, 0.4], feet
     assert all(gt.foot_contact)
 
 

@@ -248,8 +248,8 @@ SCENARIOS: dict[str, Callable] = {
     ),
     "rough": _walk("seeded rough terrain, A* footsteps over 12 m", WalkDefaults(terrain="rough")),
     "ci_walk": _walk(
-        "CI-sized walk: flat steps, then up one 0.2 m stair (A* footsteps)",
-        WalkDefaults(terrain="stairs", stair_count=1, goal_x=1.6),
+        "CI-sized walk: flat steps, then up two 0.2 m risers one foot per tread (A* footsteps)",
+        WalkDefaults(terrain="stairs", stair_count=2, goal_x=1.6, square_up=False),
     ),
     "push": _walk("flat walk pushed sideways mid-stride", WalkDefaults(push_mid_stride=(4, 120.0, 0.1))),
     "one_foot": _balance(
