@@ -5,7 +5,8 @@ contact changes: a weight shift onto the left foot and a 5 cm lift of the right 
 under build/ (not git). They are replayed through a fresh Controller per (solver, form): tick time
 p50/p99/max split into model update (pinocchio), QP assembly (references, contacts, cost blocks,
 constraints, form) and solve; and each solver's torques against daqp/reduced on the same states.
-Budget (ARCHITECTURE.md): 0.5 ms per tick.
+Also the slow plain reference assembly (daqp_reduced_reference_assembly: what the fast path saves,
+same torques) and the node's LCM decode / encode per tick. Budget (ARCHITECTURE.md): 0.5 ms per tick.
 """
 
 from __future__ import annotations
@@ -67,8 +68,9 @@ def _stats(x) -> dict:
     return {"p50": float(np.percentile(x, 50)), "p99": float(np.percentile(x, 99)), "max": float(np.max(x))}
 
 
-def replay(states: list[RobotState], solver: str, form: str):
+def replay(states: list[RobotState], solver: str, form: str, reference_assembly: bool = False):
     ctrl = Controller(load_config(solver={"name": solver, "form": form}))
+    ctrl.use_reference_assembly = reference_assembly  # the slow plain assembly, for before/after
     rows = np.zeros((len(states), 4))
     taus = np.zeros((len(states), ctrl.na))
     fails = 0
@@ -93,13 +95,47 @@ def run() -> dict:
             if ref_taus is None:
                 ref_taus = taus  # daqp / reduced: the reference
             diff = np.max(np.abs(taus - ref_taus), axis=1)
-            out["configs"][f"{solver}_{form}"] = {
-                "tick_us": _stats(rows[:, 0]), "model_us": _stats(rows[:, 1]),
-                "assembly_us": _stats(rows[:, 2]), "solve_us": _stats(rows[:, 3]),
-                "tau_diff_vs_daqp_reduced_Nm": _stats(diff), "qp_failures": int(fails),
-                "over_budget_ticks": int(np.sum(rows[:, 0] > BUDGET_US)),
-            }
+            out["configs"][f"{solver}_{form}"] = _row(rows, diff, fails)
+    # The plain reference assembly (_assemble_reference + IdProblem.reduced) on the default back-end:
+    # what the fast path saves, and that it gives the same torques.
+    rows, taus, fails = replay(states, "daqp", "reduced", reference_assembly=True)
+    diff = np.max(np.abs(taus - ref_taus), axis=1)
+    out["configs"]["daqp_reduced_reference_assembly"] = _row(rows, diff, fails)
+    out["node_codec_us"] = _codec_times(states)
     return out
+
+
+def _row(rows: np.ndarray, diff: np.ndarray, fails: int) -> dict:
+    return {"tick_us": _stats(rows[:, 0]), "model_us": _stats(rows[:, 1]), "assembly_us": _stats(rows[:, 2]),
+            "solve_us": _stats(rows[:, 3]), "tau_diff_vs_daqp_reduced_Nm": _stats(diff),
+            "qp_failures": int(fails), "over_budget_ticks": int(np.sum(rows[:, 0] > BUDGET_US))}
+
+
+def _codec_times(states: list[RobotState], n: int = 500) -> dict:
+    """The node's LCM work per tick: decode a ground_truth_t state, encode the command and the status."""
+    from atlas_lcm import ground_truth_t
+
+    from services.common import lcm_util
+    from services.controller import node
+
+    ctrl = Controller(load_config())
+    out = {"decode_state": [], "encode_command": [], "encode_status": []}
+    for st in states[:n]:
+        gt = ground_truth_t()
+        gt.utime, gt.tick, gt.state = st.utime, st.tick, lcm_util.state_to_msg(st)
+        data = gt.encode()
+        t0 = time.perf_counter()
+        node.decode_state(data, True)
+        t1 = time.perf_counter()
+        cmd, status = ctrl.step(st, TARGET)
+        t2 = time.perf_counter()
+        node.encode_command(cmd)
+        t3 = time.perf_counter()
+        node.encode_status(status)
+        t4 = time.perf_counter()
+        for k, dt in (("decode_state", t1 - t0), ("encode_command", t3 - t2), ("encode_status", t4 - t3)):
+            out[k].append(dt * 1e6)
+    return {k: _stats(v) for k, v in out.items()}
 
 
 if __name__ == "__main__":

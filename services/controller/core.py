@@ -105,7 +105,9 @@ class Controller:
         self.last_command: Command | None = None
         self.fallback_count = 0
         self.rejected_count = 0
-        self.last_problem: IdProblem | None = None  # for tests and benchmarks
+        # For tests and benchmarks. Its arrays are the controller's per-tick buffers (M, h, Jc, A_q, b_q,
+        # qdd*, F*, tau*, ...): valid until the next step, like the QpProblem solved.
+        self.last_problem: IdProblem | None = None
         self.last_solution: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.last_reference: TickReference | None = None
         self._zeros = np.zeros(self.na)
