@@ -131,5 +131,6 @@ def test_replay_check_stand_pd_on_a_recorded_sim_log(sim_log):
     assert n_gt >= 900  # ~1 s of sim time at 1 kHz
     res = run_check(sim_log, registry.get("stand_pd"))
     assert res.ok, res.to_dict()
-    assert res.inputs_published == n_gt
-    assert res.identical == res.expected >= n_gt - 1
+    # every logged input is replayed, except a tick-0 republished while the sim waited for stand_pd
+    assert res.inputs_published + res.inputs_skipped_republished == n_gt
+    assert res.identical == res.expected >= n_gt - 1 - res.inputs_skipped_republished
