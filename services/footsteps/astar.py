@@ -4,7 +4,7 @@ Search space: stances (left foothold, right foothold, which foot moves next), fo
 lattice of `res` [m] in x and y, yaw fixed along +x (the rough-terrain task is a traversal).
 A successor places the moving foot relative to the standing one at a forward offset in
 [-back, reach] and a lateral spacing from `widths`. Each candidate foothold is checked against
-the terrain under the whole sole (a 3 x 3 grid of height samples): it is refused when the sole
+the terrain under the whole sole (a grid of height samples, AStarConfig.samples): it is refused when the sole
 would straddle a height change (plane-fit residual > `max_residual`), tilt more than `max_tilt`,
 or rise/drop more than `max_step_height` from the standing foot.
 
@@ -40,6 +40,9 @@ class AStarConfig:
     # (a 0.30 m patch once put a 0.327 m sole's heel 1.4 cm over a stair edge)
     sole_length: float = field(default_factory=lambda: FOOT_SOLE.length + 0.03)
     sole_width: float = field(default_factory=lambda: FOOT_SOLE.width)
+    # height samples over the patch along x, y [-]: a 3 x 3 grid (0.18 m apart along the foot) missed
+    # block edges 12-21 mm proud under the rough-terrain soles, which landed tilted and fell
+    samples: tuple = (9, 5)
     w_dz: float = 2.0
     w_tilt: float = 2.0
     w_res: float = 20.0
@@ -56,7 +59,8 @@ class FootholdEvaluator:
     def __init__(self, terrain, cfg: AStarConfig):
         self.terrain, self.cfg = terrain, cfg
         hl, hw = 0.5 * cfg.sole_length, 0.5 * cfg.sole_width
-        gx, gy = np.meshgrid([-hl, 0.0, hl], [-hw, 0.0, hw], indexing="ij")
+        gx, gy = np.meshgrid(np.linspace(-hl, hl, cfg.samples[0]), np.linspace(-hw, hw, cfg.samples[1]),
+                             indexing="ij")  # fmt: skip
         self.offsets = np.stack([gx.ravel(), gy.ravel()], axis=1)  # yaw 0
         self.A = np.column_stack([self.offsets, np.ones(len(self.offsets))])
         self.cache: dict[tuple[int, int], tuple] = {}

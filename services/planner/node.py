@@ -1,7 +1,8 @@
 """The planner service: FOOTSTEP_PLAN + robot state -> WALKING_PLAN (paper Section II, IV-A).
 
     python -m services.planner [--lcm-url URL] [--state ground_truth|estimated] [--lockstep]
-                               [--touchdown-source auto|controller|schedule] [--mass KG] [--com-height M]
+                               [--touchdown-source auto|controller|schedule] [--mass KG]
+                               [--com-height M] [--swing-clearance M]
 
 * State: `--state ground_truth` reads ATLAS_GROUND_TRUTH (p_world_com, v_world_com, p_world_foot,
   quat_world_foot); `--state estimated` reads ATLAS_STATE and computes the COM and sole poses with
@@ -51,8 +52,12 @@ CONTROLLER_SEEN_US = 1_000_000  # auto touchdown source: a controller seen withi
 def state_from_ground_truth(msg) -> ComFeetState:
     """ground_truth_t -> ComFeetState (COM, COM velocity and sole poses computed by the simulator)."""
     X = np.concatenate([np.asarray(msg.p_world_com, dtype=float), np.asarray(msg.v_world_com, dtype=float)])
-    return ComFeetState(int(msg.utime), X, np.asarray(msg.p_world_foot, dtype=float).reshape(2, 3),
-                        np.asarray(msg.quat_world_foot, dtype=float).reshape(2, 4))
+    return ComFeetState(
+        int(msg.utime),
+        X,
+        np.asarray(msg.p_world_foot, dtype=float).reshape(2, 3),
+        np.asarray(msg.quat_world_foot, dtype=float).reshape(2, 4),
+    )
 
 
 class PinocchioStateAdapter:
@@ -109,8 +114,9 @@ class _Request:
 class PlannerNode:
     """The LCM shell around `Planner`: decode, call, encode (STYLE #1)."""
 
-    def __init__(self, lc, planner: Planner | None = None, options: NodeOptions | None = None,
-                 state_adapter=None):
+    def __init__(
+        self, lc, planner: Planner | None = None, options: NodeOptions | None = None, state_adapter=None
+    ):
         self.lc = lc
         self.planner = planner or Planner()
         self.opt = options or NodeOptions()
@@ -130,9 +136,17 @@ class PlannerNode:
         self.last_status_utime = -(10**18)
         self.status_message = ""
         self.last_solve_ms = 0.0
-        self.counters = {"footstep_plans": 0, "plans_published": 0, "plans_refused": 0, "solver_failures": 0,
-                         "touchdowns": 0, "touchdowns_ignored": 0, "states": 0, "states_rejected": 0,
-                         "replans_dropped": 0}
+        self.counters = {
+            "footstep_plans": 0,
+            "plans_published": 0,
+            "plans_refused": 0,
+            "solver_failures": 0,
+            "touchdowns": 0,
+            "touchdowns_ignored": 0,
+            "states": 0,
+            "states_rejected": 0,
+            "replans_dropped": 0,
+        }
         self._lock = threading.Lock()
         self._results: queue.Queue[WalkingPlan] = queue.Queue()
         self._slot: _Request | None = None
@@ -184,8 +198,11 @@ class PlannerNode:
             return
         self.state = st
         self.counters["states"] += 1
-        if self.pending is not None and st.utime >= self.pending.utime and (
-                self.last_good is None or self.last_good.is_finished(self.last_good.rel_time(st.utime))):
+        if (
+            self.pending is not None
+            and st.utime >= self.pending.utime
+            and (self.last_good is None or self.last_good.is_finished(self.last_good.rel_time(st.utime)))
+        ):
             self._start_plan(self.pending, from_standing=True)
         elif self._use_schedule_touchdowns():
             self._schedule_touchdown(st.utime)
@@ -209,8 +226,11 @@ class PlannerNode:
         if self.last_plan_id is not None and fplan.plan_id == self.last_plan_id:
             log.info("FOOTSTEP_PLAN %d repeated: ignored", fplan.plan_id)
             return
-        walking = self.last_good is not None and self.state is not None and not self.last_good.is_finished(
-            self.last_good.rel_time(self.state.utime))
+        walking = (
+            self.last_good is not None
+            and self.state is not None
+            and not self.last_good.is_finished(self.last_good.rel_time(self.state.utime))
+        )
         if self.state is None or fplan.utime > self.state.utime:
             # planned at the first state at or after the plan's utime (its start time): in lockstep
             # the controller waits at that tick for this plan, so the answer is deterministic
@@ -253,8 +273,11 @@ class PlannerNode:
             return True
         if self.opt.touchdown_source == "controller":
             return False
-        return (self.controller_seen_utime is None or self.state is None
-                or self.state.utime - self.controller_seen_utime > CONTROLLER_SEEN_US)
+        return (
+            self.controller_seen_utime is None
+            or self.state is None
+            or self.state.utime - self.controller_seen_utime > CONTROLLER_SEEN_US
+        )
 
     def _schedule_touchdown(self, utime: int) -> None:
         """Without a controller, the plan's schedule says when the swing foot lands."""
@@ -277,8 +300,9 @@ class PlannerNode:
             fplan, self.pending = self.pending, None
             self._start_plan(fplan, from_standing=False)
             return
-        self._request(_Request(self.fplan, self.next_step, self.state, False, self.last_good,
-                               self._next_index()))
+        self._request(
+            _Request(self.fplan, self.next_step, self.state, False, self.last_good, self._next_index())
+        )
 
     def _start_plan(self, fplan: FootstepPlan, from_standing: bool) -> None:
         """Adopt a new footstep plan (if valid: validation happens in the solve, and a refused plan
@@ -293,8 +317,9 @@ class PlannerNode:
 
     # ---------------------------------------------------------------- solving
     def _solve(self, req: _Request) -> WalkingPlan:
-        res = self.planner.plan(req.fplan, req.next_step, req.state, req.from_standing, req.previous,
-                                req.replan_index)
+        res = self.planner.plan(
+            req.fplan, req.next_step, req.state, req.from_standing, req.previous, req.replan_index
+        )
         res.plan._request = req  # carried to the publisher (not serialised)
         return res.plan
 
@@ -320,8 +345,9 @@ class PlannerNode:
                 plan = self._solve(req)
             except Exception as e:  # never let the worker die
                 log.exception("planner crashed")
-                plan = self.planner.refuse(req.fplan, req.state.utime, f"planner exception: {e}", 2,
-                                           req.replan_index)
+                plan = self.planner.refuse(
+                    req.fplan, req.state.utime, f"planner exception: {e}", 2, req.replan_index
+                )
                 plan._request = req
             self._results.put(plan)
 
@@ -368,8 +394,9 @@ class PlannerNode:
         level = 0 if not self.status_message else (1 if self.last_good is not None else 2)
         if self.counters["plans_refused"] == 0 and self.counters["solver_failures"] == 0:
             level = 0
-        msg = status_msg("planner", utime, level, self.status_message, self.last_solve_ms * 1e3,
-                         self.counters)
+        msg = status_msg(
+            "planner", utime, level, self.status_message, self.last_solve_ms * 1e3, self.counters
+        )
         self.lc.publish(CH_PLANNER_STATUS, msg.encode())
         self.last_status_utime = utime
 
@@ -407,8 +434,18 @@ def main(argv=None) -> int:
     ap.add_argument("--lockstep", action="store_true", help="solve synchronously (deterministic)")
     ap.add_argument("--touchdown-source", choices=("auto", "controller", "schedule"), default="auto")
     ap.add_argument("--mass", type=float, default=None, help="point mass [kg] (default: the model's total)")
-    ap.add_argument("--com-height", type=float, default=None,
-                    help="walking COM height above the stance sole [m] (default: PlannerConfig.com_height_m)")
+    ap.add_argument(
+        "--com-height",
+        type=float,
+        default=None,
+        help="walking COM height above the stance sole [m] (default: PlannerConfig.com_height_m)",
+    )
+    ap.add_argument(
+        "--swing-clearance",
+        type=float,
+        default=None,
+        help="swing apex above the higher foothold [m] (default: PlannerConfig.swing_clearance_m)",
+    )
     ap.add_argument("--duration", type=float, default=None, help="stop after this wall time [s]")
     ap.add_argument("--log-level", default="INFO")
     args = ap.parse_args(argv)
@@ -427,11 +464,21 @@ def main(argv=None) -> int:
             pass
     if args.com_height is not None:
         kw["com_height_m"] = args.com_height
-    node = PlannerNode(make_lcm(args.lcm_url), Planner(PlannerConfig(**kw)),
-                       NodeOptions(args.state, args.lockstep, args.touchdown_source))
-    log.info("planner up: state %s, %s, touchdowns %s, m %.1f kg, COM height %.3f m", args.state,
-             "lockstep" if args.lockstep else "worker thread", args.touchdown_source,
-             node.planner.config.mass_kg, node.planner.config.com_height_m)
+    if args.swing_clearance is not None:
+        kw["swing_clearance_m"] = args.swing_clearance
+    node = PlannerNode(
+        make_lcm(args.lcm_url),
+        Planner(PlannerConfig(**kw)),
+        NodeOptions(args.state, args.lockstep, args.touchdown_source),
+    )
+    log.info(
+        "planner up: state %s, %s, touchdowns %s, m %.1f kg, COM height %.3f m",
+        args.state,
+        "lockstep" if args.lockstep else "worker thread",
+        args.touchdown_source,
+        node.planner.config.mass_kg,
+        node.planner.config.com_height_m,
+    )
     try:
         node.spin(args.duration)
     except KeyboardInterrupt:

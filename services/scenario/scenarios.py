@@ -133,6 +133,8 @@ class WalkDefaults:
     push_mid_stride: tuple | None = None  # (step index, lateral force [N], duration [s]) when no --push
     stair_count: int = 5
     square_up: bool = True  # terrain walks: end with the feet side by side
+    astar: dict = field(default_factory=dict)  # AStarConfig overrides
+    planner_args: tuple = ()  # extra planner options
 
 
 def _terrain_opts(args, name: str, d: WalkDefaults | None = None) -> dict:
@@ -174,7 +176,7 @@ def _walk(description: str, d: WalkDefaults):
             terrain = make_terrain(terrain_name, **opts)
             goal = d.goal_x if d.goal_x is not None else _default_goal(terrain_name, opts)
             try:
-                cfg = astar.AStarConfig(square_up=d.square_up)
+                cfg = astar.AStarConfig(square_up=d.square_up, **d.astar)
                 steps = astar.plan_footsteps(terrain, left, right, goal_x=goal, cfg=cfg)
             except FootstepError as e:
                 raise ScenarioError(f"footstep planning failed: {e}") from e
@@ -192,7 +194,7 @@ def _walk(description: str, d: WalkDefaults):
         lock = [] if args.realtime else ["--lockstep"]
         lock_plan = [] if args.realtime else ["--lockstep-plan"]
         planner = ProcSpec("planner", ["services.planner", "--state", source, *lock,
-                                       "--touchdown-source", "controller"])  # fmt: skip
+                                       "--touchdown-source", "controller", *d.planner_args])  # fmt: skip
         return Scenario(
             description=f"{description}: {len(steps)} footsteps, period {period} s",
             duration_s=duration,
@@ -246,7 +248,18 @@ SCENARIOS: dict[str, Callable] = {
     "stairs": _walk(
         "climbing 0.2 m risers 0.4 m apart (A* footsteps)", WalkDefaults(terrain="stairs", square_up=False)
     ),
-    "rough": _walk("seeded rough terrain, A* footsteps over 12 m", WalkDefaults(terrain="rough")),
+    # rough: footholds clear of block edges (a long, flat patch: sole + 10 cm, 6 mm residual) and a
+    # higher swing (0.15 m) so the heel clears higher blocks behind a lower target; measured in the
+    # in-process walk on seed 1 (45/45 steps); not defaults: the long patch finds no path on 0.4 m
+    # stair treads and the higher swing makes the flat walk fall
+    "rough": _walk(
+        "seeded rough terrain, A* footsteps over 12 m",
+        WalkDefaults(
+            terrain="rough",
+            astar={"max_residual": 0.006, "sole_length": atlas_model.FOOT_SOLE.length + 0.10},
+            planner_args=("--swing-clearance", "0.15"),
+        ),
+    ),
     "ci_walk": _walk(
         "CI-sized walk: flat steps, then up two 0.2 m risers one foot per tread (A* footsteps)",
         WalkDefaults(terrain="stairs", stair_count=2, goal_x=1.6, square_up=False),
