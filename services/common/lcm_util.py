@@ -134,3 +134,30 @@ def status_msg(service: str, utime: int, status: int, message: str, compute_us: 
 def setup_logging(name: str, level: str = "INFO") -> logging.Logger:
     logging.basicConfig(level=level, format=f"[{name}] %(levelname)s %(message)s")
     return logging.getLogger(name)
+
+
+def spin(lc, timeout_ms: int = 100, on_idle=None, max_interrupts: int = 10) -> None:
+    """Handle messages until SIGTERM or Ctrl-C: the main loop of a service node.
+
+    A signal interrupting the wait makes lcm's handle_timeout raise OSError (EINTR); that is not an
+    error, the SIGTERM flag ends the loop. More than `max_interrupts` failures in a row are re-raised.
+    on_idle() runs after every wait (e.g. a bounded-wait check)."""
+    import signal
+
+    running = [True]
+    signal.signal(signal.SIGTERM, lambda *_: running.__setitem__(0, False))
+    failures = 0
+    try:
+        while running[0]:
+            try:
+                lc.handle_timeout(timeout_ms)
+                failures = 0
+            except OSError:
+                failures += 1
+                if failures > max_interrupts:
+                    raise
+                continue
+            if on_idle is not None:
+                on_idle()
+    except KeyboardInterrupt:
+        pass

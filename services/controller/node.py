@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import struct
 import time
 
@@ -321,17 +320,7 @@ def main(argv=None) -> int:
                           lockstep_plan=args.lockstep_plan, plan_wait_s=args.plan_wait_s)
     log.info("QP controller (%s, %s form) on %s, state from %s, mode %s", cfg.solver.name, cfg.solver.form,
              lcm_util.resolve_url(args.lcm_url), node.state_channel, args.mode)
-    running = [True]
-    signal.signal(signal.SIGTERM, lambda *_: running.__setitem__(0, False))
-    try:
-        while running[0]:
-            try:
-                lc.handle_timeout(10)
-            except OSError:  # EINTR when SIGTERM interrupts the wait
-                continue
-            node.poll()
-    except KeyboardInterrupt:
-        pass
+    lcm_util.spin(lc, 10, on_idle=node.poll)
     log.info("answered %d states, %d fallbacks, %d rejected", node.ticks, ctrl.fallback_count,
              ctrl.rejected_count)
     if node.plan_waits:

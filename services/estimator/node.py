@@ -13,7 +13,6 @@ core's (see services/bench/estimator_bench.py for both).
 from __future__ import annotations
 
 import argparse
-import signal
 import struct
 import time
 from dataclasses import replace
@@ -90,22 +89,7 @@ def main(argv=None) -> int:
                          args.status_every)
     log.info("estimating from %s on %s -> %s", args.sensors_channel, lcm_util.resolve_url(args.lcm_url),
              args.state_channel)
-    running = [True]
-    signal.signal(signal.SIGTERM, lambda *_: running.__setitem__(0, False))
-    errors = 0
-    try:
-        while running[0]:
-            try:
-                lc.handle_timeout(100)
-                errors = 0
-            except OSError:
-                # select() interrupted by a signal (the SIGTERM handler runs right after this and
-                # ends the loop); a persistent failure is re-raised
-                errors += 1
-                if errors > 10:
-                    raise
-    except KeyboardInterrupt:
-        pass
+    lcm_util.spin(lc, 100)
     c = node.core.counters
     log.info("handled %d sensor messages, published %d states; counters %s", node.handled, c["published"],
              {k: v for k, v in c.items() if v})

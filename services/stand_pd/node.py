@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import signal
 
 from services.common import lcm_util
 from services.common.state import NUM_JOINTS, StateError
@@ -58,15 +57,6 @@ def main(argv=None) -> None:
     channel = lcm_util.GROUND_TRUTH if args.state == "ground_truth" else lcm_util.STATE
     lc.subscribe(channel, on_state)
     log.info("holding the nominal posture from %s on %s", channel, lcm_util.resolve_url(args.lcm_url))
-    running = [True]
-    signal.signal(signal.SIGTERM, lambda *_: running.__setitem__(0, False))
-    try:
-        while running[0]:
-            try:
-                lc.handle_timeout(100)
-            except OSError:  # EINTR when SIGTERM interrupts the wait
-                continue
-    except KeyboardInterrupt:
-        pass
+    lcm_util.spin(lc, 100)
     if rejects.total:
         log.warning("rejected %d state messages: %s", rejects.total, dict(rejects.counts))
