@@ -116,6 +116,23 @@ def state_to_msg(st: RobotState):
     return msg
 
 
+def joint_command_msg(utime: int, tick: int, tau, kp, kd, q_desired, v_desired, source: str):
+    """joint_command_t answering sensor tick `tick` (arrays in JOINT_NAMES order)."""
+    from atlas_lcm import joint_command_t
+
+    msg = joint_command_t()
+    msg.utime = int(utime)
+    msg.sensor_tick = int(tick)
+    msg.num_joints = len(tau)
+    msg.tau_commanded = np.asarray(tau, dtype=float).tolist()
+    msg.kp = np.asarray(kp, dtype=float).tolist()
+    msg.kd = np.asarray(kd, dtype=float).tolist()
+    msg.q_desired = np.asarray(q_desired, dtype=float).tolist()
+    msg.v_desired = np.asarray(v_desired, dtype=float).tolist()
+    msg.source = source
+    return msg
+
+
 def status_msg(service: str, utime: int, status: int, message: str, compute_us: float, counters: dict):
     from atlas_lcm import service_status_t
 

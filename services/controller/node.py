@@ -39,19 +39,9 @@ PLAN_STATE_SLACK_US = 50_000  # a replan from a state this much older than the a
 
 
 def command_msg(cmd: Command, source: str = "controller"):
-    from atlas_lcm import joint_command_t
-
-    msg = joint_command_t()
-    msg.utime = int(cmd.utime)
-    msg.sensor_tick = int(cmd.sensor_tick)
-    msg.num_joints = len(cmd.tau)
-    msg.tau_commanded = cmd.tau.tolist()
-    msg.kp = cmd.kp.tolist()
-    msg.kd = cmd.kd.tolist()
-    msg.q_desired = cmd.q_d.tolist()
-    msg.v_desired = cmd.v_d.tolist()
-    msg.source = source
-    return msg
+    """The reference encoding (lcm-gen) of a command; the node publishes encode_command's bytes."""
+    return lcm_util.joint_command_msg(cmd.utime, cmd.sensor_tick, cmd.tau, cmd.kp, cmd.kd, cmd.q_d, cmd.v_d,
+                                      source)
 
 
 def status_msg(st: Status):

@@ -5,24 +5,14 @@ from __future__ import annotations
 import argparse
 
 from services.common import lcm_util
-from services.common.state import NUM_JOINTS, StateError
+from services.common.state import StateError
 from services.stand_pd.core import JointCommand, StandPD
 
 
 def command_msg(cmd: JointCommand, utime: int, tick: int, source: str):
-    from atlas_lcm import joint_command_t
-
-    msg = joint_command_t()
-    msg.utime = int(utime)
-    msg.sensor_tick = int(tick)
-    msg.num_joints = NUM_JOINTS
-    msg.tau_commanded = cmd.tau.tolist()
-    msg.kp = cmd.kp.tolist()
-    msg.kd = cmd.kd.tolist()
-    msg.q_desired = cmd.q_desired.tolist()
-    msg.v_desired = cmd.v_desired.tolist()
-    msg.source = source
-    return msg
+    return lcm_util.joint_command_msg(
+        utime, tick, cmd.tau, cmd.kp, cmd.kd, cmd.q_desired, cmd.v_desired, source
+    )
 
 
 def main(argv=None) -> None:
