@@ -6,7 +6,8 @@ Rules (paper IV-D, II-E, and the brief's early/late touchdown):
     `early_touchdown_fraction`. A scheduled contact that is not measured is late: the foot keeps
     reaching down (handled by the core) and is forced into contact after `late_touchdown_timeout_s`.
   * lift-off: a foot in contact leaves the QP when the schedule says it swings (and it has not
-    touched down early in the same swing).
+    touched down early in the same swing), but never while the other foot is not in contact: a late
+    touchdown would otherwise leave the robot with no support when the next swing starts.
   * ramps: a new contact's Fz upper bound rises from fz_min to the robot's weight over `ramp_s` (then
     to its full value); before a scheduled lift-off it falls from the foot's QP force at the start of
     the ramp to fz_min over `liftoff_ramp_s`. No step change of the feasible wrench set, so
@@ -40,6 +41,7 @@ class FootDecision:
     cop: np.ndarray | None = None  # desired CoP in the sole frame [m]
     track_blend: float = 1.0  # TRACK: share of the landing-orientation PD in the angular target [0, 1]
     late: bool = False  # scheduled contact not yet measured: reach down
+    liftoff_held: bool = False  # scheduled lift-off refused: the other foot is not in contact
     touchdown: bool = False  # touchdown detected at this tick
 
 
@@ -92,9 +94,12 @@ class ContactManager:
                     self._touchdown(i, t, ref)
                     d.touchdown = True
             elif not ref.support[i] and not early_ok:
-                self.in_contact[i] = False  # scheduled lift-off
-                self.t_loaded[i] = np.inf
-                self.fz_ramp_start[i] = np.nan
+                if self.in_contact[1 - i]:
+                    self.in_contact[i] = False  # scheduled lift-off
+                    self.t_loaded[i] = np.inf
+                    self.fz_ramp_start[i] = np.nan
+                else:
+                    d.liftoff_held = True  # the other foot has not landed: never lift the only support
             if self.in_contact[i]:
                 self.t_late[i] = np.inf
                 self._stance(i, t, ref, force_z[i], d)
@@ -115,7 +120,9 @@ class ContactManager:
         fz_max = self.fz_full
         if cfg.ramp_s > 0 and t - self.t_touchdown[i] < cfg.ramp_s:
             fz_max = cfg.fz_min + (self.weight - cfg.fz_min) * (t - self.t_touchdown[i]) / cfg.ramp_s
-        if np.isfinite(ref.liftoff_in_s[i]) and ref.liftoff_in_s[i] <= cfg.liftoff_ramp_s:
+        # The lift-off ramp unloads a foot only if the other foot carries the robot.
+        if (np.isfinite(ref.liftoff_in_s[i]) and ref.liftoff_in_s[i] <= cfg.liftoff_ramp_s
+                and self.in_contact[1 - i]):
             if np.isnan(self.fz_ramp_start[i]):
                 self.fz_ramp_start[i] = max(float(self._fz_prev[i]), cfg.fz_min)
             s = float(np.clip(ref.liftoff_in_s[i] / max(cfg.liftoff_ramp_s, 1e-9), 0.0, 1.0))

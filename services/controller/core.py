@@ -24,7 +24,7 @@ from services.controller.config import ControllerConfig
 from services.controller.contact import FREE_PITCH, HOLD, TOE, ContactManager, FootDecision
 from services.controller.formulation import IdProblem, ReducedForm
 from services.controller.qp import QpResult, make_solver
-from services.controller.references import BalanceReference, BalanceTarget, TickReference
+from services.controller.references import BalanceReference, BalanceTarget, SwingSample, TickReference
 from services.controller.robot import Kinematics, RobotModel, atlas_robot_model
 
 MODE_HOLD, MODE_BALANCE, MODE_WALK, MODE_FALLBACK = 0, 1, 2, 3
@@ -102,6 +102,7 @@ class Controller:
         self.tau_prev: np.ndarray | None = None
         self.F_prev = np.zeros((2, 6))
         self.R_landing = [None, None]  # last swing-reference orientation of each foot
+        self._last_swing: list[SwingSample | None] = [None, None]  # last swing sample of each foot
         self.last_command: Command | None = None
         self.fallback_count = 0
         self.rejected_count = 0
@@ -173,6 +174,22 @@ class Controller:
     def reset(self) -> None:
         self.__init__(self.cfg, self.robot)
 
+    def _late_landing_targets(self, ref, decisions) -> None:
+        """Late touchdown (IV-D): once the schedule has moved past a swing, the reference has no swing
+        sample for that foot; a foot still reaching for its contact then keeps the last sample of its
+        swing (the planned foothold and landing orientation, at rest) as its target, so it goes on
+        reaching down there instead of being left without a task (it used to drift, and its leg was
+        pulled by the other tasks). Remembers every tick's swing sample per foot."""
+        for i in range(2):
+            s = ref.swing[i]
+            if s is not None:
+                self._last_swing[i] = s
+            elif decisions[i].late and self._last_swing[i] is not None:
+                last = self._last_swing[i]
+                ref.swing[i] = SwingSample(last.p, self._z3, self._z3, last.R, self._z3, self._z3)
+            elif decisions[i].in_contact:
+                self._last_swing[i] = None
+
     def step(self, state, reference=None) -> tuple[Command, Status]:
         t_start = time.perf_counter()
         st = Status(solver=self.solver.name, utime=int(getattr(state, "utime", 0)),
@@ -195,6 +212,7 @@ class Controller:
         try:
             ref = self._reference(reference, t)
             decisions = self.contacts.update(t, ref, force_z, self.F_prev[:, 2])
+            self._late_landing_targets(ref, decisions)
             if self.use_reference_assembly:
                 prob = self._assemble_reference(q, v, ref, decisions)
                 qp = prob.build(self.form)

@@ -36,15 +36,23 @@ class WalkResult:
     fallbacks: int = 0
     qp_failures: int = 0
     wall_s: float = 0.0
+    est_pos_err: list = field(default_factory=list)  # estimated - true pelvis position [m]
+    est_vel_err: list = field(default_factory=list)  # estimated - true pelvis velocity (v[:3]) [m/s]
 
 
 def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain="flat", terrain_opts=None,
              duration_s=None, start_s=0.5, seed=0, noise=False, pushes=(), controller_config=None,
              progress=False, stop_on_fall=True, com_height_m=None, planner_config=None,
-             cop_offset_x_m=None, record=None, torso_pitch=0.0) -> WalkResult:  # fmt: skip
+             cop_offset_x_m=None, record=None, torso_pitch=0.0, state_source="ground_truth",
+             ) -> WalkResult:  # fmt: skip
     """record: optional callable record(sensors, ground_truth) called once per tick with the sim's
     sensor sample (noise as configured) and ground truth of that tick, before the step (the
-    estimator tests record walking logs with it)."""
+    estimator tests record walking logs with it).
+
+    state_source "estimated": the estimator core runs on each tick's sensor sample (the sensor
+    channel only, as the service does) and the controller and planner get its state instead of
+    ground truth, the planner's COM and soles by pinocchio as in the planner node; the result
+    then also holds the estimator's position / velocity errors (est_pos_err, est_vel_err)."""
     from services.controller.core import Controller
     from services.planner.config import PlannerConfig
     from services.planner.core import ComFeetState, FootstepPlan, Planner
@@ -69,6 +77,16 @@ def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain
     )  # fmt: skip
     duration_s = duration_s or (start_s + 0.8 + len(steps) * period_s + 2.0)
     res = WalkResult()
+    if state_source not in ("ground_truth", "estimated"):
+        raise ValueError(f"state_source {state_source!r}: expected ground_truth or estimated")
+    est = adapter = None
+    if state_source == "estimated":
+        from services.estimator.core import Estimator, EstimatorConfig
+        from services.planner.node import PinocchioStateAdapter
+
+        gt0 = sim.ground_truth()
+        est = Estimator(EstimatorConfig(initial_x=float(gt0.q[0]), initial_y=float(gt0.q[1])))
+        adapter = PinocchioStateAdapter()
     plan = None
     next_step = 0
     replan = 0
@@ -78,10 +96,18 @@ def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain
         gt = sim.ground_truth()
         if record is not None:
             record(sim.sensors(), gt)
-        st = RobotState(gt.utime, gt.tick, gt.q, gt.v, gt.foot_contact.copy(),
-                        gt.wrench_world_foot[:, 2].copy(), "ground_truth")  # fmt: skip
-        cfs = ComFeetState(gt.utime, np.concatenate([gt.p_world_com, gt.v_world_com]), gt.p_world_foot,
-                           gt.quat_world_foot)  # fmt: skip
+        if est is None:
+            st = RobotState(gt.utime, gt.tick, gt.q, gt.v, gt.foot_contact.copy(),
+                            gt.wrench_world_foot[:, 2].copy(), "ground_truth")  # fmt: skip
+            cfs = ComFeetState(gt.utime, np.concatenate([gt.p_world_com, gt.v_world_com]), gt.p_world_foot,
+                               gt.quat_world_foot)  # fmt: skip
+        else:
+            st, _ = est.step(sim.sensors())
+            if st is None:
+                raise RuntimeError(f"estimator gave no state at tick {gt.tick}")
+            cfs = adapter(st)
+            res.est_pos_err.append(np.asarray(st.q[:3]) - gt.q[:3])
+            res.est_vel_err.append(np.asarray(st.v[:3]) - gt.v[:3])
         if plan is None and gt.utime >= fplan.utime:
             replan += 1
             r = planner.plan(fplan, 0, cfs, True, None, replan)
@@ -178,6 +204,8 @@ def main(argv=None) -> int:
     ap.add_argument("--torso-pitch", type=float, default=0.0, help="[rad], forward positive")
     ap.add_argument("--reach", type=float, default=None, help="A* max forward step [m]")
     ap.add_argument("--cop-offset", type=float, default=None, help="planner CoP offset along the foot [m]")
+    ap.add_argument("--state", default="ground_truth", choices=["ground_truth", "estimated"])
+    ap.add_argument("--noise", action="store_true", help="sensor noise on (as the scenario's default)")
     args = ap.parse_args(argv)
     import pinocchio as pin
 
@@ -201,11 +229,17 @@ def main(argv=None) -> int:
         steps = steps[: args.steps]
     res = run_walk(steps, args.period, args.double_support, args.heel_toe, args.terrain, opts, args.duration,
                    pushes=args.push, progress=True, com_height_m=args.com_height,
-                   cop_offset_x_m=args.cop_offset, torso_pitch=args.torso_pitch)  # fmt: skip
+                   cop_offset_x_m=args.cop_offset, torso_pitch=args.torso_pitch, state_source=args.state,
+                   noise=args.noise)  # fmt: skip
     print(
         f"fell={res.fell} at {res.fell_t}  touchdowns={len(res.touchdowns)}/{len(steps)}  plans={res.plans}  "
         f"fallbacks={res.fallbacks}  qp_failures={res.qp_failures}  wall {res.wall_s:.1f} s"
     )
+    if res.est_pos_err:
+        e, ev = np.asarray(res.est_pos_err), np.asarray(res.est_vel_err)
+        print(f"estimator: pos RMSE xy {np.sqrt(np.mean(np.sum(e[:, :2] ** 2, 1))):.4f} m, "
+              f"z {np.sqrt(np.mean(e[:, 2] ** 2)):.4f} m, max |e| {np.abs(e).max():.4f} m, "
+              f"vel RMSE {np.sqrt(np.mean(np.sum(ev**2, 1))):.4f} m/s")
     for (t, f, p), s in zip(res.touchdowns, steps, strict=False):
         print(
             f"  t={t:5.2f} foot {f} at {np.round(p, 3)}  planned foot {s.foot} at {np.round(s.p, 3)}  "

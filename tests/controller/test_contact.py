@@ -81,3 +81,19 @@ def test_heel_strike_moves_cop_from_heel_to_middle():
     assert -0.1 < d[1].cop[0] < 0.0
     d = cm.update(0.5 + cfg.heel_to_mid_s + 0.01, ref((True, True)), np.array([W, 300.0]))
     assert d[1].cop[0] == 0.0
+
+
+def test_only_support_foot_is_never_lifted_off():
+    """A late touchdown (left foot scheduled down, not measured) when the schedule moves on to the
+    right foot's swing: the right foot stays in contact, with no lift-off ramp, until the left lands."""
+    cfg = ContactConfig()
+    cm = ContactManager(cfg, MASS, 0.3)
+    cm.update(0.0, ref((False, True)), np.array([0.0, W]))  # left swinging
+    d = cm.update(0.5, ref((True, True), liftoff=(np.inf, 0.05)), np.array([0.0, W]), np.array([0.0, W]))
+    assert d[0].late and d[1].in_contact and d[1].fz_max > W  # no ramp: the right foot is the only support
+    d = cm.update(0.6, ref((True, False), liftoff=(np.inf, -0.05)), np.array([0.0, W]))
+    assert d[1].in_contact and d[1].liftoff_held and d[1].fz_max > W
+    d = cm.update(0.61, ref((True, False)), np.array([200.0, W]))  # the left foot lands
+    assert d[0].in_contact and d[0].touchdown
+    d = cm.update(0.62, ref((True, False)), np.array([400.0, W]))
+    assert not d[1].in_contact  # now the scheduled lift-off goes ahead

@@ -123,3 +123,32 @@ def test_table_one_defaults():
     assert (w.w_qdd, w.w_comdd, w.w_utorso_wd, w.w_footdd) == (1e-1, 6e-1, 1.0, 1.0)
     assert (w.w_comF, w.w_comTau, w.w_regF, w.w_regTau) == (1e-2, 1e-2, 1e-6, 1e-6)
     assert (w.w_w, w.w_cop, w.w_Fd, w.w_Taud) == (1e-3, 8e-3, 1e-3, 1e-1)
+
+
+def test_late_foot_keeps_reaching_for_its_planned_foothold(robot):
+    """Once the schedule has left a swing whose touchdown is late, the reference has no swing sample
+    for that foot: the controller keeps the swing's last sample (foothold, at rest) as its target."""
+    from services.controller.contact import FootDecision
+    from services.controller.references import SwingSample, TickReference
+
+    ctrl = make_controller(robot)
+
+    def tick_ref(swing):
+        return TickReference(mode=2, support=(True, True), comdd=np.zeros(3), p_com=np.zeros(3),
+                             R_torso=np.eye(3), swing=swing, swing_progress=np.zeros(2), cop=np.zeros((2, 2)),
+                             weight_left=None)  # fmt: skip
+
+    foothold = np.array([0.5, 0.1, 0.2])
+    last = SwingSample(foothold, np.array([0.0, 0.0, -0.01]), np.zeros(3), np.eye(3))
+    swinging = [FootDecision(), FootDecision(in_contact=True)]
+    ctrl._late_landing_targets(tick_ref([last, None]), swinging)
+    r = tick_ref([None, None])
+    ctrl._late_landing_targets(r, [FootDecision(late=True), FootDecision(in_contact=True)])
+    assert r.swing[0] is not None and np.array_equal(r.swing[0].p, foothold)
+    assert not r.swing[0].v.any() and not r.swing[0].a.any()
+    assert r.swing[1] is None  # the stance foot gets no swing target
+    r = tick_ref([None, None])
+    ctrl._late_landing_targets(r, [FootDecision(in_contact=True), FootDecision(in_contact=True)])
+    r = tick_ref([None, None])
+    ctrl._late_landing_targets(r, [FootDecision(late=True), FootDecision(in_contact=True)])
+    assert r.swing[0] is None  # landed since: the old target is forgotten
