@@ -245,8 +245,13 @@ SCENARIOS: dict[str, Callable] = {
         "curved path, 0.3 rad yaw per step", WalkDefaults(steps=10, step_length=0.35, yaw_per_step=0.3)
     ),
     "slope": _walk("up and down a 0.4 rad slope (A* footsteps)", WalkDefaults(terrain="slope")),
+    # stairs: one foot per tread, so each swing rises 0.4 m; with the default 0.10 m apex above the
+    # higher tread the swing knee folded to 2.28 rad (limit 2.36): the joint-limit push-back (IV-F)
+    # then jolted the stance leg, the COM sagged 5 cm and the walk fell on estimated state (seed 1).
+    # 0.07 m (max knee 2.16 rad) still clears the nosing; seeds 1-4 walk on estimated state.
     "stairs": _walk(
-        "climbing 0.2 m risers 0.4 m apart (A* footsteps)", WalkDefaults(terrain="stairs", square_up=False)
+        "climbing 0.2 m risers 0.4 m apart (A* footsteps)",
+        WalkDefaults(terrain="stairs", square_up=False, planner_args=("--swing-clearance", "0.07")),
     ),
     # rough: footholds clear of block edges (a long, flat patch: sole + 10 cm, 6 mm residual) and a
     # higher swing (0.15 m) so the heel clears higher blocks behind a lower target; measured in the
