@@ -103,6 +103,18 @@ class PlannerConfig:
     first_double_support_s: float = 0.8  # weight shift before the first step from standing [s]
     final_double_support_s: float = 1.0  # COM comes to rest between the feet after the last step [s]
     swing_clearance_m: float = 0.10  # swing apex above the higher foothold / terrain in between [m]
+    # Swing-foot height profile (II: "a quintic spline in Cartesian space" between the footholds):
+    # "apex" rises to swing_clearance_m above the higher foothold at mid-swing and comes down to the
+    # target (needed over stair risers); "chord" follows the straight line between the footholds
+    # with the horizontal quintic's timing, plus a rest-to-rest bump of swing_clearance_m (on a
+    # ramp the sole then stays parallel to the surface: "apex" lifts the foot a whole stride's
+    # rise, 0.38 m on the 0.4 rad ramp, in half a swing, and the second half comes down steeper
+    # than the ramp, into it).
+    swing_height_profile: str = "apex"
+    # "chord": the bump ends this far below the target foothold, so the sole, which arrives parallel
+    # to a ramp, meets it with a small downward push instead of hovering millimetres above it when
+    # the foot lags the spline (the controller confirms the touchdown by force) [m]
+    swing_land_depth_m: float = 0.01
     terrain_samples: int = 12  # height queries along the swing line when a terrain is given
     heel_strike_pitch_rad: float = 0.10  # landing foot toe-up pitch with heel_toe (II-E 1) [rad]
     heel_toe_margin_m: float = 0.03  # heel/toe CoP cue this far inside the sole edge [m]
@@ -126,6 +138,9 @@ class PlannerConfig:
                              f" and dt {self.dt_s} s must be positive")
         if self.horizon_steps < 1:
             raise ValueError(f"planner config: horizon_steps {self.horizon_steps} must be >= 1")
+        if self.swing_height_profile not in ("apex", "chord"):
+            raise ValueError(f"planner config: swing_height_profile {self.swing_height_profile!r}"
+                             " must be 'apex' or 'chord'")
         if self.foot_pitch_source not in ("terrain", "height_change"):
             raise ValueError(f"planner config: foot_pitch_source {self.foot_pitch_source!r}"
                              " must be 'terrain' or 'height_change'")

@@ -227,6 +227,50 @@ class Planner:
                     top = max(top, float(h))
         return top + self.config.swing_clearance_m
 
+    def _chord_swing_z(self, pa: np.ndarray, qa: np.ndarray, pb: np.ndarray, qb: np.ndarray, Tss: float
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """Swing height quintics of the two halves for swing_height_profile "chord" (Section II's
+        quintic spline, shaped for ramps): the straight line from pa to pb with the horizontal
+        quintic's timing (the foot moves along the chord) plus a rest-to-rest bump B shape(t), shape
+        0 -> 1 at mid-swing -> 0, ending swing_land_depth_m below pb. Quintics, so the sum is one per
+        half. The terrain under the swing is taken as the two footholds' planes (through pa, pb with
+        the soles' orientations) meeting at their intersection (exact across one edge of a ramp,
+        convex or concave), or the height function when one is given; B is the smallest
+        bump that keeps the foot swing_clearance_m shape(t) above it (at least swing_clearance_m)."""
+        cfg = self.config
+        half = 0.5 * Tss
+        line = quintic_rest_to_rest(pa[2], pb[2], Tss)
+        sx = quintic_rest_to_rest(0.0, 1.0, Tss)  # horizontal progress along the chord
+        up = quintic_rest_to_rest(0.0, 1.0, half)
+        def plane(p: np.ndarray, q: np.ndarray) -> Callable[[float, float], float]:
+            n = quat_to_matrix(q)[:, 2]
+            nz = max(float(n[2]), 0.2)
+            return lambda x, y: float(p[2] - (n[0] * (x - p[0]) + n[1] * (y - p[1])) / nz)
+
+        plane_a, plane_b = plane(pa, qa), plane(pb, qb)
+        # the planes meet (the terrain's edge) at chord fraction s_edge: plane a before, plane b after
+        d0 = plane_a(pa[0], pa[1]) - plane_b(pa[0], pa[1])
+        d1 = plane_a(pb[0], pb[1]) - plane_b(pb[0], pb[1])
+        s_edge = float(np.clip(d0 / (d0 - d1), 0.0, 1.0)) if abs(d0 - d1) > 1e-9 else 0.5
+        bump = cfg.swing_clearance_m
+        for t in np.linspace(0.0, Tss, 41)[1:-1]:
+            shape = quintic_eval(up, t if t <= half else Tss - t)[0]
+            if shape < 0.2:  # near lift-off and touchdown the foot is on its own foothold's plane
+                continue
+            sv = quintic_eval(sx, t)[0]
+            x, y = pa[0] + sv * (pb[0] - pa[0]), pa[1] + sv * (pb[1] - pa[1])
+            z_line = quintic_eval(line, t)[0]
+            if self.height_fn is not None:
+                h = self.height_fn(float(x), float(y))
+                ground = [float(h)] if h is not None and math.isfinite(h) else []
+            else:
+                ground = [plane_a(x, y) if sv < s_edge else plane_b(x, y)]
+            for g in ground:
+                bump = max(bump, cfg.swing_clearance_m + (g - z_line) / shape)
+        z_up = line + quintic_rest_to_rest(0.0, bump, half)
+        z_dn = quintic_shift(line, half) + quintic_rest_to_rest(bump, -cfg.swing_land_depth_m, half)
+        return z_up, z_dn
+
     # ---------------------------------------------------------------- schedule
     def build_phases(self, fplan: FootstepPlan, next_step: int, state: ComFeetState, from_standing: bool
                      ) -> tuple[list[WalkingPhase], int]:
@@ -280,12 +324,16 @@ class Planner:
                 c = pb + quat_to_matrix(qb) @ heel_pt - quat_to_matrix(q_land) @ heel_pt
             else:
                 q_land, c = qb, pb
-            z_ap = self._apex(pa, c)
             half = 0.5 * Tss
             cx = quintic_rest_to_rest(pa[0], c[0], Tss)
             cy = quintic_rest_to_rest(pa[1], c[1], Tss)
-            z_up = quintic_rest_to_rest(pa[2], z_ap, half)
-            z_dn = quintic_rest_to_rest(z_ap, c[2], half)
+            if cfg.swing_height_profile == "chord":
+                z_up, z_dn = self._chord_swing_z(pa, qa, c, q_land, Tss)
+                z_ap = quintic_eval(z_dn, 0.0)[0]
+            else:
+                z_ap = self._apex(pa, c)
+                z_up = quintic_rest_to_rest(pa[2], z_ap, half)
+                z_dn = quintic_rest_to_rest(z_ap, c[2], half)
             p_mid = np.array([quintic_eval(cx, half)[0], quintic_eval(cy, half)[0], z_ap])
             q_mid = slerp(qa, q_land, 0.5)
             torso_end = self._torso_quat(mean_yaw(step.yaw, yaw_of_quat(cur_q[s])), fplan.torso_pitch)

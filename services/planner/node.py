@@ -3,6 +3,7 @@
     python -m services.planner [--lcm-url URL] [--state ground_truth|estimated] [--lockstep]
                                [--touchdown-source auto|controller|schedule] [--mass KG]
                                [--com-height M] [--swing-clearance M]
+                               [--swing-height-profile apex|chord]
 
 * State: `--state ground_truth` reads ATLAS_GROUND_TRUTH (p_world_com, v_world_com, p_world_foot,
   quat_world_foot); `--state estimated` reads ATLAS_STATE and computes the COM and sole poses with
@@ -446,6 +447,13 @@ def main(argv=None) -> int:
         default=None,
         help="swing apex above the higher foothold [m] (default: PlannerConfig.swing_clearance_m)",
     )
+    ap.add_argument(
+        "--swing-height-profile",
+        choices=("apex", "chord"),
+        default=None,
+        help="swing-foot height: apex above the higher foothold, or along the chord between the"
+        " footholds plus a bump (ramps) (default: PlannerConfig.swing_height_profile)",
+    )
     ap.add_argument("--duration", type=float, default=None, help="stop after this wall time [s]")
     ap.add_argument("--log-level", default="INFO")
     args = ap.parse_args(argv)
@@ -466,6 +474,8 @@ def main(argv=None) -> int:
         kw["com_height_m"] = args.com_height
     if args.swing_clearance is not None:
         kw["swing_clearance_m"] = args.swing_clearance
+    if args.swing_height_profile is not None:
+        kw["swing_height_profile"] = args.swing_height_profile
     node = PlannerNode(
         make_lcm(args.lcm_url),
         Planner(PlannerConfig(**kw)),

@@ -41,7 +41,8 @@ class WalkResult:
 def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain="flat", terrain_opts=None,
              duration_s=None, start_s=0.5, seed=0, noise=False, pushes=(), controller_config=None,
              progress=False, stop_on_fall=True, com_height_m=None, planner_config=None,
-             cop_offset_x_m=None, record=None, torso_pitch=0.0) -> WalkResult:  # fmt: skip
+             cop_offset_x_m=None, record=None, torso_pitch=0.0,
+             swing_height_profile=None) -> WalkResult:  # fmt: skip
     """record: optional callable record(sensors, ground_truth) called once per tick with the sim's
     sensor sample (noise as configured) and ground truth of that tick, before the step (the
     estimator tests record walking logs with it)."""
@@ -62,6 +63,8 @@ def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain
         kw["com_height_m"] = com_height_m
     if cop_offset_x_m is not None:
         kw["cop_offset_x_m"] = cop_offset_x_m
+    if swing_height_profile is not None:
+        kw["swing_height_profile"] = swing_height_profile
     planner = Planner(planner_config or PlannerConfig(**kw))
     fplan = FootstepPlan(
         tuple(PFootstep(s.foot, (s.x, s.y, s.z), s.yaw, s.pitch, s.roll) for s in steps),
@@ -177,6 +180,8 @@ def main(argv=None) -> int:
     ap.add_argument("--com-height", type=float, default=None, help="planner COM height above the soles [m]")
     ap.add_argument("--torso-pitch", type=float, default=0.0, help="[rad], forward positive")
     ap.add_argument("--reach", type=float, default=None, help="A* max forward step [m]")
+    ap.add_argument("--swing-height-profile", choices=("apex", "chord"), default=None,
+                    help="planner swing-foot height profile (PlannerConfig.swing_height_profile)")
     ap.add_argument("--cop-offset", type=float, default=None, help="planner CoP offset along the foot [m]")
     args = ap.parse_args(argv)
     import pinocchio as pin
@@ -201,7 +206,8 @@ def main(argv=None) -> int:
         steps = steps[: args.steps]
     res = run_walk(steps, args.period, args.double_support, args.heel_toe, args.terrain, opts, args.duration,
                    pushes=args.push, progress=True, com_height_m=args.com_height,
-                   cop_offset_x_m=args.cop_offset, torso_pitch=args.torso_pitch)  # fmt: skip
+                   cop_offset_x_m=args.cop_offset, torso_pitch=args.torso_pitch,
+                   swing_height_profile=args.swing_height_profile)  # fmt: skip
     print(
         f"fell={res.fell} at {res.fell_t}  touchdowns={len(res.touchdowns)}/{len(steps)}  plans={res.plans}  "
         f"fallbacks={res.fallbacks}  qp_failures={res.qp_failures}  wall {res.wall_s:.1f} s"

@@ -244,7 +244,21 @@ SCENARIOS: dict[str, Callable] = {
     "turn": _walk(
         "curved path, 0.3 rad yaw per step", WalkDefaults(steps=10, step_length=0.35, yaw_per_step=0.3)
     ),
-    "slope": _walk("up and down a 0.4 rad slope (A* footsteps)", WalkDefaults(terrain="slope")),
+    # slope, measured in the in-process walk (31/31 touchdowns, up, across and down the 0.4 rad
+    # ramps); each of the three settings alone falls: the swing foot moves along the chord between
+    # the footholds (the "apex" profile lifts it a stride's rise, 0.38 m, in half a swing and then
+    # comes down steeper than the ramp); 0.35 m steps (0.45 m ones stall the COM behind the stance
+    # heel going up); a lower COM (0.72 m) and heel-strike (II-E) so that the swing leg reaches the
+    # lower foothold going down without the ankle on its 0.7 rad plantar-flexion limit
+    "slope": _walk(
+        "up and down a 0.4 rad slope (A* footsteps)",
+        WalkDefaults(
+            terrain="slope",
+            heel_toe=True,
+            astar={"reach": 0.35},
+            planner_args=("--swing-height-profile", "chord", "--com-height", "0.72"),
+        ),
+    ),
     "stairs": _walk(
         "climbing 0.2 m risers 0.4 m apart (A* footsteps)", WalkDefaults(terrain="stairs", square_up=False)
     ),
