@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial import Delaunay
 
-from services.common.walking_plan import GRAVITY_MPS2, quat_to_matrix
+from services.common.walking_plan import GRAVITY_MPS2, quat_from_rpy, quat_to_matrix
 from services.planner.config import PlannerConfig
 from services.planner.core import ComFeetState, Footstep, FootstepPlan, Planner
 from services.planner.demo import straight_walk
@@ -242,3 +242,55 @@ def test_heel_strike_and_toe_off_cues():
         if nxt is not None:
             assert ds.toe_off and ds.cop_foot[1 - f][0] > 0  # trailing foot on its toe
             assert ds.cop_foot[f][0] < plan.cop_foot_at(t_mid, f)[0] < 0  # ... moving to the middle
+
+
+def _ramp_walk(x0: float, angle: float, ramp_from: float = -math.inf, ramp_to: float = math.inf):
+    """Footsteps 0.35 m apart from x0 over z = h(x): flat, a ramp of `angle` [rad] (toe-up pitch
+    -angle) between ramp_from and ramp_to, flat again."""
+
+    def h(x):
+        return math.tan(angle) * (min(max(x, ramp_from), ramp_to) - max(ramp_from, 0.0))
+
+    def pitch(x):
+        return -angle if ramp_from < x < ramp_to else 0.0
+
+    w = 0.1
+    xs = [x0 + 0.35 * (i + 1) for i in range(4)]
+    steps = tuple(Footstep(i % 2, (x, -w if i % 2 else w, h(x)), 0.0, pitch(x)) for i, x in enumerate(xs))
+    q = quat_from_rpy(0.0, pitch(x0), 0.0)
+    state = ComFeetState(0, np.array([x0, 0, h(x0) + 0.78, 0, 0, 0]),
+                         np.array([[x0, w, h(x0)], [x0, -w, h(x0)]]), np.array([q, q]))  # fmt: skip
+    return FootstepPlan(steps, 0.8, 0.15), state, h
+
+
+# plain ramps up and down; the convex edges at the top of a ramp up and the start of a ramp down;
+# the concave edges at the start of a ramp up and the bottom of a ramp down
+@pytest.mark.parametrize("angle, ramp_from, ramp_to", [
+    (0.4, -math.inf, math.inf), (-0.4, -math.inf, math.inf), (0.4, -math.inf, 1.9), (-0.4, 1.5, math.inf),
+    (0.4, 1.5, math.inf), (-0.4, -math.inf, 1.9)])  # fmt: skip
+def test_chord_swing_stays_above_the_ramp_and_ends_below_the_foothold(angle, ramp_from, ramp_to):
+    """swing_height_profile "chord": on a 0.4 rad ramp the swing sole centre rises no higher than
+    the clearance above the ramp (the "apex" profile lifts it a stride's rise above the lower
+    foothold), clears the ground by the clearance at mid-swing, also across a ramp's edge, and ends
+    swing_land_depth_m below its foothold with zero velocity."""
+    cfg = PlannerConfig(swing_height_profile="chord", horizon_steps=4)
+    fplan, state, h = _ramp_walk(1.0, angle, ramp_from, ramp_to)
+    plan = Planner(cfg).plan(fplan, 0, state).plan
+    assert plan.status == 0
+    for i, step in enumerate(fplan.steps):
+        lift, land = [p for p in plan.phases if p.swing_foot >= 0 and p.step_index == i]
+        gaps = []
+        for t in np.linspace(lift.t_start_s, land.t_end_s - 1e-9, 60):
+            ref = plan.swing_reference(t)
+            gaps.append(ref.p[2] - h(ref.p[0]))
+        gaps = np.array(gaps)
+        assert gaps.min() > -cfg.swing_land_depth_m - 1e-6, (i, gaps.min())
+        mid = plan.swing_reference(lift.t_end_s)
+        assert mid.p[2] - h(mid.p[0]) >= cfg.swing_clearance_m - 0.01
+        if math.isinf(ramp_from) and math.isinf(ramp_to):  # a plain ramp: the clearance above it, no more
+            assert gaps.max() <= cfg.swing_clearance_m + 1e-6
+        else:  # across an edge the footholds' planes meet there, not far above it
+            assert gaps.max() <= 2 * cfg.swing_clearance_m
+        end = plan.swing_reference(land.t_end_s - 1e-12)
+        assert end.p[2] == pytest.approx(step.p[2] - cfg.swing_land_depth_m, abs=1e-9)
+        np.testing.assert_allclose(end.v, 0.0, atol=1e-6)
