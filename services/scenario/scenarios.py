@@ -244,18 +244,19 @@ SCENARIOS: dict[str, Callable] = {
     "turn": _walk(
         "curved path, 0.3 rad yaw per step", WalkDefaults(steps=10, step_length=0.35, yaw_per_step=0.3)
     ),
-    # slope, measured in the in-process walk (31/31 touchdowns, up, across and down the 0.4 rad
-    # ramps); each of the three settings alone falls: the swing foot moves along the chord between
-    # the footholds (the "apex" profile lifts it a stride's rise, 0.38 m, in half a swing and then
-    # comes down steeper than the ramp); 0.35 m steps (0.45 m ones stall the COM behind the stance
-    # heel going up); a lower COM (0.72 m) and heel-strike (II-E) so that the swing leg reaches the
-    # lower foothold going down without the ankle on its 0.7 rad plantar-flexion limit
+    # slope (up a 0.4 rad ramp, across the landing, down): measured in the in-process walk, 35/35
+    # touchdowns, and in this stack, 35/35 (ground truth and estimated state); without any one of the
+    # three settings the in-process walk falls. The swing foot moves along the chord between the
+    # footholds (the "apex" profile lifts it a stride's rise, 0.38 m, in half a swing, then comes down
+    # steeper than the ramp and into it); 0.30 m steps (0.45 m ones stall the COM behind the stance
+    # heel going up); a lower COM (0.72 m) so that the swing leg reaches the lower foothold going down
+    # (at 0.78 m the swing knee is straight and the ankle on its 0.7 rad plantar-flexion limit at
+    # touchdown, which lands the foot short)
     "slope": _walk(
         "up and down a 0.4 rad slope (A* footsteps)",
         WalkDefaults(
             terrain="slope",
-            heel_toe=True,
-            astar={"reach": 0.35},
+            astar={"reach": 0.30},
             planner_args=("--swing-height-profile", "chord", "--com-height", "0.72"),
         ),
     ),
