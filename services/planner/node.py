@@ -134,6 +134,7 @@ class PlannerNode:
         self.last_plan_id: int | None = None
         self.replan_index = 0
         self.controller_seen_utime: int | None = None
+        self.controller_touchdowns: int | None = None  # CONTROLLER_STATUS.touchdown_count last seen
         self.last_status_utime = -(10**18)
         self.status_message = ""
         self.last_solve_ms = 0.0
@@ -144,6 +145,7 @@ class PlannerNode:
             "solver_failures": 0,
             "touchdowns": 0,
             "touchdowns_ignored": 0,
+            "touchdowns_recovered": 0,
             "states": 0,
             "states_rejected": 0,
             "replans_dropped": 0,
@@ -263,10 +265,20 @@ class PlannerNode:
 
         msg = controller_status_t.decode(data)
         self.controller_seen_utime = int(msg.utime)
+        count, last = int(msg.touchdown_count), self.controller_touchdowns
+        self.controller_touchdowns = count
         if self.opt.touchdown_source == "schedule":
             return
         if int(msg.touchdown_foot) >= 0:
             self._touchdown(int(msg.touchdown_foot))
+        elif last is not None and count == last + 1 and self.fplan is not None \
+                and self.next_step < len(self.fplan.steps):
+            # The status of the touchdown tick itself was lost (a dropped datagram): the count says a
+            # foot landed; it is the one the footsteps expect. Without this the lockstep controller
+            # waits out its plan timeout and the run is no longer reproducible.
+            self.counters["touchdowns_recovered"] += 1
+            log.warning("touchdown %d seen only in touchdown_count: status message lost", count)
+            self._touchdown(self.fplan.steps[self.next_step].foot)
 
     # ---------------------------------------------------------------- walking logic
     def _use_schedule_touchdowns(self) -> bool:

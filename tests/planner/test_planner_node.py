@@ -204,3 +204,31 @@ def test_estimated_state_mode_uses_pinocchio_com_and_soles():
         np.testing.assert_allclose(plan.phases[0].p_world_foot, cfs.p_world_foot, atol=1e-12)
     finally:
         b.node.close()
+
+
+def test_touchdown_seen_only_in_the_count_still_replans():
+    """The status of the touchdown tick lost (UDP): the next status's touchdown_count says a foot
+    landed, and the planner replans for the foot the footsteps expect."""
+    b = Bus(NodeOptions(lockstep=True, touchdown_source="controller"))
+    try:
+        fplan, _ = straight_walk(4, 0.3)
+        b.send("ATLAS_GROUND_TRUTH", gt_msg(0))
+        b.send("FOOTSTEP_PLAN", fplan.to_lcm())
+        cs = controller_status_t()
+        cs.utime = 1_000_000
+        cs.touchdown_foot = -1
+        cs.touchdown_count = 0
+        cs.contact = [True, True]
+        cs.p_world_com_desired = cs.p_world_com_measured = cs.a_world_com_desired = [0.0] * 3
+        cs.p_world_swing_desired = [0.0] * 3
+        b.send("CONTROLLER_STATUS", cs)
+        b.send("CONTROLLER_STATUS", cs)
+        assert len(b.plans) == 1
+        cs.utime, cs.touchdown_count = 1_002_000, 1  # the tick with touchdown_foot >= 0 never arrived
+        b.send("CONTROLLER_STATUS", cs)
+        assert len(b.plans) == 2 and b.node.counters["touchdowns_recovered"] == 1
+        assert WalkingPlan.from_lcm(b.plans[1]).num_steps_remaining == 2  # as after a reported touchdown
+        b.send("CONTROLLER_STATUS", cs)  # the same count again: nothing new
+        assert len(b.plans) == 2
+    finally:
+        b.node.close()
