@@ -38,7 +38,8 @@ def common_parser(prog: str) -> argparse.ArgumentParser:
     ap.add_argument("--stair-run", type=float, default=None, help="[m]")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--push", action="append", default=[], help="T:FX,FY,FZ:DURATION (s, N, s); repeatable")
-    ap.add_argument("--state", choices=["estimated", "ground_truth"], default=None)
+    ap.add_argument("--state", choices=["estimated", "ground_truth"], default=None,
+                    help="state the controller and planner use (default estimated: the estimator service)")
     ap.add_argument("--realtime", action="store_true")
     ap.add_argument("--duration", type=float, default=None, help="sim time [s]")
     ap.add_argument("--gui", action="store_true")

@@ -42,7 +42,7 @@ def _stand_pd(args) -> Scenario:
 
 def _state_services(args) -> tuple[str, list[ProcSpec]]:
     """The state source of the controller/planner and the estimator process it needs."""
-    source = args.state or "ground_truth"
+    source = args.state or "estimated"
     extra = [ProcSpec("estimator", ["services.estimator"])] if source == "estimated" else []
     return source, extra
 
