@@ -80,7 +80,7 @@ class Controller:
         self.cfg = (config or ControllerConfig()).validate()
         self.robot = robot or atlas_robot_model()
         r = self.robot
-        self.kin = Kinematics(r)
+        self.kin = Kinematics(r, self.cfg.gains.joint_damping_comp)
         self.w2 = self.cfg.weights.squared()  # the paper stacks w_k A_k: residuals weighted by w_k^2
         self.nv, self.na = r.nv, r.na
         sc = self.cfg.solver

@@ -89,7 +89,7 @@ class Kinematics:
     J_W_torso_ang, J_W_foot, a_bias_*) are views into these stacks: valid until the next update.
     """
 
-    def __init__(self, robot: RobotModel):
+    def __init__(self, robot: RobotModel, joint_damping_scale: float = 0.0):
         self.robot = robot
         m = robot.model
         self.model = m
@@ -120,6 +120,12 @@ class Kinematics:
         self.k_com = np.zeros(3)  # centroidal angular momentum [N m s]
         self.M = np.zeros((nv, nv))
         self.h = np.zeros(nv)
+        # Optionally the joints' viscous damping D (the model's <dynamics damping>, 0.1-0.2 N m s/rad)
+        # enters the equation of motion M qdd + h = S tau + J^T F as part of h (h += scale D v). On a
+        # swing foot (~0.01 kg m^2) the ankle's damping torque at a few rad/s is of the size of the whole
+        # orientation-tracking torque: left out, it tilted the landing foot toe-up by 0.15 rad.
+        self._damping = joint_damping_scale * np.asarray(self.model.damping, dtype=float)
+        self._use_damping = joint_damping_scale != 0.0
         # Views used by update(): the world-aligned foot Jacobians are R @ (local linear, local angular),
         # computed for both feet and both halves in one batched product.
         self._R4 = self.R_W_foot[:, None]  # (2, 1, 3, 3)
@@ -134,6 +140,8 @@ class Kinematics:
         pin.centerOfMass(m, d, pin.KinematicLevel.ACCELERATION, False)  # acom with qdd = 0 (uses data.a)
         self.M[:] = d.M.T  # d.M is full, symmetric and column-major: its transpose is a plain copy
         self.h[:] = d.nle
+        if self._use_damping:
+            self.h += self._damping * v
         oMf = d.oMf
         for i, fid in enumerate(self.foot_ids):
             X = oMf[fid]

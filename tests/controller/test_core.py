@@ -152,3 +152,17 @@ def test_late_foot_keeps_reaching_for_its_planned_foothold(robot):
     r = tick_ref([None, None])
     ctrl._late_landing_targets(r, [FootDecision(late=True), FootDecision(in_contact=True)])
     assert r.swing[0] is None  # landed since: the old target is forgotten
+
+
+def test_joint_damping_comp_adds_the_model_damping_to_h(robot):
+    """gains.joint_damping_comp = s: the QP's bias forces h gain s D v (D: the model's joint damping)."""
+    from services.controller.robot import Kinematics
+
+    q = robot.q_nominal.copy()
+    v = np.linspace(-1.0, 1.0, robot.nv)
+    k0, k1 = Kinematics(robot), Kinematics(robot, 0.5)
+    k0.update(q, v)
+    k1.update(q, v)
+    D = np.asarray(robot.model.damping)
+    assert D[6:].min() > 0.0 and not D[:6].any()
+    np.testing.assert_allclose(k1.h - k0.h, 0.5 * D * v, atol=1e-12)
