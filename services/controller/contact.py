@@ -41,6 +41,7 @@ class FootDecision:
     track_blend: float = 1.0  # TRACK: share of the landing-orientation PD in the angular target [0, 1]
     late: bool = False  # scheduled contact not yet measured: reach down
     touchdown: bool = False  # touchdown detected at this tick
+    cop_x_min: float = -np.inf  # lower bound of the CoP x in the sole frame [m] (set by ContactManager)
 
 
 class ContactManager:
@@ -51,6 +52,9 @@ class ContactManager:
         self.fz_ramp_start = np.full(2, np.nan)  # QP Fz when the lift-off ramp started [N]
         self.x_toe = 0.5 * sole_length - cfg.cop_margin_m
         self.x_heel = -0.5 * sole_length + cfg.cop_margin_m
+        # support polygon's back edge: the sole's, or the toe strip during a toe push-off (II-E 2)
+        toe_strip = cfg.toe_support_length_m
+        self.x_min_toe = self.x_toe - toe_strip if toe_strip > 0 else self.x_heel
         self.in_contact = np.zeros(2, dtype=bool)
         self.t_touchdown = np.full(2, -np.inf)
         self.t_loaded = np.full(2, np.inf)
@@ -128,10 +132,16 @@ class ContactManager:
         if fz > cfg.landing_release_fz and not np.isfinite(self.t_loaded[i]):
             self.t_loaded[i] = t
         landing = np.isfinite(self.t_touchdown[i]) and since < cfg.foot_settle_s + cfg.ramp_s
+        d.cop_x_min = self.x_heel
         if ref.toe_off[i]:
-            d.angular = TOE
+            d.angular = FREE_PITCH if cfg.toe_off_free_pitch else TOE
             d.ref_x = self.x_toe
+            d.cop_x_min = self.x_min_toe
             cop[0] = self.x_toe
+        elif cop[0] >= cfg.heel_off_cop_x_m and not landing:
+            d.angular = FREE_PITCH  # heel-off: the CoP cue rolls to the toe, pitch left to the QP
+            d.ref_x = self.x_toe
+            d.cop_x_min = self.x_min_toe
         elif self.heel[i] and since < cfg.heel_to_mid_s:
             s = since / cfg.heel_to_mid_s
             x = self.x_heel + s * (cop[0] - self.x_heel)

@@ -416,8 +416,10 @@ class Controller:
         np.multiply(self._tau_star_scale, self.tau_prev, out=tau_star)
         u_F = S["u_F_tick"]
         r1 = self._C1.shape[0]
+        C_F = S["C_F"]
         for k, i in enumerate(contact_idx):
             u_F[r1 * k + 4] = dec[i].fz_max  # Fz upper bound (ramps)
+            C_F[r1 * k + 6, 6 * k + 2] = max(self.d_lo[0], dec[i].cop_x_min)  # CoP x >= (toe push-off)
         return IdProblem(M=kin.M, h=kin.h, Jc=S["Jc"], A_q=A_q, b_q=b_q, w_q=w_q, wq_diag=wq_diag,
                          qdd_star=qdd_star, A_F=A_F, b_F=b_F, w_F=S["w_F"], wF_diag=S["wF_diag"],
                          F_star=F_star, wtau=self._wtau, tau_star=tau_star, tau_min=self._tau_min,
@@ -653,6 +655,7 @@ class Controller:
         u_F = S["u_F"].copy()
         for k, i in enumerate(contact_idx):
             u_F[self._C1.shape[0] * k + 4] = dec[i].fz_max  # Fz upper bound (ramps)
+            S["C_F"][self._C1.shape[0] * k + 6, 6 * k + 2] = max(self.d_lo[0], dec[i].cop_x_min)
         nF = S["nF"]
         Jc = kin.J_local_foot[S["idx"]].reshape(nF, self.nv)
         return IdProblem(M=kin.M, h=kin.h, Jc=Jc, A_q=Aq[:r], b_q=bq[:r], w_q=wq[:r], wq_diag=wq_diag,

@@ -104,12 +104,24 @@ class PlannerConfig:
     final_double_support_s: float = 1.0  # COM comes to rest between the feet after the last step [s]
     swing_clearance_m: float = 0.10  # swing apex above the higher foothold / terrain in between [m]
     terrain_samples: int = 12  # height queries along the swing line when a terrain is given
+    # Shares of the single support at which the swing foot reaches its apex and starts its descent
+    # (a hold at the apex in between): a late descent keeps the foot high while the hips catch up
+    # with a long step, so that the stretched swing leg does not bring the foot down early and short.
+    # 0.5 / 0.5: the symmetric swing, up over the first half and down over the second.
+    swing_apex_fraction: float = 0.5
+    swing_descent_fraction: float = 0.5
     heel_strike_pitch_rad: float = 0.10  # landing foot toe-up pitch with heel_toe (II-E 1) [rad]
     heel_toe_margin_m: float = 0.03  # heel/toe CoP cue this far inside the sole edge [m]
     # CoP reference point of a flat stance foot, forward of the sole centre along the foot [m]:
     # the COM then passes further forward over each foot, which shortens the reach the swing leg
     # needs at touchdown (Atlas's COM sits ~8 cm ahead of its hips in the stance).
     cop_offset_x_m: float = 0.05
+    # With heel_toe plans (II-E): the CoP reference u* of the DDP follows the controller's desired CoP
+    # of each foot (WalkingPlan.cop_foot_at: heel -> middle after a heel strike, middle -> toe before
+    # the toe push-off, the toe during it) instead of the flat-foot cop_offset_x_m, so that the
+    # planned COM goes as far forward as the heel-to-toe roll lets it (long steps need the hips
+    # over the middle of the feet at touchdown). False: the flat-foot reference also for heel_toe.
+    heel_toe_cop_reference: bool = False
     # Foot pitch: "terrain" uses the footstep's own terrain pitch/roll (exact on slopes, flat on
     # stairs); "height_change" is the paper's rule (II, IV-D): 0 roll, pitch from the height change
     # between consecutive footsteps along the heading.
@@ -124,6 +136,9 @@ class PlannerConfig:
         if self.mass_kg <= 0 or self.com_height_m <= 0 or self.dt_s <= 0:
             raise ValueError(f"planner config: mass {self.mass_kg} kg, COM height {self.com_height_m} m"
                              f" and dt {self.dt_s} s must be positive")
+        if not 0.0 < self.swing_apex_fraction <= self.swing_descent_fraction < 1.0:
+            raise ValueError(f"planner config: need 0 < swing_apex_fraction {self.swing_apex_fraction}"
+                             f" <= swing_descent_fraction {self.swing_descent_fraction} < 1")
         if self.horizon_steps < 1:
             raise ValueError(f"planner config: horizon_steps {self.horizon_steps} must be >= 1")
         if self.foot_pitch_source not in ("terrain", "height_change"):

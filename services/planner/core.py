@@ -281,21 +281,29 @@ class Planner:
             else:
                 q_land, c = qb, pb
             z_ap = self._apex(pa, c)
-            half = 0.5 * Tss
+            # lift to the apex by t_up, hold it until t_dn, descend to the touchdown (half and half by
+            # default, no hold): a late descent keeps the foot high while the hips catch up with a
+            # long step, so the stretched swing leg does not bring the foot down early and short
+            t_up = cfg.swing_apex_fraction * Tss
+            t_dn = max(t_up, cfg.swing_descent_fraction * Tss)
             cx = quintic_rest_to_rest(pa[0], c[0], Tss)
             cy = quintic_rest_to_rest(pa[1], c[1], Tss)
-            z_up = quintic_rest_to_rest(pa[2], z_ap, half)
-            z_dn = quintic_rest_to_rest(z_ap, c[2], half)
-            p_mid = np.array([quintic_eval(cx, half)[0], quintic_eval(cy, half)[0], z_ap])
+            z_up = quintic_rest_to_rest(pa[2], z_ap, t_up)
+            z_dn = quintic_rest_to_rest(z_ap, c[2], Tss - t_dn)
+            p_up = np.array([quintic_eval(cx, t_up)[0], quintic_eval(cy, t_up)[0], z_ap])
+            p_dn = np.array([quintic_eval(cx, t_dn)[0], quintic_eval(cy, t_dn)[0], z_ap])
             q_mid = slerp(qa, q_land, 0.5)
             torso_end = self._torso_quat(mean_yaw(step.yaw, yaw_of_quat(cur_q[s])), fplan.torso_pitch)
             torso_mid = slerp(torso, torso_end, 0.5)
             support = s + 1
-            for k, (ts, te, p0, q0, p1, q1, tq0, tq1, coeffs) in enumerate((
-                (t, t + half, pa, qa, p_mid, q_mid, torso, torso_mid, (cx, cy, z_up)),
-                (t + half, t + Tss, p_mid, q_mid, c, q_land, torso_mid, torso_end,
-                 (quintic_shift(cx, half), quintic_shift(cy, half), z_dn)),
-            )):
+            segments = [(t, t + t_up, pa, qa, p_up, q_mid, torso, torso_mid, (cx, cy, z_up))]
+            if t_dn > t_up + 1e-9:  # the hold at the apex
+                z_hold = np.array([z_ap, 0.0, 0.0, 0.0, 0.0, 0.0])
+                segments.append((t + t_up, t + t_dn, p_up, q_mid, p_dn, q_mid, torso_mid, torso_mid,
+                                 (quintic_shift(cx, t_up), quintic_shift(cy, t_up), z_hold)))
+            segments.append((t + t_dn, t + Tss, p_dn, q_mid, c, q_land, torso_mid, torso_end,
+                             (quintic_shift(cx, t_dn), quintic_shift(cy, t_dn), z_dn)))
+            for k, (ts, te, p0, q0, p1, q1, tq0, tq1, coeffs) in enumerate(segments):
                 ph = WalkingPhase(ts, te, support, f, gi, cur_p.copy(), cur_q.copy(), cur_p.copy(),
                                   cur_q.copy())
                 ph.p_world_foot[f] = p0
@@ -305,7 +313,7 @@ class Planner:
                 ph.swing_coeffs = np.array(coeffs)
                 ph.quat_world_torso_start = tq0
                 ph.quat_world_torso_end = tq1
-                ph.heel_strike = bool(heel_toe and k == 1)
+                ph.heel_strike = bool(heel_toe and k == len(segments) - 1)
                 phases.append(ph)
             t += Tss
             torso = torso_end
@@ -371,6 +379,7 @@ class Planner:
         idx = np.clip(np.searchsorted(starts, t + 1e-9, side="right") - 1, 0, len(phases) - 1)
         pts = np.empty((N + 1, 3))
         pz = np.empty(N + 1)
+        cues = cfg.heel_toe_cop_reference and any(p.heel_strike or p.toe_off for p in phases)
         for i, ph in enumerate(phases):
             sel = idx == i
             if not np.any(sel):
@@ -378,12 +387,25 @@ class Planner:
             s = ph.stance_foot
             if s >= 0:
                 pts[sel, :2] = ph.p_world_foot[s][:2] + self._cop_offset(ph.quat_world_foot[s])
+                if cues:
+                    tau = np.clip((t[sel] - ph.t_start_s) / ph.duration, 0.0, 1.0) if ph.duration > 0 else 0.0
+                    c1 = phases[i + 1].cop_foot[s] if i + 1 < len(phases) else ph.cop_foot[s]
+                    cx = ph.cop_foot[s][0] + tau * (c1[0] - ph.cop_foot[s][0])
+                    cy = ph.cop_foot[s][1] + tau * (c1[1] - ph.cop_foot[s][1])
+                    R = quat_to_matrix(ph.quat_world_foot[s])
+                    pts[sel, :2] = ph.p_world_foot[s][:2] + np.outer(cx, R[:2, 0]) + np.outer(cy, R[:2, 1])
                 pz[sel] = ph.p_world_foot[s][2]
                 continue
             a, b = ds_ramp_endpoints(phases, i)
             feet = ph.p_world_foot_end.copy()
             for f in (0, 1):
-                feet[f, :2] += self._cop_offset(ph.quat_world_foot_end[f])
+                if cues:  # the trailing foot's CoP at the start, the landing foot's at the end (II-E)
+                    c = ph.cop_foot[f] if f == a else (phases[i + 1].cop_foot[f] if i + 1 < len(phases)
+                                                       else ph.cop_foot[f])
+                    R = quat_to_matrix(ph.quat_world_foot_end[f])
+                    feet[f, :2] += c[0] * R[:2, 0] + c[1] * R[:2, 1]
+                else:
+                    feet[f, :2] += self._cop_offset(ph.quat_world_foot_end[f])
             # between the soles (standing start, final rest): the sole centres' midpoint, no offset
             mid = 0.5 * (ph.p_world_foot_end[0] + ph.p_world_foot_end[1])
             pa = mid if (a is None or (i == 0 and from_standing)) else feet[a]
