@@ -111,6 +111,9 @@ class ContactConfig:
     # much of the toe edge, so the QP's wrench is one the foot can exert while it rotates about
     # its toe (0: the whole sole) [m].
     toe_support_length_m: float = 0.0
+    # A scheduled lift-off waits (full Fz bound, stance task) while the other foot has not touched
+    # down yet, e.g. a heel strike that arrives late: never no support (not in the paper).
+    liftoff_waits_for_touchdown: bool = False
 
 
 @dataclass(frozen=True)

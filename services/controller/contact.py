@@ -95,7 +95,7 @@ class ContactManager:
                 elif early_ok and measured:
                     self._touchdown(i, t, ref)
                     d.touchdown = True
-            elif not ref.support[i] and not early_ok:
+            elif not ref.support[i] and not early_ok and not self._waits(i):
                 self.in_contact[i] = False  # scheduled lift-off
                 self.t_loaded[i] = np.inf
                 self.fz_ramp_start[i] = np.nan
@@ -104,6 +104,11 @@ class ContactManager:
                 self._stance(i, t, ref, force_z[i], d)
             out.append(d)
         return out
+
+    def _waits(self, i: int) -> bool:
+        """A scheduled lift-off of foot i waits while the other foot has not touched down (a late
+        landing), if `liftoff_waits_for_touchdown`: the robot is never left without support."""
+        return self.cfg.liftoff_waits_for_touchdown and not self.in_contact[1 - i]
 
     def _touchdown(self, i: int, t: float, ref: TickReference) -> None:
         self.in_contact[i] = True
@@ -119,7 +124,8 @@ class ContactManager:
         fz_max = self.fz_full
         if cfg.ramp_s > 0 and t - self.t_touchdown[i] < cfg.ramp_s:
             fz_max = cfg.fz_min + (self.weight - cfg.fz_min) * (t - self.t_touchdown[i]) / cfg.ramp_s
-        if np.isfinite(ref.liftoff_in_s[i]) and ref.liftoff_in_s[i] <= cfg.liftoff_ramp_s:
+        lifting = np.isfinite(ref.liftoff_in_s[i]) and ref.liftoff_in_s[i] <= cfg.liftoff_ramp_s
+        if lifting and not self._waits(i):
             if np.isnan(self.fz_ramp_start[i]):
                 self.fz_ramp_start[i] = max(float(self._fz_prev[i]), cfg.fz_min)
             s = float(np.clip(ref.liftoff_in_s[i] / max(cfg.liftoff_ramp_s, 1e-9), 0.0, 1.0))

@@ -295,15 +295,39 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--lockstep-plan", action="store_true",
                     help="wait for the plan computed from the start / touchdown tick before going on")
     ap.add_argument("--plan-wait-s", type=float, default=2.0, help="bound of that wait (wall clock) [s]")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                    help="override a ControllerConfig field, e.g. --set contact.toe_off_free_pitch=true")
     ap.add_argument("--log-level", default="INFO")
     return ap
+
+
+def parse_overrides(items) -> dict:
+    """SECTION.FIELD=VALUE strings -> nested overrides for load_config (VALUE is JSON or a string;
+    load_config checks names and types)."""
+    import json
+
+    out: dict = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        section, dot, name = key.partition(".")
+        if not sep or not dot:
+            raise SystemExit(f"controller --set {item!r}: expected SECTION.FIELD=VALUE")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        out.setdefault(section, {})[name] = value
+    return out
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     lcm_util.setup_logging("controller", args.log_level)
     solver = {k: v for k, v in (("name", args.solver), ("form", args.form)) if v is not None}
-    cfg = load_config(args.config, **({"solver": solver} if solver else {}))
+    sections = parse_overrides(args.set)
+    if solver:
+        sections.setdefault("solver", {}).update(solver)
+    cfg = load_config(args.config, **sections)
     ctrl = Controller(cfg)
     lc = lcm_util.make_lcm(args.lcm_url)
     node = ControllerNode(lc, ctrl, args.state, args.mode, balance_target(args),

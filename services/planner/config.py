@@ -98,6 +98,12 @@ class PlannerConfig:
     # 0.876 m stretches the swing knee straight and the heel lands short at 0.4 m steps; 0.78 m with
     # cop_offset_x_m = 0.05 walks 10 x 0.45 m).
     com_height_m: float = 0.78
+    # COM height above the support in the double supports [m] (None: com_height_m throughout, the
+    # paper's constant height). Set, the height reference rises from it to com_height_m at the middle
+    # of each single support and back (sin^2 of the share of the single support): low hips let the
+    # swing leg reach a long step at touchdown, higher ones at mid-stance keep the stance knee and
+    # ankle from their limits (the arc of human walking the paper's Section VI asks for).
+    com_height_double_support_m: float | None = None
     dt_s: float = 0.01  # knot spacing [s]
     horizon_steps: int = 3  # footsteps optimised per replan (IV-A)
     first_double_support_s: float = 0.8  # weight shift before the first step from standing [s]

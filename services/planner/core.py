@@ -264,7 +264,13 @@ class Planner:
             ph0.cop_foot[landed.foot] = heel_cop
             ph0.cop_foot[1 - landed.foot] = toe_cop
             ph0.toe_off = True
-            cur_q[landed.foot] = ph0.quat_world_foot_end[landed.foot]
+            # the landed foot rolls flat about its heel (II-E 1): plan from that flat pose, not from
+            # the measured pitched one (whose sole centre is raised and would lift the COM reference)
+            lf = landed.foot
+            heel_w = cur_p[lf] + quat_to_matrix(cur_q[lf]) @ heel_pt
+            cur_q[lf] = ph0.quat_world_foot_end[lf]
+            cur_p[lf] = heel_w - quat_to_matrix(cur_q[lf]) @ heel_pt
+            ph0.p_world_foot_end[lf] = cur_p[lf]
         phases.append(ph0)
         t += d0
 
@@ -314,6 +320,10 @@ class Planner:
                 ph.quat_world_torso_start = tq0
                 ph.quat_world_torso_end = tq1
                 ph.heel_strike = bool(heel_toe and k == len(segments) - 1)
+                if heel_toe and k == 2:
+                    # with a hold at the apex the stance foot's CoP cue rolls to its toe over the hold
+                    # and stays there during the descent (heel-off before the toe push-off, II-E 2)
+                    ph.cop_foot[s] = toe_cop
                 phases.append(ph)
             t += Tss
             torso = torso_end
@@ -365,6 +375,39 @@ class Planner:
             return np.zeros(2)
         yaw = yaw_of_quat(quat_world_foot)
         return d * np.array([math.cos(yaw), math.sin(yaw)])
+
+    def _com_height(self, phases: list[WalkingPhase], t: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """COM height reference above the support at the knot times t [m]: com_height_m, or with
+        com_height_double_support_m set, that height in the double supports rising to com_height_m at
+        the middle of each single support (sin^2 of the share of the step's single support).
+        Returns the height, its rate and its acceleration (for u*'s Fz) on the knots."""
+        cfg = self.config
+        h_ds = cfg.com_height_double_support_m
+        hd, hdd = np.zeros(t.shape), np.zeros(t.shape)
+        if h_ds is None:
+            return np.full(t.shape, cfg.com_height_m), hd, hdd
+        h = np.full(t.shape, float(h_ds))
+        i = 0
+        while i < len(phases):
+            if phases[i].stance_foot < 0:
+                i += 1
+                continue
+            j = i  # the single-support phases of one step: i..j
+            while j + 1 < len(phases) and phases[j + 1].stance_foot == phases[i].stance_foot \
+                    and phases[j + 1].step_index == phases[i].step_index:
+                j += 1
+            ta, tb = phases[i].t_start_s, phases[j].t_end_s
+            sel = (t >= ta) & (t < tb)
+            if tb > ta and sel.any():
+                # H sin^2(pi s) = H (1 - cos(2 pi s)) / 2, s = (t - ta) / T, and its time derivatives
+                H, w = cfg.com_height_m - h_ds, 2.0 * np.pi / (tb - ta)
+                ph = w * (t[sel] - ta)
+                h[sel] += 0.5 * H * (1.0 - np.cos(ph))
+                hd[sel] = 0.5 * H * w * np.sin(ph)
+                hdd[sel] = 0.5 * H * w * w * np.cos(ph)
+            i = j + 1
+        return h, hd, hdd
 
     # ---------------------------------------------------------------- references
     def references(self, phases: list[WalkingPhase], N: int, from_standing: bool
@@ -420,10 +463,12 @@ class Planner:
         pts[:, 2] = pz
         Xref = np.zeros((N + 1, 6))
         Xref[:, :2] = pts[:, :2]
-        Xref[:, 2] = pz + cfg.com_height_m
+        h, hd, hdd = self._com_height(phases, t)
+        Xref[:, 2] = pz + h
+        Xref[:, 5] = hd
         uref = np.empty((N, 3))
         uref[:, :2] = pts[:N, :2]
-        uref[:, 2] = m * GRAVITY_MPS2
+        uref[:, 2] = m * (GRAVITY_MPS2 + hdd[:N])  # the Fz of the height reference (m g if constant)
         return Xref, uref, pz, pts
 
     # ---------------------------------------------------------------- warm start

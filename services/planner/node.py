@@ -427,6 +427,25 @@ def nominal_com_height() -> float:
     return float(st.X[2] - st.p_world_foot[:, 2].mean())
 
 
+def parse_overrides(items) -> dict:
+    """FIELD=VALUE strings -> {field: value} for PlannerConfig's top-level fields; VALUE is JSON
+    (5, 0.8, true, null) or else a plain string. Unknown fields raise SystemExit."""
+    import dataclasses
+    import json
+
+    known = {f.name for f in dataclasses.fields(PlannerConfig)}
+    out = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or key not in known:
+            raise SystemExit(f"planner --set {item!r}: expected FIELD=VALUE, FIELD one of {sorted(known)}")
+        try:
+            out[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            out[key] = raw
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="DDP COM planner service (paper Section II)")
     ap.add_argument("--lcm-url", default=None)
@@ -446,6 +465,8 @@ def main(argv=None) -> int:
         default=None,
         help="swing apex above the higher foothold [m] (default: PlannerConfig.swing_clearance_m)",
     )
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="override a PlannerConfig field, e.g. --set horizon_steps=5 (repeatable)")
     ap.add_argument("--duration", type=float, default=None, help="stop after this wall time [s]")
     ap.add_argument("--log-level", default="INFO")
     args = ap.parse_args(argv)
@@ -466,6 +487,7 @@ def main(argv=None) -> int:
         kw["com_height_m"] = args.com_height
     if args.swing_clearance is not None:
         kw["swing_clearance_m"] = args.swing_clearance
+    kw.update(parse_overrides(args.set))
     node = PlannerNode(
         make_lcm(args.lcm_url),
         Planner(PlannerConfig(**kw)),

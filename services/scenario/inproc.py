@@ -178,6 +178,9 @@ def main(argv=None) -> int:
     ap.add_argument("--torso-pitch", type=float, default=0.0, help="[rad], forward positive")
     ap.add_argument("--reach", type=float, default=None, help="A* max forward step [m]")
     ap.add_argument("--cop-offset", type=float, default=None, help="planner CoP offset along the foot [m]")
+    ap.add_argument("--long-step-options", action="store_true",
+                    help="the planner / controller options and double support of the long_steps and fast"
+                         " scenarios (scenarios.LONG_STEP_*); implies --heel-toe")
     args = ap.parse_args(argv)
     import pinocchio as pin
 
@@ -199,9 +202,18 @@ def main(argv=None) -> int:
             make_terrain(args.terrain, **opts), left, right, goal_x=args.goal_x or 2.8, cfg=cfg
         )
         steps = steps[: args.steps]
+    extra = {}
+    if args.long_step_options:
+        from services.controller.config import load_config
+        from services.planner.config import PlannerConfig
+        from services.scenario import scenarios as sc
+
+        extra = {"planner_config": PlannerConfig(mass_kg=atlas_model.total_mass(), **sc.LONG_STEP_PLANNER),
+                 "controller_config": load_config(**sc.LONG_STEP_CONTROLLER)}  # fmt: skip
+        args.double_support, args.heel_toe = sc.LONG_STEP_DOUBLE_SUPPORT_S, True
     res = run_walk(steps, args.period, args.double_support, args.heel_toe, args.terrain, opts, args.duration,
                    pushes=args.push, progress=True, com_height_m=args.com_height,
-                   cop_offset_x_m=args.cop_offset, torso_pitch=args.torso_pitch)  # fmt: skip
+                   cop_offset_x_m=args.cop_offset, torso_pitch=args.torso_pitch, **extra)  # fmt: skip
     print(
         f"fell={res.fell} at {res.fell_t}  touchdowns={len(res.touchdowns)}/{len(steps)}  plans={res.plans}  "
         f"fallbacks={res.fallbacks}  qp_failures={res.qp_failures}  wall {res.wall_s:.1f} s"

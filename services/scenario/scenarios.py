@@ -135,6 +135,7 @@ class WalkDefaults:
     square_up: bool = True  # terrain walks: end with the feet side by side
     astar: dict = field(default_factory=dict)  # AStarConfig overrides
     planner_args: tuple = ()  # extra planner options
+    controller_args: tuple = ()  # extra controller options
 
 
 def _terrain_opts(args, name: str, d: WalkDefaults | None = None) -> dict:
@@ -201,7 +202,8 @@ def _walk(description: str, d: WalkDefaults):
             terrain=terrain_name,
             state_source=source,
             sim_args=sim_args,
-            services=est + [planner, _controller(args, source, "--mode", "walk", *lock_plan)],
+            services=est + [planner, _controller(args, source, "--mode", "walk", *lock_plan,
+                                                 *d.controller_args)],
             on_started=footstep_publisher(msg),
         )
 
@@ -216,6 +218,39 @@ def _default_goal(name: str, opts: dict) -> float:
     if name == "slope":
         return 1.0 + 2 * 3.0 + 1.5 + 1.0  # up, across the landing, down, and off the ramp
     return 12.5  # rough: across the 12 m field
+
+
+# Long, fast steps with heel-strike and toe push-off (paper II-E, V-A), measured in the in-process walk
+# (0.8 m x 0.8 s: 7 of 10 footholds, then a fall; defaults: 1). PlannerConfig / ControllerConfig
+# overrides, not defaults: the flat and stair walks are tuned without them.
+#   * COM height 0.74 m in the double supports (low hips: the swing leg reaches 0.8 m) rising to
+#     0.86 m at mid-stance (the stance ankle stays off its dorsiflexion limit, no vault over it);
+#   * swing: up over the first half, held at a 0.15 m apex until 80 %, then down: the foot stays high
+#     while the hips catch up, instead of a stretched leg bringing it down early and short;
+#   * a 5-step DDP horizon: with 3 steps the window's end (coming to rest) slows the COM of the
+#     third step, which then lands short;
+#   * the DDP's CoP reference follows the heel -> middle -> toe cues the controller is given;
+#   * toe push-off with the pitch row dropped (the paper's "more elegant approach") and the CoP held
+#     within 3 cm of the toe edge, so the foot actually rotates about its toe;
+#   * a 0.25 rad heel strike and a 0.10 s double support.
+LONG_STEP_PLANNER = {"com_height_m": 0.86, "com_height_double_support_m": 0.74, "horizon_steps": 5,
+                     "swing_apex_fraction": 0.5, "swing_descent_fraction": 0.8, "swing_clearance_m": 0.15,
+                     "heel_strike_pitch_rad": 0.25, "heel_toe_cop_reference": True}  # fmt: skip
+LONG_STEP_CONTROLLER = {"contact": {"toe_off_free_pitch": True, "toe_support_length_m": 0.03}}
+LONG_STEP_DOUBLE_SUPPORT_S = 0.10
+
+
+def _set_args(overrides: dict, prefix: str = "") -> tuple:
+    """{"a": 1, "s": {"b": true}} -> ("--set", "a=1", "--set", "s.b=true") (values as JSON)."""
+    import json
+
+    out = []
+    for k, v in overrides.items():
+        if isinstance(v, dict):
+            out += _set_args(v, f"{prefix}{k}.")
+        else:
+            out += ["--set", f"{prefix}{k}={json.dumps(v)}"]
+    return tuple(out)
 
 
 SCENARIOS: dict[str, Callable] = {
@@ -235,11 +270,15 @@ SCENARIOS: dict[str, Callable] = {
     "flat": _walk("flat ground, 0.45 m steps", WalkDefaults()),
     "long_steps": _walk(
         "flat ground, 0.8 m steps with heel-strike and toe push-off",
-        WalkDefaults(step_length=0.8, heel_toe=True),
+        WalkDefaults(step_length=0.8, heel_toe=True, double_support=LONG_STEP_DOUBLE_SUPPORT_S,
+                     planner_args=_set_args(LONG_STEP_PLANNER),
+                     controller_args=_set_args(LONG_STEP_CONTROLLER)),
     ),
     "fast": _walk(
         "flat ground, 0.8 m steps at 0.7 s (1.14 m/s)",
-        WalkDefaults(step_length=0.8, period=0.7, heel_toe=True),
+        WalkDefaults(step_length=0.8, period=0.7, heel_toe=True, double_support=LONG_STEP_DOUBLE_SUPPORT_S,
+                     planner_args=_set_args(LONG_STEP_PLANNER),
+                     controller_args=_set_args(LONG_STEP_CONTROLLER)),
     ),
     "turn": _walk(
         "curved path, 0.3 rad yaw per step", WalkDefaults(steps=10, step_length=0.35, yaw_per_step=0.3)
