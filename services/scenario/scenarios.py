@@ -221,8 +221,9 @@ def _default_goal(name: str, opts: dict) -> float:
 
 
 # Long, fast steps with heel-strike and toe push-off (paper II-E, V-A), measured in the in-process walk
-# (0.8 m x 0.8 s: 7 of 10 footholds, then a fall; defaults: 1). PlannerConfig / ControllerConfig
-# overrides, not defaults: the flat and stair walks are tuned without them.
+# (0.8 m x 0.8 s from three start offsets: 10/10 footholds twice, a fall after 9 once; defaults: 1
+# foothold, then a fall; the walk is sensitive: mm changes of the start change the outcome).
+# Planner / controller overrides, not defaults: the flat and stair walks are tuned without them.
 #   * COM height 0.74 m in the double supports (low hips: the swing leg reaches 0.8 m) rising to
 #     0.86 m at mid-stance (the stance ankle stays off its dorsiflexion limit, no vault over it);
 #   * swing: up over the first half, held at a 0.15 m apex until 80 %, then down: the foot stays high
@@ -232,10 +233,13 @@ def _default_goal(name: str, opts: dict) -> float:
 #   * the DDP's CoP reference follows the heel -> middle -> toe cues the controller is given;
 #   * toe push-off with the pitch row dropped (the paper's "more elegant approach") and the CoP held
 #     within 3 cm of the toe edge, so the foot actually rotates about its toe;
-#   * a 0.25 rad heel strike and a 0.10 s double support.
+#   * a 0.2 rad heel strike (0.25: the heel bounced off and the foot slapped flat ~6 cm forward of
+#     its foothold; 0.15: the swing leg falls short again), and a 0.10 s double support;
+#   * a 1.5 s final double support: stopping from ~1 m/s in 1.0 s ran the COM past the feet.
 LONG_STEP_PLANNER = {"com_height_m": 0.86, "com_height_double_support_m": 0.74, "horizon_steps": 5,
                      "swing_apex_fraction": 0.5, "swing_descent_fraction": 0.8, "swing_clearance_m": 0.15,
-                     "heel_strike_pitch_rad": 0.25, "heel_toe_cop_reference": True}  # fmt: skip
+                     "heel_strike_pitch_rad": 0.2, "heel_toe_cop_reference": True,
+                     "final_double_support_s": 1.5}  # fmt: skip
 LONG_STEP_CONTROLLER = {"contact": {"toe_off_free_pitch": True, "toe_support_length_m": 0.03}}
 LONG_STEP_DOUBLE_SUPPORT_S = 0.10
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from services.controller.config import ContactConfig
-from services.controller.contact import TOE, ContactManager
+from services.controller.contact import FREE_PITCH, TOE, ContactManager
 from services.controller.references import TickReference
 
 MASS = 100.0
@@ -81,3 +81,26 @@ def test_heel_strike_moves_cop_from_heel_to_middle():
     assert -0.1 < d[1].cop[0] < 0.0
     d = cm.update(0.5 + cfg.heel_to_mid_s + 0.01, ref((True, True)), np.array([W, 300.0]))
     assert d[1].cop[0] == 0.0
+
+
+def test_free_pitch_toe_off_on_the_toe_strip():
+    """II-E 2, the "more elegant approach": no pitch row, the CoP within the toe strip."""
+    cfg = ContactConfig(toe_off_free_pitch=True, toe_support_length_m=0.03)
+    cm = ContactManager(cfg, MASS, 0.3)
+    cm.update(0.0, ref((True, True)), np.array([W / 2, W / 2]))
+    d = cm.update(0.1, ref((True, True), toe=(False, True)), np.array([W / 2, W / 2]))
+    assert d[1].angular == FREE_PITCH and d[1].ref_x == cm.x_toe
+    assert d[1].cop_x_min == cm.x_toe - 0.03
+    assert d[0].cop_x_min == cm.x_heel  # a flat foot: the whole sole
+
+
+def test_liftoff_waits_for_a_late_touchdown():
+    cfg = ContactConfig(liftoff_waits_for_touchdown=True)
+    cm = ContactManager(cfg, MASS, 0.3)
+    cm.update(0.0, ref((True, False)), np.array([W, 0.0]))  # right foot swinging
+    d = cm.update(0.5, ref((False, True), liftoff=(-0.1, np.inf)), np.array([W, 0.0]))  # right late
+    assert d[0].in_contact and d[0].fz_max > W and not d[1].in_contact
+    d = cm.update(0.6, ref((False, True)), np.array([W, 200.0]))  # right down ...
+    assert d[1].in_contact and d[1].touchdown
+    d = cm.update(0.601, ref((False, True)), np.array([W, 200.0]))  # ... left lifts at the next tick
+    assert d[1].in_contact and not d[0].in_contact

@@ -1,0 +1,95 @@
+"""The long-step options of the planner (II-E heel-strike / toe push-off, Section VI's COM arc) and the
+--set overrides of the planner and controller nodes that the long_steps / fast scenarios use."""
+
+import numpy as np
+import pytest
+
+from services.common.walking_plan import GRAVITY_MPS2, SUPPORT_DOUBLE
+from services.controller.config import ConfigError, load_config
+from services.controller.node import parse_overrides as controller_overrides
+from services.planner.config import PlannerConfig
+from services.planner.core import Planner
+from services.planner.demo import straight_walk
+from services.planner.node import parse_overrides as planner_overrides
+from services.scenario import scenarios
+
+
+def _plan(**kw):
+    fplan, state = straight_walk(4, 0.8, heel_toe=True, double_support=0.1)
+    return Planner(PlannerConfig(**kw)).plan(fplan, 0, state, True)
+
+
+def test_default_options_leave_the_plan_unchanged():
+    a = _plan()
+    b = _plan(swing_apex_fraction=0.5, swing_descent_fraction=0.5, com_height_double_support_m=None,
+              heel_toe_cop_reference=False)  # fmt: skip
+    np.testing.assert_array_equal(a.plan.com_state, b.plan.com_state)
+    assert len(a.plan.phases) == len(b.plan.phases)
+
+
+def test_swing_holds_its_apex_and_lands_on_the_heel_last():
+    r = _plan(swing_apex_fraction=0.5, swing_descent_fraction=0.8)
+    p = r.plan
+    step0 = [ph for ph in p.phases if ph.swing_foot >= 0 and ph.step_index == 0]
+    assert len(step0) == 3  # lift, hold, descent
+    lift, hold, down = step0
+    T = down.t_end_s - lift.t_start_s
+    assert hold.t_start_s - lift.t_start_s == pytest.approx(0.5 * T)
+    assert down.t_start_s - lift.t_start_s == pytest.approx(0.8 * T)
+    for t in np.linspace(hold.t_start_s, hold.t_end_s, 5):
+        assert p.swing_reference(t).p[2] == pytest.approx(hold.p_world_foot[hold.swing_foot][2])
+    assert [ph.heel_strike for ph in step0] == [False, False, True]
+    assert down.cop_foot[down.stance_foot][0] > 0.1  # the stance foot's CoP cue is at its toe
+
+
+def test_com_height_arc_and_its_vertical_force():
+    cfg = dict(com_height_m=0.86, com_height_double_support_m=0.74)
+    r = _plan(**cfg)
+    X, u, pz = r.problem.Xref, r.problem.uref, r.problem.pz
+    t = np.arange(X.shape[0]) * r.plan.dt
+    for ph in r.plan.phases:
+        k = (t >= ph.t_start_s + 1e-6) & (t < ph.t_end_s - 1e-6)
+        if ph.support == SUPPORT_DOUBLE and ph.t_start_s > 0:
+            np.testing.assert_allclose((X[:, 2] - pz)[k], 0.74, atol=1e-9)
+    h = X[:, 2] - pz
+    assert h.max() == pytest.approx(0.86, abs=2e-3)  # mid single support
+    # u*'s Fz is the force of the height reference, m (g + h''): h'' by finite differences
+    planner = Planner(PlannerConfig(**cfg))
+    hh, hd, hdd = planner._com_height(r.plan.phases, t)
+    np.testing.assert_allclose(hh, h, atol=1e-12)
+    dt = r.plan.dt
+    fd = (hh[2:] - 2 * hh[1:-1] + hh[:-2]) / dt**2
+    smooth = np.abs(fd - hdd[1:-1]) < 1.0  # away from the phase boundaries (kinks of the knot grid)
+    assert smooth.mean() > 0.9
+    np.testing.assert_allclose(fd[smooth], hdd[1:-1][smooth], atol=0.2)
+    np.testing.assert_allclose(u[:, 2], r.plan.mass_kg * (GRAVITY_MPS2 + hdd[: len(u)]))
+
+
+def test_heel_toe_cop_reference_follows_the_cues():
+    r = _plan(heel_toe_cop_reference=True)
+    flat = _plan()
+    assert not np.allclose(r.problem.uref[:, :2], flat.problem.uref[:, :2])
+
+
+def test_invalid_swing_fractions_are_refused():
+    with pytest.raises(ValueError):
+        PlannerConfig(swing_apex_fraction=0.8, swing_descent_fraction=0.5)
+
+
+def test_set_overrides():
+    got = planner_overrides(["horizon_steps=5", "heel_toe_cop_reference=true", "foot_pitch_source=terrain"])
+    assert got == {"horizon_steps": 5, "heel_toe_cop_reference": True, "foot_pitch_source": "terrain"}
+    with pytest.raises(SystemExit):
+        planner_overrides(["no_such_field=1"])
+    cfg = load_config(**controller_overrides(["contact.toe_off_free_pitch=true",
+                                              "contact.toe_support_length_m=0.03"]))
+    assert cfg.contact.toe_off_free_pitch and cfg.contact.toe_support_length_m == 0.03
+    with pytest.raises(ConfigError):
+        load_config(**controller_overrides(["contact.nope=1"]))
+
+
+def test_long_step_scenario_options_are_valid():
+    PlannerConfig(**scenarios.LONG_STEP_PLANNER)
+    load_config(**scenarios.LONG_STEP_CONTROLLER)
+    args = scenarios._set_args(scenarios.LONG_STEP_CONTROLLER)
+    assert args[:2] == ("--set", "contact.toe_off_free_pitch=true")
