@@ -308,7 +308,13 @@ class Planner:
             ph0.cop_foot[landed.foot] = heel_cop
             ph0.cop_foot[1 - landed.foot] = toe_cop
             ph0.toe_off = True
-            cur_q[landed.foot] = ph0.quat_world_foot_end[landed.foot]
+            # the landed foot rolls flat about its heel (II-E 1): plan from that flat pose, not from
+            # the measured pitched one (whose sole centre is raised and would lift the COM reference)
+            lf = landed.foot
+            heel_w = cur_p[lf] + quat_to_matrix(cur_q[lf]) @ heel_pt
+            cur_q[lf] = ph0.quat_world_foot_end[lf]
+            cur_p[lf] = heel_w - quat_to_matrix(cur_q[lf]) @ heel_pt
+            ph0.p_world_foot_end[lf] = cur_p[lf]
         phases.append(ph0)
         t += d0
 
@@ -330,20 +336,30 @@ class Planner:
             if cfg.swing_height_profile == "chord":
                 z_up, z_dn = self._chord_swing_z(pa, qa, c, q_land, Tss)
                 z_ap = quintic_eval(z_dn, 0.0)[0]
+                t_up = t_dn = half
             else:
                 z_ap = self._apex(pa, c)
-                z_up = quintic_rest_to_rest(pa[2], z_ap, half)
-                z_dn = quintic_rest_to_rest(z_ap, c[2], half)
-            p_mid = np.array([quintic_eval(cx, half)[0], quintic_eval(cy, half)[0], z_ap])
+                # lift to the apex by t_up, hold it until t_dn, descend to the touchdown (half and half
+                # by default, no hold): a late descent keeps the foot high while the hips catch up with
+                # a long step, so the stretched swing leg does not bring the foot down early and short
+                t_up = cfg.swing_apex_fraction * Tss
+                t_dn = max(t_up, cfg.swing_descent_fraction * Tss)
+                z_up = quintic_rest_to_rest(pa[2], z_ap, t_up)
+                z_dn = quintic_rest_to_rest(z_ap, c[2], Tss - t_dn)
+            p_up = np.array([quintic_eval(cx, t_up)[0], quintic_eval(cy, t_up)[0], z_ap])
+            p_dn = np.array([quintic_eval(cx, t_dn)[0], quintic_eval(cy, t_dn)[0], z_ap])
             q_mid = slerp(qa, q_land, 0.5)
             torso_end = self._torso_quat(mean_yaw(step.yaw, yaw_of_quat(cur_q[s])), fplan.torso_pitch)
             torso_mid = slerp(torso, torso_end, 0.5)
             support = s + 1
-            for k, (ts, te, p0, q0, p1, q1, tq0, tq1, coeffs) in enumerate((
-                (t, t + half, pa, qa, p_mid, q_mid, torso, torso_mid, (cx, cy, z_up)),
-                (t + half, t + Tss, p_mid, q_mid, c, q_land, torso_mid, torso_end,
-                 (quintic_shift(cx, half), quintic_shift(cy, half), z_dn)),
-            )):
+            segments = [(t, t + t_up, pa, qa, p_up, q_mid, torso, torso_mid, (cx, cy, z_up))]
+            if t_dn > t_up + 1e-9:  # the hold at the apex
+                z_hold = np.array([z_ap, 0.0, 0.0, 0.0, 0.0, 0.0])
+                segments.append((t + t_up, t + t_dn, p_up, q_mid, p_dn, q_mid, torso_mid, torso_mid,
+                                 (quintic_shift(cx, t_up), quintic_shift(cy, t_up), z_hold)))
+            segments.append((t + t_dn, t + Tss, p_dn, q_mid, c, q_land, torso_mid, torso_end,
+                             (quintic_shift(cx, t_dn), quintic_shift(cy, t_dn), z_dn)))
+            for k, (ts, te, p0, q0, p1, q1, tq0, tq1, coeffs) in enumerate(segments):
                 ph = WalkingPhase(ts, te, support, f, gi, cur_p.copy(), cur_q.copy(), cur_p.copy(),
                                   cur_q.copy())
                 ph.p_world_foot[f] = p0
@@ -353,7 +369,11 @@ class Planner:
                 ph.swing_coeffs = np.array(coeffs)
                 ph.quat_world_torso_start = tq0
                 ph.quat_world_torso_end = tq1
-                ph.heel_strike = bool(heel_toe and k == 1)
+                ph.heel_strike = bool(heel_toe and k == len(segments) - 1)
+                if heel_toe and k == 2:
+                    # with a hold at the apex the stance foot's CoP cue rolls to its toe over the hold
+                    # and stays there during the descent (heel-off before the toe push-off, II-E 2)
+                    ph.cop_foot[s] = toe_cop
                 phases.append(ph)
             t += Tss
             torso = torso_end
@@ -406,6 +426,39 @@ class Planner:
         yaw = yaw_of_quat(quat_world_foot)
         return d * np.array([math.cos(yaw), math.sin(yaw)])
 
+    def _com_height(self, phases: list[WalkingPhase], t: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """COM height reference above the support at the knot times t [m]: com_height_m, or with
+        com_height_double_support_m set, that height in the double supports rising to com_height_m at
+        the middle of each single support (sin^2 of the share of the step's single support).
+        Returns the height, its rate and its acceleration (for u*'s Fz) on the knots."""
+        cfg = self.config
+        h_ds = cfg.com_height_double_support_m
+        hd, hdd = np.zeros(t.shape), np.zeros(t.shape)
+        if h_ds is None:
+            return np.full(t.shape, cfg.com_height_m), hd, hdd
+        h = np.full(t.shape, float(h_ds))
+        i = 0
+        while i < len(phases):
+            if phases[i].stance_foot < 0:
+                i += 1
+                continue
+            j = i  # the single-support phases of one step: i..j
+            while j + 1 < len(phases) and phases[j + 1].stance_foot == phases[i].stance_foot \
+                    and phases[j + 1].step_index == phases[i].step_index:
+                j += 1
+            ta, tb = phases[i].t_start_s, phases[j].t_end_s
+            sel = (t >= ta) & (t < tb)
+            if tb > ta and sel.any():
+                # H sin^2(pi s) = H (1 - cos(2 pi s)) / 2, s = (t - ta) / T, and its time derivatives
+                H, w = cfg.com_height_m - h_ds, 2.0 * np.pi / (tb - ta)
+                ph = w * (t[sel] - ta)
+                h[sel] += 0.5 * H * (1.0 - np.cos(ph))
+                hd[sel] = 0.5 * H * w * np.sin(ph)
+                hdd[sel] = 0.5 * H * w * w * np.cos(ph)
+            i = j + 1
+        return h, hd, hdd
+
     # ---------------------------------------------------------------- references
     def references(self, phases: list[WalkingPhase], N: int, from_standing: bool
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -419,6 +472,7 @@ class Planner:
         idx = np.clip(np.searchsorted(starts, t + 1e-9, side="right") - 1, 0, len(phases) - 1)
         pts = np.empty((N + 1, 3))
         pz = np.empty(N + 1)
+        cues = cfg.heel_toe_cop_reference and any(p.heel_strike or p.toe_off for p in phases)
         for i, ph in enumerate(phases):
             sel = idx == i
             if not np.any(sel):
@@ -426,12 +480,25 @@ class Planner:
             s = ph.stance_foot
             if s >= 0:
                 pts[sel, :2] = ph.p_world_foot[s][:2] + self._cop_offset(ph.quat_world_foot[s])
+                if cues:
+                    tau = np.clip((t[sel] - ph.t_start_s) / ph.duration, 0.0, 1.0) if ph.duration > 0 else 0.0
+                    c1 = phases[i + 1].cop_foot[s] if i + 1 < len(phases) else ph.cop_foot[s]
+                    cx = ph.cop_foot[s][0] + tau * (c1[0] - ph.cop_foot[s][0])
+                    cy = ph.cop_foot[s][1] + tau * (c1[1] - ph.cop_foot[s][1])
+                    R = quat_to_matrix(ph.quat_world_foot[s])
+                    pts[sel, :2] = ph.p_world_foot[s][:2] + np.outer(cx, R[:2, 0]) + np.outer(cy, R[:2, 1])
                 pz[sel] = ph.p_world_foot[s][2]
                 continue
             a, b = ds_ramp_endpoints(phases, i)
             feet = ph.p_world_foot_end.copy()
             for f in (0, 1):
-                feet[f, :2] += self._cop_offset(ph.quat_world_foot_end[f])
+                if cues:  # the trailing foot's CoP at the start, the landing foot's at the end (II-E)
+                    c = ph.cop_foot[f] if f == a else (phases[i + 1].cop_foot[f] if i + 1 < len(phases)
+                                                       else ph.cop_foot[f])
+                    R = quat_to_matrix(ph.quat_world_foot_end[f])
+                    feet[f, :2] += c[0] * R[:2, 0] + c[1] * R[:2, 1]
+                else:
+                    feet[f, :2] += self._cop_offset(ph.quat_world_foot_end[f])
             # between the soles (standing start, final rest): the sole centres' midpoint, no offset
             mid = 0.5 * (ph.p_world_foot_end[0] + ph.p_world_foot_end[1])
             pa = mid if (a is None or (i == 0 and from_standing)) else feet[a]
@@ -446,10 +513,12 @@ class Planner:
         pts[:, 2] = pz
         Xref = np.zeros((N + 1, 6))
         Xref[:, :2] = pts[:, :2]
-        Xref[:, 2] = pz + cfg.com_height_m
+        h, hd, hdd = self._com_height(phases, t)
+        Xref[:, 2] = pz + h
+        Xref[:, 5] = hd
         uref = np.empty((N, 3))
         uref[:, :2] = pts[:N, :2]
-        uref[:, 2] = m * GRAVITY_MPS2
+        uref[:, 2] = m * (GRAVITY_MPS2 + hdd[:N])  # the Fz of the height reference (m g if constant)
         return Xref, uref, pz, pts
 
     # ---------------------------------------------------------------- warm start

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from services.controller.config import ContactConfig
-from services.controller.contact import TOE, ContactManager
+from services.controller.contact import FREE_PITCH, TOE, ContactManager
 from services.controller.references import TickReference
 
 MASS = 100.0
@@ -97,3 +97,14 @@ def test_only_support_foot_is_never_lifted_off():
     assert d[0].in_contact and d[0].touchdown
     d = cm.update(0.62, ref((True, False)), np.array([400.0, W]))
     assert not d[1].in_contact  # now the scheduled lift-off goes ahead
+
+
+def test_free_pitch_toe_off_on_the_toe_strip():
+    """II-E 2, the "more elegant approach": no pitch row, the CoP within the toe strip."""
+    cfg = ContactConfig(toe_off_free_pitch=True, toe_support_length_m=0.03)
+    cm = ContactManager(cfg, MASS, 0.3)
+    cm.update(0.0, ref((True, True)), np.array([W / 2, W / 2]))
+    d = cm.update(0.1, ref((True, True), toe=(False, True)), np.array([W / 2, W / 2]))
+    assert d[1].angular == FREE_PITCH and d[1].ref_x == cm.x_toe
+    assert d[1].cop_x_min == cm.x_toe - 0.03
+    assert d[0].cop_x_min == cm.x_heel  # a flat foot: the whole sole
