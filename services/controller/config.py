@@ -72,11 +72,10 @@ class Gains:
     stance_leg_kd: float = 0.0  # explicit stance-leg joint damping in the command (IV-E) [N m s/rad]
     swing_friction_comp: float = 1.0  # dry-friction feedforward on swing-leg joints (not in the paper) [N m]
     # x the model's viscous joint damping, added to the QP's bias forces h (0: off). Measured in the
-    # in-process walk with 1.0: swing feet land flat (toe-up error 0.02 rad, not 0.15) and on time, a
-    # 24-step flat walk completes (falls at step 12-15 without) and rough seed 2 walks 44/44 (falls at
-    # 5.5 m without); but the stairs walk then falls (the trailing foot spins on its toe at lift-off),
-    # so it is not yet the default.
-    joint_damping_comp: float = 0.0
+    # in-process walk: with 1.0 swing feet land flat (toe-up error 0.02 rad, not 0.15) and on time; a
+    # 24-step flat walk completes (it fell at step 12-15 with 0) and rough seed 2 walks 44/44 (fell
+    # at 5.5 m with 0). The stairs scenario needed a quicker swing lift with it (scenarios.py).
+    joint_damping_comp: float = 1.0
     friction_comp_horizon_s: float = 0.05  # direction from the planned velocity v + qdd * this [s]
     friction_comp_vel_eps: float = 0.05  # tanh smoothing of the direction [rad/s]
     toe_off_pitch_acc: float = 20.0  # toe push-off: desired foot pitch acceleration (II-E.2) [rad/s^2]

@@ -236,6 +236,8 @@ def _default_goal(name: str, opts: dict) -> float:
 #   * a 0.2 rad heel strike (0.25: the heel bounced off and the foot slapped flat ~6 cm forward of
 #     its foothold; 0.15: the swing leg falls short again), and a 0.10 s double support;
 #   * a 1.5 s final double support: stopping from ~1 m/s in 1.0 s ran the COM past the feet.
+STAIRS_PLANNER_ARGS = ("--swing-clearance", "0.07", "--set", "swing_apex_fraction=0.35",
+                       "--set", "swing_descent_fraction=0.6")
 LONG_STEP_PLANNER = {"com_height_m": 0.86, "com_height_double_support_m": 0.74, "horizon_steps": 5,
                      "swing_apex_fraction": 0.5, "swing_descent_fraction": 0.8, "swing_clearance_m": 0.15,
                      "heel_strike_pitch_rad": 0.2, "heel_toe_cop_reference": True,
@@ -306,10 +308,13 @@ SCENARIOS: dict[str, Callable] = {
     # stairs: one foot per tread, so each swing rises 0.4 m; with the default 0.10 m apex above the
     # higher tread the swing knee folded to 2.28 rad (limit 2.36): the joint-limit push-back (IV-F)
     # then jolted the stance leg, the COM sagged 5 cm and the walk fell on estimated state (seed 1).
-    # 0.07 m (max knee 2.16 rad) still clears the nosing; seeds 1-4 walk on estimated state.
+    # 0.07 m (max knee 2.16 rad) still clears the nosing. The swing reaches its apex by 35 % of the
+    # swing and holds it to 60 %: with the default half-and-half rise the trailing foot, lifting off
+    # a lower tread with the body far ahead, dragged its toe and spun (0.1-0.18 rad of yaw) once the
+    # controller modelled the joint damping; measured in-process, seeds 1-3, both state sources, 7/7.
     "stairs": _walk(
         "climbing 0.2 m risers 0.4 m apart (A* footsteps)",
-        WalkDefaults(terrain="stairs", square_up=False, planner_args=("--swing-clearance", "0.07")),
+        WalkDefaults(terrain="stairs", square_up=False, planner_args=STAIRS_PLANNER_ARGS),
     ),
     # rough: footholds clear of block edges (a long, flat patch: sole + 10 cm, 6 mm residual) and a
     # higher swing (0.15 m) so the heel clears higher blocks behind a lower target; measured in the
@@ -325,7 +330,8 @@ SCENARIOS: dict[str, Callable] = {
     ),
     "ci_walk": _walk(
         "CI-sized walk: flat steps, then up two 0.2 m risers one foot per tread (A* footsteps)",
-        WalkDefaults(terrain="stairs", stair_count=2, goal_x=1.6, square_up=False),
+        WalkDefaults(terrain="stairs", stair_count=2, goal_x=1.6, square_up=False,
+                     planner_args=STAIRS_PLANNER_ARGS),
     ),
     "push": _walk("flat walk pushed sideways mid-stride", WalkDefaults(push_mid_stride=(4, 120.0, 0.1))),
     "one_foot": _balance(
