@@ -5,7 +5,8 @@ build/estimator_logs/ (estimator_logs.py). The walking check runs on the walking
 $ESTIMATOR_WALK_LOG (an .npz in the estimator_logs format, or an LCM log with ATLAS_SENSORS and
 ATLAS_GROUND_TRUTH, e.g. a scenario run's lcm.log), else build/estimator_logs/walk.{npz,lcmlog} if
 present, else a walk recorded in process (services.scenario.inproc.run_walk: the flat scenario's
-$ESTIMATOR_WALK_STEPS footsteps, 10 by default, ~30 s to record, then cached).
+$ESTIMATOR_WALK_STEPS footsteps, 24 by default (10.8 m, issue 6's 10 m walk), ~60 s to record, then
+cached).
 """
 
 from __future__ import annotations
@@ -176,7 +177,7 @@ def _walk_log_path() -> Path | None:
 def walk_log():
     path = _walk_log_path()
     if path is None:
-        steps = int(os.environ.get("ESTIMATOR_WALK_STEPS", "10"))
+        steps = int(os.environ.get("ESTIMATOR_WALK_STEPS", "24"))
         return f"in-process walk, {steps} steps", L.load_walk(steps)
     if path.suffix == ".npz":
         with np.load(path) as f:
@@ -187,14 +188,14 @@ def walk_log():
 @needs_sim
 def test_walking_accuracy(walk_log):
     """Issue 6 walking check: horizontal RMSE (relative to the start) < 5 cm, height < 2 cm,
-    velocity RMSE < 0.1 m/s, on a walking run (the paper's 10 m walk; 10 x 0.45 m steps, ~4 m,
-    by default) with sensor noise on."""
+    velocity RMSE < 0.1 m/s, on a walking run over 10 m (24 x 0.45 m steps by default) with sensor
+    noise on."""
     name, log = walk_log
     assert len(log["utime"]) > 1000, f"{name}: only {len(log['utime'])} paired ticks"
     assert not log["gt_fell"].any(), f"{name}: the robot fell"
     res = L.run_estimator(log)
     err = L.errors(log, res, skip=SETTLE)
-    assert err["distance_m"] > 3.0, f"{name}: the robot walked {err['distance_m']:.2f} m only"
+    assert err["distance_m"] > 10.0, f"{name}: the robot walked {err['distance_m']:.2f} m only"
     assert err["horizontal_rmse_m"] < 0.05, err
     assert err["height_rmse_m"] < 0.02, err
     assert err["velocity_rmse_mps"] < 0.1, err
