@@ -207,3 +207,36 @@ def test_walking_accuracy(walk_log):
     assert (res["contact"][SETTLE:] == log["gt_contact"][SETTLE:]).mean() > 0.95
     fz_err = np.abs(res["force_z"][SETTLE:] - log["gt_wrench"][SETTLE:, :, 2])
     assert np.median(fz_err) < 10.0, np.median(fz_err)
+
+
+@needs_sim
+def test_rolling_feet_are_anchored_at_their_centre_of_pressure():
+    """Heel strike and toe push-off (II-E; the long_steps options, 0.8 m steps): a rolling stance foot
+    keeps its CoP still, not its sole centre. Anchored at the F/T CoP the estimate stays within
+    1.5 cm RMSE; anchored at the sole centre it is several times worse (3 cm when measured)."""
+    from services.common import atlas_model
+    from services.controller.config import load_config
+    from services.footsteps.core import straight
+    from services.planner.config import PlannerConfig
+    from services.scenario import scenarios as sc
+    from services.scenario.inproc import run_walk
+
+    rec = []
+    planner = PlannerConfig(mass_kg=atlas_model.total_mass(), **sc.LONG_STEP_PLANNER)
+    controller = load_config(**sc.LONG_STEP_CONTROLLER)
+    res = run_walk(straight(6, 0.8, 0.22, start_x=0.076), 0.8, sc.LONG_STEP_DOUBLE_SUPPORT_S, True,
+                   noise=True, seed=1, planner_config=planner, controller_config=controller,
+                   record=lambda s, g: rec.append((s, g.q.copy())))  # fmt: skip
+    assert not res.fell and len(res.touchdowns) >= 6
+    rmse = {}
+    for cop in (False, True):
+        est = Estimator(EstimatorConfig(anchor_at_cop=cop))
+        err = []
+        for s, q in rec:
+            st, _ = est.step(s)
+            assert st is not None and np.all(np.isfinite(st.q))
+            err.append(np.asarray(st.q[:2]) - q[:2])
+        e = np.asarray(err)[SETTLE:]
+        rmse[cop] = float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
+    assert rmse[True] < 0.015, rmse
+    assert rmse[True] < 0.5 * rmse[False], rmse
