@@ -26,8 +26,9 @@ Xinjilefu et al.; the filter family of Bloesch et al. 2012). This core decouples
    halve it, adds ~3 ms of lag to the stance-leg damping of paper Section IV. On hardware with
    noisier rates, set the cutoff (the filtered rates then also feed the standing-still test).
 
-Stationary point of a stance foot: its centre of pressure from the ankle F/T sensor (c = (-My, Mx)
-/ Fz in the sole frame, clipped to the sole; the sole centre below `cop_min_fz`). On a flat foot any
+Stationary point of a stance foot: its sole centre, or with `anchor_at_cop` its centre of pressure
+from the ankle F/T sensor (c = (-My, Mx) / Fz in the sole frame, clipped to the sole; the sole
+centre below `cop_min_fz`). On a flat foot any
 point of the sole is still; while a foot rolls on its heel or toe (II-E heel strike, toe push-off)
 only the CoP is. The remembered world point moves with c (by R_W_sole dc) while the foot is anchored;
 its velocity is the material point's, v_sole + w_sole x r. Measured on a 0.8 m heel-toe walk: 4.6 mm
@@ -109,11 +110,14 @@ class EstimatorConfig:
     # after a sensor gap the predicted base velocity is poor: no foot is called slipping for this
     # many ticks (module docstring, item 3) [ticks]
     gap_slip_holdoff_ticks: int = 50
-    # Stationary point of a stance foot (module docstring, item 3): its centre of pressure from the
-    # ankle F/T (c = (-My, Mx) / Fz in the sole frame, clipped to the sole) when the foot carries more
-    # than cop_min_fz, else the sole centre. A foot rolling on its heel or toe (II-E) keeps its CoP
-    # still, not its sole centre.
-    anchor_at_cop: bool = True
+    # Stationary point of a stance foot (module docstring): its centre of pressure from the ankle F/T
+    # (c = (-My, Mx) / Fz in the sole frame, clipped to the sole) when the foot carries more than
+    # cop_min_fz, else the sole centre. A foot rolling on its heel or toe (II-E) keeps its CoP still,
+    # not its sole centre: 4.6 mm against 31 mm RMSE on a 0.8 m heel-toe walk. Not the default yet:
+    # the estimate is as good either way on flat-footed walks, but the rough walk (seed 1) fell near
+    # its end with it (estimate error still mm-level: the walk is that sensitive), and walked 45/45
+    # without it.
+    anchor_at_cop: bool = False
     cop_min_fz: float = 50.0  # [N]
 
     def __post_init__(self):
