@@ -427,8 +427,10 @@ class Estimator:
             d = v_W + Rv[i]  # predicted world velocity of the anchor point [m/s]
             if foot.update_anchor(math.sqrt(float(d @ d)), allow_slip=self._slip_holdoff == 0) == "slip":
                 self.counters[SLIP_COUNTERS[i]] += 1
-            if not was_anchored:  # not (yet) a stationary point: its foothold follows the kinematics,
-                # also on the tick it anchors, so that it is the point of this tick's CoP
+            # not (yet) a stationary point: its foothold follows the kinematics; with anchor_at_cop also
+            # on the tick it anchors, so that it is the point of this tick's CoP (which chatters by cm
+            # while a foot settles)
+            if not foot.anchored or (not was_anchored and self.config.anchor_at_cop):
                 self.p_W_foot[i] = p_W + Rp[i]
 
         # ---- 3b. kinematic measurement from the anchored feet, weighted by their normal forces
