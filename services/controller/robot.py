@@ -126,6 +126,7 @@ class Kinematics:
         # orientation-tracking torque: left out, it tilted the landing foot toe-up by 0.15 rad.
         self._damping = joint_damping_scale * np.asarray(self.model.damping, dtype=float)
         self._use_damping = joint_damping_scale != 0.0
+        self._h_damp = np.zeros(nv)  # D v buffer (no allocation per tick)
         # Views used by update(): the world-aligned foot Jacobians are R @ (local linear, local angular),
         # computed for both feet and both halves in one batched product.
         self._R4 = self.R_W_foot[:, None]  # (2, 1, 3, 3)
@@ -141,7 +142,8 @@ class Kinematics:
         self.M[:] = d.M.T  # d.M is full, symmetric and column-major: its transpose is a plain copy
         self.h[:] = d.nle
         if self._use_damping:
-            self.h += self._damping * v
+            np.multiply(self._damping, v, out=self._h_damp)
+            self.h += self._h_damp
         oMf = d.oMf
         for i, fid in enumerate(self.foot_ids):
             X = oMf[fid]
