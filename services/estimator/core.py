@@ -404,22 +404,22 @@ class Estimator:
                 fz[i] = max(0.0, self._f_total_z - other if other is not None else 0.5 * self._f_total_z)
         p_W = self.base.p_W
         v_W = self.base.v_W
-        # anchor points: the CoP of a loaded foot, else the sole centre (config anchor_at_cop)
-        r_P = np.zeros((2, 3))  # sole centre -> anchor point, pelvis frame [m]
-        for i in range(2):
-            cop = np.zeros(3)
-            if self.config.anchor_at_cop:
+        if self.config.anchor_at_cop:  # anchor points: the CoP of a loaded foot, else the sole centre
+            r_P = np.zeros((2, 3))  # sole centre -> anchor point, pelvis frame [m]
+            for i in range(2):
+                cop = np.zeros(3)
                 w6 = s.wrench_foot_ft[i]
                 if ft_ok[i] and w6[2] > self.config.cop_min_fz:
                     cop[:2] = np.clip((-w6[4] / w6[2], w6[3] / w6[2]), -self._half_sole, self._half_sole)
-            r_P[i] = self.R_P_sole[i] @ cop
-            if self.feet[i].anchored:  # a flat foot: the remembered point moves with the anchor
-                self.p_W_foot[i] += R @ (self.R_P_sole[i] @ (cop - self.c_anchor[i]))
-            self.c_anchor[i] = cop
-        p_P_pt = self.p_P_sole + r_P
-        v_P_pt = self.v_P_sole + np.cross(self.w_P_sole, r_P)
-        Rp = p_P_pt @ R.T  # rows: R p_P_anchor_i [m]
-        Rv = v_P_pt @ R.T  # rows: R (omega x p_P_anchor_i + J_i qdot) [m/s]
+                r_P[i] = self.R_P_sole[i] @ cop
+                if self.feet[i].anchored:  # a flat foot: the remembered point moves with the anchor
+                    self.p_W_foot[i] += R @ (self.R_P_sole[i] @ (cop - self.c_anchor[i]))
+                self.c_anchor[i] = cop
+            Rp = (self.p_P_sole + r_P) @ R.T  # rows: R p_P_anchor_i [m]
+            Rv = (self.v_P_sole + np.cross(self.w_P_sole, r_P)) @ R.T  # R (omega x p_P + J qdot) [m/s]
+        else:
+            Rp = self.p_P_sole @ R.T  # rows: R p_P_sole_i [m]
+            Rv = self.v_P_sole @ R.T  # rows: R (omega x p_P_sole_i + J_i qdot) [m/s]
         for i, foot in enumerate(self.feet):
             was_anchored = foot.anchored
             if foot.update(fz[i]):
