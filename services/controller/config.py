@@ -107,12 +107,7 @@ class ContactConfig:
     # drops the pitch row of the trailing foot's angular task (the paper's "more elegant approach":
     # the QP chooses the pitch) with the reference point and desired CoP at the toe.
     toe_off_free_pitch: bool = False
-    # Heel-off before the toe push-off (II-E 2, started in single support): once the plan's desired
-    # CoP of a flat stance foot has rolled forward past this x of the sole frame, the pitch row of
-    # its angular task is dropped and its reference point moves to the toe, so the heel can rise and
-    # the hips pass further ahead of the stance ankle (long steps). Default: never [m].
-    heel_off_cop_x_m: float = 1.0
-    # Toe push-off / heel-off support (III-C, II-E 2): the CoP of such a foot is kept within this
+    # Toe push-off support (III-C, II-E 2): the CoP of such a foot is kept within this
     # much of the toe edge, so the QP's wrench is one the foot can exert while it rotates about
     # its toe (0: the whole sole) [m].
     toe_support_length_m: float = 0.0

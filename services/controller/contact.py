@@ -145,10 +145,6 @@ class ContactManager:
             d.ref_x = self.x_toe
             d.cop_x_min = self.x_min_toe
             cop[0] = self.x_toe
-        elif cop[0] >= cfg.heel_off_cop_x_m and not landing:
-            d.angular = FREE_PITCH  # heel-off: the CoP cue rolls to the toe, pitch left to the QP
-            d.ref_x = self.x_toe
-            d.cop_x_min = self.x_min_toe
         elif self.heel[i] and since < cfg.heel_to_mid_s:
             s = since / cfg.heel_to_mid_s
             x = self.x_heel + s * (cop[0] - self.x_heel)
