@@ -78,6 +78,19 @@ class Gains:
     joint_damping_comp: float = 1.0
     friction_comp_horizon_s: float = 0.05  # direction from the planned velocity v + qdd * this [s]
     friction_comp_vel_eps: float = 0.05  # tanh smoothing of the direction [rad/s]
+    # Lift-off blend (not in the paper): the swing spline starts at the foot pose the plan had at its
+    # touchdown (flat), but after a toe push-off the foot leaves the ground pitched toe-down and
+    # raised about its toe. The pose error measured at lift-off is added to the spline and faded out
+    # over this time with a quintic (position, velocity and acceleration consistent), so the PD does
+    # not snap the foot flat (measured on 0.8 m steps: the snap drove the swing ankle into its
+    # plantar-flexion limit and the QP kicked the COM up at 14 m/s^2) (0: off) [s]
+    liftoff_blend_s: float = 0.0
+    # Swing-foot orientation weight ramp (not in the paper): over the first this share of a swing the
+    # weight of the swing foot's angular rows grows from 0 to w_footdd (linearly in the weight), so
+    # that the foot's orientation, which matters at landing, does not compete with the COM and the
+    # ankle's joint-limit push-back after a toe push-off, when the trailing shank is steeply
+    # inclined and a flat foot is beyond the ankle's range (0: off) [-]
+    swing_orientation_ramp: float = 0.0
     toe_off_pitch_acc: float = 20.0  # toe push-off: desired foot pitch acceleration (II-E.2) [rad/s^2]
     joint_limit_gain: float = 10.0  # the 10 of qdd* = -10 tan(pi (s - 0.5)) (IV-F) [rad/s^2]
     joint_limit_margin: float = 0.05  # push-back active when s < margin or s > 1 - margin [-]
@@ -111,6 +124,12 @@ class ContactConfig:
     # much of the toe edge, so the QP's wrench is one the foot can exert while it rotates about
     # its toe (0: the whole sole) [m].
     toe_support_length_m: float = 0.0
+    # Heel-strike support (III-C, II-E 1): for heel_to_mid_s after a heel-strike touchdown the foot's
+    # heel point is held with its pitch free and the CoP kept within this much of the heel edge,
+    # instead of the CoP cue moving heel -> middle over the whole sole (0: off). Measured on 0.8 m
+    # steps: with the whole sole allowed, the QP planned a wrench the heel edge cannot exert, the sim's
+    # contact force fell to zero within 60 ms of the touchdown and the foot was flung 7 cm forward [m]
+    heel_support_length_m: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -44,6 +44,7 @@ class FootDecision:
     liftoff_held: bool = False  # scheduled lift-off refused: the other foot is not in contact
     touchdown: bool = False  # touchdown detected at this tick
     cop_x_min: float = -np.inf  # lower bound of the CoP x in the sole frame [m] (set by ContactManager)
+    cop_x_max: float = np.inf  # upper bound of the CoP x in the sole frame [m] (heel-strike support)
 
 
 class ContactManager:
@@ -57,6 +58,9 @@ class ContactManager:
         # support polygon's back edge: the sole's, or the toe strip during a toe push-off (II-E 2)
         toe_strip = cfg.toe_support_length_m
         self.x_min_toe = self.x_toe - toe_strip if toe_strip > 0 else self.x_heel
+        # heel strike: the support polygon's front edge while the landing foot rolls on its heel
+        heel_strip = cfg.heel_support_length_m
+        self.x_max_heel = self.x_heel + heel_strip if heel_strip > 0 else self.x_toe
         self.in_contact = np.zeros(2, dtype=bool)
         self.t_touchdown = np.full(2, -np.inf)
         self.t_loaded = np.full(2, np.inf)
@@ -145,6 +149,13 @@ class ContactManager:
             d.ref_x = self.x_toe
             d.cop_x_min = self.x_min_toe
             cop[0] = self.x_toe
+        elif self.heel[i] and since < cfg.heel_to_mid_s and cfg.heel_support_length_m > 0:
+            # Heel-strike support (II-E 1): the foot touches with its heel edge only and rolls flat
+            # about it, so the QP holds the heel point (pitch free) and keeps the CoP on the heel strip.
+            cop[0] = self.x_heel
+            d.ref_x = self.x_heel
+            d.cop_x_max = self.x_max_heel
+            d.angular = FREE_PITCH
         elif self.heel[i] and since < cfg.heel_to_mid_s:
             s = since / cfg.heel_to_mid_s
             x = self.x_heel + s * (cop[0] - self.x_heel)

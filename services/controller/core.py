@@ -18,6 +18,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import pinocchio as pin
 
 from services.controller import tasks
 from services.controller.config import ControllerConfig
@@ -103,6 +104,9 @@ class Controller:
         self.F_prev = np.zeros((2, 6))
         self.R_landing = [None, None]  # last swing-reference orientation of each foot
         self._last_swing: list[SwingSample | None] = [None, None]  # last swing sample of each foot
+        # Lift-off blend: contact flag of the last tick, and per foot (t_liftoff, dp, dr) or None.
+        self._was_in_contact = [True, True]
+        self._liftoff: list[tuple | None] = [None, None]
         self.last_command: Command | None = None
         self.fallback_count = 0
         self.rejected_count = 0
@@ -190,6 +194,47 @@ class Controller:
             elif decisions[i].in_contact:
                 self._last_swing[i] = None
 
+    def _liftoff_blend(self, t: float, ref: TickReference, decisions) -> None:
+        """Swing start from the measured pose (gains.liftoff_blend_s): at the tick a foot leaves its
+        contact with a swing scheduled, the offsets dp = p - p*, dr = log(R R*^T) (world) between the
+        measured sole pose and the spline sample are stored; for the next T seconds the sample becomes
+        p* + b dp, R* <- exp(b dr) R*, with b = 1 - s(tau), s the rest-to-rest quintic, tau = (t -
+        t_lo) / T, and its derivatives b', b'' added to the velocities and accelerations."""
+        T = self.cfg.gains.liftoff_blend_s
+        for i in range(2):
+            d = decisions[i]
+            s = ref.swing[i]
+            if d.in_contact or s is None:
+                if d.in_contact:
+                    self._liftoff[i] = None
+                self._was_in_contact[i] = bool(d.in_contact)
+                continue
+            if T <= 0.0:
+                self._was_in_contact[i] = False
+                continue
+            if self._was_in_contact[i]:
+                kin = self.kin
+                dr = pin.log3(kin.R_W_foot[i] @ s.R.T)
+                self._liftoff[i] = (t, kin.p_W_foot[i] - s.p, dr)
+            self._was_in_contact[i] = False
+            lo = self._liftoff[i]
+            if lo is None:
+                continue
+            tau = (t - lo[0]) / T
+            if tau >= 1.0:
+                self._liftoff[i] = None
+                continue
+            t2 = tau * tau
+            b = 1.0 - t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2)
+            bd = -30.0 * t2 * (1.0 - tau) ** 2 / T
+            bdd = -60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / (T * T)
+            dp, dr = lo[1], lo[2]
+            E = pin.exp3(b * dr)
+            w_rot = bd * dr
+            w = w_rot + E @ s.w
+            wd = bdd * dr + E @ s.wd + tasks.cross(w_rot, E @ s.w)
+            ref.swing[i] = SwingSample(s.p + b * dp, s.v + bd * dp, s.a + bdd * dp, E @ s.R, w, wd)
+
     def step(self, state, reference=None) -> tuple[Command, Status]:
         t_start = time.perf_counter()
         st = Status(solver=self.solver.name, utime=int(getattr(state, "utime", 0)),
@@ -213,6 +258,7 @@ class Controller:
             ref = self._reference(reference, t)
             decisions = self.contacts.update(t, ref, force_z, self.F_prev[:, 2])
             self._late_landing_targets(ref, decisions)
+            self._liftoff_blend(t, ref, decisions)
             if self.use_reference_assembly:
                 prob = self._assemble_reference(q, v, ref, decisions)
                 qp = prob.build(self.form)
@@ -438,6 +484,7 @@ class Controller:
         for k, i in enumerate(contact_idx):
             u_F[r1 * k + 4] = dec[i].fz_max  # Fz upper bound (ramps)
             C_F[r1 * k + 6, 6 * k + 2] = max(self.d_lo[0], dec[i].cop_x_min)  # CoP x >= (toe push-off)
+            C_F[r1 * k + 5, 6 * k + 2] = min(self.d_hi[0], dec[i].cop_x_max)  # CoP x <= (heel strike)
         return IdProblem(M=kin.M, h=kin.h, Jc=S["Jc"], A_q=A_q, b_q=b_q, w_q=w_q, wq_diag=wq_diag,
                          qdd_star=qdd_star, A_F=A_F, b_F=b_F, w_F=S["w_F"], wF_diag=S["wF_diag"],
                          F_star=F_star, wtau=self._wtau, tau_star=tau_star, tau_min=self._tau_min,
@@ -483,7 +530,21 @@ class Controller:
                 self.R_landing[i] = s.R
         bq = self._bq_std
         np.subtract(x, kin.a_task, out=bq)
-        return kin.J_task, bq, self._wq_std[flags]
+        wq = self._wq_std[flags]
+        for i in range(2):
+            f = self._swing_ang_factor(ref, dec, i)
+            if f < 1.0:
+                if wq is self._wq_std[flags]:
+                    wq = wq.copy()
+                wq[9 + 6 * i : 12 + 6 * i] *= f
+        return kin.J_task, bq, wq
+
+    def _swing_ang_factor(self, ref: TickReference, dec: list[FootDecision], i: int) -> float:
+        """Share of w_footdd on the swing foot i's angular rows (gains.swing_orientation_ramp)."""
+        ramp = self.cfg.gains.swing_orientation_ramp
+        if ramp <= 0.0 or dec[i].in_contact or ref.swing[i] is None or dec[i].late:
+            return 1.0
+        return min(1.0, float(ref.swing_progress[i]) / ramp)
 
     def _task_rows_general(self, ref: TickReference, dec: list[FootDecision]):
         """Acceleration rows on qdd for any foot task (sole reference point off centre, free pitch, no
@@ -551,7 +612,8 @@ class Controller:
                                                 g.kp_swing, g.kd_swing) - b6[:3]
                 bq[r + 3 : r + 6] = tasks.orientation_pd(R, v6[3:], s.R, s.w, s.wd, g.kp_swing,
                                                          g.kd_swing) - b6[3:]
-                wq[r : r + 6] = w.w_footdd
+                wq[r : r + 3] = w.w_footdd
+                wq[r + 3 : r + 6] = w.w_footdd * self._swing_ang_factor(ref, dec, i)
                 self.R_landing[i] = s.R
                 r += 6
         return Aq[:r], bq[:r], wq[:r]
@@ -630,7 +692,8 @@ class Controller:
                                                 g.kp_swing, g.kd_swing) - b6[:3]
                 bq[r + 3 : r + 6] = tasks.orientation_pd(R, v6[3:], s.R, s.w, s.wd, g.kp_swing,
                                                          g.kd_swing) - b6[3:]
-                wq[r : r + 6] = w.w_footdd
+                wq[r : r + 3] = w.w_footdd
+                wq[r + 3 : r + 6] = w.w_footdd * self._swing_ang_factor(ref, dec, i)
                 self.R_landing[i] = s.R
                 r += 6
 
@@ -674,6 +737,7 @@ class Controller:
         for k, i in enumerate(contact_idx):
             u_F[self._C1.shape[0] * k + 4] = dec[i].fz_max  # Fz upper bound (ramps)
             S["C_F"][self._C1.shape[0] * k + 6, 6 * k + 2] = max(self.d_lo[0], dec[i].cop_x_min)
+            S["C_F"][self._C1.shape[0] * k + 5, 6 * k + 2] = min(self.d_hi[0], dec[i].cop_x_max)
         nF = S["nF"]
         Jc = kin.J_local_foot[S["idx"]].reshape(nF, self.nv)
         return IdProblem(M=kin.M, h=kin.h, Jc=Jc, A_q=Aq[:r], b_q=bq[:r], w_q=wq[:r], wq_diag=wq_diag,

@@ -75,6 +75,9 @@ def main(argv=None) -> int:
     ap.add_argument("--initial-y", type=float, default=0.0, help="pelvis y at start [m]")
     ap.add_argument("--joint-velocity-cutoff-hz", type=float, default=None,
                     help="joint-velocity low-pass cutoff [Hz], 0 = pass-through (default: EstimatorConfig)")
+    ap.add_argument("--anchor-at-cop", action="store_true",
+                    help="anchor a stance foot at its measured centre of pressure instead of its sole "
+                         "centre (EstimatorConfig.anchor_at_cop: for rolling feet, heel strike and toe-off)")
     ap.add_argument("--status-every", type=int, default=10,
                     help="publish ESTIMATOR_STATUS on the first and then every N-th tick, and on every tick "
                     "that is not ok (default 10: encoding the status costs ~60 us, a third of a tick's "
@@ -82,6 +85,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     log = lcm_util.setup_logging("estimator")
     config = EstimatorConfig(initial_x=args.initial_x, initial_y=args.initial_y)
+    if args.anchor_at_cop:
+        config = replace(config, anchor_at_cop=True)
     if args.joint_velocity_cutoff_hz is not None:
         config = replace(config, joint_velocity_cutoff_hz=args.joint_velocity_cutoff_hz)
     lc = lcm_util.make_lcm(args.lcm_url)

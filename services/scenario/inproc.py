@@ -44,7 +44,7 @@ def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain
              duration_s=None, start_s=0.5, seed=0, noise=False, pushes=(), controller_config=None,
              progress=False, stop_on_fall=True, com_height_m=None, planner_config=None,
              cop_offset_x_m=None, record=None, torso_pitch=0.0, state_source="ground_truth",
-             swing_height_profile=None) -> WalkResult:  # fmt: skip
+             swing_height_profile=None, estimator_overrides=None) -> WalkResult:  # fmt: skip
     """record: optional callable record(sensors, ground_truth) called once per tick with the sim's
     sensor sample (noise as configured) and ground truth of that tick, before the step (the
     estimator tests record walking logs with it).
@@ -87,7 +87,8 @@ def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain
         from services.planner.node import PinocchioStateAdapter
 
         gt0 = sim.ground_truth()
-        est = Estimator(EstimatorConfig(initial_x=float(gt0.q[0]), initial_y=float(gt0.q[1])))
+        est = Estimator(EstimatorConfig(initial_x=float(gt0.q[0]), initial_y=float(gt0.q[1]),
+                                        **(estimator_overrides or {})))
         adapter = PinocchioStateAdapter()
     plan = None
     next_step = 0
@@ -185,6 +186,33 @@ def plot(res: WalkResult, path: str) -> None:
     plt.close(fig)
 
 
+def _overrides(args, extra: dict) -> dict:
+    """Apply --controller-set / --planner-set (JSON values) on top of the configs chosen so far."""
+    import dataclasses
+    import json
+
+    from services.controller.config import ControllerConfig, _merge
+    from services.planner.config import PlannerConfig
+
+    out = {}
+    if args.controller_set:
+        sections: dict = {}
+        for item in args.controller_set:
+            key, _, val = item.partition("=")
+            sec, _, name = key.partition(".")
+            sections.setdefault(sec, {})[name] = json.loads(val)
+        base = extra.get("controller_config") or ControllerConfig()
+        out["controller_config"] = _merge(base, sections).validate()
+    if args.planner_set:
+        pc = extra.get("planner_config") or PlannerConfig(mass_kg=atlas_model.total_mass())
+        fields = {}
+        for item in args.planner_set:
+            key, _, val = item.partition("=")
+            fields[key] = json.loads(val)
+        out["planner_config"] = dataclasses.replace(pc, **fields)
+    return out
+
+
 def main(argv=None) -> int:
     from services.common.terrain import make_terrain
     from services.footsteps import astar
@@ -210,9 +238,16 @@ def main(argv=None) -> int:
     ap.add_argument("--cop-offset", type=float, default=None, help="planner CoP offset along the foot [m]")
     ap.add_argument("--state", default="ground_truth", choices=["ground_truth", "estimated"])
     ap.add_argument("--noise", action="store_true", help="sensor noise on (as the scenario's default)")
+    ap.add_argument("--seed", type=int, default=0, help="sim seed (sensor noise)")
     ap.add_argument("--long-step-options", action="store_true",
                     help="the planner / controller options and double support of the long_steps and fast"
                          " scenarios (scenarios.LONG_STEP_*); implies --heel-toe")
+    ap.add_argument("--controller-set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                    help="controller config override (value as JSON), e.g. weights.w_pelvis_wd=0.3")
+    ap.add_argument("--estimator-set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="estimator config override (value as JSON), e.g. anchor_at_cop=true")
+    ap.add_argument("--planner-set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="planner config override (value as JSON), e.g. swing_clearance_m=0.12")
     args = ap.parse_args(argv)
     import pinocchio as pin
 
@@ -241,12 +276,21 @@ def main(argv=None) -> int:
         from services.scenario import scenarios as sc
 
         extra = {"planner_config": PlannerConfig(mass_kg=atlas_model.total_mass(), **sc.LONG_STEP_PLANNER),
-                 "controller_config": load_config(**sc.LONG_STEP_CONTROLLER)}  # fmt: skip
+                 "controller_config": load_config(**sc.LONG_STEP_CONTROLLER),
+                 "estimator_overrides": {"anchor_at_cop": "--anchor-at-cop" in sc.LONG_STEP_ESTIMATOR_ARGS}}
         args.double_support, args.heel_toe = sc.LONG_STEP_DOUBLE_SUPPORT_S, True
+    if args.controller_set or args.planner_set:
+        extra.update(_overrides(args, extra))
+    if args.estimator_set:
+        import json
+
+        extra["estimator_overrides"] = {k: json.loads(v) for k, _, v in
+                                        (item.partition("=") for item in args.estimator_set)}
     res = run_walk(steps, args.period, args.double_support, args.heel_toe, args.terrain, opts, args.duration,
                    pushes=args.push, progress=True, com_height_m=args.com_height,
                    cop_offset_x_m=args.cop_offset, torso_pitch=args.torso_pitch, state_source=args.state,
-                   noise=args.noise, swing_height_profile=args.swing_height_profile, **extra)  # fmt: skip
+                   noise=args.noise, seed=args.seed, swing_height_profile=args.swing_height_profile,
+                   **extra)  # fmt: skip
     print(
         f"fell={res.fell} at {res.fell_t}  touchdowns={len(res.touchdowns)}/{len(steps)}  plans={res.plans}  "
         f"fallbacks={res.fallbacks}  qp_failures={res.qp_failures}  wall {res.wall_s:.1f} s"

@@ -40,10 +40,10 @@ def _stand_pd(args) -> Scenario:
     )
 
 
-def _state_services(args) -> tuple[str, list[ProcSpec]]:
+def _state_services(args, estimator_args: tuple = ()) -> tuple[str, list[ProcSpec]]:
     """The state source of the controller/planner and the estimator process it needs."""
     source = args.state or "estimated"
-    extra = [ProcSpec("estimator", ["services.estimator"])] if source == "estimated" else []
+    extra = [ProcSpec("estimator", ["services.estimator", *estimator_args])] if source == "estimated" else []
     return source, extra
 
 
@@ -136,6 +136,7 @@ class WalkDefaults:
     astar: dict = field(default_factory=dict)  # AStarConfig overrides
     planner_args: tuple = ()  # extra planner options
     controller_args: tuple = ()  # extra controller options
+    estimator_args: tuple = ()  # extra estimator options (with --state estimated)
 
 
 def _terrain_opts(args, name: str, d: WalkDefaults | None = None) -> dict:
@@ -161,7 +162,7 @@ def _terrain_sim_args(name: str, opts: dict) -> list[str]:
 
 def _walk(description: str, d: WalkDefaults):
     def build(args) -> Scenario:
-        source, est = _state_services(args)
+        source, est = _state_services(args, d.estimator_args)
         terrain_name = args.terrain or d.terrain
         opts = _terrain_opts(args, terrain_name, d)
         n = args.steps or d.steps
@@ -238,12 +239,17 @@ def _default_goal(name: str, opts: dict) -> float:
 #   * a 1.5 s final double support: stopping from ~1 m/s in 1.0 s ran the COM past the feet.
 STAIRS_PLANNER_ARGS = ("--swing-clearance", "0.07", "--set", "swing_apex_fraction=0.35",
                        "--set", "swing_descent_fraction=0.6")
-LONG_STEP_PLANNER = {"com_height_m": 0.86, "com_height_double_support_m": 0.74, "horizon_steps": 5,
+LONG_STEP_PLANNER = {"com_height_m": 0.82, "com_height_double_support_m": 0.74, "horizon_steps": 5,
                      "swing_apex_fraction": 0.5, "swing_descent_fraction": 0.8, "swing_clearance_m": 0.15,
                      "heel_strike_pitch_rad": 0.2, "heel_toe_cop_reference": True,
                      "final_double_support_s": 1.5}  # fmt: skip
-LONG_STEP_CONTROLLER = {"contact": {"toe_off_free_pitch": True, "toe_support_length_m": 0.03}}
+LONG_STEP_CONTROLLER = {"contact": {"toe_off_free_pitch": True, "toe_support_length_m": 0.03,
+                                    "heel_support_length_m": 0.04},
+                        "gains": {"liftoff_blend_s": 0.35, "swing_orientation_ramp": 0.5,
+                                  "kd_stance_foot": 30.0},
+                        "weights": {"w_joint_limit": 0.1}}
 LONG_STEP_DOUBLE_SUPPORT_S = 0.10
+LONG_STEP_ESTIMATOR_ARGS = ("--anchor-at-cop",)
 
 
 def _set_args(overrides: dict, prefix: str = "") -> tuple:
@@ -278,13 +284,15 @@ SCENARIOS: dict[str, Callable] = {
         "flat ground, 0.8 m steps with heel-strike and toe push-off",
         WalkDefaults(step_length=0.8, heel_toe=True, double_support=LONG_STEP_DOUBLE_SUPPORT_S,
                      planner_args=_set_args(LONG_STEP_PLANNER),
-                     controller_args=_set_args(LONG_STEP_CONTROLLER)),
+                     controller_args=_set_args(LONG_STEP_CONTROLLER),
+                     estimator_args=LONG_STEP_ESTIMATOR_ARGS),
     ),
     "fast": _walk(
         "flat ground, 0.8 m steps at 0.7 s (1.14 m/s)",
         WalkDefaults(step_length=0.8, period=0.7, heel_toe=True, double_support=LONG_STEP_DOUBLE_SUPPORT_S,
                      planner_args=_set_args(LONG_STEP_PLANNER),
-                     controller_args=_set_args(LONG_STEP_CONTROLLER)),
+                     controller_args=_set_args(LONG_STEP_CONTROLLER),
+                     estimator_args=LONG_STEP_ESTIMATOR_ARGS),
     ),
     "turn": _walk(
         "curved path, 0.3 rad yaw per step", WalkDefaults(steps=10, step_length=0.35, yaw_per_step=0.3)

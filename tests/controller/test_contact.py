@@ -108,3 +108,18 @@ def test_free_pitch_toe_off_on_the_toe_strip():
     assert d[1].angular == FREE_PITCH and d[1].ref_x == cm.x_toe
     assert d[1].cop_x_min == cm.x_toe - 0.03
     assert d[0].cop_x_min == cm.x_heel  # a flat foot: the whole sole
+
+
+def test_heel_strike_support_holds_the_heel_with_pitch_free():
+    """heel_support_length_m > 0: for heel_to_mid_s after a heel-strike touchdown the heel point is
+    the reference, the pitch row is dropped and the CoP bounded to the heel strip; then a flat foot."""
+    cfg = ContactConfig(heel_support_length_m=0.04)
+    cm = ContactManager(cfg, MASS, 0.3)
+    cm.update(0.0, ref((True, False)), np.array([W, 0.0]))
+    d = cm.update(0.5, ref((True, True), heel=(False, True)), np.array([W, 100.0]))
+    assert d[1].touchdown and d[1].angular == FREE_PITCH
+    assert d[1].ref_x == cm.x_heel and d[1].cop[0] == cm.x_heel
+    assert d[1].cop_x_max == cm.x_heel + 0.04 and d[1].cop_x_min == cm.x_heel
+    assert d[0].cop_x_max == np.inf  # the other (flat) foot: the whole sole
+    d = cm.update(0.5 + cfg.heel_to_mid_s + 0.01, ref((True, True)), np.array([W, 300.0]))
+    assert d[1].cop_x_max == np.inf and d[1].angular != FREE_PITCH

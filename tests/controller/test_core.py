@@ -166,3 +166,79 @@ def test_joint_damping_comp_adds_the_model_damping_to_h(robot):
     D = np.asarray(robot.model.damping)
     assert D[6:].min() > 0.0 and not D[:6].any()
     np.testing.assert_allclose(k1.h - k0.h, 0.5 * D * v, atol=1e-12)
+
+
+def _swing_ref(p, R, v=None, a=None, w=None, wd=None, progress=0.0):
+    from services.controller.references import SwingSample, TickReference
+
+    z = np.zeros(3)
+    s = SwingSample(np.asarray(p, float), z if v is None else v, z if a is None else a, R,
+                    z if w is None else w, z if wd is None else wd)
+    return TickReference(mode=2, support=(True, False), comdd=np.zeros(3), p_com=np.zeros(3),
+                         R_torso=np.eye(3), swing=[None, s], swing_progress=np.array([0.0, progress]),
+                         cop=np.zeros((2, 2)), weight_left=None)
+
+
+def test_liftoff_blend_starts_at_the_measured_pose_and_fades_out(robot):
+    """gains.liftoff_blend_s = T: at lift-off the swing sample is moved onto the measured sole pose;
+    the offset fades with a rest-to-rest quintic (its velocity and acceleration consistent with the
+    position, checked by finite differences) and is gone after T."""
+    import pinocchio as pin
+
+    from services.controller.contact import FootDecision
+
+    T = 0.2
+    ctrl = make_controller(robot, gains={"liftoff_blend_s": T})
+    ctrl.kin.update(robot.q_nominal, np.zeros(robot.nv))
+    p_meas, R_meas = ctrl.kin.p_W_foot[1].copy(), ctrl.kin.R_W_foot[1].copy()
+    p0 = p_meas + np.array([-0.02, 0.0, -0.03])  # the spline's start: lower and behind (toe-off)
+    R0 = pin.exp3(np.array([0.0, -0.15, 0.0])) @ R_meas
+    v0 = np.array([0.5, 0.0, 0.2])  # the spline moves on at constant velocity
+    stance = FootDecision(in_contact=True)
+    ctrl._liftoff_blend(1.0, _swing_ref(p0, R0), [stance, FootDecision(in_contact=True)])
+    samples = {}
+    for t in (1.0, 1.05, 1.05 + 1e-4, 1.05 - 1e-4, 1.0 + T + 0.01):
+        pt = p0 + v0 * (t - 1.0)
+        r = _swing_ref(pt, R0, v=v0)
+        ctrl._liftoff_blend(t, r, [stance, FootDecision()])
+        samples[t] = r.swing[1]
+    s = samples[1.0]  # lift-off tick: exactly the measured pose, at the spline's velocity
+    np.testing.assert_allclose(s.p, p_meas, atol=1e-12)
+    np.testing.assert_allclose(s.R, R_meas, atol=1e-12)
+    np.testing.assert_allclose(s.v, v0, atol=1e-12)
+    h = 1e-4
+    sp, sm, sc = samples[1.05 + h], samples[1.05 - h], samples[1.05]
+    np.testing.assert_allclose((sp.p - sm.p) / (2 * h), sc.v, atol=1e-6)
+    np.testing.assert_allclose((sp.v - sm.v) / (2 * h), sc.a, atol=1e-5)
+    w_fd = pin.log3(sp.R @ sm.R.T) / (2 * h)
+    np.testing.assert_allclose(w_fd, sc.w, atol=1e-6)
+    np.testing.assert_allclose((sp.w - sm.w) / (2 * h), sc.wd, atol=1e-4)
+    end = samples[1.0 + T + 0.01]  # after T: the spline itself
+    np.testing.assert_allclose(end.p, p0 + v0 * (T + 0.01), atol=1e-12)
+    np.testing.assert_allclose(end.R, R0, atol=1e-12)
+
+
+def test_swing_orientation_ramp_scales_the_swing_foot_angular_weights(robot):
+    """gains.swing_orientation_ramp = r: the swing foot's angular rows carry progress / r of
+    w_footdd (squared) early in the swing, the whole weight from progress r on; position rows whole."""
+    from services.controller.contact import FootDecision
+
+    ctrl = make_controller(robot, gains={"swing_orientation_ramp": 0.5})
+    w2 = ctrl.w2
+    dec = [FootDecision(in_contact=True), FootDecision()]
+    def factor(progress, foot):
+        return ctrl._swing_ang_factor(_swing_ref(np.zeros(3), np.eye(3), progress=progress), dec, foot)
+
+    assert factor(0.1, 1) == pytest.approx(0.2)
+    assert factor(0.7, 1) == 1.0
+    assert factor(0.1, 0) == 1.0  # the stance foot
+    ctrl.kin.update(robot.q_nominal, np.zeros(robot.nv))
+    r = _swing_ref(ctrl.kin.p_W_foot[1], ctrl.kin.R_W_foot[1], progress=0.1)
+    _, _, wq = ctrl._task_rows_standard(r, dec, (True, False))
+    np.testing.assert_allclose(wq[12:15], w2.w_footdd)
+    np.testing.assert_allclose(wq[15:18], 0.2 * w2.w_footdd)
+    _, _, wq_g = ctrl._task_rows_general(r, dec)
+    np.testing.assert_array_equal(wq_g, wq[: len(wq_g)])
+    off = make_controller(robot)
+    _, _, wq0 = off._task_rows_standard(r, dec, (True, False))
+    np.testing.assert_allclose(wq0[15:18], w2.w_footdd)
