@@ -63,21 +63,25 @@ def straight(
     start_x: float = 0.0,
     first_foot: int = 1,
     terrain=None,
+    final_advance: float = 0.0,
 ) -> list[Footstep]:
     """A straight walk along +x from feet side by side at `start_x` (sole centres, y = +-w/2):
-    a half-length first step, full steps, and a last step that brings the feet side by side.
-    `n_steps` counts every footstep, the squaring-up one included."""
+    a half-length first step, full steps, and a last step that brings the feet side by side, or with
+    `final_advance` > 0 that far ahead of the leading foot (a capture step to stop a fast walk).
+    `n_steps` counts every footstep, the last one included."""
     if n_steps < 1:
         raise FootstepError("need at least one step")
     if step_length <= 0 or step_width <= 0:
         raise FootstepError(f"step length {step_length} and width {step_width} must be > 0")
+    if not 0.0 <= final_advance <= step_length:
+        raise FootstepError(f"final advance {final_advance} must be in [0, step length {step_length}]")
     steps = []
     foot = first_foot
     x_front = start_x
     for k in range(n_steps):
         last = k == n_steps - 1 and n_steps > 1
         if last:
-            x = x_front  # square up beside the leading foot
+            x = x_front + final_advance  # square up beside (or final_advance ahead of) the leading foot
         else:
             x = x_front + (0.5 * step_length if k == 0 else step_length)
         y = 0.5 * step_width if foot == 0 else -0.5 * step_width

@@ -224,6 +224,8 @@ def main(argv=None) -> int:
     ap.add_argument("--step-width", type=float, default=0.22)
     ap.add_argument("--period", type=float, default=0.8)
     ap.add_argument("--double-support", type=float, default=0.15)
+    ap.add_argument("--final-advance", type=float, default=0.0,
+                    help="flat walks: the last footstep this far ahead of the leading foot [m]")
     ap.add_argument("--heel-toe", action="store_true")
     ap.add_argument("--terrain", default="flat")
     ap.add_argument("--goal-x", type=float, default=None)
@@ -259,7 +261,8 @@ def main(argv=None) -> int:
     left, right = (tuple(data.oMf[f].translation[:2]) for f in pin_model.sole_frame_ids())
     opts = {}
     if args.terrain == "flat":
-        steps = straight(args.steps, args.step_length, args.step_width, start_x=left[0])
+        steps = straight(args.steps, args.step_length, args.step_width, start_x=left[0],
+                         final_advance=args.final_advance)
     else:
         opts = {"stairs": {"height": 0.2, "run": 0.4, "count": 5}, "slope": {"angle": 0.4}}.get(
             args.terrain, {}

@@ -133,6 +133,7 @@ class WalkDefaults:
     push_mid_stride: tuple | None = None  # (step index, lateral force [N], duration [s]) when no --push
     stair_count: int = 5
     square_up: bool = True  # terrain walks: end with the feet side by side
+    final_advance: float = 0.0  # flat straight walks: the last footstep this far ahead of the other [m]
     astar: dict = field(default_factory=dict)  # AStarConfig overrides
     planner_args: tuple = ()  # extra planner options
     controller_args: tuple = ()  # extra controller options
@@ -173,7 +174,7 @@ def _walk(description: str, d: WalkDefaults):
         if terrain_name == "flat" and d.yaw_per_step:
             steps = curved(n, L, d.yaw_per_step, W, start_x=left[0])
         elif terrain_name == "flat":
-            steps = straight(n, L, W, start_x=left[0])
+            steps = straight(n, L, W, start_x=left[0], final_advance=d.final_advance)
         else:
             terrain = make_terrain(terrain_name, **opts)
             goal = d.goal_x if d.goal_x is not None else _default_goal(terrain_name, opts)
@@ -250,6 +251,7 @@ LONG_STEP_CONTROLLER = {"contact": {"toe_off_free_pitch": True, "toe_support_len
                         "weights": {"w_joint_limit": 0.1}}
 LONG_STEP_DOUBLE_SUPPORT_S = 0.10
 LONG_STEP_ESTIMATOR_ARGS = ("--anchor-at-cop",)
+LONG_STEP_FINAL_ADVANCE_M = 0.3
 
 
 def _set_args(overrides: dict, prefix: str = "") -> tuple:
@@ -285,14 +287,14 @@ SCENARIOS: dict[str, Callable] = {
         WalkDefaults(step_length=0.8, heel_toe=True, double_support=LONG_STEP_DOUBLE_SUPPORT_S,
                      planner_args=_set_args(LONG_STEP_PLANNER),
                      controller_args=_set_args(LONG_STEP_CONTROLLER),
-                     estimator_args=LONG_STEP_ESTIMATOR_ARGS),
+                     estimator_args=LONG_STEP_ESTIMATOR_ARGS, final_advance=LONG_STEP_FINAL_ADVANCE_M),
     ),
     "fast": _walk(
         "flat ground, 0.8 m steps at 0.7 s (1.14 m/s)",
         WalkDefaults(step_length=0.8, period=0.7, heel_toe=True, double_support=LONG_STEP_DOUBLE_SUPPORT_S,
                      planner_args=_set_args(LONG_STEP_PLANNER),
                      controller_args=_set_args(LONG_STEP_CONTROLLER),
-                     estimator_args=LONG_STEP_ESTIMATOR_ARGS),
+                     estimator_args=LONG_STEP_ESTIMATOR_ARGS, final_advance=LONG_STEP_FINAL_ADVANCE_M),
     ),
     "turn": _walk(
         "curved path, 0.3 rad yaw per step", WalkDefaults(steps=10, step_length=0.35, yaw_per_step=0.3)

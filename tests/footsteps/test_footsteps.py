@@ -17,6 +17,14 @@ def test_straight_walk_alternates_and_squares_up():
     assert all(s.y < 0 for s in st if s.foot == 1) and all(s.y > 0 for s in st if s.foot == 0)
 
 
+def test_straight_walk_final_capture_step():
+    st = straight(6, 0.8, 0.22, final_advance=0.3)
+    assert st[-1].x == pytest.approx(st[-2].x + 0.3)  # the last footstep lands ahead, to stop
+    assert [s.x for s in st[:-1]] == [s.x for s in straight(6, 0.8, 0.22)[:-1]]
+    with pytest.raises(FootstepError):
+        straight(6, 0.8, 0.22, final_advance=-0.1)
+
+
 def test_curved_walk_turns_by_yaw_per_step():
     st = curved(5, 0.3, 0.2)
     yaws = [s.yaw for s in st]
