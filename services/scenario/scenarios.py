@@ -227,7 +227,7 @@ def _default_goal(name: str, opts: dict) -> float:
 # foothold, then a fall; the walk is sensitive: mm changes of the start change the outcome).
 # Planner / controller overrides, not defaults: the flat and stair walks are tuned without them.
 #   * COM height 0.74 m in the double supports (low hips: the swing leg reaches 0.8 m) rising to
-#     0.86 m at mid-stance (the stance ankle stays off its dorsiflexion limit, no vault over it);
+#     0.86 m (now 0.82 m, below) at mid-stance (the stance ankle stays off its dorsiflexion limit);
 #   * swing: up over the first half, held at a 0.15 m apex until 80 %, then down: the foot stays high
 #     while the hips catch up, instead of a stretched leg bringing it down early and short;
 #   * a 5-step DDP horizon: with 3 steps the window's end (coming to rest) slows the COM of the
@@ -238,6 +238,18 @@ def _default_goal(name: str, opts: dict) -> float:
 #   * a 0.2 rad heel strike (0.25: the heel bounced off and the foot slapped flat ~6 cm forward of
 #     its foothold; 0.15: the swing leg falls short again), and a 0.10 s double support;
 #   * a 1.5 s final double support: stopping from ~1 m/s in 1.0 s ran the COM past the feet.
+# Second round (2026-12-15), measured in process on estimated state with sensor noise, seeds 1-10
+# (footsteps before a fall, mean of 10): 5.0 with the options above, 7.9 with these added:
+#   * heel-strike support (heel point held, pitch free, CoP on a 4 cm heel strip while the foot rolls
+#     flat; the foot was flung ~7 cm forward at each landing) with the estimator anchored at the CoP;
+#   * the lift-off blend (0.35 s) and the swing orientation ramp (first half of the swing): the
+#     trailing ankle on its plantar-flexion limit no longer drags the COM up;
+#   * joint-limit push-back weight 0.1 (0.03-0.06 and 0.2-1.0 measured worse), stance-foot damping
+#     30/s (10 and 60 worse), the COM arc's peak at 0.82 m (0.86, 0.79 worse);
+#   * a last footstep 0.3 m ahead of the other (a capture step) instead of squaring up: the COM ran
+#     past the toes during the square-up swing (no fall in 2/8 seeds -> 4/8).
+# Measured and not kept: a pelvis tilt task, a knee-flexion target through the push-off, a quicker
+# swing lift (apex at 35 %), a 0.10 m clearance, a lower friction coefficient, a longer Fz ramp.
 STAIRS_PLANNER_ARGS = ("--swing-clearance", "0.07", "--set", "swing_apex_fraction=0.35",
                        "--set", "swing_descent_fraction=0.6")
 LONG_STEP_PLANNER = {"com_height_m": 0.82, "com_height_double_support_m": 0.74, "horizon_steps": 5,
