@@ -146,3 +146,34 @@ def test_every_foot_task_kind_matches_reference(robot, pair, seed, near_limit):
 
 def test_every_kind_is_covered():
     assert {k for p in PAIRS for k in p} == set(KINDS)
+
+
+@pytest.mark.parametrize("pair", [("free_pitch", "swing"), ("swing", "hold"), ("hold_heel", "late")],
+                         ids=lambda p: "-".join(p))
+def test_long_step_options_match_reference(robot, pair):
+    """The long-step options on: the swing foot's angular weight ramp (early in a swing) and the
+    heel-strike CoP upper bound, in the fast assembly as in the reference."""
+    st = _moving_state(robot, 3)
+    opts = {"gains": {"swing_orientation_ramp": 0.5}}
+    fast, slow = make_controller(robot, **opts), make_controller(robot, **opts)
+    slow.use_reference_assembly = True
+    for c in (fast, slow):
+        c.step(st)
+    ref = fast._reference(None, st.utime * 1e-6)
+    swing = [SwingSample(fast.kin.p_W_foot[i] + [0.01, 0.0, 0.03], np.array([0.1, 0.0, 0.2]),
+                         np.zeros(3), np.eye(3)) if pair[i] in ("swing", "late") else None for i in range(2)]
+    ref = dataclasses.replace(ref, swing=swing, swing_progress=np.array([0.2, 0.2]))
+    dec = [_decision(k, 500.0) for k in pair]
+    for d in dec:
+        if d.in_contact:
+            d.cop_x_max = -0.09  # heel strip
+    p_fast = fast._assemble(st.q, st.v, ref, dec)
+    p_slow = slow._assemble_reference(st.q, st.v, ref, [dataclasses.replace(d) for d in dec])
+    _assert_same_problem(p_fast, p_slow)
+    _assert_same_qp(fast._reduced_form.build(p_fast), p_slow.reduced())
+    k = p_fast.contacts.index(next(i for i in range(2) if dec[i].in_contact))
+    r1 = fast._C1.shape[0]
+    assert p_fast.C_F[r1 * k + 5, 6 * k + 2] == -0.09  # CoP x <= the heel strip's front edge
+    i_sw = next(i for i in range(2) if pair[i] == "swing") if "swing" in pair else None
+    if i_sw is not None:
+        assert np.any(p_fast.w_q < fast.w2.w_footdd) and np.any(p_fast.w_q == fast.w2.w_footdd)
