@@ -187,29 +187,22 @@ def plot(res: WalkResult, path: str) -> None:
 
 
 def _overrides(args, extra: dict) -> dict:
-    """Apply --controller-set / --planner-set (JSON values) on top of the configs chosen so far."""
+    """Apply --controller-set / --planner-set on top of the configs chosen so far, parsed as the
+    controller and planner services parse their --set options."""
     import dataclasses
-    import json
 
     from services.controller.config import ControllerConfig, _merge
+    from services.controller.node import parse_overrides as controller_overrides
     from services.planner.config import PlannerConfig
+    from services.planner.node import parse_overrides as planner_overrides
 
     out = {}
     if args.controller_set:
-        sections: dict = {}
-        for item in args.controller_set:
-            key, _, val = item.partition("=")
-            sec, _, name = key.partition(".")
-            sections.setdefault(sec, {})[name] = json.loads(val)
         base = extra.get("controller_config") or ControllerConfig()
-        out["controller_config"] = _merge(base, sections).validate()
+        out["controller_config"] = _merge(base, controller_overrides(args.controller_set)).validate()
     if args.planner_set:
         pc = extra.get("planner_config") or PlannerConfig(mass_kg=atlas_model.total_mass())
-        fields = {}
-        for item in args.planner_set:
-            key, _, val = item.partition("=")
-            fields[key] = json.loads(val)
-        out["planner_config"] = dataclasses.replace(pc, **fields)
+        out["planner_config"] = dataclasses.replace(pc, **planner_overrides(args.planner_set))
     return out
 
 
@@ -245,7 +238,7 @@ def main(argv=None) -> int:
                     help="the planner / controller options and double support of the long_steps and fast"
                          " scenarios (scenarios.LONG_STEP_*); implies --heel-toe")
     ap.add_argument("--controller-set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                    help="controller config override (value as JSON), e.g. weights.w_pelvis_wd=0.3")
+                    help="controller config override (value as JSON), e.g. weights.w_joint_limit=0.3")
     ap.add_argument("--estimator-set", action="append", default=[], metavar="FIELD=VALUE",
                     help="estimator config override (value as JSON), e.g. anchor_at_cop=true")
     ap.add_argument("--planner-set", action="append", default=[], metavar="FIELD=VALUE",
