@@ -201,6 +201,8 @@ class Controller:
         p* + b dp, R* <- exp(b dr) R*, with b = 1 - s(tau), s the rest-to-rest quintic, tau = (t -
         t_lo) / T, and its derivatives b', b'' added to the velocities and accelerations."""
         T = self.cfg.gains.liftoff_blend_s
+        if T <= 0.0:
+            return
         for i in range(2):
             d = decisions[i]
             s = ref.swing[i]
@@ -208,9 +210,6 @@ class Controller:
                 if d.in_contact:
                     self._liftoff[i] = None
                 self._was_in_contact[i] = bool(d.in_contact)
-                continue
-            if T <= 0.0:
-                self._was_in_contact[i] = False
                 continue
             if self._was_in_contact[i]:
                 kin = self.kin
@@ -530,13 +529,14 @@ class Controller:
                 self.R_landing[i] = s.R
         bq = self._bq_std
         np.subtract(x, kin.a_task, out=bq)
-        wq = self._wq_std[flags]
-        for i in range(2):
-            f = self._swing_ang_factor(ref, dec, i)
-            if f < 1.0:
-                if wq is self._wq_std[flags]:
-                    wq = wq.copy()
-                wq[9 + 6 * i : 12 + 6 * i] *= f
+        wq = base = self._wq_std[flags]
+        if self.cfg.gains.swing_orientation_ramp > 0.0:
+            for i in range(2):
+                f = self._swing_ang_factor(ref, dec, i)
+                if f < 1.0:
+                    if wq is base:
+                        wq = base.copy()  # the cached weights are read-only
+                    wq[9 + 6 * i : 12 + 6 * i] *= f
         return kin.J_task, bq, wq
 
     def _swing_ang_factor(self, ref: TickReference, dec: list[FootDecision], i: int) -> float:
