@@ -201,6 +201,8 @@ class Estimator:
         self.R_P_sole = np.tile(np.eye(3), (2, 1, 1))  # sole orientation in the pelvis frame
         self.c_anchor = np.zeros((2, 3))  # anchor point in the sole frame (CoP, z = 0) [m]
         self._half_sole = np.array([0.5 * am.FOOT_SOLE.length, 0.5 * am.FOOT_SOLE.width])
+        self._r_P = np.zeros((2, 3))  # anchor_at_cop: sole centre -> anchor point, pelvis frame [m]
+        self._cop = np.zeros(3)  # anchor_at_cop: one foot's CoP in its sole frame [m]
         self.v_P_sole = np.zeros((2, 3))  # sole velocity relative to the pelvis, pelvis frame [m/s]
         self.w_P_sole = np.zeros((2, 3))  # foot angular velocity omega + J_w qdot, pelvis frame [rad/s]
         self.still = False
@@ -405,13 +407,14 @@ class Estimator:
         p_W = self.base.p_W
         v_W = self.base.v_W
         if self.config.anchor_at_cop:  # anchor points: the CoP of a loaded foot, else the sole centre
-            r_P = np.zeros((2, 3))  # sole centre -> anchor point, pelvis frame [m]
+            r_P, cop, hs = self._r_P, self._cop, self._half_sole
             for i in range(2):
-                cop = np.zeros(3)
+                cop[:] = 0.0
                 w6 = s.wrench_foot_ft[i]
                 if ft_ok[i] and w6[2] > self.config.cop_min_fz:
-                    cop[:2] = np.clip((-w6[4] / w6[2], w6[3] / w6[2]), -self._half_sole, self._half_sole)
-                r_P[i] = self.R_P_sole[i] @ cop
+                    cop[0] = min(max(-w6[4] / w6[2], -hs[0]), hs[0])
+                    cop[1] = min(max(w6[3] / w6[2], -hs[1]), hs[1])
+                np.dot(self.R_P_sole[i], cop, out=r_P[i])
                 if self.feet[i].anchored:  # a flat foot: the remembered point moves with the anchor
                     self.p_W_foot[i] += R @ (self.R_P_sole[i] @ (cop - self.c_anchor[i]))
                 self.c_anchor[i] = cop
