@@ -1,0 +1,21 @@
+"""The seed sweep's parsing (the walks themselves are exercised by test_scenario_walk.py)."""
+
+import pytest
+
+from services.scenario import sweep
+
+
+def test_parse_seeds_ranges_and_lists():
+    assert sweep.parse_seeds("1-4,7") == [1, 2, 3, 4, 7]
+    assert sweep.parse_seeds("3") == [3]
+
+
+def test_parse_seeds_rejects_garbage():
+    with pytest.raises(ValueError):
+        sweep.parse_seeds("a-b")
+
+
+def test_result_line_is_the_one_inproc_prints():
+    line = "fell=True at 6.73  touchdowns=6/10  plans=7  fallbacks=0  qp_failures=0  wall 20.1 s"
+    m = sweep._RESULT.search(line)
+    assert m and m.group(1) == "True" and m.group(3) == "6" and m.group(4) == "10"
