@@ -95,6 +95,9 @@ class Gains:
     joint_limit_gain: float = 10.0  # the 10 of qdd* = -10 tan(pi (s - 0.5)) (IV-F) [rad/s^2]
     joint_limit_margin: float = 0.05  # push-back active when s < margin or s > 1 - margin [-]
     joint_limit_max_acc: float = 200.0  # clip of the push-back acceleration [rad/s^2]
+    # The knees' lower limit as the push-back sees it (not in the paper): a straight knee is a
+    # singular leg, so the push-back may start before the mechanical stop (0: the stop) [rad]
+    knee_soft_limit_rad: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -143,7 +143,12 @@ class Controller:
         self._tmp_na = np.zeros(self.na)
         self._tau_star = np.zeros(self.na)
         self._tau_min = -self.tau_max
-        self._q_range = r.q_upper - r.q_lower
+        # joint-limit push-back (IV-F) limits; the knees' lower one raised to gains.knee_soft_limit_rad
+        self._q_lo_push = r.q_lower.copy()
+        for i, name in enumerate(r.joint_names):
+            if name.endswith("_leg_kny"):
+                self._q_lo_push[i] = max(r.q_lower[i], self.cfg.gains.knee_soft_limit_rad)
+        self._q_range = r.q_upper - self._q_lo_push
         self._cop_tpl = tasks.cop_rows(np.zeros(2))[0]
         self._reduced_form = ReducedForm()
         self.use_reference_assembly = False  # tests: build with _assemble_reference + IdProblem.build
@@ -435,11 +440,11 @@ class Controller:
         # The push-back is active where the normalised position s is within the margin of a limit:
         # the same test as tasks.joint_limit_acc (min(s) < margin or max(s) > 1 - margin is any(s < margin
         # or s > 1 - margin)), which is only evaluated when a joint is active.
-        np.subtract(qj, self.robot.q_lower, out=tmp)
+        np.subtract(qj, self._q_lo_push, out=tmp)
         tmp /= self._q_range
         if tmp.min() < g.joint_limit_margin or tmp.max() > 1.0 - g.joint_limit_margin:
             rb = self.robot
-            push, active = tasks.joint_limit_acc(qj, rb.q_lower, rb.q_upper, g.joint_limit_gain,
+            push, active = tasks.joint_limit_acc(qj, self._q_lo_push, rb.q_upper, g.joint_limit_gain,
                                                  g.joint_limit_margin, g.joint_limit_max_acc)
             # Combine the two quadratic terms on the active joints: weights add, targets average.
             wq_diag = self._wq_diag.copy()
@@ -702,7 +707,7 @@ class Controller:
         qdd_star = np.zeros(self.nv)
         qdd_star[6:] = self._kp_posture * (self._q_nom_j - qj) - g.kd_posture * vj
         wq_diag = self._wq_diag.copy()
-        push, active = tasks.joint_limit_acc(qj, self.robot.q_lower, self.robot.q_upper, g.joint_limit_gain,
+        push, active = tasks.joint_limit_acc(qj, self._q_lo_push, self.robot.q_upper, g.joint_limit_gain,
                                              g.joint_limit_margin, g.joint_limit_max_acc)
         if active.any():
             # Combine the two quadratic terms on the active joints: weights add, targets average.

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.common.walking_plan import STATUS_INVALID_FOOTSTEPS, STATUS_OK, WalkingPlan
-from services.planner.config import PlannerConfig
+from services.planner.config import PlannerConfig, with_overrides
 from services.planner.core import ComFeetState, FootstepError, FootstepPlan, Planner, validate_footsteps
 
 log = logging.getLogger("planner")
@@ -441,21 +441,36 @@ def nominal_com_height() -> float:
 
 
 def parse_overrides(items) -> dict:
-    """FIELD=VALUE strings -> {field: value} for PlannerConfig's top-level fields; VALUE is JSON
-    (5, 0.8, true, null) or else a plain string. Unknown fields raise SystemExit."""
+    """FIELD=VALUE strings -> {field: value} for PlannerConfig's fields, or SECTION.FIELD=VALUE ->
+    {section: {field: value}} for its nested weights / solver / limits; VALUE is JSON (5, 0.8,
+    true, null) or else a plain string. Unknown fields raise SystemExit. Apply with
+    `services.planner.config.with_overrides`."""
     import dataclasses
     import json
 
-    known = {f.name for f in dataclasses.fields(PlannerConfig)}
-    out = {}
+    top = {f.name: f for f in dataclasses.fields(PlannerConfig)}
+    nested = {"weights", "solver", "limits"}
+    out: dict = {}
     for item in items:
         key, sep, raw = item.partition("=")
-        if not sep or key not in known:
-            raise SystemExit(f"planner --set {item!r}: expected FIELD=VALUE, FIELD one of {sorted(known)}")
+        section, dot, field_name = key.partition(".")
+        if dot and section in nested:
+            sub = {f.name for f in dataclasses.fields(type(getattr(PlannerConfig(), section)))}
+            ok = field_name in sub
+        else:
+            ok = not dot and key in top and key not in nested
+        if not sep or not ok:
+            raise SystemExit(f"planner --set {item!r}: expected FIELD=VALUE (FIELD one of "
+                             f"{sorted(set(top) - nested)}) or SECTION.FIELD=VALUE (SECTION one of "
+                             f"{sorted(nested)})")
         try:
-            out[key] = json.loads(raw)
+            value = json.loads(raw)
         except json.JSONDecodeError:
-            out[key] = raw
+            value = raw
+        if dot:
+            out.setdefault(section, {})[field_name] = value
+        else:
+            out[key] = value
     return out
 
 
@@ -509,10 +524,9 @@ def main(argv=None) -> int:
         kw["swing_clearance_m"] = args.swing_clearance
     if args.swing_height_profile is not None:
         kw["swing_height_profile"] = args.swing_height_profile
-    kw.update(parse_overrides(args.set))
     node = PlannerNode(
         make_lcm(args.lcm_url),
-        Planner(PlannerConfig(**kw)),
+        Planner(with_overrides(PlannerConfig(**kw), parse_overrides(args.set))),
         NodeOptions(args.state, args.lockstep, args.touchdown_source),
     )
     log.info(

@@ -189,11 +189,10 @@ def plot(res: WalkResult, path: str) -> None:
 def _overrides(args, extra: dict) -> dict:
     """Apply --controller-set / --planner-set on top of the configs chosen so far, parsed as the
     controller and planner services parse their --set options."""
-    import dataclasses
 
     from services.controller.config import ControllerConfig, _merge
     from services.controller.node import parse_overrides as controller_overrides
-    from services.planner.config import PlannerConfig
+    from services.planner.config import PlannerConfig, with_overrides
     from services.planner.node import parse_overrides as planner_overrides
 
     out = {}
@@ -202,7 +201,7 @@ def _overrides(args, extra: dict) -> dict:
         out["controller_config"] = _merge(base, controller_overrides(args.controller_set)).validate()
     if args.planner_set:
         pc = extra.get("planner_config") or PlannerConfig(mass_kg=atlas_model.total_mass())
-        out["planner_config"] = dataclasses.replace(pc, **planner_overrides(args.planner_set))
+        out["planner_config"] = with_overrides(pc, planner_overrides(args.planner_set))
     return out
 
 
@@ -216,7 +215,8 @@ def main(argv=None) -> int:
     ap.add_argument("--step-length", type=float, default=0.4)
     ap.add_argument("--step-width", type=float, default=0.22)
     ap.add_argument("--period", type=float, default=0.8)
-    ap.add_argument("--double-support", type=float, default=0.15)
+    ap.add_argument("--double-support", type=float, default=None,
+                    help="[s] (default 0.15, with --long-step-options the long steps' value)")
     ap.add_argument("--final-advance", type=float, default=0.0,
                     help="flat walks: the last footstep this far ahead of the leading foot [m]")
     ap.add_argument("--heel-toe", action="store_true")
@@ -274,7 +274,9 @@ def main(argv=None) -> int:
         extra = {"planner_config": PlannerConfig(mass_kg=atlas_model.total_mass(), **sc.LONG_STEP_PLANNER),
                  "controller_config": load_config(**sc.LONG_STEP_CONTROLLER),
                  "estimator_overrides": {"anchor_at_cop": "--anchor-at-cop" in sc.LONG_STEP_ESTIMATOR_ARGS}}
-        args.double_support, args.heel_toe = sc.LONG_STEP_DOUBLE_SUPPORT_S, True
+        if args.double_support is None:
+            args.double_support = sc.LONG_STEP_DOUBLE_SUPPORT_S
+        args.heel_toe = True
     if args.controller_set or args.planner_set:
         extra.update(_overrides(args, extra))
     if args.estimator_set:
@@ -282,6 +284,8 @@ def main(argv=None) -> int:
 
         extra["estimator_overrides"] = {k: json.loads(v) for k, _, v in
                                         (item.partition("=") for item in args.estimator_set)}
+    if args.double_support is None:
+        args.double_support = 0.15
     res = run_walk(steps, args.period, args.double_support, args.heel_toe, args.terrain, opts, args.duration,
                    pushes=args.push, progress=True, com_height_m=args.com_height,
                    cop_offset_x_m=args.cop_offset, torso_pitch=args.torso_pitch, state_source=args.state,

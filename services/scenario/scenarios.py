@@ -250,6 +250,20 @@ def _default_goal(name: str, opts: dict) -> float:
 #     past the toes during the square-up swing (no fall in 2/8 seeds -> 4/8).
 # Measured and not kept: a pelvis tilt task, a knee-flexion target through the push-off, a quicker
 # swing lift (apex at 35 %), a 0.10 m clearance, a lower friction coefficient, a longer Fz ramp.
+# Third round (2026-12-15, same batch, `python -m services.scenario.sweep`): 8.1 mean / 4 of 10
+# walks completed -> 9.8 / 9 of 10 (seeds 11-20: 9.7 / 9; the 0.7 s period of `fast`: 9.8 / 8):
+#   * the knee push-back from 0.3 rad instead of the 0 rad stop (gains.knee_soft_limit_rad): the
+#     stance knee snapped straight late in single support, the COM vaulted 5 cm over its plan and
+#     the singular leg then lost the foot (0.4 rad: 9.1 / 9);
+#   * centroidal angular momentum damping 0.5/s instead of 2/s: the QP may use the upper body to
+#     decelerate the COM when the stance CoP is already at the toe (alone: 8.1 -> 8.7).
+# Measured and not kept (worse or no better): a CoP support-region penalty in the DDP (1e5-1e6:
+# 4.7-5.8), clipping the policy's CoP to the stance sole before the COM acceleration (2.8: the QP
+# needs the upper body's authority), the heel-strike spline ending 2 cm below the ground (4.5:
+# early, short landings), no heel strike on the short first / last steps (3.2 / 7.9), shorter tail
+# steps to stop (0.6, 0.4: 8.2), a full-length last step (the staggered feet's diagonal support
+# edge: falls sideways), a 1 s stop double support before a square-up (8.5), a 0.15 s double
+# support (7.9), a 0.01 s Fz ramp (7.5), w_comTau 0.003 (7.0), w_utorso_wd 0.5 (8.4).
 STAIRS_PLANNER_ARGS = ("--swing-clearance", "0.07", "--set", "swing_apex_fraction=0.35",
                        "--set", "swing_descent_fraction=0.6")
 LONG_STEP_PLANNER = {"com_height_m": 0.82, "com_height_double_support_m": 0.74, "horizon_steps": 5,
@@ -259,7 +273,8 @@ LONG_STEP_PLANNER = {"com_height_m": 0.82, "com_height_double_support_m": 0.74, 
 LONG_STEP_CONTROLLER = {"contact": {"toe_off_free_pitch": True, "toe_support_length_m": 0.03,
                                     "heel_support_length_m": 0.04},
                         "gains": {"liftoff_blend_s": 0.35, "swing_orientation_ramp": 0.5,
-                                  "kd_stance_foot": 30.0},
+                                  "kd_stance_foot": 30.0, "knee_soft_limit_rad": 0.3,
+                                  "kd_angular_momentum": 0.5},
                         "weights": {"w_joint_limit": 0.1}}
 LONG_STEP_DOUBLE_SUPPORT_S = 0.10
 LONG_STEP_ESTIMATOR_ARGS = ("--anchor-at-cop",)

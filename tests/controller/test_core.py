@@ -242,3 +242,18 @@ def test_swing_orientation_ramp_scales_the_swing_foot_angular_weights(robot):
     off = make_controller(robot)
     _, _, wq0 = off._task_rows_standard(r, dec, (True, False))
     np.testing.assert_allclose(wq0[15:18], w2.w_footdd)
+
+
+def test_knee_soft_limit_starts_the_push_back_before_the_stop(robot):
+    """A knee at 0.2 rad is outside the plain push-back zone of its 0 rad stop (IV-F), but inside a
+    0.3 rad soft limit: only then is the knee's joint-space target a flexing acceleration."""
+    j = list(robot.joint_names).index("l_leg_kny")
+    dq = np.zeros(30)
+    dq[j] = 0.2 - robot.q_nominal[7 + j]
+    plain = make_controller(robot)
+    plain.step(nominal_state(robot, dq=dq))
+    soft = make_controller(robot, gains={"knee_soft_limit_rad": 0.3})
+    soft.step(nominal_state(robot, dq=dq))
+    w0 = plain.last_problem.wq_diag[6 + j]
+    assert soft.last_problem.wq_diag[6 + j] > w0  # the push-back row is on
+    assert soft.last_problem.qdd_star[6 + j] > plain.last_problem.qdd_star[6 + j] + 1.0

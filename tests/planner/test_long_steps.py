@@ -7,7 +7,7 @@ import pytest
 from services.common.walking_plan import GRAVITY_MPS2, SUPPORT_DOUBLE
 from services.controller.config import ConfigError, load_config
 from services.controller.node import parse_overrides as controller_overrides
-from services.planner.config import PlannerConfig
+from services.planner.config import CostWeights, PlannerConfig, with_overrides
 from services.planner.core import Planner
 from services.planner.demo import straight_walk
 from services.planner.node import parse_overrides as planner_overrides
@@ -81,6 +81,16 @@ def test_set_overrides():
     assert got == {"horizon_steps": 5, "heel_toe_cop_reference": True, "foot_pitch_source": "terrain"}
     with pytest.raises(SystemExit):
         planner_overrides(["no_such_field=1"])
+    # nested sections: SECTION.FIELD=VALUE, applied over a config's own section values
+    got = planner_overrides(["weights.r_cop=2000", "solver.max_iterations=7", "com_height_m=0.8"])
+    assert got == {"weights": {"r_cop": 2000}, "solver": {"max_iterations": 7}, "com_height_m": 0.8}
+    base = PlannerConfig(weights=CostWeights(q_z=5.0))
+    cfg = with_overrides(base, got)
+    got = (cfg.weights.r_cop, cfg.weights.q_z, cfg.solver.max_iterations, cfg.com_height_m)
+    assert got == (2000, 5.0, 7, 0.8)
+    for bad in (["weights.nope=1"], ["nope.r_cop=1"], ["weights=1"]):
+        with pytest.raises(SystemExit):
+            planner_overrides(bad)
     cfg = load_config(**controller_overrides(["contact.toe_off_free_pitch=true",
                                               "contact.toe_support_length_m=0.03"]))
     assert cfg.contact.toe_off_free_pitch and cfg.contact.toe_support_length_m == 0.03
