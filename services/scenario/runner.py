@@ -41,13 +41,15 @@ class RunResult:
 def new_run_dir(name: str, base: Path | None = None) -> Path:
     base = base or REPO / "runs"
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    d = base / f"{stamp}_{name}"
-    i = 1
-    while d.exists():
-        d = base / f"{stamp}_{name}_{i}"
-        i += 1
-    d.mkdir(parents=True)
-    return d
+    base.mkdir(parents=True, exist_ok=True)
+    i = 0
+    while True:  # mkdir itself is the test, so two runs started in the same second get two folders
+        d = base / (f"{stamp}_{name}" if i == 0 else f"{stamp}_{name}_{i}")
+        try:
+            d.mkdir()
+            return d
+        except FileExistsError:
+            i += 1
 
 
 class Progress(threading.Thread):
