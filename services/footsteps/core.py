@@ -64,15 +64,19 @@ def straight(
     first_foot: int = 1,
     terrain=None,
     final_advance: float = 0.0,
+    first_step: float | None = None,
 ) -> list[Footstep]:
     """A straight walk along +x from feet side by side at `start_x` (sole centres, y = +-w/2):
-    a half-length first step, full steps, and a last step that brings the feet side by side, or with
-    `final_advance` > 0 that far ahead of the leading foot (a capture step to stop a fast walk).
-    `n_steps` counts every footstep, the last one included."""
+    a first step of `first_step` (default half the step length), full steps, and a last step that
+    brings the feet side by side, or with `final_advance` > 0 that far ahead of the leading foot (a
+    capture step to stop a fast walk). `n_steps` counts every footstep, the last one included."""
     if n_steps < 1:
         raise FootstepError("need at least one step")
     if step_length <= 0 or step_width <= 0:
         raise FootstepError(f"step length {step_length} and width {step_width} must be > 0")
+    first = 0.5 * step_length if first_step is None else first_step
+    if not 0.0 < first <= step_length:
+        raise FootstepError(f"first step {first} must be in (0, step length {step_length}]")
     if not 0.0 <= final_advance <= step_length:
         raise FootstepError(f"final advance {final_advance} must be in [0, step length {step_length}]")
     steps = []
@@ -83,7 +87,7 @@ def straight(
         if last:
             x = x_front + final_advance  # square up beside (or final_advance ahead of) the leading foot
         else:
-            x = x_front + (0.5 * step_length if k == 0 else step_length)
+            x = x_front + (first if k == 0 else step_length)
         y = 0.5 * step_width if foot == 0 else -0.5 * step_width
         steps.append(on_terrain(foot, x, y, 0.0, terrain))
         x_front = max(x_front, x)

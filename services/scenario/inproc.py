@@ -217,6 +217,8 @@ def main(argv=None) -> int:
     ap.add_argument("--period", type=float, default=0.8)
     ap.add_argument("--double-support", type=float, default=None,
                     help="[s] (default 0.15, with --long-step-options the long steps' value)")
+    ap.add_argument("--first-step", type=float, default=None,
+                    help="flat walks: first footstep this far ahead of the other [m] (default: half a step)")
     ap.add_argument("--final-advance", type=float, default=0.0,
                     help="flat walks: the last footstep this far ahead of the leading foot [m]")
     ap.add_argument("--heel-toe", action="store_true")
@@ -255,7 +257,7 @@ def main(argv=None) -> int:
     opts = {}
     if args.terrain == "flat":
         steps = straight(args.steps, args.step_length, args.step_width, start_x=left[0],
-                         final_advance=args.final_advance)
+                         final_advance=args.final_advance, first_step=args.first_step)
     else:
         opts = {"stairs": {"height": 0.2, "run": 0.4, "count": 5}, "slope": {"angle": 0.4}}.get(
             args.terrain, {}

@@ -134,6 +134,7 @@ class WalkDefaults:
     stair_count: int = 5
     square_up: bool = True  # terrain walks: end with the feet side by side
     final_advance: float = 0.0  # flat straight walks: the last footstep this far ahead of the other [m]
+    first_step: float | None = None  # flat straight walks: the first footstep's advance (None: half a step)
     astar: dict = field(default_factory=dict)  # AStarConfig overrides
     planner_args: tuple = ()  # extra planner options
     controller_args: tuple = ()  # extra controller options
@@ -174,7 +175,9 @@ def _walk(description: str, d: WalkDefaults):
         if terrain_name == "flat" and d.yaw_per_step:
             steps = curved(n, L, d.yaw_per_step, W, start_x=left[0])
         elif terrain_name == "flat":
-            steps = straight(n, L, W, start_x=left[0], final_advance=d.final_advance)
+            first = d.first_step if (d.first_step is None or d.first_step <= L) else L
+            steps = straight(n, L, W, start_x=left[0], final_advance=min(d.final_advance, L),
+                             first_step=first)
         else:
             terrain = make_terrain(terrain_name, **opts)
             goal = d.goal_x if d.goal_x is not None else _default_goal(terrain_name, opts)
@@ -279,6 +282,11 @@ LONG_STEP_CONTROLLER = {"contact": {"toe_off_free_pitch": True, "toe_support_len
 LONG_STEP_DOUBLE_SUPPORT_S = 0.10
 LONG_STEP_ESTIMATOR_ARGS = ("--anchor-at-cop",)
 LONG_STEP_FINAL_ADVANCE_M = 0.3
+# fast: the first footstep a full 0.8 m ahead too (every step of the walk is 0.8 m). The report's
+# average speed is the pelvis's displacement over the time from the first lift-off to the last
+# touchdown, so a half first step and the capture step cost 10 footsteps at 0.8 m / 0.7 s about
+# 0.1 m/s of the 1.14 m/s (measured in the batch: 10 of 10 walks complete with it, as with the half step)
+FAST_FIRST_STEP_M = 0.8
 
 
 def _set_args(overrides: dict, prefix: str = "") -> tuple:
@@ -321,7 +329,8 @@ SCENARIOS: dict[str, Callable] = {
         WalkDefaults(step_length=0.8, period=0.7, heel_toe=True, double_support=LONG_STEP_DOUBLE_SUPPORT_S,
                      planner_args=_set_args(LONG_STEP_PLANNER),
                      controller_args=_set_args(LONG_STEP_CONTROLLER),
-                     estimator_args=LONG_STEP_ESTIMATOR_ARGS, final_advance=LONG_STEP_FINAL_ADVANCE_M),
+                     estimator_args=LONG_STEP_ESTIMATOR_ARGS, final_advance=LONG_STEP_FINAL_ADVANCE_M,
+                     first_step=FAST_FIRST_STEP_M),
     ),
     "turn": _walk(
         "curved path, 0.3 rad yaw per step", WalkDefaults(steps=10, step_length=0.35, yaw_per_step=0.3)

@@ -25,6 +25,16 @@ def test_straight_walk_final_capture_step():
         straight(6, 0.8, 0.22, final_advance=-0.1)
 
 
+def test_straight_walk_full_first_step():
+    half = straight(6, 0.8, 0.22)
+    full = straight(6, 0.8, 0.22, first_step=0.8)
+    assert half[0].x == pytest.approx(0.4) and full[0].x == pytest.approx(0.8)
+    assert [b.x - a.x for a, b in zip(full[:-2], full[1:-1], strict=True)] == pytest.approx([0.8] * 4)
+    for bad in (0.0, 0.9):
+        with pytest.raises(FootstepError):
+            straight(6, 0.8, 0.22, first_step=bad)
+
+
 def test_curved_walk_turns_by_yaw_per_step():
     st = curved(5, 0.3, 0.2)
     yaws = [s.yaw for s in st]
