@@ -275,7 +275,7 @@ def main(argv=None) -> int:
 
         extra = {"planner_config": PlannerConfig(mass_kg=atlas_model.total_mass(), **sc.LONG_STEP_PLANNER),
                  "controller_config": load_config(**sc.LONG_STEP_CONTROLLER),
-                 "estimator_overrides": {"anchor_at_cop": "--anchor-at-cop" in sc.LONG_STEP_ESTIMATOR_ARGS}}
+                 "estimator_overrides": dict(sc.LONG_STEP_ESTIMATOR)}
         if args.double_support is None:
             args.double_support = sc.LONG_STEP_DOUBLE_SUPPORT_S
         args.heel_toe = True

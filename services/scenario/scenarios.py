@@ -175,7 +175,7 @@ def _walk(description: str, d: WalkDefaults):
         if terrain_name == "flat" and d.yaw_per_step:
             steps = curved(n, L, d.yaw_per_step, W, start_x=left[0])
         elif terrain_name == "flat":
-            first = d.first_step if (d.first_step is None or d.first_step <= L) else L
+            first = None if d.first_step is None else min(d.first_step, L)
             steps = straight(n, L, W, start_x=left[0], final_advance=min(d.final_advance, L),
                              first_step=first)
         else:
@@ -280,7 +280,9 @@ LONG_STEP_CONTROLLER = {"contact": {"toe_off_free_pitch": True, "toe_support_len
                                   "kd_angular_momentum": 0.5},
                         "weights": {"w_joint_limit": 0.1}}
 LONG_STEP_DOUBLE_SUPPORT_S = 0.10
-LONG_STEP_ESTIMATOR_ARGS = ("--anchor-at-cop",)
+# EstimatorConfig overrides (the in-process harness) and the estimator node's flags for them
+LONG_STEP_ESTIMATOR = {"anchor_at_cop": True}
+LONG_STEP_ESTIMATOR_ARGS = ("--anchor-at-cop",) if LONG_STEP_ESTIMATOR["anchor_at_cop"] else ()
 LONG_STEP_FINAL_ADVANCE_M = 0.3
 # fast: the first footstep a full 0.8 m ahead too (every step of the walk is 0.8 m). The report's
 # average speed is the pelvis's displacement over the time from the first lift-off to the last
