@@ -267,6 +267,16 @@ def _default_goal(name: str, opts: dict) -> float:
 # steps to stop (0.6, 0.4: 8.2), a full-length last step (the staggered feet's diagonal support
 # edge: falls sideways), a 1 s stop double support before a square-up (8.5), a 0.15 s double
 # support (7.9), a 0.01 s Fz ramp (7.5), w_comTau 0.003 (7.0), w_utorso_wd 0.5 (8.4).
+# Fourth round (2026-12-15, same batch on 16-footstep walks at 0.8 m x 0.7 s, `fast`): 0 of 10 walks
+# completed -> 15 of 16 (seeds 1-16; 0.8 s period, 10 footsteps: 9 -> 10 of 10; 16 footsteps 6 of 6;
+# ground truth 6 of 6):
+#   * the heel-strike support for 0.05 s after the touchdown instead of 0.1 s (contact.heel_to_mid_s):
+#     the foot rolled flat about 40 ms after the heel touched, and the heel strip's CoP with the
+#     pitch free kept for the rest of the 0.1 s rocked it back onto its heel (sole centre up 3 cm)
+#     and slapped it down again (35 kN in the sim); on that edge contact the stance foot spun about
+#     its vertical axis (up to 0.7 rad) and slid 8 cm sideways, the walk fell a few steps later.
+# Measured and not kept: ending the heel-strike support when the sole is measured within 0.05 rad of
+# its planned flat orientation (13 of 16, and 14 of 16 with a 0.06 s cap: no better than the time).
 STAIRS_PLANNER_ARGS = ("--swing-clearance", "0.07", "--set", "swing_apex_fraction=0.35",
                        "--set", "swing_descent_fraction=0.6")
 LONG_STEP_PLANNER = {"com_height_m": 0.82, "com_height_double_support_m": 0.74, "horizon_steps": 5,
@@ -274,7 +284,7 @@ LONG_STEP_PLANNER = {"com_height_m": 0.82, "com_height_double_support_m": 0.74, 
                      "heel_strike_pitch_rad": 0.2, "heel_toe_cop_reference": True,
                      "final_double_support_s": 1.5}  # fmt: skip
 LONG_STEP_CONTROLLER = {"contact": {"toe_off_free_pitch": True, "toe_support_length_m": 0.03,
-                                    "heel_support_length_m": 0.04},
+                                    "heel_support_length_m": 0.04, "heel_to_mid_s": 0.05},
                         "gains": {"liftoff_blend_s": 0.35, "swing_orientation_ramp": 0.5,
                                   "kd_stance_foot": 30.0, "knee_soft_limit_rad": 0.3,
                                   "kd_angular_momentum": 0.5},
@@ -289,6 +299,10 @@ LONG_STEP_FINAL_ADVANCE_M = 0.3
 # touchdown, so a half first step and the capture step cost 10 footsteps at 0.8 m / 0.7 s about
 # 0.1 m/s of the 1.14 m/s (measured in the batch: 10 of 10 walks complete with it, as with the half step)
 FAST_FIRST_STEP_M = 0.8
+# fast: 16 footsteps, so that the start and the stop weigh less in the average (stack, 2026-12-15:
+# 16/16 at 1.111 m/s estimated, 1.130 m/s ground truth; 10 footsteps: 1.07 / 1.10). The walk is not
+# indefinitely robust: 20 footsteps on estimated state fell after 16 (README status)
+FAST_STEPS = 16
 
 
 def _set_args(overrides: dict, prefix: str = "") -> tuple:
@@ -328,8 +342,8 @@ SCENARIOS: dict[str, Callable] = {
     ),
     "fast": _walk(
         "flat ground, 0.8 m steps at 0.7 s (1.14 m/s)",
-        WalkDefaults(step_length=0.8, period=0.7, heel_toe=True, double_support=LONG_STEP_DOUBLE_SUPPORT_S,
-                     planner_args=_set_args(LONG_STEP_PLANNER),
+        WalkDefaults(steps=FAST_STEPS, step_length=0.8, period=0.7, heel_toe=True,
+                     double_support=LONG_STEP_DOUBLE_SUPPORT_S, planner_args=_set_args(LONG_STEP_PLANNER),
                      controller_args=_set_args(LONG_STEP_CONTROLLER),
                      estimator_args=LONG_STEP_ESTIMATOR_ARGS, final_advance=LONG_STEP_FINAL_ADVANCE_M,
                      first_step=FAST_FIRST_STEP_M),

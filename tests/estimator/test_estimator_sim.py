@@ -213,7 +213,10 @@ def test_walking_accuracy(walk_log):
 def test_rolling_feet_are_anchored_at_their_centre_of_pressure():
     """Heel strike and toe push-off (II-E; the long_steps options, 0.8 m steps): a rolling stance foot
     keeps its CoP still, not its sole centre. Anchored at the F/T CoP the estimate stays within
-    1.5 cm RMSE; anchored at the sole centre it is several times worse (3 cm when measured)."""
+    1.5 cm RMSE; anchored at the sole centre it is several times worse (3 cm when measured).
+    The walk keeps the heel-strike support for 0.1 s (the long steps use 0.05 s since 2026-12-15):
+    the landing foot then rolls flat, back onto its heel and flat again, a stance foot that rolls
+    while loaded (with 0.05 s the feet roll little while loaded and both anchors give ~1 mm)."""
     from services.common import atlas_model
     from services.controller.config import load_config
     from services.footsteps.core import straight
@@ -223,7 +226,9 @@ def test_rolling_feet_are_anchored_at_their_centre_of_pressure():
 
     rec = []
     planner = PlannerConfig(mass_kg=atlas_model.total_mass(), **sc.LONG_STEP_PLANNER)
-    controller = load_config(**sc.LONG_STEP_CONTROLLER)
+    contact = {**sc.LONG_STEP_CONTROLLER["contact"], "heel_to_mid_s": 0.1}
+    rolling = {**sc.LONG_STEP_CONTROLLER, "contact": contact}
+    controller = load_config(**rolling)
     res = run_walk(straight(6, 0.8, 0.22, start_x=0.076), 0.8, sc.LONG_STEP_DOUBLE_SUPPORT_S, True,
                    noise=True, seed=1, planner_config=planner, controller_config=controller,
                    record=lambda s, g: rec.append((s, g.q.copy())))  # fmt: skip
