@@ -277,6 +277,13 @@ def _default_goal(name: str, opts: dict) -> float:
 #     its vertical axis (up to 0.7 rad) and slid 8 cm sideways, the walk fell a few steps later.
 # Measured and not kept: ending the heel-strike support when the sole is measured within 0.05 rad of
 # its planned flat orientation (13 of 16, and 14 of 16 with a 0.06 s cap: no better than the time).
+# 20-footstep walks (6 of 10 complete; the falls: the swing foot hovers ~1 cm up at its planned
+# touchdown, as the height estimate drifts down ~0.5 mm a footstep, lands late, and the trailing
+# foot alone rolls onto its toe and spins), measured and not kept: swing descent from 70 % or 85 %
+# of the single support (2 / 0 of 10), late-reach velocity 0.3 m/s (6), no toe-off cue while the
+# other foot is not in contact (6; 6 with both), the estimator's new anchors taken from the other
+# anchored foot through the legs' kinematics (offline height drift halved, -6 -> -3 mm over 12
+# footsteps, but 2 of 10 in closed loop).
 STAIRS_PLANNER_ARGS = ("--swing-clearance", "0.07", "--set", "swing_apex_fraction=0.35",
                        "--set", "swing_descent_fraction=0.6")
 LONG_STEP_PLANNER = {"com_height_m": 0.82, "com_height_double_support_m": 0.74, "horizon_steps": 5,
