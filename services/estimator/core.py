@@ -61,7 +61,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pinocchio as pin
@@ -126,6 +126,17 @@ class EstimatorConfig:
                              f"max_gap_s={self.max_gap_s} s")
         if self.joint_velocity_cutoff_hz < 0:
             raise ValueError(f"EstimatorConfig: joint_velocity_cutoff_hz={self.joint_velocity_cutoff_hz} < 0")
+
+
+def estimator_config(**overrides) -> EstimatorConfig:
+    """EstimatorConfig from keyword overrides, where the sub-configs (attitude, base, contact) may be
+    given as dicts of their fields: estimator_config(anchor_at_cop=True, base={"sigma_p": 0.001}).
+    Unknown fields raise TypeError naming them."""
+    default = EstimatorConfig()
+    for name in ("attitude", "base", "contact"):
+        if isinstance(overrides.get(name), dict):
+            overrides[name] = replace(getattr(default, name), **overrides[name])
+    return EstimatorConfig(**overrides)
 
 
 @dataclass

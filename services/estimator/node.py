@@ -64,7 +64,7 @@ class EstimatorNode:
             self.lc.publish(self.status_channel, msg.encode())
 
 
-def main(argv=None) -> int:
+def make_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m services.estimator", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--lcm-url", default=None)
@@ -78,17 +78,35 @@ def main(argv=None) -> int:
     ap.add_argument("--anchor-at-cop", action="store_true",
                     help="anchor a stance foot at its measured centre of pressure instead of its sole "
                          "centre (EstimatorConfig.anchor_at_cop: for rolling feet, heel strike and toe-off)")
+    ap.add_argument("--kin-position-std", type=float, default=None, metavar="M",
+                    help="std of the stance-foot kinematic position measurement [m] (BaseKFConfig.sigma_p; "
+                         "default: the config's)")
     ap.add_argument("--status-every", type=int, default=10,
                     help="publish ESTIMATOR_STATUS on the first and then every N-th tick, and on every tick "
                     "that is not ok (default 10: encoding the status costs ~60 us, a third of a tick's "
                     "estimator time; its compute_us is then a 1-in-N sample)")
-    args = ap.parse_args(argv)
-    log = lcm_util.setup_logging("estimator")
+    return ap
+
+
+def config_from_args(ap: argparse.ArgumentParser, args: argparse.Namespace) -> EstimatorConfig:
+    """The EstimatorConfig the command-line options ask for (bad values: ap.error)."""
     config = EstimatorConfig(initial_x=args.initial_x, initial_y=args.initial_y)
     if args.anchor_at_cop:
         config = replace(config, anchor_at_cop=True)
+    if args.kin_position_std is not None:
+        if not args.kin_position_std > 0:
+            ap.error(f"--kin-position-std {args.kin_position_std}: must be > 0")
+        config = replace(config, base=replace(config.base, sigma_p=args.kin_position_std))
     if args.joint_velocity_cutoff_hz is not None:
         config = replace(config, joint_velocity_cutoff_hz=args.joint_velocity_cutoff_hz)
+    return config
+
+
+def main(argv=None) -> int:
+    ap = make_parser()
+    args = ap.parse_args(argv)
+    log = lcm_util.setup_logging("estimator")
+    config = config_from_args(ap, args)
     lc = lcm_util.make_lcm(args.lcm_url)
     node = EstimatorNode(lc, config, args.sensors_channel, args.state_channel, args.status_channel,
                          args.status_every)

@@ -83,12 +83,12 @@ def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain
         raise ValueError(f"state_source {state_source!r}: expected ground_truth or estimated")
     est = adapter = None
     if state_source == "estimated":
-        from services.estimator.core import Estimator, EstimatorConfig
+        from services.estimator.core import Estimator, estimator_config
         from services.planner.node import PinocchioStateAdapter
 
         gt0 = sim.ground_truth()
-        est = Estimator(EstimatorConfig(initial_x=float(gt0.q[0]), initial_y=float(gt0.q[1]),
-                                        **(estimator_overrides or {})))
+        est = Estimator(estimator_config(initial_x=float(gt0.q[0]), initial_y=float(gt0.q[1]),
+                                         **(estimator_overrides or {})))
         adapter = PinocchioStateAdapter()
     plan = None
     next_step = 0
@@ -284,8 +284,9 @@ def main(argv=None) -> int:
     if args.estimator_set:
         import json
 
-        extra["estimator_overrides"] = {k: json.loads(v) for k, _, v in
-                                        (item.partition("=") for item in args.estimator_set)}
+        extra["estimator_overrides"] = {**extra.get("estimator_overrides", {}),
+                                        **{k: json.loads(v) for k, _, v in
+                                           (item.partition("=") for item in args.estimator_set)}}
     if args.double_support is None:
         args.double_support = 0.15
     res = run_walk(steps, args.period, args.double_support, args.heel_toe, args.terrain, opts, args.duration,

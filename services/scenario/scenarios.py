@@ -279,11 +279,13 @@ def _default_goal(name: str, opts: dict) -> float:
 # its planned flat orientation (13 of 16, and 14 of 16 with a 0.06 s cap: no better than the time).
 # 20-footstep walks (6 of 10 complete; the falls: the swing foot hovers ~1 cm up at its planned
 # touchdown, as the height estimate drifts down ~0.5 mm a footstep, lands late, and the trailing
-# foot alone rolls onto its toe and spins), measured and not kept: swing descent from 70 % or 85 %
-# of the single support (2 / 0 of 10), late-reach velocity 0.3 m/s (6), no toe-off cue while the
-# other foot is not in contact (6; 6 with both), the estimator's new anchors taken from the other
-# anchored foot through the legs' kinematics (offline height drift halved, -6 -> -3 mm over 12
-# footsteps, but 2 of 10 in closed loop).
+# foot alone rolls onto its toe and spins): the estimator's kinematic position std at 1 mm (below,
+# LONG_STEP_ESTIMATOR) -> 10 of 10. Measured and not kept: swing descent from 70 % or 85 % of the
+# single support (2 / 0 of 10), late-reach velocity 0.3 m/s (6), no toe-off cue while the other
+# foot is not in contact (6; 6 with both). New anchors taken from the other anchored foot through
+# the legs' kinematics halved the offline drift (-6 -> -3 mm over 12 footsteps); its closed-loop
+# batch (2 of 10) ran with the CoP anchor off by mistake (inproc's --estimator-set then replaced
+# the long-step estimator options; it now adds to them), so it is not measured.
 STAIRS_PLANNER_ARGS = ("--swing-clearance", "0.07", "--set", "swing_apex_fraction=0.35",
                        "--set", "swing_descent_fraction=0.6")
 LONG_STEP_PLANNER = {"com_height_m": 0.82, "com_height_double_support_m": 0.74, "horizon_steps": 5,
@@ -298,8 +300,13 @@ LONG_STEP_CONTROLLER = {"contact": {"toe_off_free_pitch": True, "toe_support_len
                         "weights": {"w_joint_limit": 0.1}}
 LONG_STEP_DOUBLE_SUPPORT_S = 0.10
 # EstimatorConfig overrides (the in-process harness) and the estimator node's flags for them
-LONG_STEP_ESTIMATOR = {"anchor_at_cop": True}
-LONG_STEP_ESTIMATOR_ARGS = ("--anchor-at-cop",) if LONG_STEP_ESTIMATOR["anchor_at_cop"] else ()
+# The kinematic position measurement at 1 mm std, not 5 mm: the filter's position lagged the anchored
+# kinematics through the stride's bounce and each new anchor inherited the lag, so the height estimate
+# drifted down ~0.5 mm a footstep (offline replay of a 12-footstep fast walk: -6.1 -> -1.6 mm; in
+# process, 20 footsteps at 0.8 m x 0.7 s on estimated state: 6 -> 10 of 10 seeds complete)
+LONG_STEP_ESTIMATOR = {"anchor_at_cop": True, "base": {"sigma_p": 0.001}}
+LONG_STEP_ESTIMATOR_ARGS = (("--anchor-at-cop",) if LONG_STEP_ESTIMATOR["anchor_at_cop"] else ()) + (
+    "--kin-position-std", str(LONG_STEP_ESTIMATOR["base"]["sigma_p"]))
 LONG_STEP_FINAL_ADVANCE_M = 0.3
 # fast: the first footstep a full 0.8 m ahead too (every step of the walk is 0.8 m). The report's
 # average speed is the pelvis's displacement over the time from the first lift-off to the last

@@ -155,3 +155,22 @@ def test_closed_loop_over_lcm_sim_estimator_stand_pd():
     assert np.abs(drift).max() < 0.01
     assert np.abs(eq[:, 2] - gq[:, 2]).max() < 0.01
     assert gq[-1, 2] > 0.8  # still standing on the estimated state
+
+
+def test_long_step_estimator_flags_give_the_in_process_config():
+    """The estimator node's flags for the long-step scenarios (scenarios.LONG_STEP_ESTIMATOR_ARGS)
+    build the same EstimatorConfig as the in-process harness's dict (LONG_STEP_ESTIMATOR), so the
+    stack and the in-process batch measure the same estimator; a bad --kin-position-std is refused."""
+    from services.estimator.core import estimator_config
+    from services.estimator.node import config_from_args, make_parser
+    from services.scenario import scenarios as sc
+
+    ap = make_parser()
+    got = config_from_args(ap, ap.parse_args(list(sc.LONG_STEP_ESTIMATOR_ARGS)))
+    want = estimator_config(**sc.LONG_STEP_ESTIMATOR)
+    assert got == want
+    assert got.anchor_at_cop and got.base.sigma_p == 0.001
+    with pytest.raises(SystemExit):
+        config_from_args(ap, ap.parse_args(["--kin-position-std", "0"]))
+    with pytest.raises(TypeError, match="sigma_q"):
+        estimator_config(base={"sigma_q": 1.0})
