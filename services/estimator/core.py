@@ -61,12 +61,13 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
 
 from services.common import atlas_model as am
+from services.common.overrides import with_overrides
 from services.common.pin_model import load_model, sole_frame_ids
 from services.common.state import NQ, NUM_JOINTS, NV, RobotState
 from services.estimator.attitude import AttitudeConfig, AttitudeFilter, matrix_to_quat, quat_to_matrix
@@ -132,11 +133,7 @@ def estimator_config(**overrides) -> EstimatorConfig:
     """EstimatorConfig from keyword overrides, where the sub-configs (attitude, base, contact) may be
     given as dicts of their fields: estimator_config(anchor_at_cop=True, base={"sigma_p": 0.001}).
     Unknown fields raise TypeError naming them."""
-    default = EstimatorConfig()
-    for name in ("attitude", "base", "contact"):
-        if isinstance(overrides.get(name), dict):
-            overrides[name] = replace(getattr(default, name), **overrides[name])
-    return EstimatorConfig(**overrides)
+    return with_overrides(EstimatorConfig(), overrides)
 
 
 @dataclass

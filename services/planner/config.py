@@ -165,17 +165,3 @@ class PlannerConfig:
         if self.foot_pitch_source not in ("terrain", "height_change"):
             raise ValueError(f"planner config: foot_pitch_source {self.foot_pitch_source!r}"
                              " must be 'terrain' or 'height_change'")
-
-
-def with_overrides(config: PlannerConfig, overrides: dict) -> PlannerConfig:
-    """`config` with {field: value} replaced; a dict value for weights / solver / limits replaces
-    fields of that section (the form services.planner.node.parse_overrides returns)."""
-    import dataclasses
-
-    kw = {}
-    for key, value in overrides.items():
-        if isinstance(value, dict):
-            kw[key] = dataclasses.replace(getattr(config, key), **value)
-        else:
-            kw[key] = value
-    return dataclasses.replace(config, **kw)

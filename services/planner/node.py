@@ -34,8 +34,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.common.overrides import with_overrides
 from services.common.walking_plan import STATUS_INVALID_FOOTSTEPS, STATUS_OK, WalkingPlan
-from services.planner.config import PlannerConfig, with_overrides
+from services.planner.config import PlannerConfig
 from services.planner.core import ComFeetState, FootstepError, FootstepPlan, Planner, validate_footsteps
 
 log = logging.getLogger("planner")
@@ -444,7 +445,7 @@ def parse_overrides(items) -> dict:
     """FIELD=VALUE strings -> {field: value} for PlannerConfig's fields, or SECTION.FIELD=VALUE ->
     {section: {field: value}} for its nested weights / solver / limits; VALUE is JSON (5, 0.8,
     true, null) or else a plain string. Unknown fields raise SystemExit. Apply with
-    `services.planner.config.with_overrides`."""
+    `services.common.overrides.with_overrides`."""
     import dataclasses
     import json
 

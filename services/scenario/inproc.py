@@ -190,9 +190,10 @@ def _overrides(args, extra: dict) -> dict:
     """Apply --controller-set / --planner-set on top of the configs chosen so far, parsed as the
     controller and planner services parse their --set options."""
 
+    from services.common.overrides import with_overrides
     from services.controller.config import ControllerConfig, _merge
     from services.controller.node import parse_overrides as controller_overrides
-    from services.planner.config import PlannerConfig, with_overrides
+    from services.planner.config import PlannerConfig
     from services.planner.node import parse_overrides as planner_overrides
 
     out = {}

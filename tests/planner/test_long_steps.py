@@ -4,10 +4,11 @@
 import numpy as np
 import pytest
 
+from services.common.overrides import with_overrides
 from services.common.walking_plan import GRAVITY_MPS2, SUPPORT_DOUBLE
 from services.controller.config import ConfigError, load_config
 from services.controller.node import parse_overrides as controller_overrides
-from services.planner.config import CostWeights, PlannerConfig, with_overrides
+from services.planner.config import CostWeights, PlannerConfig
 from services.planner.core import Planner
 from services.planner.demo import straight_walk
 from services.planner.node import parse_overrides as planner_overrides
