@@ -19,6 +19,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--gui", action="store_true", help="PyBullet window instead of DIRECT")
     ap.add_argument("--realtime", action="store_true", help="step at wall-clock rate instead of lockstep")
+    ap.add_argument("--realtime-delay-ticks", type=int, default=1,
+                    help="real time: the step of tick k applies the command answering tick k - this (>= 0)")
     ap.add_argument("--duration", type=float, default=None, help="sim seconds to run, then exit 0 [s]")
     ap.add_argument(
         "--lockstep-timeout", type=float, default=2.0, help="wall wait per tick for its command [s]"
@@ -98,6 +100,9 @@ def main(argv=None) -> int:
     except ValueError as e:
         print(f"python -m sim: {e}", file=sys.stderr)
         return 2
+    if args.realtime_delay_ticks < 0:
+        print(f"sim: --realtime-delay-ticks {args.realtime_delay_ticks} must be >= 0", file=sys.stderr)
+        return 2
     config = SimConfig(
         terrain=args.terrain,
         terrain_opts=terrain_opts(args),
@@ -113,6 +118,7 @@ def main(argv=None) -> int:
     options = NodeOptions(
         duration_s=args.duration,
         realtime=args.realtime,
+        realtime_delay_ticks=args.realtime_delay_ticks,
         lockstep_timeout_s=args.lockstep_timeout,
         startup_timeout_s=args.startup_timeout,
         stop_on_fall=args.stop_on_fall,

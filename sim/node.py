@@ -5,9 +5,16 @@ Pacing (STYLE.md 3: one interface, `Pacer.command_for(tick)`):
   * LockstepPacer (default, deterministic): after publishing tick k, wait for a command with
     sensor_tick == k for at most --lockstep-timeout s of wall time (counted in lockstep_timeouts;
     the tick then runs without a fresh command, i.e. the safety fallback).
-  * RealtimePacer (--realtime): tick k is stepped at wall time t0 + (k + 1) dt. The newest valid
-    command received by then is applied; a tick without a command answering it is a
-    realtime_deadline_miss. Commands older than the hold window are stale.
+  * RealtimePacer (--realtime): the step of tick k starts at wall time t0 + (k + 1) dt and applies
+    the command answering tick k - d (d = --realtime-delay-ticks, default 1): the sensors of tick k
+    go out when the step of k - 1 ends, and the command answering them is applied one tick later,
+    as on a robot whose controller answers within its 1 ms cycle. The sim's own step and the
+    estimator + controller chain then run in parallel on two cores instead of one after the other
+    (d = 0 leaves the chain what is left of the tick after the step). A step whose command of tick
+    k - d has not arrived holds the newest older one and is a realtime_deadline_miss. Commands
+    older than the hold window are stale. The state-to-command latency (sensors of tick k
+    published -> the sim holds the command for tick k) is measured on the sim's clock and reported
+    as cmd_latency_{p50,p99,max}_us in SIM_STATUS.
 
 Startup (both modes): the other processes start slower than the sim, so before tick 0 is stepped
 the sim republishes tick 0 every 0.1 s until the first valid command for tick 0 arrives, for at
@@ -31,6 +38,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from services.common import lcm_util
 from services.common.lcm_util import RejectCounter
 from sim.core import AtlasSim, GroundTruth, JointCommand
@@ -45,6 +54,7 @@ REJECT_REASONS = ("malformed", "wrong_size", "nonfinite", "stale", "future", "du
 class NodeOptions:
     duration_s: float | None = None  # sim seconds to run (None: until SIGINT/SIGTERM)
     realtime: bool = False
+    realtime_delay_ticks: int = 1  # real time: the step of tick k applies the command answering k - this
     lockstep_timeout_s: float = 2.0  # wall-clock wait for the command of each tick [s]
     startup_timeout_s: float = 60.0  # wall-clock wait for the first command [s]
     startup_republish_s: float = 0.1  # tick-0 republish period while waiting [s]
@@ -61,7 +71,11 @@ class NodeOptions:
 
 
 class CommandInbox:
-    """Decodes and screens incoming commands against the tick the sim is waiting on."""
+    """Decodes and screens incoming commands against the tick the sim is waiting on.
+
+    Lockstep keeps the newest accepted command in `pending`. Real time keeps every accepted command
+    of the hold window in arrival order (`queue`), so that the step of tick k can take the one
+    answering k - d even when the answer to k arrived already."""
 
     def __init__(self, realtime: bool, hold_ticks: int):
         self.realtime = realtime
@@ -69,7 +83,13 @@ class CommandInbox:
         self.rejects = RejectCounter("sim")
         self.tick = 0  # the tick whose sensors were published last
         self.answered_tick = -1  # newest sensor_tick accepted so far
-        self.pending: JointCommand | None = None  # newest accepted, not yet applied
+        self.pending: JointCommand | None = None  # newest accepted, not yet applied (lockstep)
+        self.queue: list[JointCommand] = []  # accepted, not yet applied, ascending sensor_tick (real time)
+        self.latency = LatencyHistogram()
+        self._published = [0.0] * _PUBLISH_RING  # wall time [s] the sensors of tick k went out, at k % ring
+
+    def published(self, tick: int, wall_s: float) -> None:
+        self._published[tick % _PUBLISH_RING] = wall_s
 
     def on_message(self, channel: str, data: bytes) -> None:
         try:
@@ -87,11 +107,58 @@ class CommandInbox:
         elif st < self.answered_tick or (st < k and not self.realtime) or (st < k - self.hold_ticks):
             self.rejects.reject("stale", f"command from {cmd.source!r} answers tick {st}, sim is at tick {k}")
         else:
-            self.pending, self.answered_tick = cmd, st
+            self.answered_tick = st
+            if k - st < _PUBLISH_RING:
+                self.latency.add(time.monotonic() - self._published[st % _PUBLISH_RING])
+            if self.realtime:
+                self.queue.append(cmd)
+            else:
+                self.pending = cmd
 
     def take(self) -> JointCommand | None:
         cmd, self.pending = self.pending, None
         return cmd
+
+    def take_for(self, tick: int) -> JointCommand | None:
+        """Real time: the newest queued command answering a tick <= `tick` (removed with the older
+        ones); answers to later ticks stay queued."""
+        q, n = self.queue, 0
+        while n < len(q) and q[n].sensor_tick <= tick:
+            n += 1
+        if n == 0:
+            return None
+        cmd = q[n - 1]
+        del q[:n]
+        return cmd
+
+
+_PUBLISH_RING = 256  # ticks of sensor publish times kept for the latency measurement
+
+
+class LatencyHistogram:
+    """Counts of state-to-command latencies in 10 us bins up to 50 ms (the last bin: beyond), so
+    percentiles over a whole run cost no allocation per command."""
+
+    BIN_S = 1e-5
+
+    def __init__(self, n_bins: int = 5000):
+        self.counts = np.zeros(n_bins + 1, dtype=np.int64)
+        self.n = 0
+        self.max_s = 0.0
+
+    def add(self, dt_s: float) -> None:
+        i = int(dt_s / self.BIN_S)
+        self.counts[min(max(i, 0), len(self.counts) - 1)] += 1
+        self.n += 1
+        if dt_s > self.max_s:
+            self.max_s = dt_s
+
+    def percentile_us(self, p: float) -> int:
+        """Upper edge of the bin holding the p-th percentile [us] (0 without samples)."""
+        if self.n == 0:
+            return 0
+        i = int(np.searchsorted(np.cumsum(self.counts), p / 100.0 * self.n))
+        return int(round((i + 1) * self.BIN_S * 1e6))
 
 
 class _Pacer:
@@ -121,23 +188,25 @@ class LockstepPacer(_Pacer):
 
 
 class RealtimePacer(_Pacer):
-    def __init__(self, node: SimNode):
+    def __init__(self, node: SimNode, delay_ticks: int = 1):
         super().__init__(node)
         self.t0 = None
+        self.delay_ticks = delay_ticks
 
     def command_for(self, tick: int) -> JointCommand | None:
         node, inbox = self.node, self.node.inbox
         if self.t0 is None:
             self.t0 = time.monotonic() - tick * node.sim.config.dt_s
         deadline = self.t0 + (tick + 1) * node.sim.config.dt_s
+        want = tick - self.delay_ticks
         while not node.stopping:
             remaining = deadline - time.monotonic()
             if remaining <= 0.0:
                 break
             node.pump(remaining)
-        node.pump(0.0)
-        cmd = inbox.take()
-        if cmd is None or cmd.sensor_tick != tick:
+        node.drain()
+        cmd = inbox.take_for(want)
+        if tick >= self.delay_ticks and (cmd is None or cmd.sensor_tick != want):
             node.counters["realtime_deadline_misses"] += 1
         return cmd
 
@@ -157,7 +226,8 @@ class SimNode:
         self.options = options or NodeOptions()
         hold_ticks = int(round(sim.config.hold_s / sim.config.dt_s))
         self.inbox = CommandInbox(self.options.realtime, hold_ticks)
-        self.pacer = RealtimePacer(self) if self.options.realtime else LockstepPacer(self)
+        self.pacer = (RealtimePacer(self, self.options.realtime_delay_ticks) if self.options.realtime
+                      else LockstepPacer(self))
         self.counters = {
             "ticks": 0,
             "lockstep_timeouts": 0,
@@ -205,12 +275,16 @@ class SimNode:
         )
         if isinstance(self.pacer, RealtimePacer):
             c["realtime_factor_permille"] = int(round(1000 * self.pacer.realtime_factor))
+        lat = self.inbox.latency
+        c.update(cmd_latency_p50_us=lat.percentile_us(50), cmd_latency_p99_us=lat.percentile_us(99),
+                 cmd_latency_max_us=int(round(lat.max_s * 1e6)), commands_timed=lat.n)
         return c
 
     def publish_tick(self, gt: GroundTruth | None = None) -> None:
         """ATLAS_SENSORS then ATLAS_GROUND_TRUTH of the current tick."""
         gt = gt or self.sim.ground_truth()
         self.lc.publish(self.options.sensors_channel, sensors_to_msg(self.sim.sensors()).encode())
+        self.inbox.published(self.sim.tick, time.monotonic())
         self.lc.publish(self.options.ground_truth_channel, ground_truth_to_msg(gt).encode())
 
     def publish_status(self) -> None:
@@ -232,7 +306,7 @@ class SimNode:
         opts, inbox = self.options, self.inbox
         t_end = time.monotonic() + opts.startup_timeout_s
         next_publish = time.monotonic() + opts.startup_republish_s
-        while inbox.pending is None and not self.stopping:
+        while inbox.pending is None and not inbox.queue and not self.stopping:
             now = time.monotonic()
             if now >= t_end:
                 self.counters["startup_timeouts"] += 1
@@ -244,7 +318,7 @@ class SimNode:
                 self.publish_tick()
                 next_publish = now + opts.startup_republish_s
             self.pump(min(next_publish, t_end) - now)
-        return inbox.take()
+        return inbox.take_for(0) if self.options.realtime else inbox.take()
 
     # ------------------------------------------------------------------ main loop
     def run(self) -> int:

@@ -155,3 +155,43 @@ def test_subprocess_lockstep_is_deterministic():
     mid = ground_truth_t.decode(logs[0][150])
     assert mid.external_force_world[0] == 150.0
     assert not ground_truth_t.decode(logs[0][-1]).non_foot_contact
+
+
+def _cmd(tick: int):
+    from sim.core import JointCommand
+
+    c = JointCommand.zeros()
+    c.sensor_tick = tick
+    return c
+
+
+def test_realtime_inbox_gives_each_step_the_answer_to_tick_k_minus_delay(monkeypatch):
+    """Real time with a one-tick delay: the step of tick k takes the command answering k - 1 even
+    when the answer to k is already queued; older queued answers are dropped with it."""
+    from sim import node as sim_node
+
+    inbox = sim_node.CommandInbox(realtime=True, hold_ticks=50)
+    monkeypatch.setattr(sim_node, "decode_command", lambda data: data)
+    for k in (3, 4, 5):
+        inbox.tick = k
+        inbox.published(k, 0.0)
+        inbox.on_message("ATLAS_COMMAND", _cmd(k))
+    assert inbox.take_for(4).sensor_tick == 4  # 3 dropped with it, 5 kept for the next step
+    assert [c.sensor_tick for c in inbox.queue] == [5]
+    assert inbox.take_for(4) is None
+    assert inbox.take_for(6).sensor_tick == 5
+    inbox.on_message("ATLAS_COMMAND", _cmd(5))  # a second answer to 5
+    assert inbox.rejects.counts["duplicate"] == 1
+    assert inbox.latency.n == 3
+
+
+def test_latency_histogram_percentiles():
+    from sim.node import LatencyHistogram
+
+    h = LatencyHistogram()
+    for us in range(1, 101):  # 1 .. 100 us
+        h.add(us * 1e-6 - 1e-9)
+    assert h.percentile_us(50) == 50 and h.percentile_us(99) == 100
+    assert abs(h.max_s - 100e-6) < 1e-8
+    h.add(1.0)  # beyond the last bin: counted there, max exact
+    assert h.percentile_us(100) == 50_010 and h.max_s == 1.0
