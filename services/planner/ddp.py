@@ -28,6 +28,7 @@ import scipy.linalg
 
 from services.common.walking_plan import GRAVITY_MPS2
 from services.planner import dynamics as dyn
+from services.planner import kernels
 from services.planner.config import SolverSettings
 
 
@@ -165,11 +166,23 @@ def total_cost(prob: Problem, X: np.ndarray, u: np.ndarray, P: np.ndarray) -> fl
     return float(0.5 * (np.sum(dX * dX * qd) + np.sum(du * du * rd)) + 0.5 * eN @ P @ eN)
 
 
-class DDP:
-    """DDP solver for `Problem` (II-A..D)."""
+def _f64(a) -> np.ndarray:
+    """A C-contiguous float64 array: the one layout the compiled kernels are compiled for."""
+    return np.ascontiguousarray(a, dtype=np.float64)
 
-    def __init__(self, settings: SolverSettings | None = None):
+
+class DDP:
+    """DDP solver for `Problem` (II-A..D).
+
+    compiled: the backward pass, the rollouts and the cost run as the numba kernels of
+    `services.planner.kernels` (the default); False runs the plain numpy reference (`backward`,
+    `rollout`, `total_cost` here), which gives the same plans up to round-off."""
+
+    def __init__(self, settings: SolverSettings | None = None, compiled: bool = True):
         self.settings = settings or SolverSettings()
+        self.compiled = compiled
+        if compiled:
+            kernels.warm_up()
 
     def initial_policy(self, prob: Problem, K_lqr: np.ndarray) -> Policy:
         """LQR policy of II-B around the reference: u = u*_t - K_lqr (X - X*_t)."""
@@ -281,16 +294,44 @@ class DDP:
         dV2 = dV1
         return K, du, dV1, dV2
 
+    def _passes(self, prob: Problem, P: np.ndarray):
+        """(rollout, cost, backward) of this solver on prob: the compiled kernels or the numpy
+        reference, with the reference's signatures."""
+        if not self.compiled:
+            return (lambda policy, du=None, alpha=0.0: rollout(prob, policy, du, alpha),
+                    lambda X, u: total_cost(prob, X, u, P),
+                    lambda X, u, mu: self.backward(prob, X, u, P, mu))
+        X0, Xref, uref, pz = _f64(prob.X0), _f64(prob.Xref), _f64(prob.uref), _f64(prob.pz)
+        qd, rd, Pc = _f64(np.diag(prob.Q)), _f64(np.diag(prob.R)), _f64(P)
+        dt, m = float(prob.dt), float(prob.m)
+        zero = np.zeros((prob.N, 3))
+        second = bool(self.settings.second_order)
+
+        def roll(policy, du=None, alpha=0.0):
+            ok, X, u = kernels.rollout(X0, _f64(policy.X), _f64(policy.u), _f64(policy.K),
+                                       zero if du is None else _f64(du), float(alpha), pz, dt, m)
+            return (X, u) if ok else None
+
+        def cost(X, u):
+            return float(kernels.total_cost(X, u, Xref, uref, qd, rd, Pc))
+
+        def back(X, u, mu):
+            ok, K, du, dV1 = kernels.backward(X, u, Xref, uref, pz, qd, rd, Pc, float(mu), dt, m, second)
+            return (K, du, dV1, dV1) if ok else None
+
+        return roll, cost, back
+
     def solve(self, prob: Problem, warm: Policy | None = None) -> Solution:
         """Optimise from X0: LQR initialisation (or a warm-start policy), then DDP iterations."""
         s = self.settings
         us_N = prob.u_terminal
         P, K_lqr = lqr_at(prob.Xref[-1], us_N, float(prob.pz[-1]), prob.dt, prob.m, prob.Q, prob.R)
+        roll, cost, back = self._passes(prob, P)
         policy = self.initial_policy(prob, K_lqr) if warm is None else self._pad(prob, warm, K_lqr)
-        traj = rollout(prob, policy)
+        traj = roll(policy)
         if traj is None and warm is not None:
             policy = self.initial_policy(prob, K_lqr)
-            traj = rollout(prob, policy)
+            traj = roll(policy)
         if traj is None:
             z = np.zeros((prob.N, 3))
             return Solution(np.repeat(prob.X0[None], prob.N + 1, 0), prob.uref.copy(),
@@ -298,7 +339,7 @@ class DDP:
                             np.repeat(prob.X0[None], prob.N + 1, 0), z, [], "initial rollout diverged")
         X, u = traj
         X_init, u_init = X.copy(), u.copy()
-        J = total_cost(prob, X, u, P)
+        J = cost(X, u)
         history = [J]
         mu = s.reg_init
         K = np.asarray(policy.K, dtype=float).copy()
@@ -307,12 +348,12 @@ class DDP:
         status = "ok"
         while it < s.max_iterations:
             it += 1
-            bw = self.backward(prob, X, u, P, mu)
+            bw = back(X, u, mu)
             while bw is None:
                 mu = max(s.reg_min, mu * s.reg_factor)
                 if mu > s.reg_max:
                     break
-                bw = self.backward(prob, X, u, P, mu)
+                bw = back(X, u, mu)
             if bw is None:
                 status = "Quu not positive definite at the largest regularisation"
                 break
@@ -325,10 +366,10 @@ class DDP:
                 break
             accepted = False
             for alpha in s.line_search:
-                traj = rollout(prob, Policy(X, u, Kn), du, alpha)
+                traj = roll(Policy(X, u, Kn), du, alpha)
                 if traj is None:
                     continue
-                Jn = total_cost(prob, traj[0], traj[1], P)
+                Jn = cost(traj[0], traj[1])
                 predicted = alpha * dV1 - 0.5 * alpha * alpha * dV2
                 if Jn < J and (J - Jn) >= s.armijo * max(predicted, 0.0):
                     accepted = True

@@ -1,0 +1,125 @@
+"""The compiled DDP kernels (services.planner.kernels) against the plain numpy reference: the model's
+Jacobians, one backward pass, one rollout, and whole replans of the benchmark walks (same
+iterations, same plans to 1e-9)."""
+
+import numpy as np
+import pytest
+
+from services.bench import planner_bench
+from services.planner import dynamics as dyn
+from services.planner import kernels
+from services.planner.config import PlannerConfig, SolverSettings
+from services.planner.core import Planner
+from services.planner.ddp import DDP, Policy, Problem, lqr_at, rollout, total_cost
+from services.planner.demo import straight_walk
+
+M = 173.2
+DT = 0.01
+
+
+def _random_knots(n=40, seed=0):
+    rng = np.random.default_rng(seed)
+    X = np.column_stack([rng.normal(0, 0.3, n), rng.normal(0, 0.3, n), 0.9 + rng.normal(0, 0.05, n),
+                         rng.normal(0, 0.5, (n, 3))])
+    u = np.column_stack([X[:, 0] + rng.normal(0, 0.1, n), X[:, 1] + rng.normal(0, 0.1, n),
+                         M * 9.81 * (1 + rng.normal(0, 0.2, n))])
+    pz = rng.normal(0, 0.05, n)
+    return X, u, pz
+
+
+def _problem(N=40, seed=1) -> tuple[Problem, np.ndarray]:
+    """A random problem around a random trajectory (X (N+1, 6), u (N, 3)) and its terminal P."""
+    X, u, pz = _random_knots(N + 1, seed)
+    cfg = PlannerConfig()
+    rng = np.random.default_rng(seed + 100)
+    Xref = X + rng.normal(0, 0.02, X.shape)
+    uref = u[:-1] + rng.normal(0, 0.02, (N, 3)) * np.array([1, 1, 100])
+    prob = Problem(X[0].copy(), Xref, uref, pz, DT, M, cfg.weights.Q(), cfg.weights.R())
+    P, _ = lqr_at(Xref[-1], prob.u_terminal, float(pz[-1]), DT, M, prob.Q, prob.R)
+    return prob, P
+
+
+def test_jacobians_kernel_equals_numpy():
+    X, u, pz = _random_knots()
+    np.testing.assert_allclose(kernels.jacobians(X, u, pz, DT, M), dyn.jacobians(X, u, pz, DT, M),
+                               rtol=1e-13, atol=1e-15)
+
+
+@pytest.mark.parametrize("second_order", [False, True])
+@pytest.mark.parametrize("mu", [0.0, 1e-3])
+def test_backward_kernel_equals_numpy(second_order, mu):
+    prob, P = _problem()
+    X, _, _ = _random_knots(prob.N + 1, 1)
+    u = prob.uref + 0.01
+    ref = DDP(SolverSettings(second_order=second_order), compiled=False).backward(prob, X, u, P, mu)
+    ok, K, du, dV1 = kernels.backward(X, u, prob.Xref, prob.uref, prob.pz, np.diag(prob.Q).copy(),
+                                      np.diag(prob.R).copy(), P, mu, prob.dt, prob.m, second_order)
+    assert ok and ref is not None
+    np.testing.assert_allclose(K, ref[0], rtol=1e-9, atol=1e-9 * np.abs(ref[0]).max())
+    np.testing.assert_allclose(du, ref[1], rtol=1e-9, atol=1e-9 * np.abs(ref[1]).max())
+    assert dV1 == pytest.approx(ref[2], rel=1e-9)
+
+
+def test_backward_kernel_refuses_an_indefinite_quu():
+    prob, P = _problem()
+    X, _, _ = _random_knots(prob.N + 1, 1)
+    rd = -np.diag(prob.R).copy()  # L_uu < 0: Q_uu is not positive definite at the last knot
+    ok, *_ = kernels.backward(X, prob.uref, prob.Xref, prob.uref, prob.pz, np.diag(prob.Q).copy(), rd,
+                              np.zeros((6, 6)), 0.0, prob.dt, prob.m, False)
+    assert not ok
+
+
+def test_rollout_and_cost_kernels_equal_numpy():
+    prob, P = _problem()
+    _, K_lqr = lqr_at(prob.Xref[-1], prob.u_terminal, float(prob.pz[-1]), DT, M, prob.Q, prob.R)
+    rng = np.random.default_rng(3)
+    policy = Policy(prob.Xref, prob.uref, K_lqr * (1 + rng.normal(0, 0.1, (prob.N, 3, 6))))
+    du = rng.normal(0, 0.01, (prob.N, 3))
+    Xr, ur = rollout(prob, policy, du, 0.5)
+    ok, Xk, uk = kernels.rollout(prob.X0, policy.X, policy.u, policy.K, du, 0.5, prob.pz, prob.dt, prob.m)
+    assert ok
+    np.testing.assert_allclose(Xk, Xr, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(uk, ur, rtol=1e-13, atol=1e-10)
+    Jr = total_cost(prob, Xr, ur, P)
+    Jk = kernels.total_cost(Xk, uk, prob.Xref, prob.uref, np.diag(prob.Q).copy(), np.diag(prob.R).copy(), P)
+    assert Jk == pytest.approx(Jr, rel=1e-12)
+
+
+def test_rollout_kernel_stops_when_the_com_falls_to_the_support():
+    prob, _ = _problem()
+    X0 = prob.X0.copy()
+    X0[2] = prob.pz[0] + 0.04
+    ok, *_ = kernels.rollout(X0, prob.Xref, prob.uref, np.zeros((prob.N, 3, 6)), np.zeros((prob.N, 3)), 0.0,
+                             prob.pz, prob.dt, prob.m)
+    assert not ok
+    prob.X0 = X0
+    assert rollout(prob, Policy(prob.Xref, prob.uref, np.zeros((prob.N, 3, 6)))) is None
+
+
+def _assert_same_solution(a, b):
+    assert a.iterations == b.iterations and a.converged == b.converged and a.status == b.status
+    assert len(a.cost_history) == len(b.cost_history)
+    np.testing.assert_allclose(a.cost_history, b.cost_history, rtol=1e-9)
+    np.testing.assert_allclose(a.X, b.X, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-9 * M * 9.81)
+    np.testing.assert_allclose(a.K, b.K, rtol=0, atol=1e-9 * np.abs(b.K).max())
+
+
+@pytest.mark.parametrize("name", planner_bench.FOOTSTEP_SETS)
+def test_compiled_replans_equal_the_numpy_reference(name):
+    """Plans of one benchmark walk (the first plan and every third of the warm and cold replans at
+    the touchdowns) solved by the compiled kernels and by the numpy reference: same iterations, same
+    plans."""
+    problems = planner_bench.recorded_problems(name)[::3]
+    assert len(problems) >= 4 and any(w is None for _, w in problems[1:]) and any(w for _, w in problems)
+    cfg = planner_bench.config_of(name)
+    fast, ref = DDP(cfg.solver), DDP(cfg.solver, compiled=False)
+    for prob, warm in problems:
+        _assert_same_solution(fast.solve(prob, warm), ref.solve(prob, warm))
+
+
+def test_full_ddp_compiled_equals_the_numpy_reference():
+    fplan, state = straight_walk(3, 0.3)
+    settings = SolverSettings(second_order=True, max_iterations=50, tol_rel=1e-9)
+    prob = Planner(PlannerConfig(solver=settings)).plan(fplan, 0, state).problem
+    _assert_same_solution(DDP(settings).solve(prob), DDP(settings, compiled=False).solve(prob))
