@@ -153,21 +153,27 @@ def setup_logging(name: str, level: str = "INFO") -> logging.Logger:
     return logging.getLogger(name)
 
 
-def spin(lc, timeout_ms: int = 100, on_idle=None, max_interrupts: int = 10) -> None:
+def spin(lc, timeout_ms: int = 100, on_idle=None, max_interrupts: int = 10, drain: bool = False) -> None:
     """Handle messages until SIGTERM or Ctrl-C: the main loop of a service node.
 
     A signal interrupting the wait makes lcm's handle_timeout raise OSError (EINTR); that is not an
     error, the SIGTERM flag ends the loop. More than `max_interrupts` failures in a row are re-raised.
-    on_idle() runs after every wait (e.g. a bounded-wait check)."""
+    on_idle() runs after every wait (e.g. a bounded-wait check). With `drain`, every message already
+    queued is handled before on_idle() runs, so a node that keeps only its newest input (and answers
+    it in on_idle) skips what went stale in the queue."""
+    import select
     import signal
 
     running = [True]
     signal.signal(signal.SIGTERM, lambda *_: running.__setitem__(0, False))
     failures = 0
+    fd = lc.fileno()
     try:
         while running[0]:
             try:
-                lc.handle_timeout(timeout_ms)
+                if lc.handle_timeout(timeout_ms) > 0 and drain:
+                    while select.select([fd], [], [], 0.0)[0]:
+                        lc.handle()
                 failures = 0
             except OSError:
                 failures += 1
@@ -178,3 +184,16 @@ def spin(lc, timeout_ms: int = 100, on_idle=None, max_interrupts: int = 10) -> N
                 on_idle()
     except KeyboardInterrupt:
         pass
+
+
+def realtime_process_setup(log_: logging.Logger) -> None:
+    """For the 1 kHz loops: move everything allocated at start-up out of the garbage collector's
+    reach (gc.freeze), so a full collection walks only what the loop allocates (milliseconds less)."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
+    sched = os.sched_getscheduler(0)
+    names = {os.SCHED_OTHER: "SCHED_OTHER", os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_RR: "SCHED_RR"}
+    log_.info("scheduling: %s priority %d, nice %d, cpus %s", names.get(sched, sched),
+              os.sched_getparam(0).sched_priority, os.nice(0), sorted(os.sched_getaffinity(0)))

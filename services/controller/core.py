@@ -69,6 +69,7 @@ class Status:
     solve_us: float = 0.0
     fallback_count: int = 0
     rejected_state_count: int = 0
+    stale_state_count: int = 0  # set by the node: states skipped for a newer queued one
     p_world_com_desired: np.ndarray = field(default_factory=lambda: np.zeros(3))
     p_world_com_measured: np.ndarray = field(default_factory=lambda: np.zeros(3))
     a_world_com_desired: np.ndarray = field(default_factory=lambda: np.zeros(3))

@@ -65,6 +65,7 @@ def status_msg(st: Status):
     m.solve_us = float(st.solve_us)
     m.fallback_count = int(st.fallback_count)
     m.rejected_state_count = int(st.rejected_state_count)
+    m.stale_state_count = int(st.stale_state_count)
     m.p_world_com_desired = [float(x) for x in st.p_world_com_desired]
     m.p_world_com_measured = [float(x) for x in st.p_world_com_measured]
     m.a_world_com_desired = [float(x) for x in st.a_world_com_desired]
@@ -138,11 +139,12 @@ def encode_status(st: Status) -> bytes:
     text, solver = st.qp_status_text.encode("utf-8"), st.solver.encode("utf-8")
     c = st.contact
     return struct.pack(
-        f">8sqqbb2bibqiI{len(text)}sxI{len(solver)}sxddddii12d", _fingerprint("controller_status_t"),
+        f">8sqqbb2bibqiI{len(text)}sxI{len(solver)}sxddddiii12d", _fingerprint("controller_status_t"),
         int(st.utime), int(st.sensor_tick), int(st.mode), int(min(st.support, 2)), bool(c[0]), bool(c[1]),
         int(st.touchdown_count), int(st.touchdown_foot), int(st.plan_replan_index), int(st.qp_status),
         len(text) + 1, text, len(solver) + 1, solver, float(st.tick_us), float(st.model_us),
         float(st.assembly_us), float(st.solve_us), int(st.fallback_count), int(st.rejected_state_count),
+        int(st.stale_state_count),
         *st.p_world_com_desired[:3], *st.p_world_com_measured[:3], *st.a_world_com_desired[:3],
         *st.p_world_swing_desired[:3])
 
@@ -158,11 +160,17 @@ class ControllerNode:
     """Decode -> Controller.step -> encode. Kept apart from main() so tests can drive it on memq://."""
 
     def __init__(self, lc, controller: Controller, state_source: str, mode: str, target: BalanceTarget,
-                 state_channel: str | None = None, lockstep_plan: bool = False, plan_wait_s: float = 2.0):
+                 state_channel: str | None = None, lockstep_plan: bool = False, plan_wait_s: float = 2.0,
+                 newest_only: bool = False):
         from atlas_lcm import footstep_plan_t, ground_truth_t, robot_state_t, walking_plan_t
 
         self.lc = lc
         self.ctrl = controller
+        # Real time: on_state only keeps the newest state; flush() answers it once the socket is drained,
+        # so a state that went stale in the queue is skipped (counted) instead of answered late.
+        self.newest_only = newest_only
+        self._latest: tuple | None = None
+        self.stale_skipped = 0
         self.mode = mode
         self.target = target
         self.plan = None
@@ -210,6 +218,7 @@ class ControllerNode:
         held, self.held = self.held, []
         for channel, data in held:
             self.on_state(channel, data)
+        self.flush()
 
     def poll(self) -> None:
         """Main-loop check of the bounded plan wait (wall clock)."""
@@ -246,6 +255,21 @@ class ControllerNode:
         if self.awaited_utime is not None:
             self.held.append((channel, data))
             return
+        if self.newest_only:
+            if self._latest is not None:
+                self.stale_skipped += 1
+            self._latest = (channel, data)
+            return
+        self._answer(channel, data)
+
+    def flush(self) -> None:
+        """Answer the newest state received (newest_only mode); called once the socket is drained."""
+        if self._latest is not None:
+            channel, data = self._latest
+            self._latest = None
+            self._answer(channel, data)
+
+    def _answer(self, channel, data):
         t0 = time.perf_counter()
         try:
             st = decode_state(data, self.state_source == "ground_truth")
@@ -259,6 +283,7 @@ class ControllerNode:
         cmd, status = self.ctrl.step(st, reference)
         if status.qp_status == 1:
             self.rejects.reject("bad_state", status.qp_status_text)
+        status.stale_state_count = self.stale_skipped
         cmd_bytes = encode_command(cmd)
         status.tick_us = (time.perf_counter() - t0) * 1e6  # decode + step + encode
         # Status first (CONTRACTS: the planner replans from the touchdown it reports), then the command.
@@ -297,6 +322,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--plan-wait-s", type=float, default=2.0, help="bound of that wait (wall clock) [s]")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                     help="override a ControllerConfig field, e.g. --set contact.toe_off_free_pitch=true")
+    ap.add_argument("--realtime", action="store_true",
+                    help="answer only the newest queued state (older ones are skipped and counted)")
     ap.add_argument("--log-level", default="INFO")
     return ap
 
@@ -331,12 +358,19 @@ def main(argv=None) -> int:
     ctrl = Controller(cfg)
     lc = lcm_util.make_lcm(args.lcm_url)
     node = ControllerNode(lc, ctrl, args.state, args.mode, balance_target(args),
-                          lockstep_plan=args.lockstep_plan, plan_wait_s=args.plan_wait_s)
+                          lockstep_plan=args.lockstep_plan, plan_wait_s=args.plan_wait_s,
+                          newest_only=args.realtime)
     log.info("QP controller (%s, %s form) on %s, state from %s, mode %s", cfg.solver.name, cfg.solver.form,
              lcm_util.resolve_url(args.lcm_url), node.state_channel, args.mode)
-    lcm_util.spin(lc, 10, on_idle=node.poll)
-    log.info("answered %d states, %d fallbacks, %d rejected", node.ticks, ctrl.fallback_count,
-             ctrl.rejected_count)
+    lcm_util.realtime_process_setup(log)
+
+    def idle():
+        node.poll()
+        node.flush()
+
+    lcm_util.spin(lc, 10, on_idle=idle, drain=args.realtime)
+    log.info("answered %d states, %d fallbacks, %d rejected, %d stale skipped", node.ticks,
+             ctrl.fallback_count, ctrl.rejected_count, node.stale_skipped)
     if node.plan_waits:
         log.info("waited for %d plans, %d timeouts", node.plan_waits, node.plan_wait_timeouts)
     if node.rejects.total:

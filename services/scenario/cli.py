@@ -41,6 +41,8 @@ def common_parser(prog: str) -> argparse.ArgumentParser:
     ap.add_argument("--state", choices=["estimated", "ground_truth"], default=None,
                     help="state the controller and planner use (default estimated: the estimator service)")
     ap.add_argument("--realtime", action="store_true")
+    ap.add_argument("--sched", choices=["on", "off"], default="on",
+                    help="CPU affinity and real-time priority per process (runner.SCHED_PLAN)")
     ap.add_argument("--duration", type=float, default=None, help="sim time [s]")
     ap.add_argument("--gui", action="store_true")
     ap.add_argument("--noise", choices=["on", "off"], default="on")
@@ -74,7 +76,8 @@ def run_one(name: str, args) -> dict:
     procs = [ProcSpec("sim", sim_argv, is_sim=True), monitor] + sc.services
     timeout = args.timeout or max(120.0, sc.duration_s * 60.0)
     res = run_stack(
-        procs, run_dir, url, sc.duration_s, timeout, on_started=sc.on_started, progress=not args.quiet
+        procs, run_dir, url, sc.duration_s, timeout, on_started=sc.on_started, progress=not args.quiet,
+        sched=args.sched == "on",
     )
     data = report_mod.read_log(res.lcm_log)
     plots = []

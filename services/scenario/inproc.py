@@ -44,7 +44,8 @@ def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain
              duration_s=None, start_s=0.5, seed=0, noise=False, pushes=(), controller_config=None,
              progress=False, stop_on_fall=True, com_height_m=None, planner_config=None,
              cop_offset_x_m=None, record=None, torso_pitch=0.0, state_source="ground_truth",
-             swing_height_profile=None, estimator_overrides=None) -> WalkResult:  # fmt: skip
+             swing_height_profile=None, estimator_overrides=None,
+             command_delay_ticks=0) -> WalkResult:  # fmt: skip
     """record: optional callable record(sensors, ground_truth) called once per tick with the sim's
     sensor sample (noise as configured) and ground truth of that tick, before the step (the
     estimator tests record walking logs with it).
@@ -52,7 +53,10 @@ def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain
     state_source "estimated": the estimator core runs on each tick's sensor sample (the sensor
     channel only, as the service does) and the controller and planner get its state instead of
     ground truth, the planner's COM and soles by pinocchio as in the planner node; the result
-    then also holds the estimator's position / velocity errors (est_pos_err, est_vel_err)."""
+    then also holds the estimator's position / velocity errors (est_pos_err, est_vel_err).
+
+    command_delay_ticks: the step of tick k applies the command computed from tick k - d (the sim's
+    real-time pacing, sim --realtime-delay-ticks), reproduced deterministically here."""
     from services.controller.core import Controller
     from services.planner.config import PlannerConfig
     from services.planner.core import ComFeetState, FootstepPlan, Planner
@@ -95,6 +99,7 @@ def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain
     replan = 0
     t_wall = time.monotonic()
     n_ticks = int(round(duration_s / cfg.dt_s))
+    delayed: list = []  # commands not yet applied (command_delay_ticks)
     for k in range(n_ticks):
         gt = sim.ground_truth()
         if record is not None:
@@ -132,7 +137,8 @@ def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain
                     if r.plan.status == 0:
                         plan = r.plan
                         res.plans += 1
-        sim.set_command(JointCommand(cmd.tau, cmd.kp, cmd.kd, cmd.q_d, cmd.v_d, sensor_tick=gt.tick))
+        delayed.append(JointCommand(cmd.tau, cmd.kp, cmd.kd, cmd.q_d, cmd.v_d, sensor_tick=gt.tick))
+        sim.set_command(delayed.pop(0) if len(delayed) > command_delay_ticks else delayed[0])
         sim.step()
         res.t.append(gt.utime * 1e-6)
         res.com.append(gt.p_world_com.copy())
@@ -237,6 +243,8 @@ def main(argv=None) -> int:
     ap.add_argument("--state", default="ground_truth", choices=["ground_truth", "estimated"])
     ap.add_argument("--noise", action="store_true", help="sensor noise on (as the scenario's default)")
     ap.add_argument("--seed", type=int, default=0, help="sim seed (sensor noise)")
+    ap.add_argument("--command-delay-ticks", type=int, default=0,
+                    help="apply each command this many ticks late (the sim's real-time pacing uses 1)")
     ap.add_argument("--long-step-options", action="store_true",
                     help="the planner / controller options and double support of the long_steps and fast"
                          " scenarios (scenarios.LONG_STEP_*); implies --heel-toe")
@@ -294,6 +302,7 @@ def main(argv=None) -> int:
                    pushes=args.push, progress=True, com_height_m=args.com_height,
                    cop_offset_x_m=args.cop_offset, torso_pitch=args.torso_pitch, state_source=args.state,
                    noise=args.noise, seed=args.seed, swing_height_profile=args.swing_height_profile,
+                   command_delay_ticks=args.command_delay_ticks,
                    **extra)  # fmt: skip
     print(
         f"fell={res.fell} at {res.fell_t}  touchdowns={len(res.touchdowns)}/{len(steps)}  plans={res.plans}  "

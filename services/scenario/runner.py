@@ -29,6 +29,50 @@ class ProcSpec:
     is_sim: bool = False
 
 
+# CPU placement and priority per process (issue 14): the simulator alone on CPU 0; the 1 kHz chain
+# (estimator, controller) on CPU 1, both real-time (SCHED_FIFO) so that nothing below them delays a
+# tick; the planner, the monitor and the logger time-shared at a lower (nice) priority on whatever
+# is left. Keys: process name -> (cpu or None, SCHED_FIFO priority or 0, nice).
+SCHED_PLAN = {
+    "sim": (0, 80, 0),
+    "controller": (1, 70, 0),
+    "stand_pd": (1, 70, 0),
+    "estimator": (1, 60, 0),
+    "planner": (None, 0, 5),
+    "monitor": (None, 0, 10),
+    "lcm-logger": (None, 0, 10),
+}
+
+
+def apply_sched(name: str, pid: int, enabled: bool = True) -> str:
+    """Place process `pid` as SCHED_PLAN says; returns the log line (what was set, or why not)."""
+    if not enabled or name not in SCHED_PLAN:
+        return f"sched: {name} left as started"
+    cpu, prio, nice = SCHED_PLAN[name]
+    done, failed = [], []
+    ncpu = len(os.sched_getaffinity(0))
+    if cpu is not None and ncpu >= 2:
+        try:
+            os.sched_setaffinity(pid, {cpu % ncpu})
+            done.append(f"cpu {cpu % ncpu}")
+        except OSError as e:
+            failed.append(f"cpu {cpu}: {e.strerror}")
+    if prio > 0:
+        try:
+            os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(prio))
+            done.append(f"SCHED_FIFO {prio}")
+        except OSError as e:
+            failed.append(f"SCHED_FIFO {prio}: {e.strerror} (needs root or CAP_SYS_NICE)")
+    if nice:
+        try:
+            os.setpriority(os.PRIO_PROCESS, pid, nice)
+            done.append(f"nice {nice}")
+        except OSError as e:
+            failed.append(f"nice {nice}: {e.strerror}")
+    line = f"sched: {name} " + (", ".join(done) or "unchanged")
+    return line + (f"; NOT set: {'; '.join(failed)}" if failed else "")
+
+
 @dataclass
 class RunResult:
     run_dir: Path
@@ -97,9 +141,11 @@ def run_stack(
     timeout_s: float,
     on_started=None,
     progress: bool = True,
+    sched: bool = True,
 ) -> RunResult:
     """Run the processes; `on_started(url)` is called once all are launched (e.g. to publish a
-    FOOTSTEP_PLAN). Returns when the sim process exits (or timeout_s of wall time passes)."""
+    FOOTSTEP_PLAN). Returns when the sim process exits (or timeout_s of wall time passes).
+    sched: place the processes per SCHED_PLAN (lines in <run_dir>/sched.log and on stderr)."""
     lcm_log = run_dir / "lcm.log"
     env = dict(os.environ, LCM_DEFAULT_URL=url, PYTHONUNBUFFERED="1")
     logger = subprocess.Popen(
@@ -108,6 +154,7 @@ def run_stack(
         stdout=subprocess.DEVNULL,
         stderr=open(run_dir / "lcm-logger.log", "w"),
     )
+    sched_lines = [apply_sched("lcm-logger", logger.pid, sched)]
     prog = Progress(url, duration_s, enabled=progress)
     prog.start()
     time.sleep(0.3)  # logger subscribed before anything is published
@@ -125,8 +172,13 @@ def run_stack(
                 stdout=out,
                 stderr=subprocess.STDOUT,
             )
+            sched_lines.append(apply_sched(spec.name, running[spec.name].pid, sched))
             if spec.is_sim:
                 sim_name = spec.name
+        (run_dir / "sched.log").write_text("\n".join(sched_lines) + "\n")
+        if progress or any("NOT set" in line for line in sched_lines):
+            for line in sched_lines:
+                print(f"  {line}", file=sys.stderr)
         if on_started is not None:
             on_started(url)
         assert sim_name is not None, "a scenario needs a sim process"

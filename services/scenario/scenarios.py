@@ -49,6 +49,8 @@ def _state_services(args, estimator_args: tuple = ()) -> tuple[str, list[ProcSpe
 
 def _controller(args, source: str, *extra: str) -> ProcSpec:
     argv = ["services.controller", "--state", source, *extra]
+    if args.realtime:
+        argv.append("--realtime")
     if args.solver:
         argv += ["--solver", args.solver]
     return ProcSpec("controller", argv)

@@ -125,3 +125,32 @@ def test_fast_codecs_match_the_generated_lcm_classes(robot):
     assert encode_command(cmd) == command_msg(cmd).encode()
     assert encode_command(cmd, "bench") == command_msg(cmd, "bench").encode()
     assert encode_status(status) == status_msg(status).encode()
+
+
+def test_newest_only_answers_the_newest_queued_state_and_counts_the_rest(robot):
+    """Real time: three states queued before the node runs -> one answer (the newest), two skipped."""
+    import lcm
+    from atlas_lcm import controller_status_t, ground_truth_t, joint_command_t
+
+    lc = lcm.LCM("memq://")
+    args = build_parser().parse_args(["--mode", "balance", "--realtime"])
+    node = ControllerNode(lc, make_controller(robot), "ground_truth", "balance", balance_target(args),
+                          newest_only=args.realtime)
+    cmds, stats = [], []
+    lc.subscribe(lcm_util.COMMAND, lambda c, d: cmds.append(joint_command_t.decode(d)))
+    lc.subscribe(lcm_util.CONTROLLER_STATUS, lambda c, d: stats.append(controller_status_t.decode(d)))
+    for tick in range(3):
+        gt = ground_truth_t()
+        st = nominal_state(robot, tick=tick)
+        gt.utime, gt.tick, gt.state = st.utime, st.tick, lcm_util.state_to_msg(st)
+        lc.publish(lcm_util.GROUND_TRUTH, gt.encode())
+    while lc.handle_timeout(0) > 0:  # drain the queue, as lcm_util.spin(drain=True) does
+        pass
+    assert cmds == [] and node.stale_skipped == 2
+    node.flush()
+    while lc.handle_timeout(0) > 0:
+        pass
+    assert [c.sensor_tick for c in cmds] == [2]
+    assert [s.stale_state_count for s in stats] == [2]
+    node.flush()  # nothing new: nothing answered again
+    assert node.ticks == 1

@@ -6,3 +6,27 @@ from services.scenario.runner import new_run_dir
 def test_run_dirs_never_collide(tmp_path):
     dirs = [new_run_dir("walk", tmp_path) for _ in range(4)]
     assert len(set(dirs)) == 4 and all(d.is_dir() for d in dirs)
+
+
+def test_apply_sched_places_a_process_or_says_why_not():
+    import os
+    import subprocess
+    import sys
+
+    from services.scenario.runner import apply_sched
+
+    p = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(5)"])
+    try:
+        assert apply_sched("unknown", p.pid) == "sched: unknown left as started"
+        assert apply_sched("sim", p.pid, enabled=False) == "sched: sim left as started"
+        line = apply_sched("monitor", p.pid)  # raising nice is always allowed
+        assert line == "sched: monitor nice 10" and os.getpriority(os.PRIO_PROCESS, p.pid) == 10
+        line = apply_sched("controller", p.pid)
+        if len(os.sched_getaffinity(0)) >= 2:
+            assert "cpu 1" in line and os.sched_getaffinity(p.pid) == {1}
+        fifo = os.sched_getscheduler(p.pid) == os.SCHED_FIFO
+        assert fifo == ("SCHED_FIFO 70" in line and "NOT set" not in line)
+        assert fifo or "NOT set: SCHED_FIFO 70" in line
+    finally:
+        p.kill()
+        p.wait()
