@@ -21,6 +21,7 @@ Nothing here touches LCM.
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from collections.abc import Callable
@@ -195,10 +196,36 @@ def validate_footsteps(fplan: FootstepPlan, next_step: int, feet: np.ndarray, co
 class Planner:
     """Footsteps + current state -> WalkingPlan (Section II), warm-started across replans (IV-A)."""
 
+    _gc_frozen = False  # gc.freeze() once per process, after the first warm-up
+
     def __init__(self, config: PlannerConfig | None = None, height_fn: HeightFn | None = None):
         self.config = config or PlannerConfig()
         self.height_fn = height_fn
         self.ddp = DDP(self.config.solver)
+        self.warm_up()
+
+    def warm_up(self) -> None:
+        """Do ahead of the first replan what would otherwise land in it: the compiled DDP kernels are
+        loaded (`DDP()`), and a three-knot problem at rest at the terminal COM height of every plan
+        (the final double support's) caches the terminal LQR's DARE solution (II-B, ~5-10 ms).
+
+        Then, once per process, gc.freeze(): numpy, scipy and numba's compiler leave ~100k
+        long-lived objects that every full cyclic collection would scan again (~65-80 ms, inside
+        whichever replan it interrupts, every ~15 replans as the plans' lists accumulate); frozen,
+        a full collection takes ~0.2 ms."""
+        cfg = self.config
+        h = cfg.com_height_m if cfg.com_height_double_support_m is None else cfg.com_height_double_support_m
+        N = 3
+        Xref = np.zeros((N + 1, 6))
+        Xref[:, 2] = h
+        uref = np.zeros((N, 3))
+        uref[:, 2] = cfg.mass_kg * GRAVITY_MPS2
+        self.ddp.solve(Problem(Xref[0].copy(), Xref, uref, np.zeros(N + 1), cfg.dt_s, cfg.mass_kg,
+                               cfg.weights.Q(), cfg.weights.R()))
+        if not Planner._gc_frozen:
+            gc.collect()
+            gc.freeze()
+            Planner._gc_frozen = True
 
     # ---------------------------------------------------------------- orientations
     def _foot_quat(self, step: Footstep, prev_p: np.ndarray) -> np.ndarray:
