@@ -5,7 +5,7 @@ One tick = one 1 ms `stepSimulation`. Per tick the sim
      joint state:  tau = clip(tau_commanded + kp (q_desired - q) + kd (v_desired - v), +-effort),
   2. applies them in TORQUE_CONTROL and the scripted pelvis push, steps, and
   3. reads the new state once (getJointStates, base pose/twist, link COMs, contact points) into
-     preallocated arrays, from which `sensors()` and `ground_truth()` are built.
+     plain floats, from which `sensors()` and `ground_truth()` are built.
 
 The plant (documented choices; the controller does not know them exactly):
   * Torque control of all 30 joints: the default velocity motors are switched off
@@ -48,12 +48,14 @@ import numpy as np
 import pybullet as pb
 
 from services.common import atlas_model as am
-from services.common.state import NQ, NUM_JOINTS, NV
+from services.common.state import NQ, NUM_JOINTS
 from services.common.terrain import Terrain, make_terrain
 
 GRAVITY = 9.81  # [m/s^2]
 FALL_PELVIS_HEIGHT_M = 0.55  # ARCHITECTURE.md: fell if the pelvis is this close to the ground [m]
 FOOT_CONTACT_MIN_N = 1.0  # a foot is "in contact" above this total normal force [N]
+_NO_PUSH = np.zeros(3)  # push_force() without scripted pushes (never written to)
+_NO_PUSH.flags.writeable = False
 
 
 class SimError(RuntimeError):
@@ -214,14 +216,13 @@ class GroundTruth:
         return bool(self.non_foot_contact or self.pelvis_height_m < FALL_PELVIS_HEIGHT_M)
 
 
-def _quat_to_rot(qx: float, qy: float, qz: float, qw: float) -> np.ndarray:
-    return np.array(
-        [
-            [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
-            [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
-            [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)],
-        ]
-    )
+def _rot(qx: float, qy: float, qz: float, qw: float) -> tuple:
+    """Rotation matrix of the quaternion x y z w, as a flat row-major 9-tuple of floats."""
+    return (
+        1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw),
+        2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw),
+        2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy),
+    )  # fmt: skip
 
 
 def _quat_mul(a, b) -> np.ndarray:
@@ -236,15 +237,6 @@ def _quat_mul(a, b) -> np.ndarray:
             aw * bw - ax * bx - ay * by - az * bz,
         ]
     )
-
-
-def _small_rotation_quat(rv: np.ndarray) -> np.ndarray:
-    """Quaternion (x y z w) of the rotation vector rv [rad]."""
-    a = float(np.linalg.norm(rv))
-    if a < 1e-12:
-        return np.array([0.0, 0.0, 0.0, 1.0])
-    s = math.sin(0.5 * a) / a
-    return np.array([rv[0] * s, rv[1] * s, rv[2] * s, math.cos(0.5 * a)])
 
 
 def build_terrain(client: int, terrain: Terrain, lateral_friction: float = 1.0) -> list[int]:
@@ -330,6 +322,8 @@ class AtlasSim:
         )
         self.mass = float(self._masses.sum())
         self._mass_list = self._masses.tolist()
+        self._link_masses = self._mass_list[1:]
+        self._sole_offset = am.FOOT_SOLE.offset
         # Fallback damping gains, capped so that the explicit -kd v on the lightest child link stays
         # well inside explicit-Euler stability at 1 ms (kd dt / I <= 1; the locked wry2 hands have
         # I = 1e-4 kg m^2, so their cap is 0.1 N m s/rad).
@@ -419,6 +413,9 @@ class AtlasSim:
             ],
             axis=1,
         )
+        self._gyro_bias_list = self._gyro_bias.tolist()
+        self._accel_bias_list = self._accel_bias.tolist()
+        self._ft_bias_list = self._ft_bias.tolist()
         J = NUM_JOINTS
         self._noise_std = np.concatenate(
             [
@@ -494,7 +491,7 @@ class AtlasSim:
             self.robot, self.joint_ids, pb.TORQUE_CONTROL, forces=self._tau.tolist(), physicsClientId=cid
         )
         f = self._push
-        if f.any():
+        if f is not _NO_PUSH and f.any():
             pb.applyExternalForce(
                 self.robot, -1, f.tolist(), list(self._p_base_com), pb.WORLD_FRAME, physicsClientId=cid
             )
@@ -503,60 +500,78 @@ class AtlasSim:
         self._read_state()
 
     # ------------------------------------------------------------------ state
+    # The read path runs every tick, so it works on plain floats (a numpy call on a 3-vector costs
+    # as much as ~20 float operations). Each formula keeps the operation order of the array code it
+    # replaced (R.T @ x, sequential sums; numpy's R @ x is kept as is), so the values are
+    # bit-identical: tests/sim/test_read_path.py runs the old code (tests/sim/reference_read.py).
     def _read_state(self) -> None:
-        """Read everything once per tick into arrays (also draws this tick's sensor noise)."""
+        """Read everything once per tick (also draws this tick's sensor noise)."""
         cid, robot = self.client, self.robot
         js = pb.getJointStates(robot, self.joint_ids, physicsClientId=cid)
         self._q = np.array([s[0] for s in js])
         self._v = np.array([s[1] for s in js])
         p_wc, q_wc = pb.getBasePositionAndOrientation(robot, physicsClientId=cid)
-        v_wc, w_w = pb.getBaseVelocity(robot, physicsClientId=cid)
+        v_wc, (wx, wy, wz) = pb.getBaseVelocity(robot, physicsClientId=cid)
         p_wp, q_wp = pb.multiplyTransforms(p_wc, q_wc, *self._inv_inertial)
-        R = _quat_to_rot(*q_wp)
-        p_wp, w_w = np.array(p_wp), np.array(w_w)
         self._p_base_com = p_wc
-        r = p_wp - np.array(p_wc)
-        v_wp = np.array(v_wc) + np.array(
-            [w_w[1] * r[2] - w_w[2] * r[1], w_w[2] * r[0] - w_w[0] * r[2], w_w[0] * r[1] - w_w[1] * r[0]]
-        )  # pelvis origin velocity, world
-        self._p_pelvis, self._quat_pelvis, self._R_pelvis = p_wp, np.array(q_wp), R
-        self._v_lin_pelvis, self._w_pelvis = R.T @ v_wp, R.T @ w_w
-        a_w = np.zeros(3) if self._v_pelvis_prev is None else (v_wp - self._v_pelvis_prev) / self.config.dt_s
-        self._v_pelvis_prev = v_wp
-        self._specific_force = R.T @ (a_w + np.array([0.0, 0.0, GRAVITY]))
-        # COM from the PyBullet link COMs (the same URDF inertials pinocchio loads).
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rot(*q_wp)
+        # Pelvis-origin velocity (world) = base COM velocity + w x (p_pelvis - p_com).
+        rx, ry, rz = p_wp[0] - p_wc[0], p_wp[1] - p_wc[1], p_wp[2] - p_wc[2]
+        ux = v_wc[0] + (wy * rz - wz * ry)
+        uy = v_wc[1] + (wz * rx - wx * rz)
+        uz = v_wc[2] + (wx * ry - wy * rx)
+        prev = self._v_pelvis_prev
+        if prev is None:
+            ax = ay = az = 0.0
+        else:
+            dt = self.config.dt_s
+            ax, ay, az = (ux - prev[0]) / dt, (uy - prev[1]) / dt, (uz - prev[2]) / dt
+        self._v_pelvis_prev = (ux, uy, uz)
+        ax, ay, az = ax + 0.0, ay + 0.0, az + GRAVITY  # a - g; "+ 0.0" as the array add did (-0.0 -> 0.0)
+        self._p_pelvis, self._quat_pelvis = p_wp, q_wp
+        # In the pelvis frame (R^T x): linear velocity, angular velocity, specific force.
+        self._pelvis_vel_acc = (
+            r00 * ux + r10 * uy + r20 * uz,
+            r01 * ux + r11 * uy + r21 * uz,
+            r02 * ux + r12 * uy + r22 * uz,
+            r00 * wx + r10 * wy + r20 * wz,
+            r01 * wx + r11 * wy + r21 * wz,
+            r02 * wx + r12 * wy + r22 * wz,
+            r00 * ax + r10 * ay + r20 * az,
+            r01 * ax + r11 * ay + r21 * az,
+            r02 * ax + r12 * ay + r22 * az,
+        )
+        # COM from the PyBullet link COMs (the same URDF inertials pinocchio loads), summed in order.
         ls = pb.getLinkStates(
             robot, self._all_links, computeLinkVelocity=1, computeForwardKinematics=1, physicsClientId=cid
         )
-        m = self._mass_list
-        cx, cy, cz = m[0] * p_wc[0], m[0] * p_wc[1], m[0] * p_wc[2]
-        vx, vy, vz = m[0] * v_wc[0], m[0] * v_wc[1], m[0] * v_wc[2]
-        for mi, st in zip(m[1:], ls, strict=True):
+        m0 = self._mass_list[0]
+        cx, cy, cz = m0 * p_wc[0], m0 * p_wc[1], m0 * p_wc[2]
+        vx, vy, vz = m0 * v_wc[0], m0 * v_wc[1], m0 * v_wc[2]
+        for mi, st in zip(self._link_masses, ls, strict=True):
             p, v = st[0], st[6]
             cx, cy, cz = cx + mi * p[0], cy + mi * p[1], cz + mi * p[2]
             vx, vy, vz = vx + mi * v[0], vy + mi * v[1], vz + mi * v[2]
-        self._com = np.array([cx, cy, cz]) / self.mass
-        self._vcom = np.array([vx, vy, vz]) / self.mass
+        mass = self.mass
+        self._com_vcom = (cx / mass, cy / mass, cz / mass, vx / mass, vy / mass, vz / mass)
         # Sole frames: foot link frame (worldLinkFrame) composed with the sole offset.
-        self._p_sole = np.zeros((2, 3))
-        self._quat_foot = np.zeros((2, 4))
-        self._R_foot = np.zeros((2, 3, 3))
-        for k, lid in enumerate(self.foot_ids):
-            s = ls[lid]
-            Rf = _quat_to_rot(*s[5])
-            self._R_foot[k] = Rf
-            self._quat_foot[k] = s[5]
-            self._p_sole[k] = np.array(s[4]) + Rf @ am.FOOT_SOLE.offset
+        feet = [ls[lid] for lid in self.foot_ids]
+        self._quat_foot = [st[5] for st in feet]
+        self._R_foot = [_rot(*st[5]) for st in feet]
+        soles = [
+            (np.array(st[4]) + np.reshape(Rf, (3, 3)) @ self._sole_offset).tolist()
+            for st, Rf in zip(feet, self._R_foot, strict=True)
+        ]
+        self._p_sole = soles
         # Contacts: wrench on each foot (world, about the sole centre), other links touching.
-        # Plain-float arithmetic: np.cross on 3-vectors costs ~80 us per call.
         w = [[0.0] * 6, [0.0] * 6]
         fz = [0.0, 0.0]
         self._non_foot_contact = False
-        soles = self._p_sole.tolist()
+        terrain, foot_of_link = self._terrain_set, self._foot_of_link
         for cp in pb.getContactPoints(bodyA=robot, physicsClientId=cid):
-            if cp[2] not in self._terrain_set:
+            if cp[2] not in terrain:
                 continue
-            foot = self._foot_of_link.get(cp[3])
+            foot = foot_of_link.get(cp[3])
             if foot is None:
                 self._non_foot_contact = True
                 continue
@@ -565,8 +580,8 @@ class AtlasSim:
             fx = fn * n[0] + f1 * d1[0] + f2 * d2[0]
             fy = fn * n[1] + f1 * d1[1] + f2 * d2[1]
             fzw = fn * n[2] + f1 * d1[2] + f2 * d2[2]
-            s0 = soles[foot]
-            rx, ry, rz = cp[5][0] - s0[0], cp[5][1] - s0[1], cp[5][2] - s0[2]
+            s0, pc = soles[foot], cp[5]
+            rx, ry, rz = pc[0] - s0[0], pc[1] - s0[1], pc[2] - s0[2]
             wf = w[foot]
             wf[0] += fx
             wf[1] += fy
@@ -575,60 +590,70 @@ class AtlasSim:
             wf[4] += rz * fx - rx * fzw
             wf[5] += rx * fy - ry * fx
             fz[foot] += fn
-        self._wrench_world = np.array(w)
-        self._fz = np.array(fz)
-        self._push = self.push_force()
-        self._pelvis_height = float(p_wp[2] - self.terrain.height_at(float(p_wp[0]), float(p_wp[1])))
-        self._draw_noise()
-
-    def _draw_noise(self) -> None:
-        """This tick's white sensor noise: one standard-normal draw scaled per channel."""
-        nz = self._rng.standard_normal(self._noise_std.size) * self._noise_std
-        J = NUM_JOINTS
-        self._nz_q, self._nz_v, self._nz_tau = nz[0:J], nz[J : 2 * J], nz[2 * J : 3 * J]
-        self._nz_rot, self._nz_gyro, self._nz_acc = (
-            nz[3 * J : 3 * J + 3],
-            nz[3 * J + 3 : 3 * J + 6],
-            nz[3 * J + 6 : 3 * J + 9],
-        )
-        self._nz_ft = nz[3 * J + 9 :].reshape(2, 6)
+        self._wrench_world = w
+        self._fz = fz
+        self._push = self.push_force() if self._pushes else _NO_PUSH
+        self._pelvis_height = float(p_wp[2] - self.terrain.height_at(p_wp[0], p_wp[1]))
+        # This tick's white sensor noise: one standard-normal draw scaled per channel.
+        self._nz = self._rng.standard_normal(self._noise_std.size) * self._noise_std
+        self._nz_tail = self._nz[3 * NUM_JOINTS :].tolist()  # orientation, gyro, accel, F/T
 
     def sensors(self) -> Sensors:
         """What Atlas's sensors measure at the current tick (noise and bias included)."""
-        ft = np.zeros((2, 6))
+        nz, J = self._nz, NUM_JOINTS
+        e0, e1, e2, g0, g1, g2, n0, n1, n2, *nz_ft = self._nz_tail
+        # IMU orientation: the pelvis's times a small random rotation (rotation vector e), normalised.
+        a = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        if a < 1e-12:
+            bx = by = bz = 0.0
+            bw = 1.0
+        else:
+            s = math.sin(0.5 * a) / a
+            bx, by, bz, bw = e0 * s, e1 * s, e2 * s, math.cos(0.5 * a)
+        qx, qy, qz, qw = self._quat_pelvis
+        cx = qw * bx + qx * bw + qy * bz - qz * by
+        cy = qw * by - qx * bz + qy * bw + qz * bx
+        cz = qw * bz + qx * by - qy * bx + qz * bw
+        cw = qw * bw - qx * bx - qy * by - qz * bz
+        norm = math.sqrt(cx * cx + cy * cy + cz * cz + cw * cw)
+        # F/T = R_foot^T (world force, world torque) + bias + noise.
+        ft = []
         for k in range(2):
-            RT = self._R_foot[k].T
-            ft[k, :3] = RT @ self._wrench_world[k, :3]
-            ft[k, 3:] = RT @ self._wrench_world[k, 3:]
-        quat = _quat_mul(self._quat_pelvis, _small_rotation_quat(self._nz_rot))
+            r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._R_foot[k]
+            w, b = self._wrench_world[k], self._ft_bias_list[k]
+            for i in (0, 3):
+                x, y, z = w[i], w[i + 1], w[i + 2]
+                o = 6 * k + i
+                ft.append(((r00 * x + r10 * y + r20 * z) + b[i]) + nz_ft[o])
+                ft.append(((r01 * x + r11 * y + r21 * z) + b[i + 1]) + nz_ft[o + 1])
+                ft.append(((r02 * x + r12 * y + r22 * z) + b[i + 2]) + nz_ft[o + 2])
+        t, gb, ab = self._pelvis_vel_acc, self._gyro_bias_list, self._accel_bias_list
         return Sensors(
-            utime=self.utime,
+            utime=self.tick * 1000,
             tick=self.tick,
-            q=self._q + self._nz_q,
-            v=self._v + self._nz_v,
-            tau=self._tau + self._nz_tau,
-            quat_world_imu=quat / np.linalg.norm(quat),
-            angular_velocity_imu=self._w_pelvis + self._gyro_bias + self._nz_gyro,
-            linear_acceleration_imu=self._specific_force + self._accel_bias + self._nz_acc,
-            wrench_foot_ft=ft + self._ft_bias + self._nz_ft,
+            q=self._q + nz[0:J],
+            v=self._v + nz[J : 2 * J],
+            tau=self._tau + nz[2 * J : 3 * J],
+            quat_world_imu=np.array((cx / norm, cy / norm, cz / norm, cw / norm)),
+            angular_velocity_imu=np.array(((t[3] + gb[0]) + g0, (t[4] + gb[1]) + g1, (t[5] + gb[2]) + g2)),
+            linear_acceleration_imu=np.array(((t[6] + ab[0]) + n0, (t[7] + ab[1]) + n1, (t[8] + ab[2]) + n2)),
+            wrench_foot_ft=np.array(ft).reshape(2, 6),
         )
 
     def ground_truth(self) -> GroundTruth:
         """The exact state at the current tick (pinocchio convention) and contact information."""
-        q = np.concatenate([self._p_pelvis, self._quat_pelvis, self._q])
-        v = np.concatenate([self._v_lin_pelvis, self._w_pelvis, self._v])
-        assert q.shape == (NQ,) and v.shape == (NV,)
+        t, c, fz = self._pelvis_vel_acc, self._com_vcom, self._fz
         return GroundTruth(
-            utime=self.utime,
+            utime=self.tick * 1000,
             tick=self.tick,
-            q=q,
-            v=v,
-            p_world_com=self._com.copy(),
-            v_world_com=self._vcom.copy(),
-            p_world_foot=self._p_sole.copy(),
-            quat_world_foot=self._quat_foot.copy(),
-            wrench_world_foot=self._wrench_world.copy(),
-            foot_contact=self._fz > FOOT_CONTACT_MIN_N,
+            q=np.concatenate((self._p_pelvis, self._quat_pelvis, self._q)),
+            v=np.concatenate((t[0:6], self._v)),
+            p_world_com=np.array(c[0:3]),
+            v_world_com=np.array(c[3:6]),
+            p_world_foot=np.array(self._p_sole),
+            quat_world_foot=np.array(self._quat_foot),
+            wrench_world_foot=np.array(self._wrench_world),
+            foot_contact=np.array((fz[0] > FOOT_CONTACT_MIN_N, fz[1] > FOOT_CONTACT_MIN_N)),
             non_foot_contact=self._non_foot_contact,
             pelvis_height_m=self._pelvis_height,
             external_force_world=self._push.copy(),
