@@ -43,7 +43,7 @@ import numpy as np
 from services.common import lcm_util
 from services.common.lcm_util import RejectCounter
 from sim.core import AtlasSim, GroundTruth, JointCommand
-from sim.messages import CommandRejected, decode_command, ground_truth_to_msg, sensors_to_msg
+from sim.messages import CommandRejected, decode_command, encode_ground_truth, encode_sensors
 
 log = logging.getLogger("sim")
 
@@ -283,9 +283,9 @@ class SimNode:
     def publish_tick(self, gt: GroundTruth | None = None) -> None:
         """ATLAS_SENSORS then ATLAS_GROUND_TRUTH of the current tick."""
         gt = gt or self.sim.ground_truth()
-        self.lc.publish(self.options.sensors_channel, sensors_to_msg(self.sim.sensors()).encode())
+        self.lc.publish(self.options.sensors_channel, encode_sensors(self.sim.sensors()))
         self.inbox.published(self.sim.tick, time.monotonic())
-        self.lc.publish(self.options.ground_truth_channel, ground_truth_to_msg(gt).encode())
+        self.lc.publish(self.options.ground_truth_channel, encode_ground_truth(gt))
 
     def publish_status(self) -> None:
         rejects = self.inbox.rejects.total
