@@ -4,7 +4,8 @@ Each kernel computes what its plain numpy reference in `services.planner.ddp` /
 `services.planner.dynamics` computes (tests/planner/test_planner_kernels.py compares them), as
 one loop over the knots without per-knot Python overhead. Arrays are float64 and C-contiguous
 (`ddp` makes them so, so that every call hits the one compiled signature); the compiled code is
-cached on disk (cache=True) and `warm_up()` loads or compiles it ahead of the first replan.
+cached on disk (cache=True) and `warm_up()` loads or compiles it ahead of the first replan. The
+kernels release the GIL (nogil), so the node's message handling runs while its worker solves.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from numba import njit
 from services.common.walking_plan import GRAVITY_MPS2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def jacobian_at(x, y, z, px, py, fz, pz, dt, m, F):
     """F = [f_X | f_u] (6, 9) of the symplectic-Euler step at one knot, written into F (the
     discretisation of `dynamics.jacobians`: f_X = [[I, dt I], [0, I]] + [dt^2 a_X; dt a_X],
@@ -56,7 +57,7 @@ def jacobian_at(x, y, z, px, py, fz, pz, dt, m, F):
     F[5, 8] = dt * (1.0 / m)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def jacobians(X, u, pz, dt, m):
     """F (N, 6, 9) at every knot: `dynamics.jacobians` knot by knot."""
     N = X.shape[0]
@@ -66,7 +67,7 @@ def jacobians(X, u, pz, dt, m):
     return F
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def rollout(X0, Xb, ub, K, du, alpha, pz, dt, m):
     """Forward pass (II-D): u_new,t = (u_t - alpha du_t) - K_t (X_new,t - X_t), X_new,0 = X0, then
     X_new,t+1 = f(X_new,t, u_new,t). Returns (ok, X_new (N+1, 6), u_new (N, 3)); ok is False if
@@ -109,7 +110,7 @@ def rollout(X0, Xb, ub, K, du, alpha, pz, dt, m):
     return ok, Xn, un
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def total_cost(X, u, Xref, uref, qd, rd, P):
     """J = sum_t L(X_t, u_t) + 1/2 (X_N - X*_N)' P (X_N - X*_N), L = 1/2 (dX' Q dX + du' R du) with
     diagonal Q = diag(qd), R = diag(rd) (II-A, II-B)."""
@@ -135,7 +136,7 @@ def total_cost(X, u, Xref, uref, qd, rd, P):
     return 0.5 * (sx + su) + 0.5 * sN
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def backward(X, u, Xref, uref, pz, qd, rd, P, mu, dt, m, second_order):
     """Backward pass (II-C) from V_N = P (X - X*_N) at the end of the horizon:
         Q_X = L_X + f_X' V_X,  Q_u = L_u + f_u' V_X,
@@ -269,7 +270,7 @@ def backward(X, u, Xref, uref, pz, qd, rd, P, mu, dt, m, second_order):
     return True, K, dU, dV1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _add_sym(Hh, a, b, v):
     """Add v at (a, b) and (b, a) of the symmetric Hessian in w = (X, u) coordinates, written into
     Hh (9 x 10) whose u columns are shifted by one (column 6 holds [Q_X; Q_u])."""
