@@ -497,13 +497,15 @@ class Planner:
         # phase of each knot: t_start <= t < t_end (the last phase also holds the knots after it)
         starts = np.array([p.t_start_s for p in phases])
         idx = np.clip(np.searchsorted(starts, t + 1e-9, side="right") - 1, 0, len(phases) - 1)
+        # phases are in time order, so the knots of phase i are the slice bounds[i]:bounds[i + 1]
+        bounds = np.searchsorted(idx, np.arange(len(phases) + 1)).tolist()
         pts = np.empty((N + 1, 3))
         pz = np.empty(N + 1)
         cues = cfg.heel_toe_cop_reference and any(p.heel_strike or p.toe_off for p in phases)
         for i, ph in enumerate(phases):
-            sel = idx == i
-            if not np.any(sel):
+            if bounds[i] == bounds[i + 1]:
                 continue
+            sel = slice(bounds[i], bounds[i + 1])
             s = ph.stance_foot
             if s >= 0:
                 pts[sel, :2] = ph.p_world_foot[s][:2] + self._cop_offset(ph.quat_world_foot[s])
@@ -531,7 +533,7 @@ class Planner:
             pa = mid if (a is None or (i == 0 and from_standing)) else feet[a]
             pb = mid if b is None else feet[b]
             T = ph.duration
-            tau = np.clip((t[sel] - ph.t_start_s) / T, 0.0, 1.0) if T > 0 else np.ones(int(sel.sum()))
+            tau = np.clip((t[sel] - ph.t_start_s) / T, 0.0, 1.0) if T > 0 else np.ones(sel.stop - sel.start)
             pts[sel, :2] = pa[:2] + tau[:, None] * (pb[:2] - pa[:2])
             # pz: the shared rule of WalkingPlan.support_height (same endpoints, same ramp)
             za = support_height_of(phases, i, ph.t_start_s)
