@@ -16,6 +16,8 @@
   no step is accepted) and solved as one 3x3 system per knot (no general inverse).
 * Forward pass (II-D): u_new = (u - alpha du) - K (X_new - X), X_new,0 = X0, with a backtracking line
   search on alpha; stop when the cost-to-go at X0 stops changing.
+* The backward pass, the rollouts and the cost run as compiled kernels (`services.planner.kernels`);
+  `backward`, `rollout` and `total_cost` here are their plain numpy reference (`DDP(compiled=False)`).
 """
 
 from __future__ import annotations

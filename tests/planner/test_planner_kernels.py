@@ -123,3 +123,20 @@ def test_full_ddp_compiled_equals_the_numpy_reference():
     settings = SolverSettings(second_order=True, max_iterations=50, tol_rel=1e-9)
     prob = Planner(PlannerConfig(solver=settings)).plan(fplan, 0, state).problem
     _assert_same_solution(DDP(settings).solve(prob), DDP(settings, compiled=False).solve(prob))
+
+
+def test_planner_construction_warms_up_the_first_replan():
+    """After Planner() the kernels are compiled and the terminal LQR of the configuration is cached,
+    so the first plan compiles nothing and solves no DARE."""
+    from services.planner import ddp
+
+    ddp._LQR_CACHE.clear()
+    cfg = PlannerConfig(com_height_m=0.8, com_height_double_support_m=0.75)
+    planner = Planner(cfg)
+    assert kernels.backward.signatures and kernels.rollout.signatures and kernels.total_cost.signatures
+    n_sig = len(kernels.backward.signatures) + len(kernels.rollout.signatures)
+    assert len(ddp._LQR_CACHE) == 1
+    fplan, state = straight_walk(3, 0.3)
+    assert planner.plan(fplan, 0, state).plan.status == 0
+    assert len(ddp._LQR_CACHE) == 1  # the plan's terminal (X*, u*) hit the cached DARE solution
+    assert len(kernels.backward.signatures) + len(kernels.rollout.signatures) == n_sig
