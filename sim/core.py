@@ -48,7 +48,7 @@ import numpy as np
 import pybullet as pb
 
 from services.common import atlas_model as am
-from services.common.state import NQ, NUM_JOINTS
+from services.common.state import NQ, NUM_JOINTS, NV
 from services.common.terrain import Terrain, make_terrain
 
 GRAVITY = 9.81  # [m/s^2]
@@ -159,6 +159,9 @@ class JointCommand:
     source: str = ""
 
     def validate(self) -> JointCommand:
+        arrays = (self.tau, self.kp, self.kd, self.q_desired, self.v_desired)
+        if all(a.shape == (NUM_JOINTS,) for a in arrays) and np.isfinite(np.concatenate(arrays)).all():
+            return self  # the 1 kHz case: one finiteness check for all five; the loop finds what is wrong
         for name in ("tau", "kp", "kd", "q_desired", "v_desired"):
             a = getattr(self, name)
             if a.shape != (NUM_JOINTS,):
@@ -278,6 +281,7 @@ class AtlasSim:
         if self.client < 0:
             raise SimError("cannot connect to PyBullet")
         self._effort = am.effort_limits()
+        self._neg_effort = -self._effort
         self._pushes: list[Push] = list(c.pushes)
         self._build_world()
         self.counters = {"commands_applied": 0, "hold_ticks": 0, "damping_ticks": 0}
@@ -432,6 +436,7 @@ class AtlasSim:
         self._last_command: JointCommand | None = None
         self._ticks_without_command = 0
         self._tau = np.zeros(NUM_JOINTS)
+        self._tau_list = self._tau.tolist()
         self._v_pelvis_prev = None
         for k in self.counters:
             self.counters[k] = 0
@@ -469,9 +474,10 @@ class AtlasSim:
                 self.counters["hold_ticks"] += 1
             else:
                 self.counters["damping_ticks"] += 1
-                return np.clip(-self._kd_damp * self._v, -self._effort, self._effort)
+                tau = -self._kd_damp * self._v
+                return np.minimum(np.maximum(tau, self._neg_effort), self._effort)  # np.clip, 4x cheaper
         tau = cmd.tau + cmd.kp * (cmd.q_desired - self._q) + cmd.kd * (cmd.v_desired - self._v)
-        return np.clip(tau, -self._effort, self._effort)
+        return np.minimum(np.maximum(tau, self._neg_effort), self._effort)
 
     def push_force(self, t: float | None = None) -> np.ndarray:
         """Sum of the scripted pushes active at sim time t [s] (default now), world frame [N]."""
@@ -486,9 +492,10 @@ class AtlasSim:
         """Advance one tick (1 ms) with the command set by set_command (consumed)."""
         cid = self.client
         self._tau = self._torques()
+        self._tau_list = self._tau.tolist()
         self._command = None
         pb.setJointMotorControlArray(
-            self.robot, self.joint_ids, pb.TORQUE_CONTROL, forces=self._tau.tolist(), physicsClientId=cid
+            self.robot, self.joint_ids, pb.TORQUE_CONTROL, forces=self._tau_list, physicsClientId=cid
         )
         f = self._push
         if f is not _NO_PUSH and f.any():
@@ -508,8 +515,10 @@ class AtlasSim:
         """Read everything once per tick (also draws this tick's sensor noise)."""
         cid, robot = self.client, self.robot
         js = pb.getJointStates(robot, self.joint_ids, physicsClientId=cid)
-        self._q = np.array([s[0] for s in js])
-        self._v = np.array([s[1] for s in js])
+        q, v = [s[0] for s in js], [s[1] for s in js]
+        self._q_list, self._v_list = q, v
+        self._qvt = qvt = np.array(q + v + self._tau_list)  # q, v, applied tau: sensors() adds noise once
+        self._q, self._v = qvt[:NUM_JOINTS], qvt[NUM_JOINTS : 2 * NUM_JOINTS]
         p_wc, q_wc = pb.getBasePositionAndOrientation(robot, physicsClientId=cid)
         v_wc, (wx, wy, wz) = pb.getBaseVelocity(robot, physicsClientId=cid)
         p_wp, q_wp = pb.multiplyTransforms(p_wc, q_wc, *self._inv_inertial)
@@ -558,11 +567,10 @@ class AtlasSim:
         feet = [ls[lid] for lid in self.foot_ids]
         self._quat_foot = [st[5] for st in feet]
         self._R_foot = [_rot(*st[5]) for st in feet]
-        soles = [
-            (np.array(st[4]) + np.reshape(Rf, (3, 3)) @ self._sole_offset).tolist()
-            for st, Rf in zip(feet, self._R_foot, strict=True)
-        ]
-        self._p_sole = soles
+        # Both feet's R @ offset in one (6, 3) @ (3,): the same bits as two (3, 3) products.
+        Rf = np.array(self._R_foot[0] + self._R_foot[1]).reshape(6, 3)
+        p = (np.array(feet[0][4] + feet[1][4]) + Rf @ self._sole_offset).tolist()
+        self._p_sole = soles = [p[0:3], p[3:6]]
         # Contacts: wrench on each foot (world, about the sole centre), other links touching.
         w = [[0.0] * 6, [0.0] * 6]
         fz = [0.0, 0.0]
@@ -595,12 +603,14 @@ class AtlasSim:
         self._push = self.push_force() if self._pushes else _NO_PUSH
         self._pelvis_height = float(p_wp[2] - self.terrain.height_at(p_wp[0], p_wp[1]))
         # This tick's white sensor noise: one standard-normal draw scaled per channel.
-        self._nz = self._rng.standard_normal(self._noise_std.size) * self._noise_std
-        self._nz_tail = self._nz[3 * NUM_JOINTS :].tolist()  # orientation, gyro, accel, F/T
+        nz = self._rng.standard_normal(self._noise_std.size)
+        nz *= self._noise_std
+        self._nz_qvt = nz[: 3 * NUM_JOINTS]
+        self._nz_tail = nz[3 * NUM_JOINTS :].tolist()  # orientation, gyro, accel, F/T
 
     def sensors(self) -> Sensors:
         """What Atlas's sensors measure at the current tick (noise and bias included)."""
-        nz, J = self._nz, NUM_JOINTS
+        J = NUM_JOINTS
         e0, e1, e2, g0, g1, g2, n0, n1, n2, *nz_ft = self._nz_tail
         # IMU orientation: the pelvis's times a small random rotation (rotation vector e), normalised.
         a = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
@@ -616,43 +626,50 @@ class AtlasSim:
         cz = qw * bz + qx * by - qy * bx + qz * bw
         cw = qw * bw - qx * bx - qy * by - qz * bz
         norm = math.sqrt(cx * cx + cy * cy + cz * cz + cw * cw)
-        # F/T = R_foot^T (world force, world torque) + bias + noise.
-        ft = []
+        # IMU orientation, gyro, accelerometer (value + bias + noise), then F/T = R_foot^T (world force,
+        # world torque) + bias + noise: one array of 22.
+        t, gb, ab = self._pelvis_vel_acc, self._gyro_bias_list, self._accel_bias_list
+        out = [cx / norm, cy / norm, cz / norm, cw / norm,
+               (t[3] + gb[0]) + g0, (t[4] + gb[1]) + g1, (t[5] + gb[2]) + g2,
+               (t[6] + ab[0]) + n0, (t[7] + ab[1]) + n1, (t[8] + ab[2]) + n2]  # fmt: skip
         for k in range(2):
             r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._R_foot[k]
             w, b = self._wrench_world[k], self._ft_bias_list[k]
             for i in (0, 3):
                 x, y, z = w[i], w[i + 1], w[i + 2]
                 o = 6 * k + i
-                ft.append(((r00 * x + r10 * y + r20 * z) + b[i]) + nz_ft[o])
-                ft.append(((r01 * x + r11 * y + r21 * z) + b[i + 1]) + nz_ft[o + 1])
-                ft.append(((r02 * x + r12 * y + r22 * z) + b[i + 2]) + nz_ft[o + 2])
-        t, gb, ab = self._pelvis_vel_acc, self._gyro_bias_list, self._accel_bias_list
+                out.append(((r00 * x + r10 * y + r20 * z) + b[i]) + nz_ft[o])
+                out.append(((r01 * x + r11 * y + r21 * z) + b[i + 1]) + nz_ft[o + 1])
+                out.append(((r02 * x + r12 * y + r22 * z) + b[i + 2]) + nz_ft[o + 2])
+        qvt, imu = self._qvt + self._nz_qvt, np.array(out)
         return Sensors(
             utime=self.tick * 1000,
             tick=self.tick,
-            q=self._q + nz[0:J],
-            v=self._v + nz[J : 2 * J],
-            tau=self._tau + nz[2 * J : 3 * J],
-            quat_world_imu=np.array((cx / norm, cy / norm, cz / norm, cw / norm)),
-            angular_velocity_imu=np.array(((t[3] + gb[0]) + g0, (t[4] + gb[1]) + g1, (t[5] + gb[2]) + g2)),
-            linear_acceleration_imu=np.array(((t[6] + ab[0]) + n0, (t[7] + ab[1]) + n1, (t[8] + ab[2]) + n2)),
-            wrench_foot_ft=np.array(ft).reshape(2, 6),
+            q=qvt[0:J],
+            v=qvt[J : 2 * J],
+            tau=qvt[2 * J :],
+            quat_world_imu=imu[0:4],
+            angular_velocity_imu=imu[4:7],
+            linear_acceleration_imu=imu[7:10],
+            wrench_foot_ft=imu[10:22].reshape(2, 6),
         )
 
     def ground_truth(self) -> GroundTruth:
         """The exact state at the current tick (pinocchio convention) and contact information."""
-        t, c, fz = self._pelvis_vel_acc, self._com_vcom, self._fz
+        t, fz = self._pelvis_vel_acc, self._fz
+        (s0, s1), (q0, q1), (w0, w1) = self._p_sole, self._quat_foot, self._wrench_world
+        x = np.array([*self._p_pelvis, *self._quat_pelvis, *self._q_list, *t[0:6], *self._v_list,
+                      *self._com_vcom, *s0, *s1, *q0, *q1, *w0, *w1])  # fmt: skip
         return GroundTruth(
             utime=self.tick * 1000,
             tick=self.tick,
-            q=np.concatenate((self._p_pelvis, self._quat_pelvis, self._q)),
-            v=np.concatenate((t[0:6], self._v)),
-            p_world_com=np.array(c[0:3]),
-            v_world_com=np.array(c[3:6]),
-            p_world_foot=np.array(self._p_sole),
-            quat_world_foot=np.array(self._quat_foot),
-            wrench_world_foot=np.array(self._wrench_world),
+            q=x[0:NQ],
+            v=x[NQ : NQ + NV],
+            p_world_com=x[NQ + NV : NQ + NV + 3],
+            v_world_com=x[NQ + NV + 3 : NQ + NV + 6],
+            p_world_foot=x[NQ + NV + 6 : NQ + NV + 12].reshape(2, 3),
+            quat_world_foot=x[NQ + NV + 12 : NQ + NV + 20].reshape(2, 4),
+            wrench_world_foot=x[NQ + NV + 20 :].reshape(2, 6),
             foot_contact=np.array((fz[0] > FOOT_CONTACT_MIN_N, fz[1] > FOOT_CONTACT_MIN_N)),
             non_foot_contact=self._non_foot_contact,
             pelvis_height_m=self._pelvis_height,
