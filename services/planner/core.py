@@ -206,8 +206,10 @@ class Planner:
 
     def warm_up(self) -> None:
         """Do ahead of the first replan what would otherwise land in it: the compiled DDP kernels are
-        loaded (`DDP()`), and a three-knot problem at rest at the terminal COM height of every plan
-        (the final double support's) caches the terminal LQR's DARE solution (II-B, ~5-10 ms).
+        loaded (`DDP()`); a three-knot problem at rest at the terminal COM height of every plan
+        (the final double support's) caches the terminal LQR's DARE solution (II-B, ~5-10 ms); and
+        one plan from standing plus one warm-started heel-toe replan run the whole pipeline once
+        (the status is not checked: a configuration that refuses these footsteps skips that part).
 
         Then, once per process, gc.freeze(): numpy, scipy and numba's compiler leave ~100k
         long-lived objects that every full cyclic collection would scan again (~65-80 ms, inside
@@ -222,6 +224,14 @@ class Planner:
         uref[:, 2] = cfg.mass_kg * GRAVITY_MPS2
         self.ddp.solve(Problem(Xref[0].copy(), Xref, uref, np.zeros(N + 1), cfg.dt_s, cfg.mass_kg,
                                cfg.weights.Q(), cfg.weights.R()))
+        w = 0.1
+        fplan = FootstepPlan((Footstep(0, (0.2, w, 0.0), 0.0), Footstep(1, (0.2, -w, 0.0), 0.0)), 0.8, 0.15,
+                             heel_toe=True)
+        state = ComFeetState(0, np.array([0.0, 0.0, cfg.com_height_m, 0.0, 0.0, 0.0]),
+                             np.array([[0.0, w, 0.0], [0.0, -w, 0.0]]), np.array([[0.0, 0.0, 0.0, 1.0]] * 2))
+        first = self.plan(fplan, 0, state).plan
+        if first.status == STATUS_OK:
+            self.plan(fplan, 1, state, from_standing=False, previous=first)
         if not Planner._gc_frozen:
             gc.collect()
             gc.freeze()
