@@ -455,10 +455,11 @@ class AtlasSim:
     def t(self) -> float:
         return self.tick * self.config.dt_s
 
-    def set_command(self, command: JointCommand | None) -> None:
+    def set_command(self, command: JointCommand | None, validated: bool = False) -> None:
         """The command for the next step (validated; CommandError if unusable). None: no fresh
-        command this tick (the safety fallback decides)."""
-        self._command = None if command is None else command.validate()
+        command this tick (the safety fallback decides). validated: the caller has checked it
+        (sim.messages.decode_command does), so the 1 kHz path does not check it twice."""
+        self._command = command if command is None or validated else command.validate()
 
     def _torques(self) -> np.ndarray:
         cmd = self._command

@@ -336,7 +336,7 @@ class SimNode:
             cmd = self.wait_for_first_command() if first else self.pacer.command_for(sim.tick)
             first = False
             t_start = time.perf_counter()
-            sim.set_command(cmd)  # already validated by decode_command
+            sim.set_command(cmd, validated=True)  # by decode_command
             sim.step()
             self.counters["ticks"] += 1
             self.inbox.tick = sim.tick
