@@ -1,7 +1,9 @@
-"""The estimator's LCM shell in process (memq://): one ATLAS_STATE and ESTIMATOR_STATUS per sample."""
+"""The estimator's LCM shell in process (memq://): one ATLAS_STATE and ESTIMATOR_STATUS per sample;
+its codecs against lcm-gen's; the newest-only mode."""
 
 from __future__ import annotations
 
+import struct
 import subprocess
 import sys
 import time
@@ -174,3 +176,80 @@ def test_long_step_estimator_flags_give_the_in_process_config():
         config_from_args(ap, ap.parse_args(["--kin-position-std", "0"]))
     with pytest.raises(TypeError, match="sigma_q"):
         estimator_config(base={"sigma_q": 1.0})
+
+
+def test_codecs_give_the_bytes_and_values_of_lcm_gen():
+    """decode_sensors / encode_state / encode_status: the very bytes and values of lcm-gen's code."""
+    from services.common.state import RobotState
+    from services.estimator.core import SensorSample
+    from services.estimator.node import decode_sensors, encode_state, encode_status
+
+    rng = np.random.default_rng(5)
+    m = _sensors_msg(7, rng)
+    m.tau_measured = rng.normal(0, 50, am.NUM_JOINTS).tolist()
+    m.quat_world_imu = rng.normal(0, 1, 4).tolist()
+    m.wrench_foot_ft = rng.normal(0, 100, (2, 6)).tolist()
+    data = m.encode()
+    fast, slow = decode_sensors(data), SensorSample.from_any(sensors_t.decode(data))
+    for f in ("utime", "tick", "num_joints"):
+        assert getattr(fast, f) == getattr(slow, f)
+    for f in ("q_measured", "v_measured", "tau_measured", "quat_world_imu", "angular_velocity_imu",
+              "linear_acceleration_imu", "wrench_foot_ft"):
+        a, b = getattr(fast, f), getattr(slow, f)
+        assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b), f
+    assert decode_sensors(data + b"xx").tick == 7  # trailing bytes ignored, as lcm-gen does
+    for bad in (data[:100], b"\0" * 8 + data[8:], data[:26]):  # truncated, wrong type, short header
+        with pytest.raises((ValueError, struct.error)):
+            decode_sensors(bad)
+        with pytest.raises((ValueError, struct.error)):
+            sensors_t.decode(bad)
+
+    st = RobotState(utime=123456789, tick=-3, q=rng.normal(0, 1, 37), v=rng.normal(0, 1, 36),
+                    contact=np.array([True, False]), force_z=np.array([851.25, -0.0]), source="estimated")
+    assert encode_state(st) == lcm_util.state_to_msg(st).encode()
+    st.contact, st.source = np.array([False, True]), "ground_truth"
+    assert encode_state(st) == lcm_util.state_to_msg(st).encode()
+    counters = {"ticks": 10, "published": 2**40, "skipped_states": 0, "resets": -1}
+    for text in ("ok", "", "tick 5: IMU gyro invalid; ünïcode"):
+        assert encode_status("estimator", 99, 1, text, 12.5, counters) == \
+            lcm_util.status_msg("estimator", 99, 1, text, 12.5, counters).encode()
+    assert encode_status("estimator", 0, 0, "ok", 0.0, {}) == \
+        lcm_util.status_msg("estimator", 0, 0, "ok", 0.0, {}).encode()
+
+
+def test_newest_only_integrates_every_queued_sample_and_publishes_the_newest():
+    """Real-time mode: three samples queued at once -> all three integrated in order, one state (the
+    newest) published, two counted as skipped_states; one sample at a time -> every state published.
+    The published state equals that of a node fed one sample at a time (same filter history)."""
+    rng = np.random.default_rng(3)
+    msgs = [_sensors_msg(k, rng).encode() for k in range(12)]
+    ref_lc = lcm.LCM("memq://")
+    EstimatorNode(ref_lc)
+    ref = _Collector(ref_lc)
+    for d in msgs:
+        ref_lc.publish(lcm_util.SENSORS, d)
+        _pump(ref_lc)
+
+    lc = lcm.LCM("memq://")
+    node = EstimatorNode(lc, newest_only=True)
+    col = _Collector(lc)
+    for d in msgs[:4]:  # lockstep-like: one at a time
+        lc.publish(lcm_util.SENSORS, d)
+        lc.handle()
+        node.flush()
+    for d in msgs[4:7]:  # three queued: the first handled by the main loop's wait, the rest by flush()
+        lc.publish(lcm_util.SENSORS, d)
+    lc.handle()
+    node.flush()
+    for d in msgs[7:12]:  # five queued, all drained by flush()
+        lc.publish(lcm_util.SENSORS, d)
+    node.flush()
+    _pump(lc)  # deliver our own publications to the collector
+    assert node.handled == 12 and node.core.counters["ticks"] == 12
+    assert [s.tick for s in col.states] == [0, 1, 2, 3, 6, 11]
+    assert node.skipped == 2 + 4
+    by_tick = {s.tick: s for s in ref.states}
+    for s in col.states:
+        assert s.encode() == by_tick[s.tick].encode()
+    counters = dict(zip(col.statuses[-1].counter_name, col.statuses[-1].counter_value, strict=True))
+    assert counters["skipped_states"] == node.skipped and counters["ticks"] == 12
