@@ -2,9 +2,10 @@
 encoding both messages) and steps/s, standing under a joint PD, on flat and rough terrain; and the
 LCM node in lockstep with an in-process commander (memq://). Timings in microseconds (p50/p99/max).
 
-`python -m services.bench.sim_bench --against-reference` runs the current tick and the read path
-and lcm-gen encoding it replaced (tests/sim/reference_read.py) interleaved in one process, so that
-the machine's load hits both alike."""
+`python -m services.bench.sim_bench --against-reference [--solver-iterations N]` runs the current
+tick and the read path and lcm-gen encoding it replaced (tests/sim/reference_read.py) interleaved in
+one process, so that the machine's load hits both alike (and the current tick with N solver
+iterations, a physics change, as a third column)."""
 
 from __future__ import annotations
 
@@ -109,7 +110,7 @@ def _bench_core(terrain: str) -> dict:
     return tt.result()
 
 
-def against_reference(terrain: str = "flat", n: int = 3000) -> dict:
+def against_reference(terrain: str = "flat", n: int = 3000, solver_iterations: int | None = None) -> dict:
     """The current tick vs the replaced read path + lcm-gen encoding, interleaved in one process."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tests" / "sim"))
     from reference_read import ReferenceAtlasSim
@@ -125,6 +126,9 @@ def against_reference(terrain: str = "flat", n: int = 3000) -> dict:
         ),
         "now": _TimedTick(AtlasSim(SimConfig(terrain=terrain)), encode_sensors, encode_ground_truth),
     }
+    if solver_iterations is not None:
+        sim = AtlasSim(SimConfig(terrain=terrain, solver_iterations=solver_iterations))
+        ticks[f"iterations_{solver_iterations}"] = _TimedTick(sim, encode_sensors, encode_ground_truth)
     _run_interleaved(ticks, n)
     return {k: v.result() for k, v in ticks.items()}
 
@@ -163,10 +167,11 @@ if __name__ == "__main__":
     import json
 
     if "--against-reference" in sys.argv:
-        res = against_reference()
-        print(f"{'us':24s} {'reference p50/p99/max':>26s} {'now p50/p99/max':>26s}")
+        i = sys.argv.index("--solver-iterations") if "--solver-iterations" in sys.argv else None
+        res = against_reference(solver_iterations=None if i is None else int(sys.argv[i + 1]))
+        print(f"{'us':24s}" + "".join(f"{k + ' p50/p99/max':>26s}" for k in res))
         for key in [f"{p}_us" for p in PARTS] + ["python_overhead_us"]:
-            cells = [res[k][key] for k in ("reference", "now")]
+            cells = [r[key] for r in res.values()]
             print(f"{key:24s}" + "".join(f"{c['p50']:10.1f}{c['p99']:8.1f}{c['max']:8.0f}" for c in cells))
     else:
         print(json.dumps(run(), indent=2))
