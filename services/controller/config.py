@@ -146,6 +146,11 @@ class SolverConfig:
     max_iter: int = 20000  # iterative solvers' iteration limit
     warm_start: bool = True
     check_residual: float = 1e-6  # equations-of-motion residual (relative) above which -> fallback
+    # Reduced form only: build the QP with the compiled kernel (kernels.build_reduced) and try the
+    # equality-only KKT solve first; the back-end above solves the ticks where an inequality binds.
+    compiled: bool = True
+    equality_fast_path: bool = True
+    equality_fast_path_tol: float = 1e-9  # relative inequality slack accepted from the KKT solution
 
 
 @dataclass(frozen=True)

@@ -20,10 +20,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from services.controller import tasks
+from services.controller import kernels, tasks
 from services.controller.config import ControllerConfig
 from services.controller.contact import FREE_PITCH, HOLD, TOE, ContactManager, FootDecision
-from services.controller.formulation import IdProblem, ReducedForm
+from services.controller.formulation import CompiledReducedForm, IdProblem, ReducedForm
 from services.controller.qp import QpResult, make_solver
 from services.controller.references import BalanceReference, BalanceTarget, SwingSample, TickReference
 from services.controller.robot import Kinematics, RobotModel, atlas_robot_model
@@ -152,6 +152,11 @@ class Controller:
         self._q_range = r.q_upper - self._q_lo_push
         self._cop_tpl = tasks.cop_rows(np.zeros(2))[0]
         self._reduced_form = ReducedForm()
+        self._compiled_form = CompiledReducedForm()
+        self._x_kkt: dict[int, np.ndarray] = {}
+        self.kkt_ticks = 0  # ticks solved by the equality-only KKT fast path (no inequality active)
+        if self.cfg.solver.compiled:
+            kernels.warm_up()
         self.use_reference_assembly = False  # tests: build with _assemble_reference + IdProblem.build
         # Checks and command, per contact flags: the torque rejection threshold, stance-leg damping
         # (IV-E) and the swing-leg mask of the friction feed-forward (None: no swing leg).
@@ -264,22 +269,42 @@ class Controller:
             decisions = self.contacts.update(t, ref, force_z, self.F_prev[:, 2])
             self._late_landing_targets(ref, decisions)
             self._liftoff_blend(t, ref, decisions)
+            compiled = False
             if self.use_reference_assembly:
                 prob = self._assemble_reference(q, v, ref, decisions)
                 qp = prob.build(self.form)
             else:
                 prob = self._assemble(q, v, ref, decisions)
-                qp = self._reduced_form.build(prob) if self.form == "reduced" else prob.full()
+                if self.form != "reduced":
+                    qp = prob.full()
+                elif self.cfg.solver.compiled:
+                    qp, compiled = self._compiled_form.build(prob), True
+                else:
+                    qp = self._reduced_form.build(prob)
         except Exception as e:  # noqa: BLE001 - never crash the 1 kHz loop; report and fall back
             cmd = self._fallback(q, v, st, f"assembly error: {type(e).__name__}: {e}", [])
             st.tick_us = (time.perf_counter() - t_start) * 1e6
             return cmd, st
         t_asm = time.perf_counter()
         st.assembly_us = (t_asm - t_model) * 1e6
-        try:
-            res = self.solver.solve(qp)
-        except Exception as e:  # noqa: BLE001
-            res = QpResult(None, 500, f"solver exception: {type(e).__name__}: {e}")
+        res = None
+        if compiled and self.cfg.solver.equality_fast_path:
+            x = self._x_kkt.get(qp.n)
+            if x is None:
+                x = self._x_kkt[qp.n] = np.zeros(qp.n)
+            try:
+                flag = kernels.solve_equality_kkt(qp.H, qp.g, qp.A, qp.l, qp.u, qp.n_eq, x,
+                                                  self.cfg.solver.equality_fast_path_tol)
+            except Exception:  # noqa: BLE001 - the back-end below answers this tick
+                flag = -2
+            if flag == 1:
+                res = QpResult(x.copy(), 0, "solved (no inequality active)")
+                self.kkt_ticks += 1
+        if res is None:
+            try:
+                res = self.solver.solve(qp)
+            except Exception as e:  # noqa: BLE001
+                res = QpResult(None, 500, f"solver exception: {type(e).__name__}: {e}")
         t_solve = time.perf_counter()
         st.solve_us = (t_solve - t_asm) * 1e6
         self.last_problem = prob

@@ -298,3 +298,31 @@ class ReducedForm:
         up[nv:] = p.u_F
         return QpProblem(H, g, A, lo, up, 6, ws["lb"], ws["ub"], key=key, H_pattern=None,
                          A_pattern=ws["Apat"])
+
+
+class CompiledReducedForm(ReducedForm):
+    """ReducedForm.build in one compiled call (kernels.build_reduced) into the same kind of per-key
+    buffers; equal to IdProblem.reduced up to rounding (different operation order), not bit for bit."""
+
+    def build(self, p: IdProblem) -> QpProblem:
+        from services.controller import kernels
+
+        key = ("reduced", p.contacts, p.C_F.shape[0])
+        ws = self._ws.get(key)
+        if ws is None or ws["kf"] != p.A_F.shape[0]:
+            ws = self._workspace(p, key)
+        H, g, A, lo, up = ws["H"], ws["g"], ws["A"], ws["l"], ws["u"]
+        Jc = p.Jc if p.Jc.flags.c_contiguous else np.ascontiguousarray(p.Jc)
+        # The kernel is compiled for writeable arrays: the controller's read-only weight vectors are
+        # copied into writeable buffers (a second signature would compile in the middle of a walk).
+        kq = p.w_q.shape[0]
+        if ws.get("w_q") is None or ws["w_q"].shape[0] < kq:
+            ws["w_q"], ws["wq_diag"] = np.zeros(max(kq, 18)), np.zeros(p.nv)
+        w_q, wq_diag = ws["w_q"][:kq], ws["wq_diag"]
+        w_q[:] = p.w_q
+        wq_diag[:] = p.wq_diag
+        kernels.build_reduced(p.M, p.h, Jc, p.A_q, p.b_q, w_q, wq_diag, p.qdd_star, p.A_F, p.b_F, p.w_F,
+                              p.wF_diag, p.F_star, p.wtau, p.tau_star, p.tau_min, p.tau_max, p.C_F, p.l_F,
+                              p.u_F, H, g, A, lo, up)  # fmt: skip
+        return QpProblem(H, g, A, lo, up, 6, ws["lb"], ws["ub"], key=key, H_pattern=None,
+                         A_pattern=ws["Apat"])

@@ -74,7 +74,7 @@ class PlanReference:
             qf, wf, wdf = plan.foot_orientation(tp, f)
             swing[f] = SwingSample(sr.p, sr.v, sr.a, quat_to_matrix(qf), np.asarray(wf), np.asarray(wdf))
             t_a, t_b = self.swing_window[k]
-            progress[f] = float(np.clip((tp - t_a) / max(t_b - t_a, 1e-6), 0.0, 1.0))
+            progress[f] = min(max((tp - t_a) / max(t_b - t_a, 1e-6), 0.0), 1.0)
         support = (ph.in_contact(0), ph.in_contact(1))
         weight = None
         if support[0] and support[1]:

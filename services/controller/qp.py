@@ -16,6 +16,7 @@ directly (no qpsolvers wrapper: MEASUREMENTS.md, ~80 us per call saved).
 from __future__ import annotations
 
 import importlib.util
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,7 +66,8 @@ class QpResult:
 
     @property
     def ok(self) -> bool:
-        return self.status == 0 and self.x is not None and bool(np.isfinite(self.x).all())
+        # a finite sum means every entry is finite (NaN and inf propagate into it)
+        return self.status == 0 and self.x is not None and math.isfinite(float(self.x.sum()))
 
 
 class QpSolver:

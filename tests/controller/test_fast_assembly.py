@@ -1,8 +1,10 @@
 """The 1 kHz assembly (Controller._assemble + formulation.ReducedForm) against the slow, plain reference
 (Controller._assemble_reference + IdProblem.reduced / full): the same QP and the same torques.
 
-Both do the same floating-point operations in the same order, so they agree to rounding (in practice
-bit for bit); the tolerances below are far tighter than anything a wrong row, weight or sign gives.
+The numpy fast path does the same floating-point operations in the same order as the reference, so
+they agree to rounding (in practice bit for bit); the compiled kernel (kernels.build_reduced) and the
+equality-only KKT solve order their operations differently and agree to ~1e-10 N m. The tolerances
+below are far tighter than anything a wrong row, weight or sign gives.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from .conftest import make_controller, nominal_state
 TAU_TOL = 1e-9  # [N m]
 
 
-def _assert_same_qp(a, b):
+def _assert_same_qp(a, b, rel=1e-12):
     for name in ("H", "g", "A", "l", "u", "lb", "ub"):
         x, y = getattr(a, name), getattr(b, name)
         assert x.shape == y.shape, name
@@ -29,7 +31,7 @@ def _assert_same_qp(a, b):
         assert np.array_equal(fin, np.isfinite(x)), name
         assert np.array_equal(x[~fin], y[~fin]), name
         scale = max(1.0, float(np.max(np.abs(y[fin]), initial=0.0)))
-        assert np.max(np.abs(x[fin] - y[fin]), initial=0.0) <= 1e-12 * scale, name
+        assert np.max(np.abs(x[fin] - y[fin]), initial=0.0) <= rel * scale, name
     assert a.n_eq == b.n_eq and a.key == b.key
 
 
@@ -63,7 +65,10 @@ def test_closed_loop_fast_path_matches_reference(robot):
             ref_cmd, s_slow = slow.step(st, target)
             assert s_fast.qp_status == 0, s_fast.qp_status_text
             assert s_slow.qp_status == 0, s_slow.qp_status_text
-            _assert_same_qp(fast._reduced_form.build(fast.last_problem), slow.last_problem.reduced())
+            # The compiled QP equals the plain one of the same problem; the two controllers' problems
+            # differ only by the rounding of their own last solutions (F*, tau* come from them).
+            _assert_same_qp(fast._compiled_form.build(fast.last_problem), fast.last_problem.reduced())
+            _assert_same_qp(fast._reduced_form.build(fast.last_problem), slow.last_problem.reduced(), 1e-9)
             assert np.max(np.abs(cmd.tau - ref_cmd.tau)) <= TAU_TOL
             assert np.max(np.abs(cmd.v_d - ref_cmd.v_d)) <= 1e-9
             assert np.array_equal(cmd.kd, ref_cmd.kd) and s_fast.support == s_slow.support
@@ -126,6 +131,7 @@ def test_every_foot_task_kind_matches_reference(robot, pair, seed, near_limit):
         c.step(st)  # kinematics, tau_prev and F_prev of a solved tick
         c.F_prev[:] = np.arange(12.0).reshape(2, 6) + 1.0
         c.R_landing = [np.eye(3), c.kin.R_W_foot[1].copy()]
+    slow.tau_prev = fast.tau_prev.copy()  # the same history (their solvers round differently)
     ref = fast._reference(None, st.utime * 1e-6)
     swing = [SwingSample(fast.kin.p_W_foot[i] + [0.01, 0.0, 0.03], np.array([0.1, 0.0, 0.2]),
                          np.array([0.0, 0.5, -1.0]), np.eye(3), np.array([0.0, 0.1, 0.0]), np.zeros(3))
@@ -138,6 +144,7 @@ def test_every_foot_task_kind_matches_reference(robot, pair, seed, near_limit):
     p_slow = slow._assemble_reference(q, v, ref, [dataclasses.replace(d) for d in dec])
     _assert_same_problem(p_fast, p_slow)
     _assert_same_qp(fast._reduced_form.build(p_fast), p_slow.reduced())
+    _assert_same_qp(fast._compiled_form.build(p_fast), p_slow.reduced())
     _assert_same_qp(p_fast.full(), p_slow.full())
     assert p_fast.contacts == tuple(i for i in range(2) if dec[i].in_contact)
     if near_limit:
@@ -159,6 +166,7 @@ def test_long_step_options_match_reference(robot, pair):
     slow.use_reference_assembly = True
     for c in (fast, slow):
         c.step(st)
+    slow.tau_prev, slow.F_prev[:] = fast.tau_prev.copy(), fast.F_prev  # the same history
     ref = fast._reference(None, st.utime * 1e-6)
     swing = [SwingSample(fast.kin.p_W_foot[i] + [0.01, 0.0, 0.03], np.array([0.1, 0.0, 0.2]),
                          np.zeros(3), np.eye(3)) if pair[i] in ("swing", "late") else None for i in range(2)]

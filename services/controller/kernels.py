@@ -1,0 +1,215 @@
+"""Compiled (numba) kernels of the 1 kHz QP path, each next to the plain code it must equal.
+
+* `build_reduced` writes the reduced-form QP of Section III (see formulation.IdProblem.reduced, its
+  plain reference) into preallocated buffers in one call:
+      H = T' W T + blockdiag(A_q' W_q A_q + diag(wq_diag), A_F' W_F A_F + diag(wF_diag))
+      g = T' W (h_a - tau*) + [-(A_q' W_q b_q) - wq_diag qdd*;  -(A_F' W_F b_F) - wF_diag F*]
+      A = [M, -Jc^T; 0, C_F],  T = A[6:nv] = [M_a, -J_a^T]  (tau = T x + h_a)
+      l, u = [-h_b; tau_min - h_a; l_F],  [-h_b; tau_max - h_a; u_F]
+* `solve_equality_kkt` solves the QP with its equality rows only (the floating-base dynamics),
+      min 1/2 x'Hx + g'x  s.t.  A_eq x = b:   x = x0 - Y lam,  H x0 = -g,  H Y = A_eq',
+      (A_eq Y) lam = A_eq x0 - b,
+  by one Cholesky factorisation of H, and reports whether x satisfies every inequality row. When it
+  does, x is the optimum of the whole QP (the KKT conditions hold with zero inequality
+  multipliers), so the active-set solver is only needed on ticks where an inequality binds.
+  `solve_equality_kkt_reference` is the same problem as one dense KKT system in numpy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, fastmath=False)
+def build_reduced(M, h, Jc, A_q, b_q, w_q, wq_diag, qdd_star, A_F, b_F, w_F, wF_diag, F_star, wtau,
+                  tau_star, tau_min, tau_max, C_F, l_F, u_F, H, g, A, lo, up):  # fmt: skip
+    """The reduced-form QP into H (n, n), g (n,), A (m, n), lo, up (m,): see the module docstring."""
+    nv = M.shape[0]
+    nF = Jc.shape[0]
+    na = nv - 6
+    n = nv + nF
+    kq = A_q.shape[0]
+    kf = A_F.shape[0]
+    r = C_F.shape[0]
+    # Constraint matrix.
+    for i in range(nv):
+        for j in range(nv):
+            A[i, j] = M[i, j]
+        for j in range(nF):
+            A[i, nv + j] = -Jc[j, i]
+    for i in range(r):
+        for j in range(nv):
+            A[nv + i, j] = 0.0
+        for j in range(nF):
+            A[nv + i, nv + j] = C_F[i, j]
+    # Torque cost through tau = T x + h_a: H = T' W T, g = T' W (h_a - tau*).
+    WT = np.empty((na, n))
+    dtau = np.empty(na)
+    for i in range(na):
+        w = wtau[i]
+        for j in range(n):
+            WT[i, j] = w * A[6 + i, j]
+        dtau[i] = w * (h[6 + i] - tau_star[i])
+    T = A[6:nv]
+    H[:, :] = np.dot(T.T, WT)
+    g[:] = np.dot(T.T, dtau)
+    # Cost on qdd: A_q' W_q A_q + diag(wq_diag); -(A_q' W_q b_q) - wq_diag qdd*.
+    if kq > 0:
+        Wq = np.empty((kq, nv))
+        wb = np.empty(kq)
+        for i in range(kq):
+            for j in range(nv):
+                Wq[i, j] = w_q[i] * A_q[i, j]
+            wb[i] = w_q[i] * b_q[i]
+        H[:nv, :nv] += np.dot(A_q.T, Wq)
+        g[:nv] -= np.dot(A_q.T, wb)
+    for j in range(nv):
+        H[j, j] += wq_diag[j]
+        g[j] -= wq_diag[j] * qdd_star[j]
+    # Cost on F.
+    if kf > 0 and nF > 0:
+        WF = np.empty((kf, nF))
+        wbF = np.empty(kf)
+        for i in range(kf):
+            for j in range(nF):
+                WF[i, j] = w_F[i] * A_F[i, j]
+            wbF[i] = w_F[i] * b_F[i]
+        H[nv:, nv:] += np.dot(A_F.T, WF)
+        g[nv:] -= np.dot(A_F.T, wbF)
+    for j in range(nF):
+        H[nv + j, nv + j] += wF_diag[j]
+        g[nv + j] -= wF_diag[j] * F_star[j]
+    # Bounds.
+    for i in range(6):
+        lo[i] = -h[i]
+        up[i] = -h[i]
+    for i in range(na):
+        lo[6 + i] = tau_min[i] - h[6 + i]
+        up[6 + i] = tau_max[i] - h[6 + i]
+    for i in range(r):
+        lo[nv + i] = l_F[i]
+        up[nv + i] = u_F[i]
+
+
+@njit(cache=True)
+def _cholesky(H, L):
+    """H = L L' into L (lower triangular); False if a pivot is not positive (H not positive definite)."""
+    n = H.shape[0]
+    for j in range(n):
+        d = H[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:
+            return False
+        d = np.sqrt(d)
+        L[j, j] = d
+        for i in range(j + 1, n):
+            s = H[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / d
+    return True
+
+
+@njit(cache=True)
+def _chol_solve(L, b):
+    """x with L L' x = b (L lower triangular), b (n,)."""
+    n = L.shape[0]
+    y = b.copy()
+    for i in range(n):
+        s = y[i]
+        for j in range(i):
+            s -= L[i, j] * y[j]
+        y[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):
+        s = y[i]
+        for j in range(i + 1, n):
+            s -= L[j, i] * y[j]
+        y[i] = s / L[i, i]
+    return y
+
+
+@njit(cache=True)
+def _chol_solve_cols(L, B):
+    """X with L L' X = B, B (n, k)."""
+    n, k = B.shape
+    X = B.copy()
+    for c in range(k):
+        for i in range(n):
+            s = X[i, c]
+            for j in range(i):
+                s -= L[i, j] * X[j, c]
+            X[i, c] = s / L[i, i]
+        for i in range(n - 1, -1, -1):
+            s = X[i, c]
+            for j in range(i + 1, n):
+                s -= L[j, i] * X[j, c]
+            X[i, c] = s / L[i, i]
+    return X
+
+
+@njit(cache=True)
+def solve_equality_kkt(H, g, A, lo, up, n_eq, x, tol):
+    """Equality-constrained optimum of the QP into x (see the module docstring).
+
+    Returns 1 if x satisfies every inequality row lo - tol <= A x <= up + tol (then x is the optimum of
+    the whole QP), 0 if some row is violated (x is then only the equality-constrained optimum), -1
+    if H is not positive definite (numerically)."""
+    n = H.shape[0]
+    m = A.shape[0]
+    L = np.zeros((n, n))
+    if not _cholesky(H, L):
+        return -1
+    x0 = _chol_solve(L, -g)
+    Aeq = A[:n_eq]
+    Y = _chol_solve_cols(L, np.ascontiguousarray(Aeq.T))
+    S = np.dot(Aeq, Y)
+    rhs = np.dot(Aeq, x0) - lo[:n_eq]
+    lam = np.linalg.solve(S, rhs)
+    xs = x0 - np.dot(Y, lam)
+    for i in range(n):
+        x[i] = xs[i]
+    for i in range(n_eq, m):
+        s = 0.0
+        for j in range(n):
+            s += A[i, j] * xs[j]
+        scale = 1.0 + abs(s)
+        if s < lo[i] - tol * scale or s > up[i] + tol * scale:
+            return 0
+    return 1
+
+
+def solve_equality_kkt_reference(H, g, A, lo, n_eq) -> np.ndarray:
+    """The same equality-constrained optimum as one dense KKT system [H A_eq'; A_eq 0] (numpy)."""
+    n = H.shape[0]
+    Aeq = A[:n_eq]
+    K = np.zeros((n + n_eq, n + n_eq))
+    K[:n, :n] = H
+    K[:n, n:] = Aeq.T
+    K[n:, :n] = Aeq
+    sol = np.linalg.solve(K, np.concatenate([-g, lo[:n_eq]]))
+    return sol[:n]
+
+
+def warm_up() -> None:
+    """Compile the kernels on a tiny problem (cached on disk after the first time), so that the first
+    controller tick does not pay the JIT."""
+    nv, nF, r = 8, 6, 2
+    rng = np.random.default_rng(0)
+    M = np.eye(nv) * 2.0
+    Jc = rng.standard_normal((nF, nv))
+    A_q = rng.standard_normal((3, nv))
+    A_F = rng.standard_normal((2, nF))
+    C_F = rng.standard_normal((r, nF))
+    n, m = nv + nF, nv + r
+    H, g, A, lo, up = np.zeros((n, n)), np.zeros(n), np.zeros((m, n)), np.zeros(m), np.zeros(m)
+    na = nv - 6
+    build_reduced(M, np.zeros(nv), Jc, A_q, np.zeros(3), np.ones(3), np.ones(nv), np.zeros(nv), A_F,
+                  np.zeros(2), np.ones(2), np.ones(nF), np.zeros(nF), np.ones(na), np.zeros(na), -np.ones(na),
+                  np.ones(na), C_F, -np.ones(r), np.ones(r), H, g, A, lo, up)  # fmt: skip
+    solve_equality_kkt(H, g, A, lo, up, 6, np.zeros(n), 1e-9)
+    # No compilation at 1 kHz: a call with another signature raises (the controller then falls back
+    # and reports it) instead of stalling the loop for seconds.
+    build_reduced.disable_compile()
+    solve_equality_kkt.disable_compile()

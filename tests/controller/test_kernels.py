@@ -1,0 +1,57 @@
+"""The compiled QP kernels against their plain references (services/controller/kernels.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.controller import kernels
+from services.controller.qp import DaqpSolver, QpProblem
+
+
+def _small_qp(rng, n=6, n_eq=2, m_in=4):
+    G = rng.standard_normal((n, n))
+    H = G @ G.T + n * np.eye(n)
+    g = rng.standard_normal(n)
+    A = np.ascontiguousarray(rng.standard_normal((n_eq + m_in, n)))
+    lo = np.concatenate([rng.standard_normal(n_eq), np.full(m_in, -np.inf)])
+    up = np.concatenate([lo[:n_eq], np.full(m_in, np.inf)])
+    return H, g, A, lo, up
+
+
+def test_equality_kkt_matches_the_dense_kkt_system_and_reports_feasibility():
+    rng = np.random.default_rng(1)
+    kernels.warm_up()
+    H, g, A, lo, up = _small_qp(rng)
+    x = np.zeros(6)
+    # Inequalities far away: feasible, and x is the equality-constrained optimum.
+    assert kernels.solve_equality_kkt(H, g, A, lo, up, 2, x, 1e-9) == 1
+    np.testing.assert_allclose(x, kernels.solve_equality_kkt_reference(H, g, A, lo, 2), atol=1e-12)
+    np.testing.assert_allclose(A[:2] @ x, lo[:2], atol=1e-12)
+    # It is then the optimum of the whole QP: the active-set solver agrees.
+    res = DaqpSolver().solve(QpProblem(H, g, A, lo, up, 2, np.full(6, -np.inf), np.full(6, np.inf)))
+    np.testing.assert_allclose(x, res.x, atol=1e-9)
+    # An inequality row the equality optimum violates: reported, not accepted.
+    r = A[2] @ x
+    up2 = up.copy()
+    up2[2] = r - 0.1
+    assert kernels.solve_equality_kkt(H, g, A, lo, up2, 2, x, 1e-9) == 0
+    # Not positive definite: refused.
+    assert kernels.solve_equality_kkt(-H, g, A, lo, up, 2, x, 1e-9) == -1
+
+
+def test_build_reduced_kernel_matches_the_plain_reduced_form(robot):
+    """On a real tick's problem (two feet, then one): the compiled QP equals IdProblem.reduced."""
+    from .conftest import make_controller, nominal_state
+
+    c = make_controller(robot)
+    c.step(nominal_state(robot))
+    for p in (c.last_problem,):
+        qp, ref = c._compiled_form.build(p), p.reduced()
+        for name in ("H", "g", "A"):
+            a, b = getattr(qp, name), getattr(ref, name)
+            assert np.max(np.abs(a - b)) <= 1e-12 * max(1.0, np.max(np.abs(b))), name
+        for name in ("l", "u"):
+            np.testing.assert_array_equal(np.isfinite(getattr(qp, name)), np.isfinite(getattr(ref, name)))
+            fin = np.isfinite(getattr(ref, name))
+            np.testing.assert_allclose(getattr(qp, name)[fin], getattr(ref, name)[fin], rtol=1e-13,
+                                       atol=1e-12)
