@@ -198,6 +198,11 @@ def test_invalid_command_raises_and_is_not_applied(quiet_sim):
         sim.set_command(short)
     sim.step()
     assert sim.counters["commands_applied"] == 0 and sim.counters["damping_ticks"] == 1
+    # validated=True (the node, after decode_command) trusts the caller's check: no second one.
+    sim.set_command(bad, validated=True)
+    sim.set_command(stand(sim), validated=True)
+    sim.step()
+    assert sim.counters["commands_applied"] == 1
 
 
 def test_fallback_holds_then_damps(quiet_sim):
