@@ -54,6 +54,7 @@ from services.common.terrain import Terrain, make_terrain
 GRAVITY = 9.81  # [m/s^2]
 FALL_PELVIS_HEIGHT_M = 0.55  # ARCHITECTURE.md: fell if the pelvis is this close to the ground [m]
 FOOT_CONTACT_MIN_N = 1.0  # a foot is "in contact" above this total normal force [N]
+_F64 = np.float64  # np.array(list_of_floats, _F64) skips the type discovery: 2x cheaper
 _NO_PUSH = np.zeros(3)  # push_force() without scripted pushes (never written to)
 _NO_PUSH.flags.writeable = False
 
@@ -518,7 +519,7 @@ class AtlasSim:
         js = pb.getJointStates(robot, self.joint_ids, physicsClientId=cid)
         q, v = [s[0] for s in js], [s[1] for s in js]
         self._q_list, self._v_list = q, v
-        self._qvt = qvt = np.array(q + v + self._tau_list)  # q, v, applied tau: sensors() adds noise once
+        self._qvt = qvt = np.array(q + v + self._tau_list, _F64)  # q, v, applied tau: noise added once
         self._q, self._v = qvt[:NUM_JOINTS], qvt[NUM_JOINTS : 2 * NUM_JOINTS]
         p_wc, q_wc = pb.getBasePositionAndOrientation(robot, physicsClientId=cid)
         v_wc, (wx, wy, wz) = pb.getBaseVelocity(robot, physicsClientId=cid)
@@ -569,35 +570,33 @@ class AtlasSim:
         self._quat_foot = [st[5] for st in feet]
         self._R_foot = [_rot(*st[5]) for st in feet]
         # Both feet's R @ offset in one (6, 3) @ (3,): the same bits as two (3, 3) products.
-        Rf = np.array(self._R_foot[0] + self._R_foot[1]).reshape(6, 3)
-        p = (np.array(feet[0][4] + feet[1][4]) + Rf @ self._sole_offset).tolist()
+        Rf = np.array(self._R_foot[0] + self._R_foot[1], _F64).reshape(6, 3)
+        p = (np.array(feet[0][4] + feet[1][4], _F64) + Rf @ self._sole_offset).tolist()
         self._p_sole = soles = [p[0:3], p[3:6]]
         # Contacts: wrench on each foot (world, about the sole centre), other links touching.
         w = [[0.0] * 6, [0.0] * 6]
         fz = [0.0, 0.0]
         self._non_foot_contact = False
         terrain, foot_of_link = self._terrain_set, self._foot_of_link
-        for cp in pb.getContactPoints(bodyA=robot, physicsClientId=cid):
-            if cp[2] not in terrain:
+        contacts = pb.getContactPoints(bodyA=robot, physicsClientId=cid)
+        for _, _, body, link, _, pc, _, (nx, ny, nz), _, fn, f1, (ax, ay, az), f2, (bx, by, bz) in contacts:
+            if body not in terrain:
                 continue
-            foot = foot_of_link.get(cp[3])
+            foot = foot_of_link.get(link)
             if foot is None:
                 self._non_foot_contact = True
                 continue
             # Force on A (the robot) = normal force along the normal on B (pointing to A) + friction.
-            fn, n, f1, d1, f2, d2 = cp[9], cp[7], cp[10], cp[11], cp[12], cp[13]
-            fx = fn * n[0] + f1 * d1[0] + f2 * d2[0]
-            fy = fn * n[1] + f1 * d1[1] + f2 * d2[1]
-            fzw = fn * n[2] + f1 * d1[2] + f2 * d2[2]
-            s0, pc = soles[foot], cp[5]
-            rx, ry, rz = pc[0] - s0[0], pc[1] - s0[1], pc[2] - s0[2]
-            wf = w[foot]
-            wf[0] += fx
-            wf[1] += fy
-            wf[2] += fzw
-            wf[3] += ry * fzw - rz * fy
-            wf[4] += rz * fx - rx * fzw
-            wf[5] += rx * fy - ry * fx
+            fx = fn * nx + f1 * ax + f2 * bx
+            fy = fn * ny + f1 * ay + f2 * by
+            fzw = fn * nz + f1 * az + f2 * bz
+            sx, sy, sz = soles[foot]
+            rx, ry, rz = pc[0] - sx, pc[1] - sy, pc[2] - sz
+            w0, w1, w2, w3, w4, w5 = w[foot]
+            w[foot] = [
+                w0 + fx, w1 + fy, w2 + fzw,
+                w3 + (ry * fzw - rz * fy), w4 + (rz * fx - rx * fzw), w5 + (rx * fy - ry * fx),
+            ]  # fmt: skip
             fz[foot] += fn
         self._wrench_world = w
         self._fz = fz
@@ -642,7 +641,7 @@ class AtlasSim:
                 out.append(((r00 * x + r10 * y + r20 * z) + b[i]) + nz_ft[o])
                 out.append(((r01 * x + r11 * y + r21 * z) + b[i + 1]) + nz_ft[o + 1])
                 out.append(((r02 * x + r12 * y + r22 * z) + b[i + 2]) + nz_ft[o + 2])
-        qvt, imu = self._qvt + self._nz_qvt, np.array(out)
+        qvt, imu = self._qvt + self._nz_qvt, np.array(out, _F64)
         return Sensors(
             utime=self.tick * 1000,
             tick=self.tick,
@@ -660,7 +659,7 @@ class AtlasSim:
         t, fz = self._pelvis_vel_acc, self._fz
         (s0, s1), (q0, q1), (w0, w1) = self._p_sole, self._quat_foot, self._wrench_world
         x = np.array([*self._p_pelvis, *self._quat_pelvis, *self._q_list, *t[0:6], *self._v_list,
-                      *self._com_vcom, *s0, *s1, *q0, *q1, *w0, *w1])  # fmt: skip
+                      *self._com_vcom, *s0, *s1, *q0, *q1, *w0, *w1], _F64)  # fmt: skip
         return GroundTruth(
             utime=self.tick * 1000,
             tick=self.tick,
