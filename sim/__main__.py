@@ -57,6 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--progress", action="store_true", help="one status line per sim second on stderr")
     ap.add_argument("--render-every", type=int, default=0, help="save a PNG every N ticks (0: off)")
     ap.add_argument("--render-dir", default="runs/frames")
+    ap.add_argument("--summary-out", default=None, help="write the final counters here as JSON")
     ap.add_argument("--solver-iterations", type=int, default=50, help="PyBullet LCP iterations per step")
     ap.add_argument("--log-level", default="INFO")
     for name, default in (
@@ -125,6 +126,7 @@ def main(argv=None) -> int:
         progress=args.progress,
         render_every=args.render_every,
         render_dir=args.render_dir,
+        summary_out=args.summary_out,
         sensors_channel=args.sensors_channel,
         ground_truth_channel=args.ground_truth_channel,
         command_channel=args.command_channel,

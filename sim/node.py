@@ -30,6 +30,7 @@ Rejected commands (never applied, logged with context, counted as rejected_<reas
 
 from __future__ import annotations
 
+import json
 import logging
 import select
 import signal
@@ -64,6 +65,7 @@ class NodeOptions:
     progress: bool = False
     render_every: int = 0  # ticks between PNG frames (0: off)
     render_dir: str = "runs/frames"
+    summary_out: str | None = None  # write the final SIM_STATUS counters here as JSON (and sim time)
     sensors_channel: str = lcm_util.SENSORS
     ground_truth_channel: str = lcm_util.GROUND_TRUTH
     command_channel: str = lcm_util.COMMAND
@@ -361,6 +363,10 @@ class SimNode:
                 log.warning("stopping %.1f s after the fall (--stop-on-fall)", opts.stop_after_fall_s)
                 break
         self.publish_status()
+        if opts.summary_out:
+            # The final counters on disk too: the run's report must not depend on the LCM log alone.
+            summary = dict(self.all_counters(), sim_time_s=sim.t, wall_time_s=time.monotonic() - wall0)
+            Path(opts.summary_out).write_text(json.dumps(summary, indent=1) + "\n")
         if opts.progress:
             self.print_progress(time.monotonic() - wall0)
         return 0

@@ -66,6 +66,7 @@ def run_one(name: str, args) -> dict:
                 "--noise", args.noise, "--stop-on-fall"] + sc.sim_args  # fmt: skip
     for p in args.push:
         sim_argv += ["--push", p]
+    sim_argv += ["--summary-out", str(run_dir / "sim_summary.json")]
     if args.realtime:
         sim_argv.append("--realtime")
     if args.gui:
@@ -90,6 +91,7 @@ def run_one(name: str, args) -> dict:
     r = report_mod.compute_report(data, name, sc.terrain, sc.state_source, res.wall_time_s, str(res.lcm_log),
                                   [str(p) for p in plots])  # fmt: skip
     r["returncodes"] = res.returncodes
+    report_mod.check_against_sim_summary(r, run_dir / "sim_summary.json", len(data.gt_t))
     from services.monitor.node import _clean, summarize_log
 
     r["timing"] = summarize_log(res.lcm_log)  # the monitor's numbers from the logger's timestamps
@@ -105,6 +107,7 @@ def summary(r: dict) -> str:
         return "n/a" if x is None else fmt.format(x)
 
     qp = r.get("qp_tick_ms") or {}
+    sim = r.get("sim_summary") or r.get("sim_counters") or {}
     lines = [
         f"scenario {r['scenario']} ({r['terrain']}, state {r['state_source']}): "
         f"{'FELL' if r['fell'] else 'did not fall'}",
@@ -116,9 +119,15 @@ def summary(r: dict) -> str:
         f"  real-time factor {f((r.get('timing') or {}).get('real_time_factor'), '{:.2f}')}; "
         f"QP ticks over 0.5 ms {r.get('qp_deadline_misses')}; "
         f"replans over 50 ms {r.get('ddp_deadline_misses')}; "
-        f"sim deadline misses {(r.get('sim_counters') or {}).get('realtime_deadline_misses')}",
-        f"  report {Path(r['lcm_log']).parent / 'report.json'}",
+        f"sim deadline misses {sim.get('realtime_deadline_misses')} of {sim.get('ticks')} ticks",
     ]
+    if sim.get("commands_timed"):
+        lines.append(f"  state->command latency (sim clock) us p50 {sim.get('cmd_latency_p50_us')} "
+                     f"p99 {sim.get('cmd_latency_p99_us')} max {sim.get('cmd_latency_max_us')}")
+    if r.get("ground_truth_missing"):
+        lines.append(f"  WARNING: {r['ground_truth_missing']} ground-truth ticks missing from the log "
+                     "(numbers from the log are incomplete)")
+    lines.append(f"  report {Path(r['lcm_log']).parent / 'report.json'}")
     return "\n".join(lines)
 
 

@@ -13,6 +13,7 @@ for the pelvis in the world frame.
 
 from __future__ import annotations
 
+import json
 import math
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -258,3 +259,19 @@ def compute_report(d: LogData, scenario: str, terrain: str, state_source: str, w
     if d.unknown_channels:
         r["unknown_channels"] = dict(d.unknown_channels)
     return r
+
+
+def check_against_sim_summary(r: dict, path: Path, ground_truth_logged: int) -> None:
+    """Cross-check the report (made from the LCM log) with the counters the simulator wrote at exit:
+    a fall the sim saw counts even if the log missed it, and ground-truth ticks missing from the log
+    are counted (`ground_truth_missing`), so a lossy log cannot make a run look better than it was."""
+    try:
+        s = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as e:
+        r["sim_summary_error"] = f"{path}: {e}"
+        return
+    r["sim_summary"] = s
+    if s.get("fell"):
+        r["fell"] = True
+    if "ticks" in s:
+        r["ground_truth_missing"] = max(0, int(s["ticks"]) + 1 - ground_truth_logged)

@@ -20,13 +20,13 @@ def test_apply_sched_places_a_process_or_says_why_not():
         assert apply_sched("unknown", p.pid) == "sched: unknown left as started"
         assert apply_sched("sim", p.pid, enabled=False) == "sched: sim left as started"
         line = apply_sched("monitor", p.pid)  # raising nice is always allowed
-        assert line == "sched: monitor nice 10" and os.getpriority(os.PRIO_PROCESS, p.pid) == 10
+        assert line == "sched: monitor nice 5" and os.getpriority(os.PRIO_PROCESS, p.pid) == 5
         line = apply_sched("controller", p.pid)
         if len(os.sched_getaffinity(0)) >= 2:
             assert "cpu 1" in line and os.sched_getaffinity(p.pid) == {1}
-        fifo = os.sched_getscheduler(p.pid) == os.SCHED_FIFO
-        assert fifo == ("SCHED_FIFO 70" in line and "NOT set" not in line)
-        assert fifo or "NOT set: SCHED_FIFO 70" in line
+        lowered = os.getpriority(os.PRIO_PROCESS, p.pid) == -10  # needs root or CAP_SYS_NICE
+        assert lowered == ("nice -10" in line and "NOT set" not in line)
+        assert lowered or "NOT set: nice -10" in line
     finally:
         p.kill()
         p.wait()
