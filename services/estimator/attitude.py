@@ -37,6 +37,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from services.estimator import fast as kernels
+
 
 @dataclass(frozen=True)
 class AttitudeConfig:
@@ -58,10 +60,16 @@ def matrix_to_quat(R: np.ndarray) -> np.ndarray:
 
 
 class AttitudeFilter:
-    """Complementary filter on SO(3) with gyro-bias estimation (equations in the module docstring)."""
+    """Complementary filter on SO(3) with gyro-bias estimation (equations in the module docstring).
 
-    def __init__(self, config: AttitudeConfig = AttitudeConfig()):
+    fast: step runs the compiled kernel fast.attitude_step in place on R_world_pelvis, b_gyro and
+    omega; False: the numpy / pinocchio code below (the reference)."""
+
+    def __init__(self, config: AttitudeConfig = AttitudeConfig(), fast: bool = False):
         self.config = config
+        self.fast = fast
+        self._none3 = np.zeros(3)  # fast: stands in for an absent sample
+        self._none33 = np.eye(3)
         self.R_world_pelvis = np.eye(3)
         self.b_gyro = np.zeros(3)  # [rad/s], pelvis frame
         self.omega = np.zeros(3)  # bias-corrected body rate [rad/s], pelvis frame
@@ -69,7 +77,7 @@ class AttitudeFilter:
         self._steps = 0
 
     def reset(self, R_world_pelvis: np.ndarray, b_gyro: np.ndarray | None = None) -> None:
-        self.R_world_pelvis = np.array(R_world_pelvis, dtype=float)
+        self.R_world_pelvis = np.array(R_world_pelvis, dtype=float, order="C")
         if b_gyro is not None:
             self.b_gyro = np.array(b_gyro, dtype=float)
         self.initialized = True
@@ -87,6 +95,15 @@ class AttitudeFilter:
         orientation sample the gyro is integrated open loop and the bias is not updated.
         """
         c = self.config
+        if self.fast:
+            self._steps += 1
+            kernels.attitude_step(
+                self.R_world_pelvis, self.b_gyro, self.omega, dt,
+                self._none3 if omega_gyro is None else omega_gyro, omega_gyro is not None,
+                self._none33 if R_meas is None else R_meas, R_meas is not None, still,
+                self._none3 if rate_error is None else rate_error, rate_error is not None,
+                c.k_p, c.k_i, c.tau_still_s, c.max_bias, self._steps % 256 == 0)
+            return
         if omega_gyro is not None:
             self.omega = omega_gyro - self.b_gyro
         omega_corr = self.omega.copy()

@@ -44,6 +44,8 @@ from dataclasses import dataclass
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
+from services.estimator import fast as kernels
+
 GRAVITY_W = np.array([0.0, 0.0, -9.81])  # [m/s^2]
 
 
@@ -62,10 +64,15 @@ class BaseKFConfig:
 
 
 class BaseKF:
-    """filterpy KalmanFilter with the models of the module docstring; matrices built once."""
+    """filterpy KalmanFilter with the models of the module docstring; matrices built once.
 
-    def __init__(self, config: BaseKFConfig = BaseKFConfig()):
+    fast: predict / update do filterpy's algebra in compiled kernels (fast.kf_predict_imu,
+    kf_update, kf_update_stance) on the KalmanFilter's own x and P, in place; False: filterpy's
+    predict / update (the reference)."""
+
+    def __init__(self, config: BaseKFConfig = BaseKFConfig(), fast: bool = False):
         self.config = config
+        self.fast = fast
         kf = KalmanFilter(dim_x=9, dim_z=6, dim_u=3)
         kf.H = np.zeros((6, 9))
         kf.H[:, :6] = np.eye(6)
@@ -80,6 +87,7 @@ class BaseKF:
         self._Q = np.zeros((9, 9))
         self._u = np.zeros((3, 1))
         self._z = np.zeros((6, 1))
+        self._W = np.zeros((9, 9))  # fast: work matrix of kf_predict_imu
         self._dt = None
         self.reset(np.zeros(3))
 
@@ -118,6 +126,11 @@ class BaseKF:
         """
         self._set_dt(dt, q_scale)
         F = self._F
+        if self.fast:
+            has_f = f_pelvis is not None
+            kernels.kf_predict_imu(self.kf.x, self.kf.P, F, self._B, self._Q, self._W, R_world_pelvis,
+                                   f_pelvis if has_f else GRAVITY_W, has_f, dt, GRAVITY_W)
+            return
         if f_pelvis is None:
             F[0:3, 6:9] = 0.0
             F[3:6, 6:9] = 0.0
@@ -132,12 +145,28 @@ class BaseKF:
         """Kinematic measurement of the pelvis position [m] and velocity [m/s] (world frame)."""
         self._z[0:3, 0] = p_W_meas
         self._z[3:6, 0] = v_W_meas
-        self.kf.update(self._z, H=self.kf.H)  # H given: filterpy skips reshaping z
+        if self.fast:
+            kernels.kf_update(self.kf.x, self.kf.P, self._z, self.kf.H, self.kf.R)
+        else:
+            self.kf.update(self._z, H=self.kf.H)  # H given: filterpy skips reshaping z
+
+    def update_stance(self, p_W_foot: np.ndarray, Rp: np.ndarray, Rv: np.ndarray, a: float, b: float) -> None:
+        """update() with the two feet's measurements blended by weights a + b = 1 (module docstring):
+        p_W = a (p_W_foot_0 - R p_0) + b (p_W_foot_1 - R p_1), v_W = -(a R v_0 + b R v_1); the rows of
+        Rp and Rv are R p_P_sole_i [m] and R (omega x p_P_sole_i + J_i qdot) [m/s]."""
+        if self.fast:
+            kf = self.kf
+            kernels.kf_update_stance(kf.x, kf.P, self._z, kf.H, kf.R, p_W_foot, Rp, Rv, a, b)
+            return
+        self.update(a * (p_W_foot[0] - Rp[0]) + b * (p_W_foot[1] - Rp[1]), -(a * Rv[0] + b * Rv[1]))
 
     def update_velocity(self, v_W_meas: np.ndarray) -> None:
         """Velocity-only kinematic measurement [m/s] (world frame), std sigma_v_unanchored."""
         self._z_v[:, 0] = v_W_meas
-        self.kf.update(self._z_v, R=self._R_v, H=self._H_v)
+        if self.fast:
+            kernels.kf_update(self.kf.x, self.kf.P, self._z_v, self._H_v, self._R_v)
+        else:
+            self.kf.update(self._z_v, R=self._R_v, H=self._H_v)
 
     @property
     def p_W(self) -> np.ndarray:

@@ -26,6 +26,12 @@ Xinjilefu et al.; the filter family of Bloesch et al. 2012). This core decouples
    halve it, adds ~3 ms of lag to the stance-leg damping of paper Section IV. On hardware with
    noisier rates, set the cutoff (the filtered rates then also feed the standing-still test).
 
+Fast path (`fast_path`, the default): the attitude filter, the Kalman predict / update, the leg
+kinematics (the 2 x 6 leg joints only, not the whole model) and the per-tick vector glue run as
+compiled kernels (fast.py) doing the same algebra on preallocated arrays; `fast_path=False` runs
+the plain filterpy / pinocchio formulation, the reference the fast path is tested against
+(tests/estimator/test_estimator_fast.py: the same states to ~1e-15 on recorded runs).
+
 Stationary point of a stance foot: its sole centre, or with `anchor_at_cop` its centre of pressure
 from the ankle F/T sensor (c = (-My, Mx) / Fz in the sole frame, clipped to the sole; the sole
 centre below `cop_min_fz`). On a flat foot any
@@ -70,9 +76,11 @@ from services.common import atlas_model as am
 from services.common.overrides import with_overrides
 from services.common.pin_model import load_model, sole_frame_ids
 from services.common.state import NQ, NUM_JOINTS, NV, RobotState
+from services.estimator import fast as kernels
 from services.estimator.attitude import AttitudeConfig, AttitudeFilter, matrix_to_quat, quat_to_matrix
 from services.estimator.base_kf import BaseKF, BaseKFConfig
 from services.estimator.contact import ContactConfig, FootContact
+from services.estimator.fast import LegKinematics
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 STATUS_OK, STATUS_DEGRADED, STATUS_ERROR = 0, 1, 2
@@ -120,6 +128,10 @@ class EstimatorConfig:
     # without it.
     anchor_at_cop: bool = False
     cop_min_fz: float = 50.0  # [N]
+    # Compiled kernels (fast.py) for the attitude filter, the Kalman predict / update, the leg
+    # kinematics and the quaternions; False: filterpy and pinocchio (the reference; the same
+    # estimates to round-off, tests/estimator/test_estimator_fast.py).
+    fast_path: bool = True
 
     def __post_init__(self):
         if self.dt_nominal_s <= 0 or self.max_gap_s <= self.dt_nominal_s:
@@ -189,8 +201,13 @@ class Estimator:
         self.data = self.model.createData()
         self.sole_ids = sole_frame_ids()
         self.mass = float(pin.computeTotalMass(self.model))  # [kg]
-        self.attitude = AttitudeFilter(config.attitude)
-        self.base = BaseKF(config.base)
+        self.attitude = AttitudeFilter(config.attitude, fast=config.fast_path)
+        self.base = BaseKF(config.base, fast=config.fast_path)
+        self._legs_fk = LegKinematics(self.model, self.sole_ids) if config.fast_path else None
+        self._R_meas = np.eye(3)  # fast_path buffers: this tick's measured orientation,
+        self._Rp = np.zeros((2, 3))  # R p_P_anchor_i [m], R v_P_anchor_i [m/s] (rows),
+        self._Rv = np.zeros((2, 3))
+        self._speed = np.zeros(2)  # the anchor points' predicted world speeds [m/s]
         self.feet = [FootContact(config.contact) for _ in range(2)]
         self.leg_joints = [
             np.array([i for i, n in enumerate(am.JOINT_NAMES) if n.startswith(side)])
@@ -248,6 +265,10 @@ class Estimator:
 
     def _kinematics(self, omega: np.ndarray, qdot: np.ndarray) -> None:
         """One forward kinematics, pelvis at the identity: sole positions and velocities (pelvis frame)."""
+        if self._legs_fk is not None:
+            self._legs_fk(self.q_joints, qdot, omega, self.p_P_sole, self.R_P_sole, self.v_P_sole,
+                          self.w_P_sole)
+            return
         self._q_fk[7:] = self.q_joints
         self._v_fk[3:6] = omega
         self._v_fk[6:] = qdot
@@ -263,17 +284,22 @@ class Estimator:
     def _output(self, utime: int, tick: int) -> RobotState:
         R = self.attitude.R_world_pelvis
         q = np.empty(NQ)
-        q[0:3] = self.base.p_W
-        q[3:7] = matrix_to_quat(R)
-        q[7:] = self.q_joints
         v = np.empty(NV)
-        v[0:3] = R.T @ self.base.v_W
-        v[3:6] = self.attitude.omega
-        v[6:] = self.v_joints_filtered
         l, r = self.feet
+        if self.config.fast_path:
+            total = kernels.fill_state(self.base.kf.x, R, self.attitude.omega, self.q_joints,
+                                       self.v_joints_filtered, q, v)
+        else:
+            q[0:3] = self.base.p_W
+            q[3:7] = matrix_to_quat(R)
+            q[7:] = self.q_joints
+            v[0:3] = R.T @ self.base.v_W
+            v[3:6] = self.attitude.omega
+            v[6:] = self.v_joints_filtered
+            total = q.sum() + v.sum()
         st = RobotState(utime=utime, tick=tick, q=q, v=v, contact=np.array([l.contact, r.contact]),
                         force_z=np.array([l.force_z, r.force_z]), source="estimated")
-        if not math.isfinite(q.sum() + v.sum() + l.force_z + r.force_z):
+        if not math.isfinite(total + l.force_z + r.force_z):
             self._problem("output_nonfinite", f"non-finite output at tick {tick}: last good state held")
             self._error = True
             if self.last_state is None:
@@ -329,8 +355,11 @@ class Estimator:
 
         # ---- validity of each sensor group (one sum tells whether everything is finite)
         quat, gyro, f_imu = s.quat_world_imu, s.angular_velocity_imu, s.linear_acceleration_imu
-        all_finite = math.isfinite(s.q_measured.sum() + s.v_measured.sum() + quat.sum() + gyro.sum()
-                                   + f_imu.sum() + s.wrench_foot_ft.sum())
+        if self.config.fast_path:
+            all_finite = kernels.all_finite(s.q_measured, s.v_measured, quat, gyro, f_imu, s.wrench_foot_ft)
+        else:
+            all_finite = math.isfinite(s.q_measured.sum() + s.v_measured.sum() + quat.sum() + gyro.sum()
+                                       + f_imu.sum() + s.wrench_foot_ft.sum())
         qn2 = float(quat @ quat)
         quat_ok = math.isfinite(qn2) and abs(math.sqrt(qn2) - 1.0) < self.config.quat_norm_tol
         if not all_finite:
@@ -390,10 +419,16 @@ class Estimator:
 
         # ---- 1. attitude (after a sensor gap the measured orientation replaces the one-sample
         # integration of the gyro over the whole gap)
-        R_meas = quat_to_matrix(quat) if quat_ok else None
+        if not quat_ok:
+            R_meas = None
+        elif self.config.fast_path:
+            R_meas = self._R_meas
+            kernels.quat_to_matrix(quat, R_meas)
+        else:
+            R_meas = quat_to_matrix(quat)
         self.attitude.step(dt, gyro, R_meas, still=self.still, rate_error=self._still_rate_error)
         if self._slip_holdoff == c.gap_slip_holdoff_ticks and R_meas is not None:
-            self.attitude.R_world_pelvis = R_meas
+            self.attitude.R_world_pelvis[:] = R_meas
         R = self.attitude.R_world_pelvis
         omega = self.attitude.omega
 
@@ -426,17 +461,23 @@ class Estimator:
                 if self.feet[i].anchored:  # a flat foot: the remembered point moves with the anchor
                     self.p_W_foot[i] += R @ (self.R_P_sole[i] @ (cop - self.c_anchor[i]))
                 self.c_anchor[i] = cop
-            Rp = (self.p_P_sole + r_P) @ R.T  # rows: R p_P_anchor_i [m]
-            Rv = (self.v_P_sole + np.cross(self.w_P_sole, r_P)) @ R.T  # R (omega x p_P + J qdot) [m/s]
+            P_anchor = self.p_P_sole + r_P  # rows: anchor points, pelvis frame [m]
+            V_anchor = self.v_P_sole + np.cross(self.w_P_sole, r_P)  # their omega x p_P + J qdot [m/s]
         else:
-            Rp = self.p_P_sole @ R.T  # rows: R p_P_sole_i [m]
-            Rv = self.v_P_sole @ R.T  # rows: R (omega x p_P_sole_i + J_i qdot) [m/s]
+            P_anchor, V_anchor = self.p_P_sole, self.v_P_sole  # sole centres [m], [m/s]
+        if self.config.fast_path:
+            Rp, Rv, speed = self._Rp, self._Rv, self._speed
+            kernels.soles_world(R, P_anchor, V_anchor, v_W, Rp, Rv, speed)
+        else:
+            Rp = P_anchor @ R.T  # rows: R p_P_anchor_i [m]
+            Rv = V_anchor @ R.T  # rows: R (omega x p_P_anchor_i + J_i qdot) [m/s]
+            # predicted world speed of each anchor point [m/s]
+            speed = [math.sqrt(float(d @ d)) for d in (v_W + Rv[0], v_W + Rv[1])]
         for i, foot in enumerate(self.feet):
             was_anchored = foot.anchored
             if foot.update(fz[i]):
                 self.counters[TOUCHDOWN_COUNTERS[i]] += 1
-            d = v_W + Rv[i]  # predicted world velocity of the anchor point [m/s]
-            if foot.update_anchor(math.sqrt(float(d @ d)), allow_slip=self._slip_holdoff == 0) == "slip":
+            if foot.update_anchor(float(speed[i]), allow_slip=self._slip_holdoff == 0) == "slip":
                 self.counters[SLIP_COUNTERS[i]] += 1
             # not (yet) a stationary point: its foothold follows the kinematics; with anchor_at_cop also
             # on the tick it anchors, so that it is the point of this tick's CoP (which chatters by cm
@@ -449,8 +490,7 @@ class Estimator:
         w_sum = w[0] + w[1]
         if w_sum > 0.0:
             a, b = w[0] / w_sum, w[1] / w_sum
-            self.base.update(a * (self.p_W_foot[0] - Rp[0]) + b * (self.p_W_foot[1] - Rp[1]),
-                             -(a * Rv[0] + b * Rv[1]))
+            self.base.update_stance(self.p_W_foot, Rp, Rv, a, b)
         else:
             self.counters["no_stance_ticks"] += 1
             w = [max(f.force_z, 1.0) if f.contact and leg_ok[i] else 0.0 for i, f in enumerate(self.feet)]
@@ -461,12 +501,18 @@ class Estimator:
             self._slip_holdoff -= 1
 
         # ---- standing-still test for the next attitude step
-        self.still = bool(
-            all(f.contact for f in self.feet) and joints_ok and gyro is not None and f_imu is not None
-            and np.abs(self.v_joints_filtered[self._legs]).max() < c.still_joint_rate
-            and abs(math.sqrt(float(f_imu @ f_imu)) - 9.81) < c.still_accel
-            and np.abs(omega).max() < c.still_gyro
-        )
+        self.still = (all(f.contact for f in self.feet) and joints_ok and gyro is not None
+                      and f_imu is not None)
+        if self.still and self.config.fast_path:
+            leg_rate, f_norm, w_max = kernels.still_inputs(self.v_joints_filtered, self._legs, f_imu, omega)
+            self.still = (leg_rate < c.still_joint_rate and abs(f_norm - 9.81) < c.still_accel
+                          and w_max < c.still_gyro)
+        elif self.still:
+            self.still = bool(
+                np.abs(self.v_joints_filtered[self._legs]).max() < c.still_joint_rate
+                and abs(math.sqrt(float(f_imu @ f_imu)) - 9.81) < c.still_accel
+                and np.abs(omega).max() < c.still_gyro
+            )
         if self.still:  # the planted feet's apparent rotation rate = omega - true pelvis rate
             self._still_rate_error = 0.5 * (self.w_P_sole[0] + self.w_P_sole[1])
         return self._output(utime, tick), self._status(utime, t0)

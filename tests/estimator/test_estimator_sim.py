@@ -210,6 +210,22 @@ def test_walking_accuracy(walk_log):
 
 
 @needs_sim
+@pytest.mark.parametrize("cop", [False, True])
+def test_fast_path_matches_reference_on_the_walk(walk_log, cop):
+    """The compiled fast path (EstimatorConfig.fast_path, the default) gives the reference's
+    (filterpy + pinocchio) states to round-off over the whole walking log (touchdowns, lift-offs,
+    anchors at the sole centre or at the CoP)."""
+    _, log = walk_log
+    ref, new = (L.run_estimator(log, Estimator(EstimatorConfig(fast_path=f, anchor_at_cop=cop)))
+                for f in (False, True))
+    for key in ("q", "v"):
+        assert np.abs(ref[key] - new[key]).max() < 1e-12, key
+    assert np.abs(ref["force_z"] - new["force_z"]).max() < 1e-9  # [N]
+    assert np.array_equal(ref["contact"], new["contact"]) and np.array_equal(ref["status"], new["status"])
+    assert ref["statuses"][-1].counters == new["statuses"][-1].counters
+
+
+@needs_sim
 def test_rolling_feet_are_anchored_at_their_centre_of_pressure():
     """Heel strike and toe push-off (II-E; the long_steps options, 0.8 m steps): a rolling stance foot
     keeps its CoP still, not its sole centre. Anchored at the F/T CoP the estimate stays within
