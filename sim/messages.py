@@ -136,7 +136,7 @@ def decode_command(data: bytes) -> JointCommand:
     """joint_command_t bytes -> validated JointCommand; CommandRejected(reason) if unusable.
     Reads what joint_command_t.decode reads (the five arrays in one np.frombuffer)."""
     try:
-        fp, utime, tick, n = _COMMAND_HEAD.unpack_from(data, 0)
+        fp, _utime, tick, n = _COMMAND_HEAD.unpack_from(data, 0)
         if fp != _FP_COMMAND:
             raise ValueError("Decode error")
         if n < 0:
