@@ -9,9 +9,11 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from services.common.walking_plan import WalkingPlan, quat_to_matrix
+from services.common.walking_plan import GRAVITY_MPS2, WalkingPlan, quat_to_matrix, support_height_of
 from services.controller.references import SwingSample, TickReference, weight_share
 
 
@@ -54,8 +56,110 @@ class PlanReference:
         for k, p in enumerate(ph):
             if p.toe_off and k + 1 < n and ph[k + 1].swing_foot >= 0:
                 self.toe[k, ph[k + 1].swing_foot] = True
+        self._phase_cache: list = [None] * n
+        self.fast = True  # evaluate() uses the scalar path; evaluate_reference() is the plain one
+
+    def _phase(self, k: int):
+        """Per-phase constants of the scalar path as Python floats (built once per phase)."""
+        c = self._phase_cache[k]
+        if c is None:
+            plan, ph = self.plan, self.plan.phases[k]
+            nxt = plan.phases[k + 1] if k + 1 < len(plan.phases) else None
+            cop1 = ph.cop_foot if (nxt is None or ph.duration <= 0) else nxt.cop_foot
+            c = self._phase_cache[k] = dict(
+                t0=ph.t_start_s, t1=ph.t_end_s, swing=ph.swing_foot,
+                support=(ph.in_contact(0), ph.in_contact(1)),
+                torso=(tuple(map(float, ph.quat_world_torso_start)),
+                       tuple(map(float, ph.quat_world_torso_end))),
+                foot=[(tuple(map(float, ph.quat_world_foot[f])), tuple(map(float, ph.quat_world_foot_end[f])))
+                      for f in range(2)],
+                coeffs=[tuple(map(float, ph.swing_coeffs[a])) for a in range(3)],
+                cop0=ph.cop_foot.tolist(), cop1=np.asarray(cop1).tolist(),
+                pz_const=float(ph.p_world_foot[ph.stance_foot][2]) if ph.stance_foot >= 0 else None,
+                heel=(bool(self.heel[k, 0]), bool(self.heel[k, 1])),
+                toe=(bool(self.toe[k, 0]), bool(self.toe[k, 1])))
+        return c
 
     def evaluate(self, t: float, kin, gains) -> TickReference:
+        """The TickReference at time t: the same numbers as evaluate_reference (to rounding), computed
+        on Python floats with per-phase constants cached (a third of the time)."""
+        if not self.fast:
+            return self.evaluate_reference(t, kin, gains)
+        plan = self.plan
+        tp = t - self.t0
+        k = plan.phase_index(tp)
+        if k < 0:
+            raise ValueError(f"walking plan {plan.replan_index} has no phases")
+        c = self._phase(k)
+        # COM policy u = u0 - K (X - Xp) and the point-mass acceleration under it (IV-B, II-A).
+        n = len(plan._Xl)
+        x = tp / plan.dt
+        if x <= 0.0:
+            kk, a = 0, 0.0
+        elif int(x) >= n - 1:
+            kk, a = n - 1, 0.0
+        else:
+            kk = int(x)
+            a = x - kk
+        k1 = kk + 1 if a > 0.0 else kk
+        b = 1.0 - a
+        Xa, Xb, ua, ub = plan._Xl[kk], plan._Xl[k1], plan._ul[kk], plan._ul[k1]
+        Ka, Kb = plan._Kl[kk], plan._Kl[k1]
+        pc, vc = kin.p_W_com, kin.v_W_com
+        X = (float(pc[0]), float(pc[1]), float(pc[2]), float(vc[0]), float(vc[1]), float(vc[2]))
+        Xp = [b * Xa[i] + a * Xb[i] for i in range(6)]
+        dX = [X[i] - Xp[i] for i in range(6)]
+        u = [0.0, 0.0, 0.0]
+        for r in range(3):
+            acc = b * ua[r] + a * ub[r]
+            o = 6 * r
+            for j in range(6):
+                acc -= (b * Ka[o + j] + a * Kb[o + j]) * dX[j]
+            u[r] = acc
+        pz = c["pz_const"] if c["pz_const"] is not None else support_height_of(plan.phases, k, tp)
+        m = plan.mass_kg
+        w = u[2] / (m * (X[2] - pz))
+        comdd = np.array([(X[0] - u[0]) * w, (X[1] - u[1]) * w, u[2] / m - GRAVITY_MPS2])
+        if a == 0.0:
+            p_com = np.array(Xa[:3])
+        else:
+            p_com = np.array([Xa[i] + a * (Xb[i] - Xa[i]) for i in range(3)])
+        q_t, w_t, wd_t = _slerp_motion(c["torso"][0], c["torso"][1], tp, c["t0"], c["t1"])
+        swing: list[SwingSample | None] = [None, None]
+        progress = np.zeros(2)
+        f = c["swing"]
+        if f >= 0:
+            s = min(max(tp, c["t0"]), c["t1"]) - c["t0"]
+            p, v, acc3 = [0.0] * 3, [0.0] * 3, [0.0] * 3
+            for ax in range(3):
+                c0, c1, c2, c3, c4, c5 = c["coeffs"][ax]
+                p[ax] = c0 + s * (c1 + s * (c2 + s * (c3 + s * (c4 + s * c5))))
+                v[ax] = c1 + s * (2 * c2 + s * (3 * c3 + s * (4 * c4 + s * 5 * c5)))
+                acc3[ax] = 2 * c2 + s * (6 * c3 + s * (12 * c4 + s * 20 * c5))
+            if tp < c["t0"] or tp > c["t1"]:
+                v, acc3 = [0.0] * 3, [0.0] * 3
+            qf, wf, wdf = _slerp_motion(c["foot"][f][0], c["foot"][f][1], tp, c["t0"], c["t1"])
+            swing[f] = SwingSample(np.array(p), np.array(v), np.array(acc3), quat_to_matrix(qf), np.array(wf),
+                                   np.array(wdf))
+            t_a, t_b = self.swing_window[k]
+            progress[f] = min(max((tp - t_a) / max(t_b - t_a, 1e-6), 0.0), 1.0)
+        support = c["support"]
+        weight = None
+        if support[0] and support[1]:
+            weight = _weight_share(p_com, kin.p_W_foot[0], kin.p_W_foot[1])
+        if c["t1"] - c["t0"] > 0:
+            tau = min(max((tp - c["t0"]) / (c["t1"] - c["t0"]), 0.0), 1.0)
+        else:
+            tau = 0.0
+        c0, c1 = c["cop0"], c["cop1"]
+        cop = np.array([[c0[i][j] + tau * (c1[i][j] - c0[i][j]) for j in range(2)] for i in range(2)])
+        return TickReference(
+            mode=2, support=support, comdd=comdd, p_com=p_com, R_torso=quat_to_matrix(q_t), swing=swing,
+            swing_progress=progress, cop=cop, weight_left=weight, heel_strike=c["heel"], toe_off=c["toe"],
+            liftoff_in_s=self.next_liftoff[k] - tp, replan_index=int(plan.replan_index),
+            w_torso=np.array(w_t), wd_torso=np.array(wd_t))
+
+    def evaluate_reference(self, t: float, kin, gains) -> TickReference:
         plan = self.plan
         tp = t - self.t0
         k = plan.phase_index(tp)
@@ -87,3 +191,55 @@ class PlanReference:
             toe_off=(bool(self.toe[k, 0]), bool(self.toe[k, 1])),
             liftoff_in_s=self.next_liftoff[k] - tp, replan_index=int(plan.replan_index),
             w_torso=np.asarray(w_t, dtype=float), wd_torso=np.asarray(wd_t, dtype=float))
+
+
+def _weight_share(p_com, p_left, p_right) -> float:
+    """references.weight_share on floats."""
+    dx, dy = float(p_right[0] - p_left[0]), float(p_right[1] - p_left[1])
+    n2 = dx * dx + dy * dy
+    if n2 < 1e-9:
+        return 0.5
+    sh = (float(p_com[0] - p_left[0]) * dx + float(p_com[1] - p_left[1]) * dy) / n2
+    return min(max(1.0 - sh, 0.0), 1.0)
+
+
+def _slerp_motion(q0, q1, t: float, t0: float, t1: float):
+    """walking_plan.slerp_motion on tuples of floats (same formulas): (q, w, wd) as tuples."""
+    ax, ay, az, aw = q0
+    bx, by, bz, bw = q1
+    T = t1 - t0
+    tau = (t - t0) / T if T > 0 else 1.0
+    if tau <= 0.0:
+        s = ds = dds = 0.0
+    elif tau >= 1.0:
+        s, ds, dds = 1.0, 0.0, 0.0
+    else:
+        t2 = tau * tau
+        s = t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2)
+        ds = 30.0 * t2 * (1.0 - tau) ** 2
+        dds = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau)
+    d = ax * bx + ay * by + az * bz + aw * bw
+    if d < 0.0:
+        bx, by, bz, bw, d = -bx, -by, -bz, -bw, -d
+    rx = -bw * ax + bx * aw - by * az + bz * ay
+    ry = -bw * ay + bx * az + by * aw - bz * ax
+    rz = -bw * az - bx * ay + by * ax + bz * aw
+    rw = bw * aw + bx * ax + by * ay + bz * az
+    sin_half = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if d > 0.9999995 or sin_half < 1e-12:
+        q = [ax + s * (bx - ax), ay + s * (by - ay), az + s * (bz - az), aw + s * (bw - aw)]
+        nq = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        q = (q[0] / nq, q[1] / nq, q[2] / nq, q[3] / nq)
+    else:
+        th2 = math.acos(min(1.0, d))
+        st = math.sin(th2)
+        c0 = math.sin((1.0 - s) * th2) / st
+        c1 = math.sin(s * th2) / st
+        q = (c0 * ax + c1 * bx, c0 * ay + c1 * by, c0 * az + c1 * bz, c0 * aw + c1 * bw)
+    if sin_half < 1e-12 or T <= 0:
+        return q, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    th = 2.0 * math.atan2(sin_half, rw)
+    kk = th / (T * sin_half)
+    w = kk * ds
+    al = kk * dds / T
+    return q, (rx * w, ry * w, rz * w), (rx * al, ry * al, rz * al)
