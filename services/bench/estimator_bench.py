@@ -1,13 +1,15 @@
 """Estimator compute time per 1 kHz tick: `run() -> dict` (p50/p99/max in microseconds).
 
-Two numbers, on synthetic standing data with the simulator's default noise levels (both feet in
-stance, so every tick runs the full path: attitude filter, filterpy predict + update, one
-pinocchio forward kinematics, contacts):
-  * core: Estimator.step alone (SensorSample in, RobotState out);
-  * node: the LCM handler (sensors_t decode, step, robot_state_t + service_status_t encode and
-    publish on memq://), i.e. what the estimator adds to the 1 kHz loop it shares with the
-    controller. Budget to aim for: well under 0.3 ms.
-The machine is shared and noisy: compare ratios between runs, not absolutes.
+On synthetic standing data with the simulator's default noise levels (both feet in stance, so
+every tick runs the full path: attitude filter, Kalman predict + update, leg kinematics, contacts),
+each measured for the fast path (EstimatorConfig.fast_path, compiled kernels) and the reference
+(filterpy + pinocchio), interleaved tick by tick so that the shared machine's noise hits both alike:
+  * core_step / core_step_reference: Estimator.step alone (SensorSample in, RobotState out);
+  * node_tick / node_tick_reference: the LCM handler (sensors_t decode, step, robot_state_t encode and
+    publish on memq://, ESTIMATOR_STATUS every 10th tick as the node's --status-every default):
+    EstimatorNode's codecs and fast core, against lcm-gen's decode / encode and the reference core.
+    What the estimator adds to the 1 kHz loop it shares with the controller.
+speedup_p50: reference p50 / fast p50. The machine is shared and noisy: compare ratios.
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ N_TICKS = 5000
 WARMUP = 200
 
 
-def _stats(us: np.ndarray) -> dict:
+def _stats(us) -> dict:
+    us = np.asarray(us)
     return {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)), "max": float(us.max()),
             "n": int(len(us))}
 
@@ -48,25 +51,9 @@ def _samples(n: int, seed: int = 0):
     return out
 
 
-def run() -> dict:
-    import lcm
+def _encoded(samples) -> list[bytes]:
     from atlas_lcm import sensors_t
 
-    from services.common import lcm_util
-    from services.estimator.core import Estimator
-    from services.estimator.node import EstimatorNode
-
-    samples = _samples(N_TICKS + WARMUP)
-    est = Estimator()
-    core_us = []
-    for k, s in enumerate(samples):
-        t0 = time.perf_counter()
-        est.step(s)
-        if k >= WARMUP:
-            core_us.append((time.perf_counter() - t0) * 1e6)
-
-    lc = lcm.LCM("memq://")
-    node = EstimatorNode(lc)
     datas = []
     for s in samples:
         m = sensors_t()
@@ -78,20 +65,72 @@ def run() -> dict:
         m.linear_acceleration_imu = s.linear_acceleration_imu.tolist()
         m.wrench_foot_ft = s.wrench_foot_ft.tolist()
         datas.append(m.encode())
-    node_us = []
-    for k, data in enumerate(datas):
+    return datas
+
+
+class _ReferenceNode:
+    """The handler before the fast path: lcm-gen decode and encode around the reference core."""
+
+    def __init__(self, lc, status_every: int):
+        from services.estimator.core import Estimator, estimator_config
+
+        self.lc, self.status_every, self.handled = lc, status_every, 0
+        self.core = Estimator(estimator_config(fast_path=False))
+
+    def on_sensors(self, channel: str, data: bytes) -> None:
+        from atlas_lcm import sensors_t
+
+        from services.common import lcm_util
+
         t0 = time.perf_counter()
-        node.on_sensors(lcm_util.SENSORS, data)
-        if k >= WARMUP:
-            node_us.append((time.perf_counter() - t0) * 1e6)
+        state, status = self.core.step(sensors_t.decode(data))
+        self.lc.publish(lcm_util.STATE, lcm_util.state_to_msg(state).encode())
+        self.handled += 1
+        if (self.handled - 1) % self.status_every == 0:
+            us = (time.perf_counter() - t0) * 1e6
+            msg = lcm_util.status_msg("estimator", status.utime, status.status, status.message, us,
+                                      status.counters)
+            self.lc.publish(lcm_util.ESTIMATOR_STATUS, msg.encode())
+
+
+def run() -> dict:
+    import lcm
+
+    from services.common import lcm_util
+    from services.estimator.core import Estimator, estimator_config
+    from services.estimator.node import EstimatorNode
+
+    samples = _samples(N_TICKS + WARMUP)
+    ests = {"core_step": Estimator(estimator_config(fast_path=True)),
+            "core_step_reference": Estimator(estimator_config(fast_path=False))}
+    times = {k: [] for k in ests}
+    for k, s in enumerate(samples):
+        for name, est in ests.items():
+            t0 = time.perf_counter()
+            est.step(s)
+            if k >= WARMUP:
+                times[name].append((time.perf_counter() - t0) * 1e6)
+
+    lc = lcm.LCM("memq://")
+    nodes = {"node_tick": EstimatorNode(lc, status_every=10), "node_tick_reference": _ReferenceNode(lc, 10)}
+    for name in nodes:
+        times[name] = []
+    for k, data in enumerate(_encoded(samples)):
+        for name, node in nodes.items():
+            t0 = time.perf_counter()
+            node.on_sensors(lcm_util.SENSORS, data)
+            if k >= WARMUP:
+                times[name].append((time.perf_counter() - t0) * 1e6)
         while lc.handle_timeout(0) > 0:  # drain memq (nobody subscribes; keeps the queue empty)
             pass
-    return {
-        "core_step_us": _stats(np.array(core_us)),
-        "node_tick_us": _stats(np.array(node_us)),
-        "budget_us": 300.0,
-        "counters": {k: v for k, v in est.counters.items() if v},
+    out = {f"{name}_us": _stats(t) for name, t in times.items()}
+    out["speedup_p50"] = {
+        "core": out["core_step_reference_us"]["p50"] / out["core_step_us"]["p50"],
+        "node": out["node_tick_reference_us"]["p50"] / out["node_tick_us"]["p50"],
     }
+    out["budget_us"] = 300.0
+    out["counters"] = {k: v for k, v in ests["core_step"].counters.items() if v}
+    return out
 
 
 if __name__ == "__main__":

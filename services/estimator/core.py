@@ -356,11 +356,12 @@ class Estimator:
         # ---- validity of each sensor group (one sum tells whether everything is finite)
         quat, gyro, f_imu = s.quat_world_imu, s.angular_velocity_imu, s.linear_acceleration_imu
         if self.config.fast_path:
-            all_finite = kernels.all_finite(s.q_measured, s.v_measured, quat, gyro, f_imu, s.wrench_foot_ft)
+            all_finite, qn2 = kernels.sensor_checks(s.q_measured, s.v_measured, quat, gyro, f_imu,
+                                                    s.wrench_foot_ft)
         else:
             all_finite = math.isfinite(s.q_measured.sum() + s.v_measured.sum() + quat.sum() + gyro.sum()
                                        + f_imu.sum() + s.wrench_foot_ft.sum())
-        qn2 = float(quat @ quat)
+            qn2 = float(quat @ quat)
         quat_ok = math.isfinite(qn2) and abs(math.sqrt(qn2) - 1.0) < self.config.quat_norm_tol
         if not all_finite:
             gyro = gyro if math.isfinite(gyro.sum()) else None
@@ -441,7 +442,8 @@ class Estimator:
         # ---- kinematics (one FK) and 2. contacts
         self._kinematics(omega, self.v_joints)
         if f_imu is not None:
-            self._f_total_z = self.mass * float(R[2] @ f_imu)
+            self._f_total_z = self.mass * (kernels.row_dot(R, 2, f_imu) if self.config.fast_path
+                                           else float(R[2] @ f_imu))
         fz = [float(s.wrench_foot_ft[i, 2]) if ft_ok[i] else None for i in range(2)]
         for i in range(2):
             if fz[i] is None:  # bad sensor: total vertical force from the accelerometer minus the other foot
@@ -514,7 +516,10 @@ class Estimator:
                 and np.abs(omega).max() < c.still_gyro
             )
         if self.still:  # the planted feet's apparent rotation rate = omega - true pelvis rate
-            self._still_rate_error = 0.5 * (self.w_P_sole[0] + self.w_P_sole[1])
+            if self.config.fast_path:
+                kernels.row_mean(self.w_P_sole, self._still_rate_error)
+            else:
+                self._still_rate_error = 0.5 * (self.w_P_sole[0] + self.w_P_sole[1])
         return self._output(utime, tick), self._status(utime, t0)
 
     def _filter_joint_velocities(self, dt: float) -> None:

@@ -501,11 +501,24 @@ def _sum(a):
 
 
 @njit(cache=True)
-def all_finite(a, b, c, d, e, w):
-    """True iff every entry of the sensor arrays (joint q, v; quaternion, gyro, accelerometer; the (2, 6)
-    wrench) is finite."""
-    s = _sum(a) + _sum(b) + _sum(c) + _sum(d) + _sum(e)
+def sensor_checks(a, b, quat, d, e, w):
+    """(every entry of the sensor arrays is finite, |quat|^2): joint q, v; quaternion, gyro,
+    accelerometer; the (2, 6) wrench."""
+    s = _sum(a) + _sum(b) + _sum(quat) + _sum(d) + _sum(e)
     for i in range(w.shape[0]):
         for j in range(w.shape[1]):
             s += w[i, j]
-    return math.isfinite(s)
+    return math.isfinite(s), quat[0] * quat[0] + quat[1] * quat[1] + quat[2] * quat[2] + quat[3] * quat[3]
+
+
+@njit(cache=True)
+def row_dot(R, i, f):
+    """R[i] . f (e.g. the world-vertical specific force from the pelvis-frame accelerometer)."""
+    return R[i, 0] * f[0] + R[i, 1] * f[1] + R[i, 2] * f[2]
+
+
+@njit(cache=True)
+def row_mean(A, out):
+    """out = (A[0] + A[1]) / 2, as 0.5 * (A[0] + A[1])."""
+    for j in range(A.shape[1]):
+        out[j] = 0.5 * (A[0, j] + A[1, j])
