@@ -21,6 +21,7 @@ Rules (paper IV-D, II-E, and the brief's early/late touchdown):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,7 +91,7 @@ class ContactManager:
             early_ok = ref.swing_progress[i] >= cfg.early_touchdown_fraction
             if not self.in_contact[i]:
                 if ref.support[i]:
-                    if not np.isfinite(self.t_late[i]):
+                    if not math.isfinite(self.t_late[i]):
                         self.t_late[i] = t
                     timed_out = t - self.t_late[i] >= cfg.late_touchdown_timeout_s
                     if measured or timed_out:
@@ -129,20 +130,20 @@ class ContactManager:
         if cfg.ramp_s > 0 and t - self.t_touchdown[i] < cfg.ramp_s:
             fz_max = cfg.fz_min + (self.weight - cfg.fz_min) * (t - self.t_touchdown[i]) / cfg.ramp_s
         # The lift-off ramp unloads a foot only if the other foot carries the robot.
-        if (np.isfinite(ref.liftoff_in_s[i]) and ref.liftoff_in_s[i] <= cfg.liftoff_ramp_s
+        if (math.isfinite(ref.liftoff_in_s[i]) and ref.liftoff_in_s[i] <= cfg.liftoff_ramp_s
                 and self.in_contact[1 - i]):
-            if np.isnan(self.fz_ramp_start[i]):
+            if math.isnan(self.fz_ramp_start[i]):
                 self.fz_ramp_start[i] = max(float(self._fz_prev[i]), cfg.fz_min)
-            s = float(np.clip(ref.liftoff_in_s[i] / max(cfg.liftoff_ramp_s, 1e-9), 0.0, 1.0))
+            s = min(max(float(ref.liftoff_in_s[i]) / max(cfg.liftoff_ramp_s, 1e-9), 0.0), 1.0)
             fz_max = min(fz_max, cfg.fz_min + (self.fz_ramp_start[i] - cfg.fz_min) * s)
         else:
             self.fz_ramp_start[i] = np.nan
         d.fz_max = fz_max
         cop = np.array(ref.cop[i], dtype=float)
         since = t - self.t_touchdown[i]
-        if fz > cfg.landing_release_fz and not np.isfinite(self.t_loaded[i]):
+        if fz > cfg.landing_release_fz and not math.isfinite(self.t_loaded[i]):
             self.t_loaded[i] = t
-        landing = np.isfinite(self.t_touchdown[i]) and since < cfg.foot_settle_s + cfg.ramp_s
+        landing = math.isfinite(self.t_touchdown[i]) and since < cfg.foot_settle_s + cfg.ramp_s
         d.cop_x_min = self.x_heel
         if ref.toe_off[i]:
             d.angular = FREE_PITCH if cfg.toe_off_free_pitch else TOE
@@ -161,8 +162,8 @@ class ContactManager:
             x = self.x_heel + s * (cop[0] - self.x_heel)
             cop[0] = x
             d.ref_x = x
-            d.angular = FREE_PITCH if np.isfinite(self.t_loaded[i]) else TRACK
-        elif landing and not np.isfinite(self.t_loaded[i]):
+            d.angular = FREE_PITCH if math.isfinite(self.t_loaded[i]) else TRACK
+        elif landing and not math.isfinite(self.t_loaded[i]):
             d.angular = TRACK  # lightly loaded landing foot keeps its orientation tracking (IV-D)
         elif landing and cfg.ramp_s > 0 and t - self.t_loaded[i] < cfg.ramp_s:
             # Released once loaded, but blended out over ramp_s so the angular target does not jump.

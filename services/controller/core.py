@@ -325,8 +325,14 @@ class Controller:
         if not res.ok:
             cmd = self._fallback(q, v, st, f"QP {res.text} (code {res.status})", contact_idx)
         else:
-            qdd, tau, F = prob.split(res.x, self.form)
-            st.eom_residual = prob.eom_residual(qdd, tau, F)
+            if compiled:
+                x = res.x
+                qdd, F, tau = x[: self.nv], x[self.nv :], np.empty(self.na)
+                Jc = prob.Jc if prob.Jc.flags.c_contiguous else np.ascontiguousarray(prob.Jc)
+                st.eom_residual = kernels.split_reduced(prob.M, prob.h, Jc, x, tau)
+            else:
+                qdd, tau, F = prob.split(res.x, self.form)
+                st.eom_residual = prob.eom_residual(qdd, tau, F)
             # A non-finite sum means a non-finite torque; a finite torque whose sum overflows is far
             # beyond the limits and rejected by the next test with the same message.
             if (not math.isfinite(tau.sum()) or st.eom_residual > self.cfg.solver.check_residual
@@ -488,7 +494,7 @@ class Controller:
                 R = kin.R_W_foot[i]
                 c6 = 6 * k
                 A_F[0:3, c6 : c6 + 3] = R  # AcomF
-                A_F[3:6, c6 : c6 + 3] = tasks.skew(kin.p_W_foot[i] - c) @ R  # AcomTau
+                A_F[3:6, c6 : c6 + 3] = tasks.skew_times(kin.p_W_foot[i] - c, R)  # AcomTau
                 A_F[3:6, c6 + 3 : c6 + 6] = R
                 # Acop (sole frame), tasks.cop_rows: p*_x Fz + My = 0, p*_y Fz - Mx = 0.
                 A_F[6 + 2 * k : 8 + 2 * k, c6 : c6 + 6] = cop_tpl

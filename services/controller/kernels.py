@@ -13,6 +13,7 @@
   does, x is the optimum of the whole QP (the KKT conditions hold with zero inequality
   multipliers), so the active-set solver is only needed on ticks where an inequality binds.
   `solve_equality_kkt_reference` is the same problem as one dense KKT system in numpy.
+* `split_reduced`: the torques of a reduced-form solution and the equations-of-motion residual.
 """
 
 from __future__ import annotations
@@ -180,6 +181,35 @@ def solve_equality_kkt(H, g, A, lo, up, n_eq, x, tol):
     return 1
 
 
+@njit(cache=True)
+def split_reduced(M, h, Jc, x, tau):
+    """tau = M_a qdd + h_a - J_a' F from a reduced-form solution x = [qdd, F] (into tau), and the
+    relative residual of the equations of motion M qdd + h = S' tau + J' F (IdProblem.split and
+    IdProblem.eom_residual, their plain references)."""
+    nv = M.shape[0]
+    nF = Jc.shape[0]
+    n_Mq = 0.0
+    n_h = 0.0
+    n_JF = 0.0
+    n_r = 0.0
+    for i in range(nv):
+        mq = 0.0
+        for j in range(nv):
+            mq += M[i, j] * x[j]
+        jf = 0.0
+        for j in range(nF):
+            jf += Jc[j, i] * x[nv + j]
+        r = mq + h[i] - jf
+        if i >= 6:
+            tau[i - 6] = r
+            r = 0.0  # the actuated rows hold by construction of tau
+        n_Mq += mq * mq
+        n_h += h[i] * h[i]
+        n_JF += jf * jf
+        n_r += r * r
+    return np.sqrt(n_r) / (np.sqrt(n_Mq) + np.sqrt(n_h) + np.sqrt(n_JF) + 1.0)
+
+
 def solve_equality_kkt_reference(H, g, A, lo, n_eq) -> np.ndarray:
     """The same equality-constrained optimum as one dense KKT system [H A_eq'; A_eq 0] (numpy)."""
     n = H.shape[0]
@@ -209,7 +239,9 @@ def warm_up() -> None:
                   np.zeros(2), np.ones(2), np.ones(nF), np.zeros(nF), np.ones(na), np.zeros(na), -np.ones(na),
                   np.ones(na), C_F, -np.ones(r), np.ones(r), H, g, A, lo, up)  # fmt: skip
     solve_equality_kkt(H, g, A, lo, up, 6, np.zeros(n), 1e-9)
+    split_reduced(M, np.zeros(nv), Jc, np.zeros(n), np.zeros(na))
     # No compilation at 1 kHz: a call with another signature raises (the controller then falls back
     # and reports it) instead of stalling the loop for seconds.
     build_reduced.disable_compile()
     solve_equality_kkt.disable_compile()
+    split_reduced.disable_compile()

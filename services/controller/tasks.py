@@ -7,6 +7,8 @@ foot and its moment about the sole centre, both in the sole frame (x forward, z 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
@@ -17,6 +19,15 @@ def skew(v: np.ndarray) -> np.ndarray:
     """[v]x such that skew(v) @ w = v x w."""
     x, y, z = float(v[0]), float(v[1]), float(v[2])
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def skew_times(r: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """skew(r) @ R on floats (the same products, summed in the same order)."""
+    x, y, z = float(r[0]), float(r[1]), float(r[2])
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = R.tolist()
+    return np.array([[-z * b0 + y * c0, -z * b1 + y * c1, -z * b2 + y * c2],
+                     [z * a0 - x * c0, z * a1 - x * c1, z * a2 - x * c2],
+                     [-y * a0 + x * b0, -y * a1 + x * b1, -y * a2 + x * b2]])
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -118,8 +129,46 @@ def joint_limit_acc(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray, gai
 
 def orientation_pd(R: np.ndarray, w: np.ndarray, R_star: np.ndarray, w_star: np.ndarray,
                    wd_star: np.ndarray, kp: float, kd: float) -> np.ndarray:
-    """Desired angular acceleration (world axes): wd* + kp log(R* R^T) + kd (w* - w) (IV-B/IV-C)."""
+    """Desired angular acceleration (world axes): wd* + kp log(R* R^T) + kd (w* - w) (IV-B/IV-C).
+
+    On Python floats (the numpy form, orientation_pd_reference, costs ~3x more per call)."""
+    e = log3_product(R_star, R)
+    w0, w1, w2 = (float(x) for x in w)
+    s0, s1, s2 = (float(x) for x in w_star)
+    a0, a1, a2 = (float(x) for x in wd_star)
+    return np.array([a0 + kp * e[0] + kd * (s0 - w0), a1 + kp * e[1] + kd * (s1 - w1),
+                     a2 + kp * e[2] + kd * (s2 - w2)])
+
+
+def orientation_pd_reference(R, w, R_star, w_star, wd_star, kp: float, kd: float) -> np.ndarray:
+    """orientation_pd with numpy and pinocchio's log3 (the plain reference)."""
     return wd_star + kp * pin.log3(R_star @ R.T) + kd * (w_star - w)
+
+
+def log3_product(A: np.ndarray, B: np.ndarray) -> tuple[float, float, float]:
+    """log(A B^T) as a rotation vector (pin.log3 of the product), on floats; near theta = pi, where
+    the axis comes from the symmetric part, it defers to pin.log3."""
+    a, b = A.tolist(), B.tolist()
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    # E = A B^T: E[i][j] = a_i . b_j
+    e00 = a0[0] * b0[0] + a0[1] * b0[1] + a0[2] * b0[2]
+    e11 = a1[0] * b1[0] + a1[1] * b1[1] + a1[2] * b1[2]
+    e22 = a2[0] * b2[0] + a2[1] * b2[1] + a2[2] * b2[2]
+    e01 = a0[0] * b1[0] + a0[1] * b1[1] + a0[2] * b1[2]
+    e10 = a1[0] * b0[0] + a1[1] * b0[1] + a1[2] * b0[2]
+    e02 = a0[0] * b2[0] + a0[1] * b2[1] + a0[2] * b2[2]
+    e20 = a2[0] * b0[0] + a2[1] * b0[1] + a2[2] * b0[2]
+    e12 = a1[0] * b2[0] + a1[1] * b2[1] + a1[2] * b2[2]
+    e21 = a2[0] * b1[0] + a2[1] * b1[1] + a2[2] * b1[2]
+    c = min(max(0.5 * (e00 + e11 + e22 - 1.0), -1.0), 1.0)
+    th = math.acos(c)
+    if th > math.pi - 1e-2:
+        v = pin.log3(np.array([[e00, e01, e02], [e10, e11, e12], [e20, e21, e22]]))
+        return float(v[0]), float(v[1]), float(v[2])
+    s = math.sin(th)
+    k = 0.5 * th / s if th > 1e-4 else 0.5 * (1.0 + th * th / 6.0)  # theta / (2 sin theta), Taylor near 0
+    return k * (e21 - e12), k * (e02 - e20), k * (e10 - e01)
 
 
 def linear_pd(p: np.ndarray, v: np.ndarray, p_star: np.ndarray, v_star: np.ndarray, a_star: np.ndarray,

@@ -55,3 +55,21 @@ def test_build_reduced_kernel_matches_the_plain_reduced_form(robot):
             fin = np.isfinite(getattr(ref, name))
             np.testing.assert_allclose(getattr(qp, name)[fin], getattr(ref, name)[fin], rtol=1e-13,
                                        atol=1e-12)
+
+
+def test_split_reduced_matches_split_and_eom_residual(robot):
+    from .conftest import make_controller, nominal_state
+
+    c = make_controller(robot)
+    c.step(nominal_state(robot))
+    p = c.last_problem
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal(p.nv + p.nF)
+    tau = np.zeros(p.na)
+    res = kernels.split_reduced(p.M, p.h, np.ascontiguousarray(p.Jc), x, tau)
+    qdd, tau_ref, F = p.split(x, "reduced")
+    np.testing.assert_allclose(tau, tau_ref, rtol=1e-12, atol=1e-9)
+    assert res == __import__("pytest").approx(p.eom_residual(qdd, tau_ref, F), rel=1e-6, abs=1e-13)
+    tau_bad = tau_ref.copy()
+    tau_bad[0] += 1.0  # not what the dynamics give: the residual sees it, split_reduced never does
+    assert p.eom_residual(qdd, tau_bad, F) > 1e-6

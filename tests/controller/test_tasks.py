@@ -144,3 +144,22 @@ def test_kinematics_bias_accelerations_match_pinocchio(robot):
     assert np.allclose(kin.J_com @ qdd + kin.a_bias_com, d.acom[0], atol=1e-9)
     h = pin.computeCentroidalMomentum(m, m.createData(), q, v)
     assert np.allclose(kin.k_com, h.angular, atol=1e-9)
+
+
+def test_float_orientation_pd_and_skew_times_match_their_numpy_references():
+    """The float forms used at 1 kHz against numpy + pinocchio, over rotation errors from 1e-9 rad to
+    just short of pi (near pi, log3_product defers to pin.log3)."""
+    import pinocchio as pin
+
+    rng = np.random.default_rng(0)
+    for i in range(3000):
+        scale = (1e-9, 1e-5, 1e-3, 0.1, 1.0, 2.0, 3.0, 3.1, 3.14, 3.1414)[i % 10]
+        R_star = pin.exp3(rng.standard_normal(3))
+        axis = rng.standard_normal(3)
+        R = pin.exp3(scale * axis / np.linalg.norm(axis)) @ R_star
+        w, w_star, wd_star = rng.standard_normal((3, 3))
+        np.testing.assert_allclose(tasks.orientation_pd(R, w, R_star, w_star, wd_star, 50.0, 7.0),
+                                   tasks.orientation_pd_reference(R, w, R_star, w_star, wd_star, 50.0, 7.0),
+                                   rtol=0, atol=1e-9)  # fmt: skip
+        r = rng.standard_normal(3)
+        np.testing.assert_allclose(tasks.skew_times(r, R), tasks.skew(r) @ R, rtol=0, atol=1e-15)
