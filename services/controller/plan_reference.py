@@ -106,7 +106,7 @@ class PlanReference:
         Xa, Xb, ua, ub = plan._Xl[kk], plan._Xl[k1], plan._ul[kk], plan._ul[k1]
         Ka, Kb = plan._Kl[kk], plan._Kl[k1]
         pc, vc = kin.p_W_com, kin.v_W_com
-        X = (float(pc[0]), float(pc[1]), float(pc[2]), float(vc[0]), float(vc[1]), float(vc[2]))
+        X = pc.tolist() + vc.tolist()
         Xp = [b * Xa[i] + a * Xb[i] for i in range(6)]
         dX = [X[i] - Xp[i] for i in range(6)]
         u = [0.0, 0.0, 0.0]
@@ -195,11 +195,12 @@ class PlanReference:
 
 def _weight_share(p_com, p_left, p_right) -> float:
     """references.weight_share on floats."""
-    dx, dy = float(p_right[0] - p_left[0]), float(p_right[1] - p_left[1])
+    (lx, ly, _), (rx, ry, _), (cx, cy, _) = p_left.tolist(), p_right.tolist(), p_com.tolist()
+    dx, dy = rx - lx, ry - ly
     n2 = dx * dx + dy * dy
     if n2 < 1e-9:
         return 0.5
-    sh = (float(p_com[0] - p_left[0]) * dx + float(p_com[1] - p_left[1]) * dy) / n2
+    sh = ((cx - lx) * dx + (cy - ly) * dy) / n2
     return min(max(1.0 - sh, 0.0), 1.0)
 
 

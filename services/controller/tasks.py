@@ -23,7 +23,7 @@ def skew(v: np.ndarray) -> np.ndarray:
 
 def skew_times(r: np.ndarray, R: np.ndarray) -> np.ndarray:
     """skew(r) @ R on floats (the same products, summed in the same order)."""
-    x, y, z = float(r[0]), float(r[1]), float(r[2])
+    x, y, z = r.tolist()
     (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = R.tolist()
     return np.array([[-z * b0 + y * c0, -z * b1 + y * c1, -z * b2 + y * c2],
                      [z * a0 - x * c0, z * a1 - x * c1, z * a2 - x * c2],
@@ -132,12 +132,12 @@ def orientation_pd(R: np.ndarray, w: np.ndarray, R_star: np.ndarray, w_star: np.
     """Desired angular acceleration (world axes): wd* + kp log(R* R^T) + kd (w* - w) (IV-B/IV-C).
 
     On Python floats (the numpy form, orientation_pd_reference, costs ~3x more per call)."""
-    e = log3_product(R_star, R)
-    w0, w1, w2 = (float(x) for x in w)
-    s0, s1, s2 = (float(x) for x in w_star)
-    a0, a1, a2 = (float(x) for x in wd_star)
-    return np.array([a0 + kp * e[0] + kd * (s0 - w0), a1 + kp * e[1] + kd * (s1 - w1),
-                     a2 + kp * e[2] + kd * (s2 - w2)])
+    e0, e1, e2 = log3_product(R_star, R)
+    w0, w1, w2 = w.tolist()
+    s0, s1, s2 = w_star.tolist()
+    a0, a1, a2 = wd_star.tolist()
+    return np.array([a0 + kp * e0 + kd * (s0 - w0), a1 + kp * e1 + kd * (s1 - w1),
+                     a2 + kp * e2 + kd * (s2 - w2)])
 
 
 def orientation_pd_reference(R, w, R_star, w_star, wd_star, kp: float, kd: float) -> np.ndarray:
