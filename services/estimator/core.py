@@ -204,6 +204,8 @@ class Estimator:
         self.attitude = AttitudeFilter(config.attitude, fast=config.fast_path)
         self.base = BaseKF(config.base, fast=config.fast_path)
         self._legs_fk = LegKinematics(self.model, self.sole_ids) if config.fast_path else None
+        if config.fast_path:
+            kernels.warm_up()  # compile / load the kernels now, not in the first ticks
         self._R_meas = np.eye(3)  # fast_path buffers: this tick's measured orientation,
         self._Rp = np.zeros((2, 3))  # R p_P_anchor_i [m], R v_P_anchor_i [m/s] (rows),
         self._Rv = np.zeros((2, 3))

@@ -522,3 +522,39 @@ def row_mean(A, out):
     """out = (A[0] + A[1]) / 2, as 0.5 * (A[0] + A[1])."""
     for j in range(A.shape[1]):
         out[j] = 0.5 * (A[0, j] + A[1, j])
+
+
+_WARM = [False]
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel for the argument types the estimator passes,
+    once per process: at start-up instead of in the first ticks (cold: ~20 s, cached: ~0.5 s)."""
+    if _WARM[0]:
+        return
+    z3, z4, e3 = np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]), np.eye(3)
+    x, P, W = np.zeros((9, 1)), np.eye(9), np.zeros((9, 9))
+    kf_predict_imu(x, P, np.eye(9), np.zeros((9, 3)), np.zeros((9, 9)), W, e3, z3, True, 0.001, z3)
+    H6, H3 = np.eye(6, 9), np.eye(3, 9, 3)
+    two3 = np.zeros((2, 3))
+    kf_update_stance(x, P, np.zeros((6, 1)), H6, np.eye(6), two3, two3, two3, 0.5, 0.5)
+    kf_update(x, P, np.zeros((3, 1)), H3, np.eye(3))
+    attitude_step(np.eye(3), np.zeros(3), np.zeros(3), 0.001, z3, True, e3, True, False, z3, True,
+                  2.0, 1.0, 0.5, 0.1, False)
+    q30, legs = np.zeros(30), np.arange(12, dtype=np.int64)
+    pl_R, pl_p = np.tile(np.eye(3), (2, 6, 1, 1)), np.zeros((2, 6, 3))
+    ax, iq = np.zeros((2, 6), dtype=np.int64), np.arange(12, dtype=np.int64).reshape(2, 6)
+    legs_fk(q30, q30, z3, pl_R, pl_p, ax, iq, np.tile(np.eye(3), (2, 1, 1)), two3, two3.copy(),
+            np.tile(np.eye(3), (2, 1, 1)), two3.copy(), two3.copy())
+    soles_world(e3, two3, two3, x[3:6, 0], two3.copy(), two3.copy(), np.zeros(2))
+    still_inputs(q30, legs, z3, z3)
+    fill_state(x, e3, z3, q30, q30, np.zeros(37), np.zeros(36))
+    z4_ro = z4.copy()
+    z4_ro.flags.writeable = False  # a quaternion from pinocchio's coeffs() is a read-only view
+    for quat in (z4, z4_ro):
+        sensor_checks(q30, q30, quat, z3, z3, np.zeros((2, 6)))
+        quat_to_matrix(quat, np.eye(3))
+    row_dot(e3, 2, z3)
+    row_mean(two3, np.zeros(3))
+    matrix_to_quat(e3, z4.copy())
+    _WARM[0] = True
