@@ -36,6 +36,7 @@ import numpy as np
 
 from services.common.overrides import with_overrides
 from services.common.walking_plan import STATUS_INVALID_FOOTSTEPS, STATUS_OK, WalkingPlan
+from services.monitor.core import peek_utime
 from services.planner.config import PlannerConfig
 from services.planner.core import ComFeetState, FootstepError, FootstepPlan, Planner, validate_footsteps
 
@@ -127,7 +128,17 @@ class PlannerNode:
         if self.opt.touchdown_source not in ("auto", "controller", "schedule"):
             raise ValueError(f"--touchdown-source {self.opt.touchdown_source!r}")
         self._adapter = state_adapter
-        self.state: ComFeetState | None = None
+        # The newest state arrives at 1 kHz but is used only at the walk's start and at touchdowns:
+        # its bytes are kept and decoded (lcm decode + pinocchio for the estimated state) when read.
+        self._state: ComFeetState | None = None  # newest decoded good state
+        self._raw: tuple[bytes, bool] | None = None  # newest undecoded (bytes, is ground truth)
+        self._raw_utime: int | None = None
+        from atlas_lcm import controller_status_t
+
+        from services.monitor.core import FieldPeeker  # status fields read without a full decode
+
+        self._peek_td_count = FieldPeeker(controller_status_t, "touchdown_count")
+        self._peek_td_foot = FieldPeeker(controller_status_t, "touchdown_foot")
         self.fplan: FootstepPlan | None = None  # footsteps being walked
         self.pending: FootstepPlan | None = None  # a new plan waiting for a state / the next touchdown
         self.next_step = 0  # index of the next footstep to take
@@ -148,7 +159,9 @@ class PlannerNode:
             "touchdowns_ignored": 0,
             "touchdowns_recovered": 0,
             "states": 0,
+            "states_decoded": 0,
             "states_rejected": 0,
+            "statuses_rejected": 0,
             "replans_dropped": 0,
         }
         self._lock = threading.Lock()
@@ -169,26 +182,52 @@ class PlannerNode:
 
     # ---------------------------------------------------------------- handlers
     def _on_ground_truth(self, channel, data):
-        from atlas_lcm import ground_truth_t
-
-        try:
-            st = state_from_ground_truth(ground_truth_t.decode(data))
-        except Exception as e:  # malformed message
-            self._reject_state(f"ground truth: {e}")
-            return
-        self._new_state(st)
+        self._on_raw_state(data, True)
 
     def _on_state(self, channel, data):
-        from atlas_lcm import robot_state_t
+        self._on_raw_state(data, False)
 
-        try:
-            if self._adapter is None:
-                self._adapter = PinocchioStateAdapter()
-            st = self._adapter(robot_state_t.decode(data))
-        except Exception as e:
-            self._reject_state(f"estimated state: {e}")
+    def _on_raw_state(self, data: bytes, ground_truth: bool) -> None:
+        """Keep the bytes of the newest state (type and utime checked now, the rest when it is read)."""
+        from atlas_lcm import ground_truth_t, robot_state_t
+
+        t = ground_truth_t if ground_truth else robot_state_t
+        if data[:8] != t._get_packed_fingerprint() or len(data) < 16:
+            self._reject_state(f"{t.__name__}: wrong type or truncated ({len(data)} bytes)")
             return
-        self._new_state(st)
+        self._raw, self._raw_utime = (data, ground_truth), peek_utime(data)
+        self._new_state(self._raw_utime)
+
+    @property
+    def state(self) -> ComFeetState | None:
+        """The newest good state (decoded on first read; a bad one is rejected and the previous kept)."""
+        if self._raw is not None:
+            (data, gt), self._raw = self._raw, None
+            try:
+                if gt:
+                    from atlas_lcm import ground_truth_t
+
+                    st = state_from_ground_truth(ground_truth_t.decode(data))
+                else:
+                    from atlas_lcm import robot_state_t
+
+                    if self._adapter is None:
+                        self._adapter = PinocchioStateAdapter()
+                    st = self._adapter(robot_state_t.decode(data))
+            except Exception as e:  # malformed message
+                self._reject_state(f"{'ground truth' if gt else 'estimated state'}: {e}")
+                return self._state
+            if not (np.all(np.isfinite(st.X)) and np.all(np.isfinite(st.p_world_foot))):
+                self._reject_state(f"non-finite COM or foot at utime {st.utime}")
+                return self._state
+            self._state = st
+            self.counters["states_decoded"] += 1
+        return self._state
+
+    @state.setter
+    def state(self, st: ComFeetState | None) -> None:
+        self._state, self._raw = st, None
+        self._raw_utime = None if st is None else st.utime
 
     def _reject_state(self, why: str) -> None:
         self.counters["states_rejected"] += 1
@@ -196,22 +235,18 @@ class PlannerNode:
             log.warning("rejected state: %s", why)
         self.status_message = why
 
-    def _new_state(self, st: ComFeetState) -> None:
-        if not (np.all(np.isfinite(st.X)) and np.all(np.isfinite(st.p_world_foot))):
-            self._reject_state(f"non-finite COM or foot at utime {st.utime}")
-            return
-        self.state = st
+    def _new_state(self, utime: int) -> None:
         self.counters["states"] += 1
         if (
             self.pending is not None
-            and st.utime >= self.pending.utime
-            and (self.last_good is None or self.last_good.is_finished(self.last_good.rel_time(st.utime)))
+            and utime >= self.pending.utime
+            and (self.last_good is None or self.last_good.is_finished(self.last_good.rel_time(utime)))
         ):
             self._start_plan(self.pending, from_standing=True)
         elif self._use_schedule_touchdowns():
-            self._schedule_touchdown(st.utime)
-        if st.utime - self.last_status_utime >= STATUS_PERIOD_US:
-            self._publish_status(st.utime)
+            self._schedule_touchdown(utime)
+        if utime - self.last_status_utime >= STATUS_PERIOD_US:
+            self._publish_status(utime)
         self.poll()
 
     def _on_footstep_plan(self, channel, data):
@@ -262,16 +297,19 @@ class PlannerNode:
         return plan.phases[-1].p_world_foot_end
 
     def _on_controller_status(self, channel, data):
-        from atlas_lcm import controller_status_t
-
-        msg = controller_status_t.decode(data)
-        self.controller_seen_utime = int(msg.utime)
-        count, last = int(msg.touchdown_count), self.controller_touchdowns
+        try:  # three fields of a 1 kHz message: read in place, no full decode
+            utime, count, foot = peek_utime(data), self._peek_td_count(data), self._peek_td_foot(data)
+        except ValueError as e:
+            self.counters["statuses_rejected"] += 1
+            self.status_message = f"CONTROLLER_STATUS: {e}"
+            return
+        self.controller_seen_utime = int(utime)
+        last = self.controller_touchdowns
         self.controller_touchdowns = count
         if self.opt.touchdown_source == "schedule":
             return
-        if int(msg.touchdown_foot) >= 0:
-            self._touchdown(int(msg.touchdown_foot))
+        if foot >= 0:
+            self._touchdown(int(foot))
         elif last is not None and count == last + 1 and self.fplan is not None \
                 and self.next_step < len(self.fplan.steps):
             # The status of the touchdown tick itself was lost (a dropped datagram): the count says a
@@ -289,8 +327,8 @@ class PlannerNode:
             return False
         return (
             self.controller_seen_utime is None
-            or self.state is None
-            or self.state.utime - self.controller_seen_utime > CONTROLLER_SEEN_US
+            or self._raw_utime is None
+            or self._raw_utime - self.controller_seen_utime > CONTROLLER_SEEN_US
         )
 
     def _schedule_touchdown(self, utime: int) -> None:
@@ -392,7 +430,7 @@ class PlannerNode:
         self._publish_plan(plan)
 
     def _refuse(self, fplan: FootstepPlan | None, reason: str) -> None:
-        utime = self.state.utime if self.state is not None else 0
+        utime = self._raw_utime if self._raw_utime is not None else 0
         plan = self.planner.refuse(fplan, utime, reason, STATUS_INVALID_FOOTSTEPS, self._next_index())
         self._accept(plan)
 

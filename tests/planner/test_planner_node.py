@@ -232,3 +232,20 @@ def test_touchdown_seen_only_in_the_count_still_replans():
         assert len(b.plans) == 2
     finally:
         b.node.close()
+
+
+def test_states_are_decoded_only_when_read_and_bad_ones_are_rejected_and_counted():
+    """The 1 kHz state is kept as bytes; a wrong type is rejected on arrival, a non-finite state
+    when it is read (the previous good one stays in use); reading decodes the newest once."""
+    b = Bus(NodeOptions(lockstep=True))
+    node = b.node
+    b.send("ATLAS_GROUND_TRUTH", gt_msg(1000))
+    b.send("ATLAS_GROUND_TRUTH", gt_msg(2000, com=(0.01, 0.0, 1.0)))
+    assert node.counters["states"] == 2 and node.counters["states_decoded"] == 0
+    assert node.state.utime == 2000 and node.counters["states_decoded"] == 1
+    assert node.state.utime == 2000 and node.counters["states_decoded"] == 1  # decoded once
+    b.lc.publish("ATLAS_GROUND_TRUTH", b"not a ground truth message")
+    b.drain()
+    assert node.counters["states_rejected"] == 1
+    b.send("ATLAS_GROUND_TRUTH", gt_msg(3000, com=(float("nan"), 0.0, 1.0)))
+    assert node.state.utime == 2000 and node.counters["states_rejected"] == 2
