@@ -91,6 +91,8 @@ def run_one(name: str, args) -> dict:
     r = report_mod.compute_report(data, name, sc.terrain, sc.state_source, res.wall_time_s, str(res.lcm_log),
                                   [str(p) for p in plots])  # fmt: skip
     r["returncodes"] = res.returncodes
+    r["cpu_s"] = {k: round(v, 2) for k, v in sorted(res.cpu_s.items())}  # per process, from /proc
+    r["cpu_share_late"] = {k: round(v, 3) for k, v in sorted(res.cpu_share_late.items())}
     report_mod.check_against_sim_summary(r, run_dir / "sim_summary.json", len(data.gt_t))
     from services.monitor.node import _clean, summarize_log
 
@@ -124,6 +126,9 @@ def summary(r: dict) -> str:
     if sim.get("commands_timed"):
         lines.append(f"  state->command latency (sim clock) us p50 {sim.get('cmd_latency_p50_us')} "
                      f"p99 {sim.get('cmd_latency_p99_us')} max {sim.get('cmd_latency_max_us')}")
+    if r.get("cpu_share_late"):
+        lines.append("  CPU s per wall s, second half of the run: " + ", ".join(
+            f"{k} {v:.2f}" for k, v in r["cpu_share_late"].items()))
     if r.get("ground_truth_missing"):
         lines.append(f"  WARNING: {r['ground_truth_missing']} ground-truth ticks missing from the log "
                      "(numbers from the log are incomplete)")

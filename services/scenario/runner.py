@@ -82,6 +82,9 @@ class RunResult:
     returncodes: dict[str, int | None] = field(default_factory=dict)
     wall_time_s: float = 0.0
     sim_exit_ok: bool = False
+    cpu_s: dict[str, float] = field(default_factory=dict)  # CPU time (user + system) per process [s]
+    # CPU seconds per wall second of each process over the second half of the run (start-up excluded)
+    cpu_share_late: dict[str, float] = field(default_factory=dict)
 
 
 def new_run_dir(name: str, base: Path | None = None) -> Path:
@@ -185,7 +188,15 @@ def run_stack(
             on_started(url)
         assert sim_name is not None, "a scenario needs a sim process"
         sim = running[sim_name]
+        pids = dict({n: p.pid for n, p in running.items()}, **{"lcm-logger": logger.pid})
+        samples: dict[str, list] = {n: [] for n in pids}
         while sim.poll() is None:
+            now = time.monotonic()
+            for name, pid in pids.items():  # last reading before the process ends (0.1 s resolution)
+                t_cpu = _cpu_seconds(pid)
+                if t_cpu is not None:
+                    result.cpu_s[name] = t_cpu
+                    samples[name].append((now, t_cpu))
             if time.monotonic() - t0 > timeout_s:
                 print(f"scenario: wall-clock timeout {timeout_s:.0f} s, stopping", file=sys.stderr)
                 break
@@ -199,6 +210,11 @@ def run_stack(
                     raise RuntimeError(f"service {name} died (exit {p.returncode})")
             time.sleep(0.1)
         result.sim_exit_ok = sim.poll() == 0
+        for name, ss in samples.items():
+            if len(ss) >= 4:
+                (wa, ca), (wb, cb) = ss[len(ss) // 2], ss[-1]
+                if wb > wa:
+                    result.cpu_share_late[name] = (cb - ca) / (wb - wa)
     finally:
         result.wall_time_s = time.monotonic() - t0
         for p in running.values():
@@ -220,6 +236,18 @@ def run_stack(
         prog.stop.set()
         prog.join(timeout=2)
     return result
+
+
+_CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def _cpu_seconds(pid: int) -> float | None:
+    """utime + stime of a live process from /proc (None where there is no /proc or it has gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / _CLK_TCK  # fields 14 and 15 of stat(5)
 
 
 def _tail(path: Path, n: int = 15) -> None:
