@@ -97,11 +97,12 @@ def encode_status(service: str, utime: int, status: int, message: str, compute_u
 class EstimatorNode:
     """Decode -> Estimator.step -> encode; usable in-process with an lcm.LCM (e.g. memq://).
 
-    newest_only (real-time mode): on_sensors integrates every sample but only keeps its state;
-    flush() (the main loop's on_idle) first handles every sensor message already queued on the
-    socket, in order, then publishes the state of the newest one. Each state replaced before it
-    was published counts in the status counter "skipped_states". In lockstep at most one sample
-    is ever queued, so every state is still published."""
+    newest_only (real-time mode): on_sensors integrates every sample, but publishes its state only
+    if no newer sensor message is queued (zero-timeout select on LCM's descriptor), else keeps it;
+    flush() (the main loop's on_idle) handles every message already queued, in order, and
+    publishes the newest state. Each state replaced before it was published counts in the status
+    counter "skipped_states". In lockstep at most one sample is ever queued, so every state is
+    published, from on_sensors (its compute_us includes the encode and publish)."""
 
     def __init__(self, lc, config: EstimatorConfig = EstimatorConfig(),
                  sensors_channel: str = lcm_util.SENSORS, state_channel: str = lcm_util.STATE,
@@ -131,12 +132,15 @@ class EstimatorNode:
         else:
             state, status = self.core.step(sample)
         if state is not None:
-            if not self.newest_only:
-                self.lc.publish(self.state_channel, encode_state(state))
-            else:
+            if self.newest_only and self._queued():  # a newer sample waits: publish that one's state
                 if self._pending is not None:
                     self.skipped += 1
                 self._pending = state
+            else:
+                if self._pending is not None:
+                    self.skipped += 1
+                    self._pending = None
+                self.lc.publish(self.state_channel, encode_state(state))
         self.handled += 1
         if status is None or (self.handled - 1) % self.status_every == 0 or status.status != 0:
             counters = dict(status.counters) if status is not None else dict(self.core.counters)
@@ -149,13 +153,16 @@ class EstimatorNode:
             self.lc.publish(self.status_channel, encode_status("estimator", utime, level, text, compute_us,
                                                                counters))
 
+    def _queued(self) -> bool:
+        """A subscribed message is waiting (LCM's notify descriptor is readable; zero-timeout select)."""
+        return bool(select.select((self.lc.fileno(),), (), (), 0.0)[0])
+
     def flush(self) -> None:
-        """newest_only: handle every message already queued (zero-timeout select), then publish the
-        newest state (class docstring)."""
+        """newest_only: handle every message already queued, in order, then publish the newest state
+        (class docstring); on_sensors publishes it itself when nothing newer is queued."""
         if not self.newest_only:
             return
-        fd = self.lc.fileno()
-        while select.select((fd,), (), (), 0.0)[0]:
+        while self._queued():
             self.lc.handle()
         if self._pending is not None:
             state, self._pending = self._pending, None
