@@ -134,6 +134,7 @@ def main(argv=None) -> int:
     )
     sim = AtlasSim(config)
     node = SimNode(sim, lcm_util.make_lcm(args.lcm_url), options)
+    lcm_util.receive_only(node.lc, args.lcm_url, [options.command_channel], logging.getLogger("sim"))
     node.install_signal_handlers()
     logging.getLogger("sim").info(
         "terrain %s %s, %s, noise %s, seed %d",

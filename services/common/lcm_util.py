@@ -197,3 +197,113 @@ def realtime_process_setup(log_: logging.Logger) -> None:
     names = {os.SCHED_OTHER: "SCHED_OTHER", os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_RR: "SCHED_RR"}
     log_.info("scheduling: %s priority %d, nice %d, cpus %s", names.get(sched, sched),
               os.sched_getparam(0).sched_priority, os.nice(0), sorted(os.sched_getaffinity(0)))
+
+
+# ---- Kernel-side channel filter: a process receives only the packets of its own channels.
+# udpm delivers every packet of the group to every process joined to it; on this kind of virtual
+# machine each unwanted packet still costs the receiver a wake-up and a recv (tens of us), six
+# times a tick. A classic BPF program on LCM's receive socket drops them in the kernel instead.
+_SO_ATTACH_FILTER = 26  # linux/asm-generic/socket.h
+_UDP_HEADER = 8  # a UDP socket's filter sees the datagram from its UDP header on
+_LCM_SHORT_MAGIC = int.from_bytes(b"LC02", "big")  # unfragmented message: magic, seqno, channel\0, data
+
+
+def channel_filter_program(channels) -> list[tuple[int, int, int, int]]:
+    """Classic BPF (code, jt, jf, k) accepting an LCM datagram whose channel is one of `channels`,
+    and every datagram that is not an unfragmented LCM message (fragments carry the channel only in
+    their first part, so they all pass); everything else is dropped."""
+    ld = {4: 0x20, 2: 0x28, 1: 0x30}  # BPF_LD | BPF_{W,H,B} | BPF_ABS
+    jeq, ret = 0x15, 0x06  # BPF_JMP | BPF_JEQ | BPF_K, BPF_RET | BPF_K
+    blocks = []
+    for ch in channels:
+        name = ch.encode() + b"\0"
+        tests, i = [], 0
+        while i < len(name):
+            n = 4 if len(name) - i >= 4 else (2 if len(name) - i >= 2 else 1)
+            tests.append((n, _UDP_HEADER + 8 + i, int.from_bytes(name[i : i + n], "big")))
+            i += n
+        blocks.append(tests)
+    starts, pos = [], 2
+    for tests in blocks:
+        starts.append(pos)
+        pos += 2 * len(tests) + 1
+    drop, accept_other = pos, pos + 1
+    prog = [(ld[4], 0, 0, _UDP_HEADER), (jeq, 0, accept_other - 2, _LCM_SHORT_MAGIC)]
+    for b, tests in enumerate(blocks):
+        nxt = starts[b + 1] if b + 1 < len(blocks) else drop
+        for n, off, k in tests:
+            prog.append((ld[n], 0, 0, off))
+            jf = nxt - len(prog) - 1
+            if jf > 255:
+                raise ValueError("channel filter too long for BPF jump offsets")
+            prog.append((jeq, 0, jf, k))
+        prog.append((ret, 0, 0, 0xFFFFFFFF))
+    prog += [(ret, 0, 0, 0), (ret, 0, 0, 0xFFFFFFFF)]
+    return prog
+
+
+def _udp_sockets_on_port(port: int) -> list[int]:
+    """File descriptors of this process's UDP sockets bound to `port` (Linux /proc)."""
+    inodes = set()
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            lines = open(table).read().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            f = line.split()
+            if int(f[1].rsplit(":", 1)[1], 16) == port:
+                inodes.add(f[9])
+    fds = []
+    for fd in os.listdir("/proc/self/fd"):
+        try:
+            target = os.readlink(f"/proc/self/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:[") and target[8:-1] in inodes:
+            fds.append(int(fd))
+    return fds
+
+
+def receive_only(lc, url: str | None, channels, log_: logging.Logger | None = None) -> bool:
+    """Attach the channel filter to the receive socket of `lc` (call after its subscriptions). Only
+    for udpm URLs, on Linux, with exactly one receive socket on the port in this process (otherwise
+    another LCM instance would lose its channels); ATLAS_LCM_FILTER=0 turns it off. Returns whether
+    the filter is in place; says why not in the log."""
+    import ctypes
+    import socket
+    import struct
+
+    log_ = log_ or log
+    url = resolve_url(url)
+    m = re.match(r"udpm://[^:/?]+:(\d+)", url)
+    if os.environ.get("ATLAS_LCM_FILTER", "1") == "0":
+        log_.info("channel filter off (ATLAS_LCM_FILTER=0)")
+        return False
+    if m is None:
+        log_.info("channel filter off (%s is not a udpm URL)", url)
+        return False
+    fds = _udp_sockets_on_port(int(m.group(1)))
+    if len(fds) != 1:
+        log_.warning("channel filter not attached: %d receive sockets on the port", len(fds))
+        return False
+    prog = channel_filter_program(channels)
+    arr = (ctypes.c_uint64 * len(prog))()
+    for i, (code, jt, jf, k) in enumerate(prog):
+        arr[i] = struct.unpack("=Q", struct.pack("=HBBI", code, jt, jf, k))[0]
+    sock = socket.socket(fileno=fds[0])
+    try:
+        # struct sock_fprog {unsigned short len; struct sock_filter *filter;}, native layout
+        fprog = struct.pack("HP", len(prog), ctypes.addressof(arr))
+        sock.setsockopt(socket.SOL_SOCKET, _SO_ATTACH_FILTER, fprog)
+    except OSError as e:
+        log_.warning("channel filter not attached: %s", e)
+        return False
+    finally:
+        sock.detach()
+    _FILTERS.append(arr)  # the kernel copies the program; kept anyway for the process's life
+    log_.info("receiving only %s (kernel channel filter)", ", ".join(sorted(channels)))
+    return True
+
+
+_FILTERS: list = []

@@ -362,6 +362,9 @@ def main(argv=None) -> int:
                           newest_only=args.realtime)
     log.info("QP controller (%s, %s form) on %s, state from %s, mode %s", cfg.solver.name, cfg.solver.form,
              lcm_util.resolve_url(args.lcm_url), node.state_channel, args.mode)
+    channels = [node.state_channel] + ([lcm_util.WALKING_PLAN] if args.mode == "walk" else [])
+    channels += [lcm_util.FOOTSTEP_PLAN] if node.lockstep_plan else []
+    lcm_util.receive_only(lc, args.lcm_url, channels, log)
     lcm_util.realtime_process_setup(log)
 
     def idle():

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.common import lcm_util
 from services.common.overrides import with_overrides
 from services.common.walking_plan import STATUS_INVALID_FOOTSTEPS, STATUS_OK, WalkingPlan
 from services.monitor.core import peek_utime
@@ -568,6 +569,8 @@ def main(argv=None) -> int:
         Planner(with_overrides(PlannerConfig(**kw), parse_overrides(args.set))),
         NodeOptions(args.state, args.lockstep, args.touchdown_source),
     )
+    state_ch = CH_GROUND_TRUTH if args.state == "ground_truth" else CH_STATE
+    lcm_util.receive_only(node.lc, args.lcm_url, [state_ch, CH_FOOTSTEP_PLAN, CH_CONTROLLER_STATUS], log)
     log.info(
         "planner up: state %s, %s, touchdowns %s, m %.1f kg, COM height %.3f m",
         args.state,

@@ -46,6 +46,7 @@ def main(argv=None) -> None:
 
     channel = lcm_util.GROUND_TRUTH if args.state == "ground_truth" else lcm_util.STATE
     lc.subscribe(channel, on_state)
+    lcm_util.receive_only(lc, args.lcm_url, [channel], log)
     log.info("holding the nominal posture from %s on %s", channel, lcm_util.resolve_url(args.lcm_url))
     lcm_util.spin(lc, 100)
     if rejects.total:
