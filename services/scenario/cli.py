@@ -78,7 +78,7 @@ def run_one(name: str, args) -> dict:
     timeout = args.timeout or max(120.0, sc.duration_s * 60.0)
     res = run_stack(
         procs, run_dir, url, sc.duration_s, timeout, on_started=sc.on_started, progress=not args.quiet,
-        sched=args.sched == "on",
+        sched=args.sched == "on", pin=args.realtime,
     )
     data = report_mod.read_log(res.lcm_log)
     plots = []

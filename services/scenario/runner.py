@@ -46,11 +46,13 @@ SCHED_PLAN = {
 }
 
 
-def apply_sched(name: str, pid: int, enabled: bool = True) -> str:
-    """Place process `pid` as SCHED_PLAN says; returns the log line (what was set, or why not)."""
+def apply_sched(name: str, pid: int, enabled: bool = True, pin: bool = True) -> str:
+    """Place process `pid` as SCHED_PLAN says (its CPU only with `pin`); returns the log line (what
+    was set, or why not)."""
     if not enabled or name not in SCHED_PLAN:
         return f"sched: {name} left as started"
     cpu, prio, nice = SCHED_PLAN[name]
+    cpu = cpu if pin else None
     done, failed = [], []
     ncpu = len(os.sched_getaffinity(0))
     if cpu is not None and ncpu >= 2:
@@ -147,10 +149,13 @@ def run_stack(
     on_started=None,
     progress: bool = True,
     sched: bool = True,
+    pin: bool = True,
 ) -> RunResult:
     """Run the processes; `on_started(url)` is called once all are launched (e.g. to publish a
     FOOTSTEP_PLAN). Returns when the sim process exits (or timeout_s of wall time passes).
-    sched: place the processes per SCHED_PLAN (lines in <run_dir>/sched.log and on stderr)."""
+    sched: place the processes per SCHED_PLAN (lines in <run_dir>/sched.log and on stderr); pin: with
+    their CPUs (real time, where sim and chain run in parallel; in lockstep one process runs at a time
+    and waking a process on the other, idle virtual CPU only adds latency)."""
     lcm_log = run_dir / "lcm.log"
     env = dict(os.environ, LCM_DEFAULT_URL=url, PYTHONUNBUFFERED="1")
     logger = subprocess.Popen(
@@ -159,7 +164,7 @@ def run_stack(
         stdout=subprocess.DEVNULL,
         stderr=open(run_dir / "lcm-logger.log", "w"),
     )
-    sched_lines = [apply_sched("lcm-logger", logger.pid, sched)]
+    sched_lines = [apply_sched("lcm-logger", logger.pid, sched, pin)]
     prog = Progress(url, duration_s, enabled=progress)
     prog.start()
     time.sleep(0.3)  # logger subscribed before anything is published
@@ -177,7 +182,7 @@ def run_stack(
                 stdout=out,
                 stderr=subprocess.STDOUT,
             )
-            sched_lines.append(apply_sched(spec.name, running[spec.name].pid, sched))
+            sched_lines.append(apply_sched(spec.name, running[spec.name].pid, sched, pin))
             if spec.is_sim:
                 sim_name = spec.name
         (run_dir / "sched.log").write_text("\n".join(sched_lines) + "\n")
