@@ -221,6 +221,8 @@ def main(argv=None) -> int:
                          args.status_every, args.newest_only)
     log.info("estimating from %s on %s -> %s", args.sensors_channel, lcm_util.resolve_url(args.lcm_url),
              args.state_channel)
+    lcm_util.receive_only(lc, args.lcm_url, [args.sensors_channel], log)
+    lcm_util.realtime_process_setup(log)
     lcm_util.spin(lc, 100, on_idle=node.flush)
     c = node.core.counters
     log.info("handled %d sensor messages, %d states, %d of them not published (newer queued); counters %s",

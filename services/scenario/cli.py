@@ -41,6 +41,8 @@ def common_parser(prog: str) -> argparse.ArgumentParser:
     ap.add_argument("--state", choices=["estimated", "ground_truth"], default=None,
                     help="state the controller and planner use (default estimated: the estimator service)")
     ap.add_argument("--realtime", action="store_true")
+    ap.add_argument("--solver-iterations", type=int, default=None,
+                    help="the simulator's PyBullet solver iterations (its default: 50)")
     ap.add_argument("--sched", choices=["on", "off"], default="on",
                     help="CPU affinity and real-time priority per process (runner.SCHED_PLAN)")
     ap.add_argument("--duration", type=float, default=None, help="sim time [s]")
@@ -67,6 +69,8 @@ def run_one(name: str, args) -> dict:
     for p in args.push:
         sim_argv += ["--push", p]
     sim_argv += ["--summary-out", str(run_dir / "sim_summary.json")]
+    if args.solver_iterations is not None:
+        sim_argv += ["--solver-iterations", str(args.solver_iterations)]
     if args.realtime:
         sim_argv.append("--realtime")
     if args.gui:

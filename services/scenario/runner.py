@@ -29,17 +29,17 @@ class ProcSpec:
     is_sim: bool = False
 
 
-# CPU placement and priority per process (issue 14): the simulator alone on CPU 0, the 1 kHz chain
-# (estimator, controller) on CPU 1, all three at a raised CFS priority (nice -10) so the planner, the
-# monitor and the logger take what they leave. Not SCHED_FIFO: a real-time process that cannot keep
-# up never sleeps, and then starves the kernel's softirq thread that delivers the loopback packets
-# (measured: the sim received no command at all). Keys: name -> (cpu or None, SCHED_FIFO priority
-# or 0, nice).
+# CPU placement and priority per process (issue 14): the simulator and the estimator on CPU 0 (the
+# estimator runs while the sim waits for its next deadline), the controller alone on CPU 1, all
+# three at a raised CFS priority (nice -10) so the planner, the monitor and the logger take the rest.
+# Not SCHED_FIFO: a real-time process that cannot keep up never sleeps, and then starves the
+# kernel's softirq thread that delivers the loopback packets (measured: the sim received no command
+# at all). Keys: name -> (cpu or None, SCHED_FIFO priority or 0, nice).
 SCHED_PLAN = {
     "sim": (0, 0, -10),
     "controller": (1, 0, -10),
     "stand_pd": (1, 0, -10),
-    "estimator": (1, 0, -10),
+    "estimator": (0, 0, -10),
     "lcm-logger": (None, 0, -5),
     "planner": (None, 0, 0),
     "monitor": (None, 0, 5),
