@@ -6,12 +6,14 @@ PY := $(VENV)/bin/python
 GEN := build/lcmgen
 STAMP_VENV := $(VENV)/.installed
 STAMP_TYPES := $(GEN)/.generated
+STAMP_KERNELS := build/.kernels
+KERNEL_SRC := services/controller/kernels.py services/estimator/fast.py services/planner/kernels.py
 LCM_FILES := $(wildcard lcmtypes/*.lcm)
 NAME ?= stand_pd
 ARGS ?=
 OUT ?=
 
-.PHONY: help venv types jar test test-fast lint run-sim scenario scenarios model-check bench plan-demo spy replay replay-check analyze clean
+.PHONY: help venv types kernels jar test test-fast lint run-sim scenario scenarios model-check bench plan-demo spy replay replay-check analyze clean
 
 help:
 	@echo "make run-sim      run the default scenario headless and print a summary (GUI=1 for a window)"
@@ -37,28 +39,35 @@ $(STAMP_TYPES): $(STAMP_VENV) $(LCM_FILES) tools/gen_lcm_types.sh
 
 types: $(STAMP_TYPES)
 
-test: $(STAMP_TYPES)
+# numba kernels compiled once into their __pycache__ (not git), so no service compiles at start-up.
+$(STAMP_KERNELS): $(STAMP_TYPES) $(KERNEL_SRC)
+	$(PY) -m services.common.warm_kernels
+	touch $@
+
+kernels: $(STAMP_KERNELS)
+
+test: $(STAMP_KERNELS)
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 
-test-fast: $(STAMP_TYPES)
+test-fast: $(STAMP_KERNELS)
 	$(PY) -m pytest -q -m "not slow" $(PYTEST_ARGS)
 
 lint: $(STAMP_VENV)
 	$(VENV)/bin/ruff check .
 
-run-sim: $(STAMP_TYPES)
+run-sim: $(STAMP_KERNELS)
 	$(PY) -m services.scenario run-sim $(if $(GUI),--gui) $(if $(REALTIME),--realtime) $(ARGS)
 
-scenario: $(STAMP_TYPES)
+scenario: $(STAMP_KERNELS)
 	$(PY) -m services.scenario $(NAME) $(if $(OUT),--out $(OUT)) $(if $(GUI),--gui) $(ARGS)
 
-scenarios: $(STAMP_TYPES)
+scenarios: $(STAMP_KERNELS)
 	$(PY) -m services.scenario all $(ARGS)
 
 model-check: $(STAMP_TYPES)
 	@$(PY) -m services.common.model_check
 
-bench: $(STAMP_TYPES)
+bench: $(STAMP_KERNELS)
 	$(PY) -m services.bench $(ARGS)
 
 plan-demo: $(STAMP_TYPES)
