@@ -53,6 +53,8 @@ def _controller(args, source: str, *extra: str) -> ProcSpec:
         argv.append("--realtime")
     if args.solver:
         argv += ["--solver", args.solver]
+    for item in getattr(args, "controller_set", None) or ():
+        argv += ["--set", item]  # after the scenario's own --set: the command line wins
     return ProcSpec("controller", argv)
 
 
