@@ -44,7 +44,8 @@ def common_parser(prog: str) -> argparse.ArgumentParser:
     ap.add_argument("--solver-iterations", type=int, default=None,
                     help="the simulator's PyBullet solver iterations (its default: 50)")
     ap.add_argument("--sched", choices=["on", "off"], default="on",
-                    help="CPU affinity and real-time priority per process (runner.SCHED_PLAN)")
+                    help="real time: CPU affinity and priority per process (runner.SCHED_PLAN); lockstep "
+                         "runs leave every process as started")
     ap.add_argument("--duration", type=float, default=None, help="sim time [s]")
     ap.add_argument("--gui", action="store_true")
     ap.add_argument("--noise", choices=["on", "off"], default="on")
@@ -84,7 +85,7 @@ def run_one(name: str, args) -> dict:
     timeout = args.timeout or max(120.0, sc.duration_s * 60.0)
     res = run_stack(
         procs, run_dir, url, sc.duration_s, timeout, on_started=sc.on_started, progress=not args.quiet,
-        sched=args.sched == "on", pin=args.realtime,
+        sched=args.sched == "on" and args.realtime, pin=args.realtime,
     )
     data = report_mod.read_log(res.lcm_log)
     plots = []
