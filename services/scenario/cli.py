@@ -52,7 +52,7 @@ def common_parser(prog: str) -> argparse.ArgumentParser:
     ap.add_argument("--render-every", type=int, default=0, help="write a PNG every N ticks")
     ap.add_argument("--solver", default=None, help="controller QP solver")
     ap.add_argument("--controller-set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                    help="controller config override, e.g. solver.equality_fast_path=false (repeatable)")
+                    help="controller config override, e.g. solver.equality_fast_path=true (repeatable)")
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument("--timeout", type=float, default=None, help="wall-clock limit [s]")
     return ap

@@ -41,7 +41,7 @@ SCHED_PLAN = {
     "stand_pd": (1, 0, -10),
     "estimator": (0, 0, -10),
     "lcm-logger": (None, 0, -5),
-    "planner": (None, 0, 0),
+    "planner": (None, 0, -5),
     "monitor": (None, 0, 5),
 }
 

@@ -73,3 +73,24 @@ def test_split_reduced_matches_split_and_eom_residual(robot):
     tau_bad = tau_ref.copy()
     tau_bad[0] += 1.0  # not what the dynamics give: the residual sees it, split_reduced never does
     assert p.eom_residual(qdd, tau_bad, F) > 1e-6
+
+
+def test_controller_with_the_equality_fast_path_gives_the_reference_torques(robot):
+    """solver.equality_fast_path (off by default): a controller that tries the equality-only KKT solve
+    first gives the torques of the plain reference (numpy assembly, daqp on every tick) over perturbed
+    standing states, and does solve some ticks that way."""
+    from .conftest import make_controller, nominal_state
+
+    fast = make_controller(robot, solver={"equality_fast_path": True})
+    ref = make_controller(robot)
+    ref.use_reference_assembly = True
+    rng = np.random.default_rng(5)
+    for tick in range(60):
+        st = nominal_state(robot, tick=tick, dq=0.02 * rng.standard_normal(30),
+                           v=0.05 * rng.standard_normal(36))
+        a, sa = fast.step(st)
+        b, sb = ref.step(st)
+        assert sa.qp_status == 0 and sb.qp_status == 0
+        np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=1e-6)
+        ref.tau_prev, ref.F_prev[:] = fast.tau_prev.copy(), fast.F_prev  # the same history
+    assert fast.kkt_ticks > 0
