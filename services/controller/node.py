@@ -171,6 +171,8 @@ class ControllerNode:
         self.newest_only = newest_only
         self._latest: tuple | None = None
         self.stale_skipped = 0
+        self._last_answer: tuple | None = None  # (state bytes, status bytes, command bytes)
+        self.repeated_states = 0  # identical states answered again without a step
         self.mode = mode
         self.target = target
         self.plan = None
@@ -271,6 +273,13 @@ class ControllerNode:
 
     def _answer(self, channel, data):
         t0 = time.perf_counter()
+        if self._last_answer is not None and data == self._last_answer[0]:
+            # The same state again (the sim republishes tick 0 while the stack starts): the same answer,
+            # without a second step, so the controller's state does not depend on how many copies came.
+            self.repeated_states += 1
+            self.lc.publish(lcm_util.CONTROLLER_STATUS, self._last_answer[1])
+            self.lc.publish(lcm_util.COMMAND, self._last_answer[2])
+            return
         try:
             st = decode_state(data, self.state_source == "ground_truth")
         except Exception as e:  # noqa: BLE001
@@ -287,8 +296,10 @@ class ControllerNode:
         cmd_bytes = encode_command(cmd)
         status.tick_us = (time.perf_counter() - t0) * 1e6  # decode + step + encode
         # Status first (CONTRACTS: the planner replans from the touchdown it reports), then the command.
-        self.lc.publish(lcm_util.CONTROLLER_STATUS, encode_status(status))
+        status_bytes = encode_status(status)
+        self.lc.publish(lcm_util.CONTROLLER_STATUS, status_bytes)
         self.lc.publish(lcm_util.COMMAND, cmd_bytes)
+        self._last_answer = (bytes(data), status_bytes, cmd_bytes)
         self.ticks += 1
         if self.lockstep_plan and status.qp_status != 1:
             if (self.walk_start_utime is not None and not self.walk_started
@@ -372,8 +383,8 @@ def main(argv=None) -> int:
         node.flush()
 
     lcm_util.spin(lc, 10, on_idle=idle, drain=args.realtime)
-    log.info("answered %d states, %d fallbacks, %d rejected, %d stale skipped", node.ticks,
-             ctrl.fallback_count, ctrl.rejected_count, node.stale_skipped)
+    log.info("answered %d states (%d repeated ones again), %d fallbacks, %d rejected, %d stale skipped",
+             node.ticks, node.repeated_states, ctrl.fallback_count, ctrl.rejected_count, node.stale_skipped)
     if node.plan_waits:
         log.info("waited for %d plans, %d timeouts", node.plan_waits, node.plan_wait_timeouts)
     if node.rejects.total:

@@ -154,3 +154,31 @@ def test_newest_only_answers_the_newest_queued_state_and_counts_the_rest(robot):
     assert [s.stale_state_count for s in stats] == [2]
     node.flush()  # nothing new: nothing answered again
     assert node.ticks == 1
+
+
+def test_an_identical_state_is_answered_again_without_a_second_step(robot):
+    """The sim republishes tick 0 while the stack starts: however many copies arrive, the controller
+    steps once (its state, and so a lockstep run, does not depend on the count) and answers each."""
+    import lcm
+    from atlas_lcm import ground_truth_t, joint_command_t
+
+    lc = lcm.LCM("memq://")
+    args = build_parser().parse_args(["--mode", "balance"])
+    node = ControllerNode(lc, make_controller(robot), "ground_truth", "balance", balance_target(args))
+    cmds = []
+    lc.subscribe(lcm_util.COMMAND, lambda c, d: cmds.append(d))
+    gt = ground_truth_t()
+    st = nominal_state(robot, tick=0)
+    gt.utime, gt.tick, gt.state = st.utime, st.tick, lcm_util.state_to_msg(st)
+    for _ in range(3):
+        lc.publish(lcm_util.GROUND_TRUTH, gt.encode())
+        while lc.handle_timeout(0) > 0:
+            pass
+    assert len(cmds) == 3 and cmds[0] == cmds[1] == cmds[2]
+    assert node.ticks == 1 and node.repeated_states == 2
+    st1 = nominal_state(robot, tick=1)
+    gt.utime, gt.tick, gt.state = st1.utime, st1.tick, lcm_util.state_to_msg(st1)
+    lc.publish(lcm_util.GROUND_TRUTH, gt.encode())
+    while lc.handle_timeout(0) > 0:
+        pass
+    assert node.ticks == 2 and joint_command_t.decode(cmds[-1]).sensor_tick == 1
