@@ -18,7 +18,7 @@ The plant (documented choices; the controller does not know them exactly):
     times `joint_damping_scale`; PyBullet's default link linear/angular damping (0.04) is set to 0.
   * Inertias from the URDF (URDF_USE_INERTIA_FROM_FILE). PyBullet's base pose is the pelvis's
     *inertial* frame (COM, principal axes); it is composed with the inertial offset to get the
-    pelvis frame of pinocchio (MEASUREMENTS.md).
+    pelvis frame of pinocchio (docs/experiments.md).
   * Contact: rigid (Bullet's LCP with the default ERP 0.2 split-impulse penetration recovery, no
     contact stiffness/damping spring), which holds a flat box foot without the sinking and
     bouncing of a soft spring contact. Foot box from atlas_model.FOOT_SOLE. Lateral friction:
@@ -26,7 +26,7 @@ The plant (documented choices; the controller does not know them exactly):
     concrete); other links 0.5; restitution 0 everywhere; spinning and rolling friction 0.
     Solver: `solver_iterations` (50, PyBullet's default) iterations, cone friction.
 
-Safety fallback (paper-independent, ARCHITECTURE.md "Safety"): when a tick has no fresh command,
+Safety fallback (paper-independent, docs/CONTRACTS.md "Safety"): when a tick has no fresh command,
 the last command is held (re-evaluated with the current state) for at most `hold_s` (50 ms), then
 the sim switches to joint damping tau = -kd_damp v with kd_damp = `damping_gain_s` x effort
 limit (0.03 s: 26.7 N m s/rad at the knee, 0.75 at the wrists), capped at I_child / dt (explicit
@@ -52,7 +52,7 @@ from services.common.state import NQ, NUM_JOINTS, NV
 from services.common.terrain import Terrain, make_terrain
 
 GRAVITY = 9.81  # [m/s^2]
-FALL_PELVIS_HEIGHT_M = 0.55  # ARCHITECTURE.md: fell if the pelvis is this close to the ground [m]
+FALL_PELVIS_HEIGHT_M = 0.55  # docs/CONTRACTS.md: fell if the pelvis is this close to the ground [m]
 FOOT_CONTACT_MIN_N = 1.0  # a foot is "in contact" above this total normal force [N]
 _F64 = np.float64  # np.array(list_of_floats, _F64) skips the type discovery: 2x cheaper
 _NO_PUSH = np.zeros(3)  # push_force() without scripted pushes (never written to)
@@ -216,7 +216,7 @@ class GroundTruth:
 
     @property
     def fell(self) -> bool:
-        """ARCHITECTURE.md: a non-foot body touches the terrain or the pelvis is below 0.55 m."""
+        """docs/CONTRACTS.md: a non-foot body touches the terrain or the pelvis is below 0.55 m."""
         return bool(self.non_foot_contact or self.pelvis_height_m < FALL_PELVIS_HEIGHT_M)
 
 

@@ -1,7 +1,7 @@
 """The simulator's LCM shell: publishes ATLAS_SENSORS + ATLAS_GROUND_TRUTH every tick, applies
 ATLAS_COMMAND, publishes SIM_STATUS at 10 Hz of sim time and once more at exit.
 
-Pacing (STYLE.md 3: one interface, `Pacer.command_for(tick)`):
+Pacing (one interface, `Pacer.command_for(tick)`):
   * LockstepPacer (default, deterministic): after publishing tick k, wait for a command with
     sensor_tick == k for at most --lockstep-timeout s of wall time (counted in lockstep_timeouts;
     the tick then runs without a fresh command, i.e. the safety fallback).

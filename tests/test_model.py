@@ -132,7 +132,7 @@ def test_nominal_configuration_puts_both_soles_flat_on_the_ground(model):
         # the sole frame sits on the bottom face of the foot, at the sole centre
         foot = data.oMf[model.getFrameId(am.FOOT_LINKS[k])]
         np.testing.assert_allclose(foot.actInv(M).translation, am.FOOT_SOLE.offset, atol=1e-12)
-    assert 0.84 < q[2] < 0.87  # MEASUREMENTS.md: ~0.853 m
+    assert 0.84 < q[2] < 0.87  # docs/experiments.md: ~0.853 m
     # the centre of mass is over the support polygon
     com = pin.centerOfMass(model, data, q)
     soles = [data.oMf[pm.frame_id(s)].translation for s in pm.SOLE_FRAMES]

@@ -34,7 +34,7 @@ def test_stand_pd_scenario_holds_the_pelvis(tmp_path):
     counters = r["sim_counters"]
     assert counters["lockstep_timeouts"] == 0
     assert counters["commands_applied"] >= 4900
-    # every key of the ARCHITECTURE.md report exists (null where the scenario cannot fill it)
+    # every key of the docs/CONTRACTS.md report exists (null where the scenario cannot fill it)
     from services.scenario.report import REPORT_KEYS
 
     assert set(REPORT_KEYS) <= set(r)

@@ -2,13 +2,13 @@
 
 The numbers (masses, centre-of-mass offsets, inertia tensors, joint origins, axes and limits,
 primitive collision shapes) are facts of Boston Dynamics' Atlas v4 with the MultiSense SL head,
-as published in the public Atlas v4 description (see /work/shared/reference/README.md). The
+as published in the public Atlas v4 URDF description. The
 tables below are this project's own; the URDF that PyBullet and pinocchio load is generated from
 them at run time by `urdf_path()` (build/model/atlas.urdf), never checked in.
 
 Deliberate differences from the public description:
   * ankle effort limits are Atlas's real ones (akx 360 N m, aky 740 N m); the public file lowers
-    them, and with the lowered limits the robot cannot stand (MEASUREMENTS.md);
+    them, and with the lowered limits the robot cannot stand (docs/experiments.md);
   * visuals are coloured primitives (the collision shapes), no meshes;
   * the foot collision box is built from `FOOT_SOLE`, the single source of truth for the sole
     (the simulator's contact box and the controller's support polygon, paper Section III).
@@ -618,7 +618,7 @@ def link_pose_in_pelvis(link: str, joint_angles: dict[str, float]) -> tuple[np.n
     return R, p
 
 
-# Nominal standing posture (MEASUREMENTS.md: holds under PD): hip pitch, knee, ankle pitch [rad].
+# Nominal standing posture (docs/experiments.md: holds under PD): hip pitch, knee, ankle pitch [rad].
 # Pitches sum to zero, so the feet are parallel to the pelvis. A small hip roll, undone at the
 # ankle, puts the feet at y = +-0.11 m; the arms hang down, slightly out from the body.
 STAND_HIP_PITCH = -0.28

@@ -1,6 +1,6 @@
 """Typed, frozen configuration of the QP inverse-dynamics controller (paper Sections III, IV).
 
-Task weights (Table I) live apart from gains, contact handling and solver settings (STYLE.md 8).
+Task weights (Table I) live apart from gains, contact handling and solver settings.
 Every default can be overridden from a JSON file with the same nesting, e.g.
 
     {"weights": {"w_comdd": 1.0}, "gains": {"kp_com": 40.0}, "solver": {"name": "osqp"}}

@@ -817,7 +817,7 @@ class Controller:
         return np.clip(tau, -self.tau_max, self.tau_max)
 
     def _fallback(self, q, v, st: Status, why: str, contact_idx) -> Command:
-        """Written fallback: gravity compensation plus joint damping, never NaN (STYLE.md 10)."""
+        """Written fallback: gravity compensation plus joint damping, never NaN."""
         self.fallback_count += 1
         st.mode, st.qp_status, st.qp_status_text = MODE_FALLBACK, QP_FAILED, why
         try:

@@ -10,7 +10,7 @@ Standard form used by every back-end:
 A problem carries a `key` naming its structure (form, contacts): a back-end that keeps a workspace
 (OSQP, daqp Model) sets it up once per key and afterwards only updates the numbers in place, with
 the fixed sparsity pattern `H_pattern` / `A_pattern` the formulation declares. Solvers are called
-directly (no qpsolvers wrapper: MEASUREMENTS.md, ~80 us per call saved).
+directly (no qpsolvers wrapper: docs/experiments.md, ~80 us per call saved).
 """
 
 from __future__ import annotations
@@ -163,7 +163,7 @@ class QuadprogSolver(QpSolver):
 class OsqpSolver(QpSolver):
     """OSQP (ADMM, sparse). Set up once per key with the problem's fixed sparsity pattern, then
     updated in place every tick (Px, Ax, q, l, u) and warm-started from the previous primal/dual
-    solution. Tight tolerances and polishing so that its answer is accurate (MEASUREMENTS.md)."""
+    solution. Tight tolerances and polishing so that its answer is accurate (docs/experiments.md)."""
 
     name = "osqp"
 

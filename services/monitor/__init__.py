@@ -1,2 +1,2 @@
 """Timing monitor: per-channel rates and jitter, sensor -> command latency, and each service's
-compute time against its budget (ARCHITECTURE.md, "Timing budgets"). Pure core in core.py."""
+compute time against its budget (docs/CONTRACTS.md, "Timing budgets"). Pure core in core.py."""

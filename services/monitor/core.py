@@ -1,5 +1,5 @@
 """Pure core of the timing monitor: turns a stream of (channel, encoded bytes, wall arrival time)
-into the numbers of ARCHITECTURE.md "Timing budgets" -- no LCM here, so the same code runs live
+into the numbers of docs/CONTRACTS.md "Timing budgets" -- no LCM here, so the same code runs live
 (node.py) and offline on a log (the logger's receive timestamps are the wall times).
 
 Measured, per channel: message count, rate per second of sim time (from the message's utime) and
@@ -114,7 +114,7 @@ def known_types() -> dict[bytes, type]:
 
 @dataclass(frozen=True)
 class Budgets:
-    """Compute budgets [ms]. Controller and replan: the paper (ARCHITECTURE.md); estimator: a
+    """Compute budgets [ms]. Controller and replan: the paper (docs/CONTRACTS.md); estimator: a
     project choice (estimator + controller share the 1 ms tick); tick_period: the sim step, over
     which a sensor -> command latency means the command missed its tick in real-time mode."""
 

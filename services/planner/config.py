@@ -1,7 +1,7 @@
 """Typed, frozen configuration of the DDP COM planner (paper Section II, IV-A).
 
 Task weights (Q, R of the one-step cost, II-A), schedule and geometry, footstep limits and solver
-settings are kept apart (STYLE.md #8). Every number has its unit.
+settings are kept apart. Every number has its unit.
 """
 
 from __future__ import annotations

@@ -562,7 +562,7 @@ class Planner:
 
     # ---------------------------------------------------------------- warm start
     def warm_policy(self, prev: WalkingPlan | None, next_step: int, N: int) -> Policy | None:
-        """The previous solution shifted in time (IV-A; STYLE #9): the new plan's t = 0 is aligned with
+        """The previous solution shifted in time (IV-A): the new plan's t = 0 is aligned with
         the start of the previous plan's double support before footstep `next_step`."""
         if (prev is None or prev.status != STATUS_OK or prev.num_knots < 2
                 or abs(prev.dt - self.config.dt_s) > 1e-12):

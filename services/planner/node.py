@@ -116,7 +116,7 @@ class _Request:
 
 
 class PlannerNode:
-    """The LCM shell around `Planner`: decode, call, encode (STYLE #1)."""
+    """The LCM shell around `Planner`: decode, call, encode."""
 
     def __init__(
         self, lc, planner: Planner | None = None, options: NodeOptions | None = None, state_adapter=None

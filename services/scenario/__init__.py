@@ -1,1 +1,1 @@
-"""The scenario command of ARCHITECTURE.md: run the multi-process stack headless, write a JSON report."""
+"""The scenario command of docs/CONTRACTS.md: run the multi-process stack headless, write a JSON report."""

@@ -1,4 +1,4 @@
-"""`make scenario NAME=<name> [ARGS="--option value ..."] [OUT=path.json]` (ARCHITECTURE.md).
+"""`make scenario NAME=<name> [ARGS="--option value ..."] [OUT=path.json]` (docs/CONTRACTS.md).
 
 Runs the whole multi-process stack headless in lockstep, shows progress, writes the JSON report,
 the LCM log of every channel and the plots into a run folder (runs/<time>_<name>/).

@@ -1,6 +1,6 @@
-"""The scenario JSON report of ARCHITECTURE.md, computed from a run's LCM log.
+"""The scenario JSON report of docs/CONTRACTS.md, computed from a run's LCM log.
 
-Definitions (ARCHITECTURE.md): `fell` -- a body other than the feet touched the terrain, or the
+Definitions (docs/CONTRACTS.md): `fell` -- a body other than the feet touched the terrain, or the
 pelvis came within 0.55 m of the ground beneath it; `steps_completed` -- touchdowns within 5 cm
 (horizontal) of the planned foothold (the foothold: the sole centre 0.1 s after contact onset, once
 the foot has rolled flat); `distance_m` -- the pelvis's horizontal displacement from

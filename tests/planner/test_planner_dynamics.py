@@ -1,5 +1,5 @@
 """Finite-difference checks of every analytic derivative of the point-mass model (Section II) and
-of the DDP backward pass's predicted cost change (II-C), on seeded random inputs (STYLE #13)."""
+of the DDP backward pass's predicted cost change (II-C), on seeded random inputs."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""The planner node in process over memq:// (STYLE #14): FOOTSTEP_PLAN in, WALKING_PLAN out."""
+"""The planner node in process over memq://: FOOTSTEP_PLAN in, WALKING_PLAN out."""
 
 import time
 
