@@ -133,37 +133,52 @@ def slerp(q0, q1, s: float) -> np.ndarray:
 def slerp_motion(q0, q1, t: float, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Orientation, world angular velocity [rad/s] and acceleration [rad/s^2] at time t [s] moving
     from q0 at t0 to q1 at t1 along the slerp geodesic with minimum-jerk timing (zero angular
-    velocity and acceleration at both ends). Scalar code: a few microseconds per call."""
-    ax, ay, az, aw = (float(v) for v in q0)
-    bx, by, bz, bw = (float(v) for v in q1)
+    velocity and acceleration at both ends), as arrays."""
+    q, w, wd = slerp_motion_floats(np.asarray(q0, dtype=float).tolist(), np.asarray(q1, dtype=float).tolist(),
+                                   t, t0, t1)
+    return np.array(q), np.array(w), np.array(wd)
+
+
+def slerp_motion_floats(q0, q1, t: float, t0: float, t1: float):
+    """slerp_motion on sequences of Python floats: (q, w, wd) as tuples (the controller's 1 kHz path)."""
+    ax, ay, az, aw = q0
+    bx, by, bz, bw = q1
     T = t1 - t0
     tau = (t - t0) / T if T > 0 else 1.0
-    s, ds, dds = _min_jerk(tau)
+    if tau <= 0.0:
+        s = ds = dds = 0.0
+    elif tau >= 1.0:
+        s, ds, dds = 1.0, 0.0, 0.0
+    else:
+        t2 = tau * tau
+        s = t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2)
+        ds = 30.0 * t2 * (1.0 - tau) ** 2
+        dds = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau)
     d = ax * bx + ay * by + az * bz + aw * bw
     if d < 0.0:
         bx, by, bz, bw, d = -bx, -by, -bz, -bw, -d
-    # rotation from q0 to q1 in the world frame: r = q1 * q0^-1 = exp(th n / 2)
     rx = -bw * ax + bx * aw - by * az + bz * ay
     ry = -bw * ay + bx * az + by * aw - bz * ax
     rz = -bw * az - bx * ay + by * ax + bz * aw
     rw = bw * aw + bx * ax + by * ay + bz * az
     sin_half = math.sqrt(rx * rx + ry * ry + rz * rz)
     if d > 0.9999995 or sin_half < 1e-12:
-        q = np.array([ax + s * (bx - ax), ay + s * (by - ay), az + s * (bz - az), aw + s * (bw - aw)])
-        q /= math.sqrt(float(q @ q))
+        q = [ax + s * (bx - ax), ay + s * (by - ay), az + s * (bz - az), aw + s * (bw - aw)]
+        nq = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        q = (q[0] / nq, q[1] / nq, q[2] / nq, q[3] / nq)
     else:
         th2 = math.acos(min(1.0, d))
         st = math.sin(th2)
         c0 = math.sin((1.0 - s) * th2) / st
         c1 = math.sin(s * th2) / st
-        q = np.array([c0 * ax + c1 * bx, c0 * ay + c1 * by, c0 * az + c1 * bz, c0 * aw + c1 * bw])
+        q = (c0 * ax + c1 * bx, c0 * ay + c1 * by, c0 * az + c1 * bz, c0 * aw + c1 * bw)
     if sin_half < 1e-12 or T <= 0:
-        return q, np.zeros(3), np.zeros(3)
+        return q, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
     th = 2.0 * math.atan2(sin_half, rw)
-    k = th / (T * sin_half)
-    w = k * ds
-    al = k * dds / T
-    return q, np.array([rx * w, ry * w, rz * w]), np.array([rx * al, ry * al, rz * al])
+    kk = th / (T * sin_half)
+    w = kk * ds
+    al = kk * dds / T
+    return q, (rx * w, ry * w, rz * w), (rx * al, ry * al, rz * al)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -9,11 +9,15 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from services.common.walking_plan import GRAVITY_MPS2, WalkingPlan, quat_to_matrix, support_height_of
+from services.common.walking_plan import (
+    GRAVITY_MPS2,
+    WalkingPlan,
+    quat_to_matrix,
+    slerp_motion_floats,
+    support_height_of,
+)
 from services.controller.references import SwingSample, TickReference, weight_share
 
 
@@ -124,7 +128,7 @@ class PlanReference:
             p_com = np.array(Xa[:3])
         else:
             p_com = np.array([Xa[i] + a * (Xb[i] - Xa[i]) for i in range(3)])
-        q_t, w_t, wd_t = _slerp_motion(c["torso"][0], c["torso"][1], tp, c["t0"], c["t1"])
+        q_t, w_t, wd_t = slerp_motion_floats(c["torso"][0], c["torso"][1], tp, c["t0"], c["t1"])
         swing: list[SwingSample | None] = [None, None]
         progress = np.zeros(2)
         f = c["swing"]
@@ -138,7 +142,7 @@ class PlanReference:
                 acc3[ax] = 2 * c2 + s * (6 * c3 + s * (12 * c4 + s * 20 * c5))
             if tp < c["t0"] or tp > c["t1"]:
                 v, acc3 = [0.0] * 3, [0.0] * 3
-            qf, wf, wdf = _slerp_motion(c["foot"][f][0], c["foot"][f][1], tp, c["t0"], c["t1"])
+            qf, wf, wdf = slerp_motion_floats(c["foot"][f][0], c["foot"][f][1], tp, c["t0"], c["t1"])
             swing[f] = SwingSample(np.array(p), np.array(v), np.array(acc3), quat_to_matrix(qf), np.array(wf),
                                    np.array(wdf))
             t_a, t_b = self.swing_window[k]
@@ -203,44 +207,3 @@ def _weight_share(p_com, p_left, p_right) -> float:
     sh = ((cx - lx) * dx + (cy - ly) * dy) / n2
     return min(max(1.0 - sh, 0.0), 1.0)
 
-
-def _slerp_motion(q0, q1, t: float, t0: float, t1: float):
-    """walking_plan.slerp_motion on tuples of floats (same formulas): (q, w, wd) as tuples."""
-    ax, ay, az, aw = q0
-    bx, by, bz, bw = q1
-    T = t1 - t0
-    tau = (t - t0) / T if T > 0 else 1.0
-    if tau <= 0.0:
-        s = ds = dds = 0.0
-    elif tau >= 1.0:
-        s, ds, dds = 1.0, 0.0, 0.0
-    else:
-        t2 = tau * tau
-        s = t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2)
-        ds = 30.0 * t2 * (1.0 - tau) ** 2
-        dds = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau)
-    d = ax * bx + ay * by + az * bz + aw * bw
-    if d < 0.0:
-        bx, by, bz, bw, d = -bx, -by, -bz, -bw, -d
-    rx = -bw * ax + bx * aw - by * az + bz * ay
-    ry = -bw * ay + bx * az + by * aw - bz * ax
-    rz = -bw * az - bx * ay + by * ax + bz * aw
-    rw = bw * aw + bx * ax + by * ay + bz * az
-    sin_half = math.sqrt(rx * rx + ry * ry + rz * rz)
-    if d > 0.9999995 or sin_half < 1e-12:
-        q = [ax + s * (bx - ax), ay + s * (by - ay), az + s * (bz - az), aw + s * (bw - aw)]
-        nq = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-        q = (q[0] / nq, q[1] / nq, q[2] / nq, q[3] / nq)
-    else:
-        th2 = math.acos(min(1.0, d))
-        st = math.sin(th2)
-        c0 = math.sin((1.0 - s) * th2) / st
-        c1 = math.sin(s * th2) / st
-        q = (c0 * ax + c1 * bx, c0 * ay + c1 * by, c0 * az + c1 * bz, c0 * aw + c1 * bw)
-    if sin_half < 1e-12 or T <= 0:
-        return q, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
-    th = 2.0 * math.atan2(sin_half, rw)
-    kk = th / (T * sin_half)
-    w = kk * ds
-    al = kk * dds / T
-    return q, (rx * w, ry * w, rz * w), (rx * al, ry * al, rz * al)
