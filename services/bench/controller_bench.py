@@ -5,8 +5,8 @@ contact changes: a weight shift onto the left foot and a 5 cm lift of the right 
 under build/ (not git). They are replayed through a fresh Controller per (solver, form): tick time
 p50/p99/max split into model update (pinocchio), QP assembly (references, contacts, cost blocks,
 constraints, form) and solve; and each solver's torques against daqp/reduced on the same states.
-Also the slow plain reference assembly (daqp_reduced_reference_assembly: what the fast path saves,
-same torques) and the node's LCM decode / encode per tick. Budget (docs/CONTRACTS.md): 0.5 ms per tick.
+Also the QP built by the plain numpy formulation (daqp_reduced_plain_formulation: IdProblem.reduced
+instead of the compiled kernel; what the kernel saves, same torques) and the node's LCM decode / encode per tick. Budget (docs/CONTRACTS.md): 0.5 ms per tick.
 """
 
 from __future__ import annotations
@@ -68,9 +68,9 @@ def _stats(x) -> dict:
     return {"p50": float(np.percentile(x, 50)), "p99": float(np.percentile(x, 99)), "max": float(np.max(x))}
 
 
-def replay(states: list[RobotState], solver: str, form: str, reference_assembly: bool = False):
+def replay(states: list[RobotState], solver: str, form: str, plain: bool = False):
     ctrl = Controller(load_config(solver={"name": solver, "form": form}))
-    ctrl.use_reference_assembly = reference_assembly  # the slow plain assembly, for before/after
+    ctrl.use_plain_formulation = plain  # the plain numpy formulation, for before/after
     rows = np.zeros((len(states), 4))
     taus = np.zeros((len(states), ctrl.na))
     fails = 0
@@ -96,11 +96,11 @@ def run() -> dict:
                 ref_taus = taus  # daqp / reduced: the reference
             diff = np.max(np.abs(taus - ref_taus), axis=1)
             out["configs"][f"{solver}_{form}"] = _row(rows, diff, fails)
-    # The plain reference assembly (_assemble_reference + IdProblem.reduced) on the default back-end:
+    # The plain formulation (IdProblem.reduced) on the default back-end:
     # what the fast path saves, and that it gives the same torques.
-    rows, taus, fails = replay(states, "daqp", "reduced", reference_assembly=True)
+    rows, taus, fails = replay(states, "daqp", "reduced", plain=True)
     diff = np.max(np.abs(taus - ref_taus), axis=1)
-    out["configs"]["daqp_reduced_reference_assembly"] = _row(rows, diff, fails)
+    out["configs"]["daqp_reduced_plain_formulation"] = _row(rows, diff, fails)
     out["node_codec_us"] = _codec_times(states)
     return out
 

@@ -21,8 +21,9 @@ import numpy as np
 import pinocchio as pin
 
 from services.controller import kernels, tasks
+from services.controller.assembly import CONTACT_IDX, Assembly
 from services.controller.config import ControllerConfig
-from services.controller.contact import FREE_PITCH, HOLD, TOE, ContactManager, FootDecision
+from services.controller.contact import ContactManager
 from services.controller.formulation import CompiledReducedForm, IdProblem, ReducedForm
 from services.controller.qp import QpResult, make_solver
 from services.controller.references import BalanceReference, BalanceTarget, SwingSample, TickReference
@@ -30,8 +31,6 @@ from services.controller.robot import Kinematics, RobotModel, atlas_robot_model
 
 MODE_HOLD, MODE_BALANCE, MODE_WALK, MODE_FALLBACK = 0, 1, 2, 3
 QP_OK, QP_BAD_STATE, QP_FAILED, QP_CHECK_FAILED = 0, 1, 2, 3
-# Feet in contact (left, right) -> indices of the contact wrenches in the QP.
-_CONTACT_IDX = {(True, True): (0, 1), (True, False): (0,), (False, True): (1,), (False, False): ()}
 _SUPPORT = {(True, True): 0, (True, False): 1, (False, True): 2, (False, False): 3}  # Status.support
 
 
@@ -95,15 +94,12 @@ class Controller:
         self.d_hi = -self.d_lo
         self.tau_max = r.effort_limit.copy()
         self.leg_masks = [r.leg_joint_mask(0), r.leg_joint_mask(1)]
-        legs = self._legs = self.leg_masks[0] | self.leg_masks[1]
-        self._kp_posture = np.where(legs, self.cfg.gains.kp_posture_legs, self.cfg.gains.kp_posture)
         self._balance: BalanceReference | None = None
         self._balance_key = None
         self._plan_ref = None
         self._plan_obj = None
         self.tau_prev: np.ndarray | None = None
         self.F_prev = np.zeros((2, 6))
-        self.R_landing = [None, None]  # last swing-reference orientation of each foot
         self._last_swing: list[SwingSample | None] = [None, None]  # last swing sample of each foot
         # Lift-off blend: contact flag of the last tick, and per foot (t_liftoff, dp, dr) or None.
         self._was_in_contact = [True, True]
@@ -111,58 +107,27 @@ class Controller:
         self.last_command: Command | None = None
         self.fallback_count = 0
         self.rejected_count = 0
+        # The QP's task lists (assembly.py); the formulation turns their blocks into the solver's QP.
+        self.assembly = Assembly(r, self.kin, self.cfg, self.w2, self.d_lo, self.d_hi, self.tau_max)
         # For tests and benchmarks. Its arrays are the controller's per-tick buffers (M, h, Jc, A_q, b_q,
         # qdd*, F*, tau*, ...): valid until the next step, like the QpProblem solved.
         self.last_problem: IdProblem | None = None
         self.last_solution: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.last_reference: TickReference | None = None
         self._zeros = np.zeros(self.na)
-        # Preallocated per-tick buffers and constants of the assembly.
-        w2 = self.w2
-        self._struct: dict = {}
-        self._Aq = np.zeros((18, self.nv))  # COM 3 + torso 3 + two feet x 6
-        self._bq = np.zeros(18)
-        self._wq = np.zeros(18)
-        self._wq[0:3] = w2.w_comdd
-        self._wq[3:6] = w2.w_utorso_wd
-        self._wq_diag = np.full(self.nv, w2.w_qdd)
-        self._wq_diag[:6] = w2.w_base_qdd
-        self._wq_diag[6:][self._legs] = w2.w_qdd_legs
-        self._wq_diag.flags.writeable = False  # shared by every tick's IdProblem unless a joint limit is near
-        # Fast path (`_assemble`): task-row weights per contact flags, b_q / x** / qdd* / tau* buffers.
-        self._wq_std = {}
-        for flags in _CONTACT_IDX:
-            wq = np.empty(18)
-            wq[0:3], wq[3:6] = w2.w_comdd, w2.w_utorso_wd
-            for i in range(2):
-                wq[6 + 6 * i : 12 + 6 * i] = w2.w_stance_footdd if flags[i] else w2.w_footdd
-            wq.flags.writeable = False
-            self._wq_std[flags] = wq
-        self._x_task = np.zeros(18)
-        self._bq_std = np.zeros(18)
-        self._qdd_star = np.zeros(self.nv)
-        self._tmp_na = np.zeros(self.na)
-        self._tau_star = np.zeros(self.na)
         self._tau_min = -self.tau_max
-        # joint-limit push-back (IV-F) limits; the knees' lower one raised to gains.knee_soft_limit_rad
-        self._q_lo_push = r.q_lower.copy()
-        for i, name in enumerate(r.joint_names):
-            if name.endswith("_leg_kny"):
-                self._q_lo_push[i] = max(r.q_lower[i], self.cfg.gains.knee_soft_limit_rad)
-        self._q_range = r.q_upper - self._q_lo_push
-        self._cop_tpl = tasks.cop_rows(np.zeros(2))[0]
         self._reduced_form = ReducedForm()
         self._compiled_form = CompiledReducedForm()
         self._x_kkt: dict[int, np.ndarray] = {}
         self.kkt_ticks = 0  # ticks solved by the equality-only KKT fast path (no inequality active)
         if self.cfg.solver.compiled:
             kernels.warm_up()
-        self.use_reference_assembly = False  # tests: build with _assemble_reference + IdProblem.build
+        self.use_plain_formulation = False  # tests, bench: IdProblem.build (plain numpy) for the QP
         # Checks and command, per contact flags: the torque rejection threshold, stance-leg damping
         # (IV-E) and the swing-leg mask of the friction feed-forward (None: no swing leg).
         self._tau_reject = self.tau_max + 1e-6 * np.maximum(1.0, self.tau_max)
         self._kd_stance, self._swing_mask = {}, {}
-        for flags in _CONTACT_IDX:
+        for flags in CONTACT_IDX:
             kd = self._zeros.copy()
             swing = np.zeros(self.na, dtype=bool)
             for i in range(2):
@@ -174,16 +139,7 @@ class Controller:
             swing.flags.writeable = False
             self._kd_stance[flags] = kd
             self._swing_mask[flags] = swing if swing.any() else None
-        self._q_nom_j = self.robot.q_nominal[7:].copy()
-        self._wtau = np.full(self.na, w2.w_regTau + w2.w_Taud)
-        self._tau_star_scale = w2.w_Taud / (w2.w_regTau + w2.w_Taud)
-        self._F_star_scale = w2.w_Fd / (w2.w_regF + w2.w_Fd)
         self._z3 = np.zeros(3)
-        self._g_vec = np.array([0.0, 0.0, tasks.GRAVITY])
-        # Wrench constraint template (III-C), the same for each foot except the Fz upper bound.
-        cc = self.cfg.contact
-        self._C1, self._l1, self._u1 = tasks.wrench_constraints(
-            cc.mu, cc.fz_min, 1.0, self.d_lo, self.d_hi, cc.mu * cc.torsion_radius_m)
 
     # ------------------------------------------------------------------ public
     def reset(self) -> None:
@@ -269,18 +225,16 @@ class Controller:
             decisions = self.contacts.update(t, ref, force_z, self.F_prev[:, 2])
             self._late_landing_targets(ref, decisions)
             self._liftoff_blend(t, ref, decisions)
+            if self.tau_prev is None:  # first tick: tau* from contact-aware gravity compensation
+                self.tau_prev = self._gravity_torque(q, [i for i in range(2) if decisions[i].in_contact])
+            prob = self.assembly.build(q, v, ref, decisions, self.F_prev, self.tau_prev)
             compiled = False
-            if self.use_reference_assembly:
-                prob = self._assemble_reference(q, v, ref, decisions)
+            if self.use_plain_formulation or self.form != "reduced":
                 qp = prob.build(self.form)
+            elif self.cfg.solver.compiled:
+                qp, compiled = self._compiled_form.build(prob), True
             else:
-                prob = self._assemble(q, v, ref, decisions)
-                if self.form != "reduced":
-                    qp = prob.full()
-                elif self.cfg.solver.compiled:
-                    qp, compiled = self._compiled_form.build(prob), True
-                else:
-                    qp = self._reduced_form.build(prob)
+                qp = self._reduced_form.build(prob)
         except Exception as e:  # noqa: BLE001 - never crash the 1 kHz loop; report and fall back
             cmd = self._fallback(q, v, st, f"assembly error: {type(e).__name__}: {e}", [])
             st.tick_us = (time.perf_counter() - t_start) * 1e6
@@ -345,7 +299,7 @@ class Controller:
                 cmd = self._command(state, qdd, self._clip_tau(tau), st.contact)
                 self.tau_prev = cmd.tau.copy()
                 self.F_prev[:] = 0.0
-                self._structure(prob.contacts)["F_prev"][:] = F
+                self.assembly.structure(prob.contacts, self.F_prev)["F_prev"][:] = F
                 self.last_command = cmd
         st.fallback_count, st.rejected_state_count = self.fallback_count, self.rejected_count
         st.tick_us = (time.perf_counter() - t_start) * 1e6
@@ -391,397 +345,6 @@ class Controller:
             self._plan_ref = PlanReference(reference)
             self._plan_obj = reference
         return self._plan_ref.evaluate(t, kin, self.cfg.gains)
-
-    def _structure(self, contact_idx: tuple) -> dict:
-        """Per contact configuration, built once: F-block templates, constraint rows and patterns."""
-        key = contact_idx
-        if key in self._struct:
-            return self._struct[key]
-        w = self.w2
-        nc = len(contact_idx)
-        nF = 6 * nc
-        r1 = self._C1.shape[0]
-        C_F = np.zeros((r1 * nc, nF))
-        pat = np.zeros((r1 * nc, nF), dtype=bool)
-        for k in range(nc):
-            C_F[r1 * k : r1 * k + r1, 6 * k : 6 * k + 6] = self._C1
-            pat[r1 * k : r1 * k + r1, 6 * k : 6 * k + 6] = True
-        # F rows: AcomF (3), AcomTau (3), Acop (2 per foot), Aw (1 in double support).
-        n_rows = (6 + 2 * nc + (1 if nc == 2 else 0)) if nc else 0
-        A_F = np.zeros((n_rows, nF))
-        w_F = np.zeros(n_rows)
-        if nc:
-            w_F[0:3] = w.w_comF
-            w_F[3:6] = w.w_comTau
-            w_F[6 : 6 + 2 * nc] = w.w_cop
-            if nc == 2:
-                w_F[-1] = w.w_w
-        st = dict(C_F=C_F, pat=pat, l_F=np.tile(self._l1, nc), u_F=np.tile(self._u1, nc), A_F=A_F,
-                  b_F=np.zeros(n_rows), w_F=w_F, wF_diag=np.full(nF, w.w_regF + w.w_Fd), nF=nF,
-                  idx=np.array(contact_idx, dtype=int))
-        # Fast path: views of the stacked contact Jacobians and last wrenches (contacts in order, so
-        # the fancy index of the reference is a plain view), and per-tick buffers.
-        J, Fp = self.kin.J_local_foot, self.F_prev
-        if contact_idx == (0, 1):
-            st["Jc"], st["F_prev"] = J.reshape(12, self.nv), Fp.reshape(12)
-        elif nc == 1:
-            st["Jc"], st["F_prev"] = J[contact_idx[0]], Fp[contact_idx[0]]
-        else:
-            st["Jc"], st["F_prev"] = J[:0].reshape(0, self.nv), Fp[:0].reshape(0)
-        st["F_star"] = np.zeros(nF)
-        st["u_F_tick"] = st["u_F"].copy()
-        self._struct[key] = st
-        return st
-
-    def _assemble(self, q, v, ref: TickReference, dec: list[FootDecision]) -> IdProblem:
-        """Cost blocks (III-B) and constraints (III-C) of this tick, written into preallocated buffers.
-
-        The same numbers as `_assemble_reference` (same floating-point operations in the same order),
-        with fewer numpy calls: on the usual tick every foot is a 6-row task (stance foot held, toe-off
-        or landing-orientation tracking about the sole centre; swing foot on its spline), and then the
-        stacked qdd rows are Kinematics.J_task as it is and b_q = x** - a_task in one subtraction."""
-        kin, cfg = self.kin, self.cfg
-        w, g = self.w2, cfg.gains
-        d0, d1 = dec
-        flags = (bool(d0.in_contact), bool(d1.in_contact))
-        contact_idx = _CONTACT_IDX[flags]
-        nc = len(contact_idx)
-        S = self._structure(contact_idx)
-        standard = True
-        for i in range(2):
-            d = dec[i]
-            if d.in_contact:
-                if d.ref_x != 0.0 or d.angular == FREE_PITCH:
-                    standard = False
-            elif ref.swing[i] is None:
-                standard = False
-        if standard:
-            A_q, b_q, w_q = self._task_rows_standard(ref, dec, flags)
-        else:
-            A_q, b_q, w_q = self._task_rows_general(ref, dec)
-
-        # Direct joint tracking (Astate): posture PD, plus the joint-limit push-back (IV-F).
-        qj, vj = q[7:], v[6:]
-        qdd_star, tmp = self._qdd_star, self._tmp_na
-        qs = qdd_star[6:]
-        np.subtract(self._q_nom_j, qj, out=tmp)
-        np.multiply(self._kp_posture, tmp, out=qs)
-        np.multiply(g.kd_posture, vj, out=tmp)
-        qs -= tmp
-        wq_diag = self._wq_diag
-        # The push-back is active where the normalised position s is within the margin of a limit:
-        # the same test as tasks.joint_limit_acc (min(s) < margin or max(s) > 1 - margin is any(s < margin
-        # or s > 1 - margin)), which is only evaluated when a joint is active.
-        np.subtract(qj, self._q_lo_push, out=tmp)
-        tmp /= self._q_range
-        if tmp.min() < g.joint_limit_margin or tmp.max() > 1.0 - g.joint_limit_margin:
-            rb = self.robot
-            push, active = tasks.joint_limit_acc(qj, self._q_lo_push, rb.q_upper, g.joint_limit_gain,
-                                                 g.joint_limit_margin, g.joint_limit_max_acc)
-            # Combine the two quadratic terms on the active joints: weights add, targets average.
-            wq_diag = self._wq_diag.copy()
-            wj = wq_diag[6:]
-            tot = wj + active * w.w_joint_limit
-            qdd_star[6:] = (wj * qdd_star[6:] + active * w.w_joint_limit * push) / tot
-            wq_diag[6:] = tot
-
-        # Wrench blocks: AcomF, AcomTau, Acop, Aw; regularisation + wFd on the diagonal.
-        A_F, b_F = S["A_F"], S["b_F"]
-        if nc:
-            c = kin.p_W_com
-            cop_tpl = self._cop_tpl
-            for k, i in enumerate(contact_idx):
-                R = kin.R_W_foot[i]
-                c6 = 6 * k
-                A_F[0:3, c6 : c6 + 3] = R  # AcomF
-                A_F[3:6, c6 : c6 + 3] = tasks.skew_times(kin.p_W_foot[i] - c, R)  # AcomTau
-                A_F[3:6, c6 + 3 : c6 + 6] = R
-                # Acop (sole frame), tasks.cop_rows: p*_x Fz + My = 0, p*_y Fz - Mx = 0.
-                A_F[6 + 2 * k : 8 + 2 * k, c6 : c6 + 6] = cop_tpl
-                cop = dec[i].cop
-                A_F[6 + 2 * k, c6 + 2] = cop[0]
-                A_F[7 + 2 * k, c6 + 2] = cop[1]
-            np.add(ref.comdd, self._g_vec, out=b_F[0:3])
-            b_F[0:3] *= self.mass
-            np.multiply(-g.kd_angular_momentum, kin.k_com, out=b_F[3:6])
-            if nc == 2:
-                wl = 0.5 if ref.weight_left is None else ref.weight_left
-                A_F[-1, 2], A_F[-1, 8] = 1.0 - wl, -wl
-                S["w_F"][-1] = 0.0 if ref.weight_left is None else w.w_w
-        F_star = S["F_star"]
-        np.multiply(self._F_star_scale, S["F_prev"], out=F_star)
-        if self.tau_prev is None:
-            self.tau_prev = self._gravity_torque(q, list(contact_idx))
-        tau_star = self._tau_star
-        np.multiply(self._tau_star_scale, self.tau_prev, out=tau_star)
-        u_F = S["u_F_tick"]
-        r1 = self._C1.shape[0]
-        C_F = S["C_F"]
-        for k, i in enumerate(contact_idx):
-            u_F[r1 * k + 4] = dec[i].fz_max  # Fz upper bound (ramps)
-            C_F[r1 * k + 6, 6 * k + 2] = max(self.d_lo[0], dec[i].cop_x_min)  # CoP x >= (toe push-off)
-            C_F[r1 * k + 5, 6 * k + 2] = min(self.d_hi[0], dec[i].cop_x_max)  # CoP x <= (heel strike)
-        return IdProblem(M=kin.M, h=kin.h, Jc=S["Jc"], A_q=A_q, b_q=b_q, w_q=w_q, wq_diag=wq_diag,
-                         qdd_star=qdd_star, A_F=A_F, b_F=b_F, w_F=S["w_F"], wF_diag=S["wF_diag"],
-                         F_star=F_star, wtau=self._wtau, tau_star=tau_star, tau_min=self._tau_min,
-                         tau_max=self.tau_max, C_F=S["C_F"], l_F=S["l_F"], u_F=u_F, C_F_pattern=S["pat"],
-                         contacts=contact_idx)
-
-    def _task_rows_standard(self, ref: TickReference, dec: list[FootDecision], flags: tuple):
-        """Acceleration rows on qdd (III-B.1, IV-B..D) when every foot is a 6-row task (or none is in
-        the way): A_q = Kinematics.J_task, b_q = x** - a_task, w_q cached per contact flags."""
-        kin, g = self.kin, self.cfg.gains
-        x = self._x_task
-        x[0:3] = ref.comdd  # COM acceleration (III-B.1 with Jcom)
-        x[3:6] = tasks.orientation_pd(kin.R_W_torso, kin.w_W_torso, ref.R_torso, ref.w_torso,  # IV-C
-                                      ref.wd_torso, g.kp_torso, g.kd_torso)
-        for i in range(2):
-            d = dec[i]
-            r = 6 + 6 * i
-            v6, R = kin.v_W_foot[i], kin.R_W_foot[i]
-            if d.in_contact:
-                # Stance foot: zero acceleration of the sole centre, heavy soft cost (III-B.1).
-                if d.angular == HOLD:
-                    np.multiply(-g.kd_stance_foot, v6, out=x[r : r + 6])
-                    continue
-                np.multiply(-g.kd_stance_foot, v6[:3], out=x[r : r + 3])
-                if d.angular == TOE:
-                    x[r + 3 : r + 6] = R @ np.array([0.0, g.toe_off_pitch_acc, 0.0])
-                else:  # TRACK: lightly loaded landing foot keeps its landing orientation (IV-D)
-                    R_star = self.R_landing[i] if self.R_landing[i] is not None else R
-                    wd = tasks.orientation_pd(R, v6[3:], R_star, self._z3, self._z3, g.kp_swing, g.kd_swing)
-                    hold = -g.kd_stance_foot * v6[3:]
-                    x[r + 3 : r + 6] = d.track_blend * wd + (1.0 - d.track_blend) * hold
-            else:
-                s = ref.swing[i]
-                p_star, v_star, a_star = s.p, s.v, s.a
-                if d.late:
-                    # Late touchdown: keep reaching down from where the foot is, at late_reach_velocity.
-                    v_star = np.array([0.0, 0.0, -self.cfg.contact.late_reach_velocity])
-                    p_star = np.array([s.p[0], s.p[1], kin.p_W_foot[i][2]])
-                    a_star = self._z3
-                x[r : r + 3] = tasks.linear_pd(kin.p_W_foot[i], v6[:3], p_star, v_star, a_star,
-                                               g.kp_swing, g.kd_swing)
-                x[r + 3 : r + 6] = tasks.orientation_pd(R, v6[3:], s.R, s.w, s.wd, g.kp_swing, g.kd_swing)
-                self.R_landing[i] = s.R
-        bq = self._bq_std
-        np.subtract(x, kin.a_task, out=bq)
-        wq = base = self._wq_std[flags]
-        if self.cfg.gains.swing_orientation_ramp > 0.0:
-            for i in range(2):
-                f = self._swing_ang_factor(ref, dec, i)
-                if f < 1.0:
-                    if wq is base:
-                        wq = base.copy()  # the cached weights are read-only
-                    wq[9 + 6 * i : 12 + 6 * i] *= f
-        return kin.J_task, bq, wq
-
-    def _swing_ang_factor(self, ref: TickReference, dec: list[FootDecision], i: int) -> float:
-        """Share of w_footdd on the swing foot i's angular rows (gains.swing_orientation_ramp)."""
-        ramp = self.cfg.gains.swing_orientation_ramp
-        if ramp <= 0.0 or dec[i].in_contact or ref.swing[i] is None or dec[i].late:
-            return 1.0
-        return min(1.0, float(ref.swing_progress[i]) / ramp)
-
-    def _task_rows_general(self, ref: TickReference, dec: list[FootDecision]):
-        """Acceleration rows on qdd for any foot task (sole reference point off centre, free pitch, no
-        task), row by row into the (18, nv) buffer, as `_assemble_reference` does."""
-        kin, cfg = self.kin, self.cfg
-        w, g = self.w2, cfg.gains
-        Aq, bq, wq = self._Aq, self._bq, self._wq
-        Aq[0:3] = kin.J_com
-        bq[0:3] = ref.comdd - kin.a_bias_com
-        wd_torso = tasks.orientation_pd(kin.R_W_torso, kin.w_W_torso, ref.R_torso, ref.w_torso,
-                                        ref.wd_torso, g.kp_torso, g.kd_torso)
-        Aq[3:6] = kin.J_W_torso_ang
-        bq[3:6] = wd_torso - kin.a_bias_W_torso_ang
-        r = 6
-        for i in range(2):
-            J6, b6, v6, R = kin.J_W_foot[i], kin.a_bias_W_foot[i], kin.v_W_foot[i], kin.R_W_foot[i]
-            d = dec[i]
-            if d.in_contact:
-                w6 = w.w_stance_footdd
-                if d.ref_x != 0.0:
-                    r_W = R[:, 0] * d.ref_x
-                    Jp, bp = tasks.point_rows(J6, b6, v6[3:], r_W)
-                    v_point = v6[:3] + tasks.cross(v6[3:], r_W)
-                else:
-                    Jp, bp, v_point = J6[:3], b6[:3], v6[:3]
-                Aq[r : r + 3] = Jp
-                bq[r : r + 3] = -g.kd_stance_foot * v_point - bp
-                wq[r : r + 3] = w6
-                r += 3
-                if d.angular == HOLD:
-                    Aq[r : r + 3] = J6[3:]
-                    bq[r : r + 3] = -g.kd_stance_foot * v6[3:] - b6[3:]
-                    wq[r : r + 3] = w6
-                    r += 3
-                elif d.angular == TOE:
-                    Aq[r : r + 3] = J6[3:]
-                    bq[r : r + 3] = R @ np.array([0.0, g.toe_off_pitch_acc, 0.0]) - b6[3:]
-                    wq[r : r + 3] = w6
-                    r += 3
-                elif d.angular == FREE_PITCH:
-                    Rt = R.T[[0, 2]]
-                    Aq[r : r + 2] = Rt @ J6[3:]
-                    bq[r : r + 2] = -Rt @ b6[3:]
-                    wq[r : r + 2] = w6
-                    r += 2
-                else:  # TRACK
-                    R_star = self.R_landing[i] if self.R_landing[i] is not None else R
-                    wd = tasks.orientation_pd(R, v6[3:], R_star, self._z3, self._z3, g.kp_swing, g.kd_swing)
-                    hold = -g.kd_stance_foot * v6[3:]
-                    Aq[r : r + 3] = J6[3:]
-                    bq[r : r + 3] = d.track_blend * wd + (1.0 - d.track_blend) * hold - b6[3:]
-                    wq[r : r + 3] = w6
-                    r += 3
-            else:
-                s = ref.swing[i]
-                if s is None:
-                    continue  # neither scheduled to swing nor in contact (flight): no foot task
-                p_star, v_star, a_star = s.p, s.v, s.a
-                if d.late:
-                    v_star = np.array([0.0, 0.0, -cfg.contact.late_reach_velocity])
-                    p_star = np.array([s.p[0], s.p[1], kin.p_W_foot[i][2]])
-                    a_star = self._z3
-                Aq[r : r + 6] = J6
-                bq[r : r + 3] = tasks.linear_pd(kin.p_W_foot[i], v6[:3], p_star, v_star, a_star,
-                                                g.kp_swing, g.kd_swing) - b6[:3]
-                bq[r + 3 : r + 6] = tasks.orientation_pd(R, v6[3:], s.R, s.w, s.wd, g.kp_swing,
-                                                         g.kd_swing) - b6[3:]
-                wq[r : r + 3] = w.w_footdd
-                wq[r + 3 : r + 6] = w.w_footdd * self._swing_ang_factor(ref, dec, i)
-                self.R_landing[i] = s.R
-                r += 6
-        return Aq[:r], bq[:r], wq[:r]
-
-    def _assemble_reference(self, q, v, ref: TickReference, dec: list[FootDecision]) -> IdProblem:
-        """Cost blocks (III-B) and constraints (III-C) of this tick, plainly (the slow reference of
-        `_assemble`; used by the tests and when `use_reference_assembly` is set)."""
-        kin, cfg = self.kin, self.cfg
-        w, g = self.w2, cfg.gains
-        contact_idx = tuple(i for i in range(2) if dec[i].in_contact)
-        nc = len(contact_idx)
-        S = self._structure(contact_idx)
-        Aq, bq, wq = self._Aq, self._bq, self._wq
-        # COM acceleration (III-B.1 with Jcom): x**_com from the plan's policy or the balance PD.
-        Aq[0:3] = kin.J_com
-        bq[0:3] = ref.comdd - kin.a_bias_com
-        # Upper-torso orientation (IV-C).
-        wd_torso = tasks.orientation_pd(kin.R_W_torso, kin.w_W_torso, ref.R_torso, ref.w_torso,
-                                        ref.wd_torso, g.kp_torso, g.kd_torso)
-        Aq[3:6] = kin.J_W_torso_ang
-        bq[3:6] = wd_torso - kin.a_bias_W_torso_ang
-        r = 6
-        for i in range(2):
-            J6, b6, v6, R = kin.J_W_foot[i], kin.a_bias_W_foot[i], kin.v_W_foot[i], kin.R_W_foot[i]
-            d = dec[i]
-            if d.in_contact:
-                # Stance foot: zero acceleration of its reference point, heavy soft cost (III-B.1).
-                w6 = w.w_stance_footdd
-                if d.ref_x != 0.0:
-                    r_W = R[:, 0] * d.ref_x
-                    Jp, bp = tasks.point_rows(J6, b6, v6[3:], r_W)
-                    v_point = v6[:3] + tasks.cross(v6[3:], r_W)
-                else:
-                    Jp, bp, v_point = J6[:3], b6[:3], v6[:3]
-                Aq[r : r + 3] = Jp
-                bq[r : r + 3] = -g.kd_stance_foot * v_point - bp
-                wq[r : r + 3] = w6
-                r += 3
-                if d.angular == HOLD:
-                    Aq[r : r + 3] = J6[3:]
-                    bq[r : r + 3] = -g.kd_stance_foot * v6[3:] - b6[3:]
-                    wq[r : r + 3] = w6
-                    r += 3
-                elif d.angular == TOE:
-                    Aq[r : r + 3] = J6[3:]
-                    bq[r : r + 3] = R @ np.array([0.0, g.toe_off_pitch_acc, 0.0]) - b6[3:]
-                    wq[r : r + 3] = w6
-                    r += 3
-                elif d.angular == FREE_PITCH:
-                    # Angular rows about the sole x and z axes only: pitch left to the ground.
-                    Rt = R.T[[0, 2]]
-                    Aq[r : r + 2] = Rt @ J6[3:]
-                    bq[r : r + 2] = -Rt @ b6[3:]
-                    wq[r : r + 2] = w6
-                    r += 2
-                else:  # TRACK: lightly loaded landing foot keeps its landing orientation (IV-D)
-                    R_star = self.R_landing[i] if self.R_landing[i] is not None else R
-                    wd = tasks.orientation_pd(R, v6[3:], R_star, self._z3, self._z3, g.kp_swing, g.kd_swing)
-                    hold = -g.kd_stance_foot * v6[3:]
-                    Aq[r : r + 3] = J6[3:]
-                    bq[r : r + 3] = d.track_blend * wd + (1.0 - d.track_blend) * hold - b6[3:]
-                    wq[r : r + 3] = w6
-                    r += 3
-            else:
-                s = ref.swing[i]
-                if s is None:
-                    continue  # neither scheduled to swing nor in contact (flight): no foot task
-                p_star, v_star, a_star = s.p, s.v, s.a
-                if d.late:
-                    # Late touchdown: keep reaching down from where the foot is, at late_reach_velocity.
-                    v_star = np.array([0.0, 0.0, -cfg.contact.late_reach_velocity])
-                    p_star = np.array([s.p[0], s.p[1], kin.p_W_foot[i][2]])
-                    a_star = self._z3
-                Aq[r : r + 6] = J6
-                bq[r : r + 3] = tasks.linear_pd(kin.p_W_foot[i], v6[:3], p_star, v_star, a_star,
-                                                g.kp_swing, g.kd_swing) - b6[:3]
-                bq[r + 3 : r + 6] = tasks.orientation_pd(R, v6[3:], s.R, s.w, s.wd, g.kp_swing,
-                                                         g.kd_swing) - b6[3:]
-                wq[r : r + 3] = w.w_footdd
-                wq[r + 3 : r + 6] = w.w_footdd * self._swing_ang_factor(ref, dec, i)
-                self.R_landing[i] = s.R
-                r += 6
-
-        # Direct joint tracking (Astate): posture PD, plus the joint-limit push-back (IV-F).
-        qj, vj = q[7:], v[6:]
-        qdd_star = np.zeros(self.nv)
-        qdd_star[6:] = self._kp_posture * (self._q_nom_j - qj) - g.kd_posture * vj
-        wq_diag = self._wq_diag.copy()
-        push, active = tasks.joint_limit_acc(qj, self._q_lo_push, self.robot.q_upper, g.joint_limit_gain,
-                                             g.joint_limit_margin, g.joint_limit_max_acc)
-        if active.any():
-            # Combine the two quadratic terms on the active joints: weights add, targets average.
-            wj = wq_diag[6:]
-            tot = wj + active * w.w_joint_limit
-            qdd_star[6:] = (wj * qdd_star[6:] + active * w.w_joint_limit * push) / tot
-            wq_diag[6:] = tot
-
-        # Wrench blocks: AcomF, AcomTau, Acop, Aw; regularisation + wFd on the diagonal.
-        A_F, b_F = S["A_F"], S["b_F"]
-        if nc:
-            c = kin.p_W_com
-            for k, i in enumerate(contact_idx):
-                R = kin.R_W_foot[i]
-                cols = slice(6 * k, 6 * k + 6)
-                A_F[0:3, 6 * k : 6 * k + 3] = R  # AcomF
-                A_F[3:6, 6 * k : 6 * k + 3] = tasks.skew(kin.p_W_foot[i] - c) @ R  # AcomTau
-                A_F[3:6, 6 * k + 3 : 6 * k + 6] = R
-                A1, _ = tasks.cop_rows(dec[i].cop)  # Acop (sole frame)
-                A_F[6 + 2 * k : 8 + 2 * k, cols] = A1
-            b_F[0:3] = self.mass * (ref.comdd + self._g_vec)
-            b_F[3:6] = -g.kd_angular_momentum * kin.k_com
-            if nc == 2:
-                wl = 0.5 if ref.weight_left is None else ref.weight_left
-                A_F[-1, 2], A_F[-1, 8] = 1.0 - wl, -wl
-                S["w_F"][-1] = 0.0 if ref.weight_left is None else w.w_w
-        F_star = self._F_star_scale * self.F_prev[S["idx"]].reshape(-1)
-        if self.tau_prev is None:
-            self.tau_prev = self._gravity_torque(q, list(contact_idx))
-        tau_star = self._tau_star_scale * self.tau_prev
-        u_F = S["u_F"].copy()
-        for k, i in enumerate(contact_idx):
-            u_F[self._C1.shape[0] * k + 4] = dec[i].fz_max  # Fz upper bound (ramps)
-            S["C_F"][self._C1.shape[0] * k + 6, 6 * k + 2] = max(self.d_lo[0], dec[i].cop_x_min)
-            S["C_F"][self._C1.shape[0] * k + 5, 6 * k + 2] = min(self.d_hi[0], dec[i].cop_x_max)
-        nF = S["nF"]
-        Jc = kin.J_local_foot[S["idx"]].reshape(nF, self.nv)
-        return IdProblem(M=kin.M, h=kin.h, Jc=Jc, A_q=Aq[:r], b_q=bq[:r], w_q=wq[:r], wq_diag=wq_diag,
-                         qdd_star=qdd_star, A_F=A_F, b_F=b_F, w_F=S["w_F"], wF_diag=S["wF_diag"],
-                         F_star=F_star, wtau=self._wtau, tau_star=tau_star, tau_min=-self.tau_max,
-                         tau_max=self.tau_max, C_F=S["C_F"], l_F=S["l_F"], u_F=u_F, C_F_pattern=S["pat"],
-                         contacts=contact_idx)
 
     def _clip_tau(self, tau: np.ndarray) -> np.ndarray:
         """np.clip(tau, -tau_max, tau_max), without np.clip's Python-level overhead (same min(max()))."""

@@ -225,22 +225,24 @@ def test_swing_orientation_ramp_scales_the_swing_foot_angular_weights(robot):
 
     ctrl = make_controller(robot, gains={"swing_orientation_ramp": 0.5})
     w2 = ctrl.w2
-    dec = [FootDecision(in_contact=True), FootDecision()]
+    dec = [FootDecision(in_contact=True, fz_max=1000.0, cop=np.zeros(2)), FootDecision()]
+    feet = ctrl.assembly.feet
+
     def factor(progress, foot):
-        return ctrl._swing_ang_factor(_swing_ref(np.zeros(3), np.eye(3), progress=progress), dec, foot)
+        return feet[foot].swing_angular_factor(_swing_ref(np.zeros(3), np.eye(3), progress=progress), dec[foot])
 
     assert factor(0.1, 1) == pytest.approx(0.2)
     assert factor(0.7, 1) == 1.0
     assert factor(0.1, 0) == 1.0  # the stance foot
     ctrl.kin.update(robot.q_nominal, np.zeros(robot.nv))
     r = _swing_ref(ctrl.kin.p_W_foot[1], ctrl.kin.R_W_foot[1], progress=0.1)
-    _, _, wq = ctrl._task_rows_standard(r, dec, (True, False))
+    q, v = robot.q_nominal, np.zeros(robot.nv)
+    wq = ctrl.assembly.build(q, v, r, dec, ctrl.F_prev, np.zeros(ctrl.na)).w_q
     np.testing.assert_allclose(wq[12:15], w2.w_footdd)
     np.testing.assert_allclose(wq[15:18], 0.2 * w2.w_footdd)
-    _, _, wq_g = ctrl._task_rows_general(r, dec)
-    np.testing.assert_array_equal(wq_g, wq[: len(wq_g)])
     off = make_controller(robot)
-    _, _, wq0 = off._task_rows_standard(r, dec, (True, False))
+    off.kin.update(q, v)
+    wq0 = off.assembly.build(q, v, r, dec, off.F_prev, np.zeros(off.na)).w_q
     np.testing.assert_allclose(wq0[15:18], w2.w_footdd)
 
 

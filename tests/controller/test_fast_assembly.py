@@ -1,10 +1,11 @@
-"""The 1 kHz assembly (Controller._assemble + formulation.ReducedForm) against the slow, plain reference
-(Controller._assemble_reference + IdProblem.reduced / full): the same QP and the same torques.
+"""The QP's task list (assembly.py) and the 1 kHz formulation (compiled kernel, numpy ReducedForm)
+against plain references: each task's rows as Section III-B gives them (written out here with
+tasks.py's functions and pinocchio's log3), and the compiled / buffered reduced form against the plain
+IdProblem.reduced (and full) of the same problem, in closed loop and for every kind of foot task.
 
-The numpy fast path does the same floating-point operations in the same order as the reference, so
-they agree to rounding (in practice bit for bit); the compiled kernel (kernels.build_reduced) and the
-equality-only KKT solve order their operations differently and agree to ~1e-10 N m. The tolerances
-below are far tighter than anything a wrong row, weight or sign gives.
+The compiled kernel (kernels.build_reduced) and the equality-only KKT solve order their operations
+differently from numpy and agree to ~1e-10 N m. The tolerances below are far tighter than anything
+a wrong row, weight or sign gives.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 import pytest
 
 from services.common.state import RobotState
+from services.controller import tasks
 from services.controller.contact import FREE_PITCH, HOLD, TOE, TRACK, FootDecision
 from services.controller.references import BalanceTarget, SwingSample
 
@@ -52,7 +54,7 @@ def test_closed_loop_fast_path_matches_reference(robot):
     target = BalanceTarget(one_foot=0, lift_height_m=0.03, shift_s=0.6, lift_s=0.25, hold_s=0.2)
     fast = make_controller(robot)
     slow = make_controller(robot)
-    slow.use_reference_assembly = True
+    slow.use_plain_formulation = True
     sim = sim_core.AtlasSim(sim_core.SimConfig(noise=sim_core.NoiseConfig.off()))
     sim.reset()
     supports, touchdowns, fell = set(), 0, False
@@ -119,36 +121,105 @@ PAIRS = [("hold", "hold"), ("hold", "swing"), ("swing", "hold"), ("track", "toe_
          ("flight", "flight"), ("swing", "late"), ("track", "track")]
 
 
+def _expected_foot_rows(c, ref, d, i):
+    """A foot's acceleration rows written out from Section III-B.1 / IV-B..D and tasks.py's functions
+    (numpy and pinocchio's log3: the plain forms), for the task list's FootMotion to equal."""
+    kin, g, w2 = c.kin, c.cfg.gains, c.w2
+    J6, b6, v6, R = kin.J_W_foot[i], kin.a_bias_W_foot[i], kin.v_W_foot[i], kin.R_W_foot[i]
+    z = np.zeros(3)
+    if d.in_contact:
+        r_W = R[:, 0] * d.ref_x
+        Jp, bp = tasks.point_rows(J6, b6, v6[3:], r_W)
+        v_point = v6[:3] + np.cross(v6[3:], r_W)
+        A, b = [Jp], [-g.kd_stance_foot * v_point - bp]
+        if d.angular == FREE_PITCH:
+            Rt = R.T[[0, 2]]
+            A.append(Rt @ J6[3:])
+            b.append(-Rt @ b6[3:])
+        elif d.angular == HOLD:
+            A.append(J6[3:])
+            b.append(-g.kd_stance_foot * v6[3:] - b6[3:])
+        elif d.angular == TOE:
+            A.append(J6[3:])
+            b.append(R @ np.array([0.0, g.toe_off_pitch_acc, 0.0]) - b6[3:])
+        else:
+            R_star = c.assembly.feet[i].R_landing
+            wd = tasks.orientation_pd_reference(R, v6[3:], R_star, z, z, g.kp_swing, g.kd_swing)
+            A.append(J6[3:])
+            b.append(d.track_blend * wd + (1.0 - d.track_blend) * (-g.kd_stance_foot * v6[3:]) - b6[3:])
+        A, b = np.vstack(A), np.concatenate(b)
+        return A, b, np.full(len(b), w2.w_stance_footdd)
+    s = ref.swing[i]
+    if s is None:
+        return np.zeros((0, c.nv)), np.zeros(0), np.zeros(0)
+    p_star, v_star, a_star = s.p, s.v, s.a
+    if d.late:
+        p_star = np.array([s.p[0], s.p[1], kin.p_W_foot[i][2]])
+        v_star, a_star = np.array([0.0, 0.0, -c.cfg.contact.late_reach_velocity]), z
+    lin = a_star - g.kp_swing * (kin.p_W_foot[i] - p_star) - g.kd_swing * (v6[:3] - v_star)
+    ang = tasks.orientation_pd_reference(R, v6[3:], s.R, s.w, s.wd, g.kp_swing, g.kd_swing)
+    return J6.copy(), np.concatenate([lin, ang]) - b6, np.full(6, w2.w_footdd)
+
+
 @pytest.mark.parametrize("pair", PAIRS, ids=["-".join(p) for p in PAIRS])
 @pytest.mark.parametrize("seed,near_limit", [(1, False), (2, True)])
-def test_every_foot_task_kind_matches_reference(robot, pair, seed, near_limit):
+def test_every_foot_task_kind_gives_its_rows_and_one_qp(robot, pair, seed, near_limit):
     """Stance (hold, toe-off, landing track, free pitch, reference point off the sole centre), swing,
-    late swing and no task, in single, double and no support, with and without a joint near a limit."""
+    late swing and no task, in single, double and no support, with and without a joint near a limit:
+    the task list writes each foot's rows as Section III-B.1 gives them, the COM and torso rows and
+    the wrench blocks in their places, and the compiled QP equals the plain reduced form."""
     st = _moving_state(robot, seed, near_limit)
-    fast, slow = make_controller(robot), make_controller(robot)
-    slow.use_reference_assembly = True
-    for c in (fast, slow):
-        c.step(st)  # kinematics, tau_prev and F_prev of a solved tick
-        c.F_prev[:] = np.arange(12.0).reshape(2, 6) + 1.0
-        c.R_landing = [np.eye(3), c.kin.R_W_foot[1].copy()]
-    slow.tau_prev = fast.tau_prev.copy()  # the same history (their solvers round differently)
-    ref = fast._reference(None, st.utime * 1e-6)
-    swing = [SwingSample(fast.kin.p_W_foot[i] + [0.01, 0.0, 0.03], np.array([0.1, 0.0, 0.2]),
+    c = make_controller(robot)
+    c.step(st)  # kinematics, tau_prev and F_prev of a solved tick
+    c.F_prev[:] = np.arange(12.0).reshape(2, 6) + 1.0
+    c.assembly.feet[0].R_landing, c.assembly.feet[1].R_landing = np.eye(3), c.kin.R_W_foot[1].copy()
+    ref = c._reference(None, st.utime * 1e-6)
+    swing = [SwingSample(c.kin.p_W_foot[i] + [0.01, 0.0, 0.03], np.array([0.1, 0.0, 0.2]),
                          np.array([0.0, 0.5, -1.0]), np.eye(3), np.array([0.0, 0.1, 0.0]), np.zeros(3))
              if pair[i] in ("swing", "late") else None for i in range(2)]
     weight_left = 0.3 if pair == ("hold", "hold") else ref.weight_left
     ref = dataclasses.replace(ref, swing=swing, weight_left=weight_left)
     dec = [_decision(k, 400.0 + 100.0 * i) for i, k in enumerate(pair)]
-    q, v = st.q, st.v
-    p_fast = fast._assemble(q, v, ref, dec)
-    p_slow = slow._assemble_reference(q, v, ref, [dataclasses.replace(d) for d in dec])
-    _assert_same_problem(p_fast, p_slow)
-    _assert_same_qp(fast._reduced_form.build(p_fast), p_slow.reduced())
-    _assert_same_qp(fast._compiled_form.build(p_fast), p_slow.reduced())
-    _assert_same_qp(p_fast.full(), p_slow.full())
-    assert p_fast.contacts == tuple(i for i in range(2) if dec[i].in_contact)
+    R_landing = [f.R_landing for f in c.assembly.feet]
+    p = c.assembly.build(st.q, st.v, ref, dec, c.F_prev, c.tau_prev)
+    kin, g, w2 = c.kin, c.cfg.gains, c.w2
+    # COM and torso rows, then each foot's.
+    np.testing.assert_array_equal(p.A_q[0:3], kin.J_com)
+    np.testing.assert_allclose(p.b_q[0:3], ref.comdd - kin.a_bias_com, rtol=0, atol=1e-12)
+    wd = tasks.orientation_pd_reference(kin.R_W_torso, kin.w_W_torso, ref.R_torso, ref.w_torso, ref.wd_torso,
+                                        g.kp_torso, g.kd_torso)
+    np.testing.assert_allclose(p.b_q[3:6], wd - kin.a_bias_W_torso_ang, rtol=0, atol=1e-9)
+    r = 6
+    for i in range(2):
+        c.assembly.feet[i].R_landing = R_landing[i]  # the expected rows read the landing target of before
+        A, b, w = _expected_foot_rows(c, ref, dec[i], i)
+        k = len(b)
+        np.testing.assert_allclose(p.A_q[r : r + k], A, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(p.b_q[r : r + k], b, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(p.w_q[r : r + k], w)
+        r += k
+    assert p.A_q.shape[0] == r
+    # Wrench rows: AcomF, AcomTau, Acop per foot, Aw in double support (III-B.2..4).
+    contacts = tuple(i for i in range(2) if dec[i].in_contact)
+    assert p.contacts == contacts
+    if contacts:
+        Rs = [kin.R_W_foot[i] for i in contacts]
+        A_F, b_F = tasks.com_force_rows(Rs, c.mass, ref.comdd)
+        A_T, b_T = tasks.com_torque_rows(Rs, [kin.p_W_foot[i] for i in contacts], kin.p_W_com,
+                                         -g.kd_angular_momentum * kin.k_com)
+        A_C = np.zeros((2 * len(contacts), 6 * len(contacts)))
+        for k, i in enumerate(contacts):
+            A_C[2 * k : 2 * k + 2, 6 * k : 6 * k + 6] = tasks.cop_rows(dec[i].cop)[0]
+        blocks = [A_F, A_T, A_C]
+        if len(contacts) == 2:
+            blocks.append(tasks.weight_rows(0.5 if ref.weight_left is None else ref.weight_left)[0])
+        np.testing.assert_allclose(p.A_F, np.vstack(blocks), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(p.b_F[:6], np.concatenate([b_F, b_T]), rtol=1e-14, atol=1e-12)
+        assert not p.b_F[6:].any()
     if near_limit:
-        assert not np.array_equal(p_fast.wq_diag, fast._wq_diag)  # push-back rows were added
+        assert not np.array_equal(p.wq_diag, c.assembly.joint_space.wq_diag)  # push-back rows were added
+    _assert_same_qp(c._compiled_form.build(p), p.reduced())
+    _assert_same_qp(c._reduced_form.build(p), p.reduced())
 
 
 def test_every_kind_is_covered():
@@ -157,31 +228,25 @@ def test_every_kind_is_covered():
 
 @pytest.mark.parametrize("pair", [("free_pitch", "swing"), ("swing", "hold"), ("hold_heel", "late")],
                          ids=lambda p: "-".join(p))
-def test_long_step_options_match_reference(robot, pair):
+def test_long_step_options_shape_the_rows(robot, pair):
     """The long-step options on: the swing foot's angular weight ramp (early in a swing) and the
-    heel-strike CoP upper bound, in the fast assembly as in the reference."""
+    heel-strike CoP upper bound; the compiled QP equals the plain one."""
     st = _moving_state(robot, 3)
-    opts = {"gains": {"swing_orientation_ramp": 0.5}}
-    fast, slow = make_controller(robot, **opts), make_controller(robot, **opts)
-    slow.use_reference_assembly = True
-    for c in (fast, slow):
-        c.step(st)
-    slow.tau_prev, slow.F_prev[:] = fast.tau_prev.copy(), fast.F_prev  # the same history
-    ref = fast._reference(None, st.utime * 1e-6)
-    swing = [SwingSample(fast.kin.p_W_foot[i] + [0.01, 0.0, 0.03], np.array([0.1, 0.0, 0.2]),
+    c = make_controller(robot, gains={"swing_orientation_ramp": 0.5})
+    c.step(st)
+    ref = c._reference(None, st.utime * 1e-6)
+    swing = [SwingSample(c.kin.p_W_foot[i] + [0.01, 0.0, 0.03], np.array([0.1, 0.0, 0.2]),
                          np.zeros(3), np.eye(3)) if pair[i] in ("swing", "late") else None for i in range(2)]
     ref = dataclasses.replace(ref, swing=swing, swing_progress=np.array([0.2, 0.2]))
     dec = [_decision(k, 500.0) for k in pair]
     for d in dec:
         if d.in_contact:
             d.cop_x_max = -0.09  # heel strip
-    p_fast = fast._assemble(st.q, st.v, ref, dec)
-    p_slow = slow._assemble_reference(st.q, st.v, ref, [dataclasses.replace(d) for d in dec])
-    _assert_same_problem(p_fast, p_slow)
-    _assert_same_qp(fast._reduced_form.build(p_fast), p_slow.reduced())
-    k = p_fast.contacts.index(next(i for i in range(2) if dec[i].in_contact))
-    r1 = fast._C1.shape[0]
-    assert p_fast.C_F[r1 * k + 5, 6 * k + 2] == -0.09  # CoP x <= the heel strip's front edge
+    p = c.assembly.build(st.q, st.v, ref, dec, c.F_prev, c.tau_prev)
+    _assert_same_qp(c._compiled_form.build(p), p.reduced())
+    k = p.contacts.index(next(i for i in range(2) if dec[i].in_contact))
+    r1 = c.assembly.wrench_limits.r1
+    assert p.C_F[r1 * k + 5, 6 * k + 2] == -0.09  # CoP x <= the heel strip's front edge
     i_sw = next(i for i in range(2) if pair[i] == "swing") if "swing" in pair else None
     if i_sw is not None:
-        assert np.any(p_fast.w_q < fast.w2.w_footdd) and np.any(p_fast.w_q == fast.w2.w_footdd)
+        assert np.any(p.w_q < c.w2.w_footdd) and np.any(p.w_q == c.w2.w_footdd)

@@ -83,7 +83,7 @@ def test_controller_with_the_equality_fast_path_gives_the_reference_torques(robo
 
     fast = make_controller(robot, solver={"equality_fast_path": True})
     ref = make_controller(robot)
-    ref.use_reference_assembly = True
+    ref.use_plain_formulation = True
     rng = np.random.default_rng(5)
     for tick in range(60):
         st = nominal_state(robot, tick=tick, dq=0.02 * rng.standard_normal(30),
