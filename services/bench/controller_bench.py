@@ -6,7 +6,8 @@ under build/ (not git). They are replayed through a fresh Controller per (solver
 p50/p99/max split into model update (pinocchio), QP assembly (references, contacts, cost blocks,
 constraints, form) and solve; and each solver's torques against daqp/reduced on the same states.
 Also the QP built by the plain numpy formulation (daqp_reduced_plain_formulation: IdProblem.reduced
-instead of the compiled kernel; what the kernel saves, same torques) and the node's LCM decode / encode per tick. Budget (docs/CONTRACTS.md): 0.5 ms per tick.
+instead of the compiled kernel; what the kernel saves, same torques) and the node's LCM decode /
+encode per tick. Budget (docs/CONTRACTS.md): 0.5 ms per tick.
 """
 
 from __future__ import annotations

@@ -229,7 +229,8 @@ def test_swing_orientation_ramp_scales_the_swing_foot_angular_weights(robot):
     feet = ctrl.assembly.feet
 
     def factor(progress, foot):
-        return feet[foot].swing_angular_factor(_swing_ref(np.zeros(3), np.eye(3), progress=progress), dec[foot])
+        ref = _swing_ref(np.zeros(3), np.eye(3), progress=progress)
+        return feet[foot].swing_angular_factor(ref, dec[foot])
 
     assert factor(0.1, 1) == pytest.approx(0.2)
     assert factor(0.7, 1) == 1.0

@@ -182,7 +182,7 @@ def test_every_foot_task_kind_gives_its_rows_and_one_qp(robot, pair, seed, near_
     dec = [_decision(k, 400.0 + 100.0 * i) for i, k in enumerate(pair)]
     R_landing = [f.R_landing for f in c.assembly.feet]
     p = c.assembly.build(st.q, st.v, ref, dec, c.F_prev, c.tau_prev)
-    kin, g, w2 = c.kin, c.cfg.gains, c.w2
+    kin, g = c.kin, c.cfg.gains
     # COM and torso rows, then each foot's.
     np.testing.assert_array_equal(p.A_q[0:3], kin.J_com)
     np.testing.assert_allclose(p.b_q[0:3], ref.comdd - kin.a_bias_com, rtol=0, atol=1e-12)
