@@ -163,7 +163,9 @@ class ChannelStats:
     wall_last: float = math.nan
     utime_first: int | None = None
     utime_last: int | None = None
-    wall_at_utime_first: float = math.nan  # wall arrival of the first / last message with a utime [s]
+    # wall arrival of the last message still at the first utime (a sender that repeats its first
+    # message while the others start, as the sim does with tick 0) / of the last message [s]
+    wall_at_utime_first: float = math.nan
     wall_at_utime_last: float = math.nan
     n_utime: int = 0
     utime_backwards: int = 0  # messages whose utime went back in time (a reset or a stale sender)
@@ -188,7 +190,7 @@ class ChannelStats:
         self.count += 1
 
     def stamp(self, utime: int, wall_s: float) -> None:
-        if self.utime_first is None:
+        if self.utime_first is None or (utime == self.utime_first and self.utime_last == utime):
             self.utime_first = utime
             self.wall_at_utime_first = wall_s
         elif utime < self.utime_last:
@@ -346,7 +348,8 @@ class Monitor:
         return c.utime_last * 1e-6 if c is not None else None
 
     def real_time_factor(self) -> float | None:
-        """Sim seconds advanced per wall second, on the clock channel (1.0 = real time)."""
+        """Sim seconds advanced per wall second on the clock channel (1.0 = real time), from the last
+        message at its first utime (the clock starts running there) to its last message."""
         c = self.clock_channel()
         if c is None or c.n_utime < 2 or not c.wall_at_utime_last > c.wall_at_utime_first:
             return None

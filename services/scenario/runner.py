@@ -34,15 +34,18 @@ class ProcSpec:
 # three at a raised CFS priority (nice -10) so the planner, the monitor and the logger take the rest.
 # Not SCHED_FIFO: a real-time process that cannot keep up never sleeps, and then starves the
 # kernel's softirq thread that delivers the loopback packets (measured: the sim received no command
-# at all). Keys: name -> (cpu or None, SCHED_FIFO priority or 0, nice).
+# at all). The processes off the 1 kHz chain run as SCHED_BATCH: a batch task that wakes (a logged
+# message, a plan request) does not preempt the running one, it waits for the scheduler tick, so
+# the chain is not interrupted at every message it publishes.
+# Keys: name -> (cpu or None, SCHED_FIFO priority or 0, nice, SCHED_BATCH).
 SCHED_PLAN = {
-    "sim": (0, 0, -10),
-    "controller": (1, 0, -10),
-    "stand_pd": (1, 0, -10),
-    "estimator": (0, 0, -10),
-    "lcm-logger": (None, 0, -5),
-    "planner": (None, 0, -5),
-    "monitor": (None, 0, 5),
+    "sim": (0, 0, -10, False),
+    "controller": (1, 0, -10, False),
+    "stand_pd": (1, 0, -10, False),
+    "estimator": (0, 0, -10, False),
+    "lcm-logger": (None, 0, -5, True),
+    "planner": (None, 0, -5, True),
+    "monitor": (None, 0, 5, True),
 }
 
 
@@ -51,7 +54,7 @@ def apply_sched(name: str, pid: int, enabled: bool = True, pin: bool = True) -> 
     was set, or why not)."""
     if not enabled or name not in SCHED_PLAN:
         return f"sched: {name} left as started"
-    cpu, prio, nice = SCHED_PLAN[name]
+    cpu, prio, nice, batch = SCHED_PLAN[name]
     cpu = cpu if pin else None
     done, failed = [], []
     ncpu = len(os.sched_getaffinity(0))
@@ -67,6 +70,12 @@ def apply_sched(name: str, pid: int, enabled: bool = True, pin: bool = True) -> 
             done.append(f"SCHED_FIFO {prio}")
         except OSError as e:
             failed.append(f"SCHED_FIFO {prio}: {e.strerror} (needs root or CAP_SYS_NICE)")
+    elif batch:
+        try:
+            os.sched_setscheduler(pid, os.SCHED_BATCH, os.sched_param(0))
+            done.append("SCHED_BATCH")
+        except OSError as e:
+            failed.append(f"SCHED_BATCH: {e.strerror}")
     if nice:
         try:
             os.setpriority(os.PRIO_PROCESS, pid, nice)

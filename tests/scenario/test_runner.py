@@ -19,8 +19,9 @@ def test_apply_sched_places_a_process_or_says_why_not():
     try:
         assert apply_sched("unknown", p.pid) == "sched: unknown left as started"
         assert apply_sched("sim", p.pid, enabled=False) == "sched: sim left as started"
-        line = apply_sched("monitor", p.pid)  # raising nice is always allowed
-        assert line == "sched: monitor nice 5" and os.getpriority(os.PRIO_PROCESS, p.pid) == 5
+        line = apply_sched("monitor", p.pid)  # SCHED_BATCH and raising nice are always allowed
+        assert line == "sched: monitor SCHED_BATCH, nice 5" and os.getpriority(os.PRIO_PROCESS, p.pid) == 5
+        assert os.sched_getscheduler(p.pid) == os.SCHED_BATCH
         line = apply_sched("controller", p.pid)
         if len(os.sched_getaffinity(0)) >= 2:
             assert "cpu 1" in line and os.sched_getaffinity(p.pid) == {1}

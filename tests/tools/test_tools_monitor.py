@@ -93,6 +93,18 @@ def _stream(mon: Monitor, n: int = 1000):
     mon.handle(lcm_util.COMMAND, c.encode(), wall + 0.002)
 
 
+def test_real_time_factor_starts_when_the_sim_clock_runs():
+    """The sim repeats tick 0 every 0.1 s while the stack starts: that wait is not sim time running
+    slowly, so the factor is measured from the last tick-0 message on (sim 0.5 s in 0.5 s of wall
+    after 2 s of start-up: 1.0, not 0.2)."""
+    mon = Monitor()
+    for k in range(20):
+        mon.handle(lcm_util.SENSORS, synthlog.sensors_msg(0).encode(), 0.1 * k)
+    for k in range(1, 501):
+        mon.handle(lcm_util.SENSORS, synthlog.sensors_msg(k).encode(), 1.9 + 0.001 * k)
+    assert mon.summary()["real_time_factor"] == pytest.approx(1.0)
+
+
 def test_monitor_counts_rates_jitter_latency_and_misses_exactly():
     mon = Monitor()
     _stream(mon)
