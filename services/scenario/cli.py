@@ -130,6 +130,16 @@ def summary(r: dict) -> str:
         f"replans over 50 ms {r.get('ddp_deadline_misses')}; "
         f"sim deadline misses {sim.get('realtime_deadline_misses')} of {sim.get('ticks')} ticks",
     ]
+    g = r.get("gait_quality")
+    if g and g.get("stances"):
+        slip = g["slip_max_m"]
+        lines.append(
+            f"  gait (ground truth, {g['stances']} stances): "
+            f"slip max {f(None if slip is None else 1e3 * slip, '{:.1f}')} mm "
+            f"({g['stances_over_slip_limit']} over 10 mm), "
+            f"yaw drift max {f(g['yaw_drift_max_deg'], '{:.1f}')} deg ({g['stances_over_yaw_limit']} over 2), "
+            f"touchdown peak {f(g['touchdown_peak_max_bw'], '{:.2f}')} BW "
+            f"({g['touchdowns_over_peak_limit']} over 2)")
     if sim.get("commands_timed"):
         lines.append(f"  state->command latency (sim clock) us p50 {sim.get('cmd_latency_p50_us')} "
                      f"p99 {sim.get('cmd_latency_p99_us')} max {sim.get('cmd_latency_max_us')}")

@@ -55,6 +55,8 @@ class LogData:
     com: list = field(default_factory=list)
     com_v: list = field(default_factory=list)
     feet: list = field(default_factory=list)  # (2, 3)
+    feet_quat: list = field(default_factory=list)  # (2, 4) x y z w
+    feet_fz: list = field(default_factory=list)  # (2,) world-z contact force on each foot [N]
     contact: list = field(default_factory=list)  # (2,)
     non_foot_contact: list = field(default_factory=list)
     pelvis_height: list = field(default_factory=list)
@@ -107,6 +109,8 @@ def read_log(path: str | Path) -> LogData:
                 d.com.append(m.p_world_com)
                 d.com_v.append(m.v_world_com)
                 d.feet.append(m.p_world_foot)
+                d.feet_quat.append(m.quat_world_foot)
+                d.feet_fz.append((m.wrench_world_foot[0][2], m.wrench_world_foot[1][2]))
                 d.contact.append(m.foot_contact)
                 d.non_foot_contact.append(m.non_foot_contact)
                 d.pelvis_height.append(m.pelvis_height_above_ground_m)
@@ -158,6 +162,103 @@ def _touchdowns(d: LogData):
     downs.sort(key=lambda e: e[0])
     ups.sort(key=lambda e: e[0])
     return downs, ups
+
+
+# Gait quality (issue 15), from ground truth: thresholds of a stance the foot holds.
+SLIP_LIMIT_M = 0.01
+YAW_DRIFT_LIMIT_DEG = 2.0
+TOUCHDOWN_PEAK_LIMIT_BW = 2.0
+FLAT_TILT_RAD = 0.05  # a stance tick counts for slip while the sole is within this of its settled tilt
+TOUCHDOWN_WINDOW_S = 0.2  # the touchdown force peak is looked for this long after contact onset [s]
+FORCE_MEAN_TICKS = 5  # the peak is of the 5 ms running mean (one tick: the LCP's impulse spikes)
+
+
+def _stances(d: LogData):
+    """(foot, k_start, k_end, from_touchdown) of every stance: contact intervals of ground truth,
+    gaps shorter than MIN_AIR_S merged (a scuff within one stance)."""
+    c = np.asarray(d.contact, dtype=bool)
+    t = np.asarray(d.gt_t)
+    out = []
+    for f in (0, 1):
+        k, n = 0, len(c)
+        while k < n:
+            if not c[k, f]:
+                k += 1
+                continue
+            k0, from_td = k, k > 0
+            while True:
+                while k < n and c[k, f]:
+                    k += 1
+                j = k
+                while j < n and not c[j, f]:
+                    j += 1
+                if j < n and t[j] - t[k - 1] < MIN_AIR_S:
+                    k = j  # a short gap: the same stance goes on
+                    continue
+                break
+            out.append((f, k0, k, from_td))
+    return sorted(out, key=lambda s: s[1])
+
+
+def gait_quality(d: LogData) -> dict | None:
+    """Per stance, from ground truth: the sole centre's horizontal slip and its yaw drift from where
+    it is SETTLE_S after contact onset (the landing settled) to lift-off, over the ticks where the
+    sole lies as it settled (tilt within FLAT_TILT_RAD: a toe push-off's roll is not slip); and the
+    peak of the 5 ms mean normal force in the first TOUCHDOWN_WINDOW_S of a touchdown, in body
+    weights (the weight measured standing: the median total normal force in double support over
+    the first second)."""
+    if not d.gt_t or not d.feet_quat:
+        return None
+    t = np.asarray(d.gt_t)
+    feet = np.asarray(d.feet)
+    quat = np.asarray(d.feet_quat)
+    fz = np.asarray(d.feet_fz)
+    c = np.asarray(d.contact, dtype=bool)
+    early = (t < t[0] + 1.0) & c[:, 0] & c[:, 1]
+    weight = float(np.median(fz[early].sum(axis=1))) if early.any() else float("nan")
+    win = FORCE_MEAN_TICKS
+    stances = []
+    for f, k0, k1, from_td in _stances(d):
+        kr = int(np.searchsorted(t, t[k0] + SETTLE_S))
+        row: dict = {"foot": f, "t_start_s": float(t[k0]), "t_end_s": float(t[k1 - 1])}
+        if kr < k1:
+            R = np.array([_quat_to_R(*q) for q in quat[kr:k1, f]])
+            z_ref = R[0][:, 2]
+            tilt = np.arccos(np.clip(R[:, :, 2] @ z_ref, -1.0, 1.0))
+            flat = tilt < FLAT_TILT_RAD
+            dp = np.linalg.norm(feet[kr:k1, f, :2] - feet[kr, f, :2], axis=1)
+            yaw = np.arctan2(R[:, 1, 0], R[:, 0, 0])
+            dyaw = np.abs((yaw - yaw[0] + math.pi) % (2 * math.pi) - math.pi)
+            row["slip_m"] = float(dp[flat].max())
+            row["yaw_drift_deg"] = float(np.degrees(dyaw[flat].max()))
+        if from_td and weight > 0:
+            kw = int(np.searchsorted(t, t[k0] + TOUCHDOWN_WINDOW_S))
+            seg = fz[k0 : max(kw, k0 + win), f]
+            if len(seg) >= win:
+                mean = np.convolve(seg, np.ones(win) / win, mode="valid")
+                row["touchdown_peak_bw"] = float(mean.max() / weight)
+        stances.append(row)
+
+    def worst(key):
+        vals = [s[key] for s in stances if key in s]
+        return max(vals) if vals else None
+
+    def over(key, limit):
+        return sum(1 for s in stances if s.get(key, 0.0) > limit)
+
+    return {
+        "stances": len(stances),
+        "body_weight_N": weight,
+        "slip_max_m": worst("slip_m"),
+        "yaw_drift_max_deg": worst("yaw_drift_deg"),
+        "touchdown_peak_max_bw": worst("touchdown_peak_bw"),
+        "stances_over_slip_limit": over("slip_m", SLIP_LIMIT_M),
+        "stances_over_yaw_limit": over("yaw_drift_deg", YAW_DRIFT_LIMIT_DEG),
+        "touchdowns_over_peak_limit": over("touchdown_peak_bw", TOUCHDOWN_PEAK_LIMIT_BW),
+        "limits": {"slip_m": SLIP_LIMIT_M, "yaw_drift_deg": YAW_DRIFT_LIMIT_DEG,
+                   "touchdown_peak_bw": TOUCHDOWN_PEAK_LIMIT_BW},
+        "per_stance": stances,
+    }
 
 
 def compute_report(d: LogData, scenario: str, terrain: str, state_source: str, wall_time_s: float,
@@ -253,6 +354,7 @@ def compute_report(d: LogData, scenario: str, terrain: str, state_source: str, w
             r["estimator_pos_rmse_m"] = float(math.sqrt(np.mean(pe)))
             r["estimator_pos_rmse_abs_m"] = float(math.sqrt(np.mean(pa)))
             r["estimator_vel_rmse_mps"] = float(math.sqrt(np.mean(ve)))
+    r["gait_quality"] = gait_quality(d)
     if d.sim_status:
         last = d.sim_status[-1]
         r["sim_counters"] = dict(zip(last.counter_name, last.counter_value, strict=False))

@@ -17,13 +17,19 @@ COLUMNS = [
 
 def write_table(results: list[dict], path: Path | None = None) -> Path:
     path = path or REPO / "runs" / "scenarios.md"
-    head = [c for c, _ in COLUMNS] + ["qp p50/p99 ms", "ddp p50/p99 ms"]
+    head = [c for c, _ in COLUMNS] + ["slip max mm", "yaw drift max deg", "touchdown peak BW",
+                                      "qp p50/p99 ms", "ddp p50/p99 ms"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in results:
         cells = []
         for c, fmt in COLUMNS:
             v = r.get(c)
             cells.append("n/a" if v is None else fmt.format(v))
+        g = r.get("gait_quality") or {}
+        for key, scale, fmt in (("slip_max_m", 1e3, "{:.1f}"), ("yaw_drift_max_deg", 1.0, "{:.1f}"),
+                                ("touchdown_peak_max_bw", 1.0, "{:.2f}")):
+            v = g.get(key)
+            cells.append("n/a" if v is None else fmt.format(scale * v))
         for key in ("qp_tick_ms", "ddp_solve_ms"):
             s = r.get(key)
             cells.append("n/a" if not s else f"{s['p50']:.2f}/{s['p99']:.2f}")
