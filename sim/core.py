@@ -23,7 +23,8 @@ The plant (documented choices; the controller does not know them exactly):
     contact stiffness/damping spring), which holds a flat box foot without the sinking and
     bouncing of a soft spring contact. Foot box from atlas_model.FOOT_SOLE. Lateral friction:
     feet `foot_friction` (0.8) x terrain `terrain_friction` (1.0) -> mu = 0.8 (rubber sole on
-    concrete; the controller's QP assumes 0.6, inside it); other links 0.5; restitution 0 everywhere; spinning and rolling friction 0.
+    concrete; the controller's QP assumes 0.6, inside it); other links 0.5; restitution 0
+    everywhere; spinning and rolling friction 0.
     Solver: `solver_iterations` (50, PyBullet's default) iterations, cone friction.
 
 Safety fallback (paper-independent, docs/CONTRACTS.md "Safety"): when a tick has no fresh command,

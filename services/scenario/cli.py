@@ -137,7 +137,8 @@ def summary(r: dict) -> str:
             f"  gait (ground truth, {g['stances']} stances): "
             f"slip max {f(None if slip is None else 1e3 * slip, '{:.1f}')} mm "
             f"({g['stances_over_slip_limit']} over 10 mm), "
-            f"yaw drift max {f(g['yaw_drift_max_deg'], '{:.1f}')} deg ({g['stances_over_yaw_limit']} over 2), "
+            f"yaw drift max {f(g['yaw_drift_max_deg'], '{:.1f}')} deg "
+            f"({g['stances_over_yaw_limit']} over 2), "
             f"touchdown peak {f(g['touchdown_peak_max_bw'], '{:.2f}')} BW "
             f"({g['touchdowns_over_peak_limit']} over 2)")
     if sim.get("commands_timed"):
