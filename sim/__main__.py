@@ -6,6 +6,7 @@ import argparse
 import logging
 import sys
 
+from services.common import atlas_model as am
 from services.common import lcm_util
 from services.common.terrain import TERRAINS
 from sim.core import AtlasSim, NoiseConfig, Push, SimConfig
@@ -59,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--render-dir", default="runs/frames")
     ap.add_argument("--summary-out", default=None, help="write the final counters here as JSON")
     ap.add_argument("--solver-iterations", type=int, default=50, help="PyBullet LCP iterations per step")
+    ap.add_argument("--model-error", type=int, default=None, metavar="SEED",
+                    help="simulate a robot that differs from the others' model: link masses +-10 %%, "
+                         "COMs up to 1 cm off, a 10 kg payload on the torso 5 cm off-centre (seeded)")
     ap.add_argument("--log-level", default="INFO")
     for name, default in (
         ("sensors", lcm_util.SENSORS),
@@ -115,6 +119,7 @@ def main(argv=None) -> int:
         hold_s=args.hold,
         pushes=pushes,
         solver_iterations=args.solver_iterations,
+        model_error=None if args.model_error is None else am.ModelError(args.model_error),
     )
     options = NodeOptions(
         duration_s=args.duration,
@@ -144,6 +149,12 @@ def main(argv=None) -> int:
         args.noise,
         args.seed,
     )
+    if sim.model_error is not None:
+        e = sim.model_error
+        logging.getLogger("sim").info(
+            "model error seed %d: total mass %.1f kg (nominal %.1f), link masses up to %.1f %% off, "
+            "COMs up to %.1f mm off, payload %s", e["seed"], e["total_mass_kg"], e["nominal_mass_kg"],
+            100 * e["max_mass_change"], 1e3 * e["max_com_shift_m"], e["payload"])
     try:
         return node.run()
     finally:

@@ -146,6 +146,9 @@ class SimConfig:
     other_friction: float = 0.5
     solver_iterations: int = 50
     pushes: tuple[Push, ...] = ()
+    # The simulated robot differs from the model the other services use (atlas_model.ModelError,
+    # seeded): masses, COMs, a payload on the torso. None: the nominal model.
+    model_error: am.ModelError | None = None
 
 
 @dataclass
@@ -304,8 +307,10 @@ class AtlasSim:
         )
         self.terrain_ids = build_terrain(cid, self.terrain, c.terrain_friction)
         self._terrain_set = set(self.terrain_ids)
+        self.model_error = am.perturbed_links(c.model_error)[1] if c.model_error is not None else None
         self.robot = pb.loadURDF(
-            str(am.urdf_path()), flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cid
+            str(am.urdf_path(model_error=c.model_error)), flags=pb.URDF_USE_INERTIA_FROM_FILE,
+            physicsClientId=cid,
         )
         name_to_index = {}
         link_to_index = {}

@@ -366,6 +366,8 @@ class SimNode:
         if opts.summary_out:
             # The final counters on disk too: the run's report must not depend on the LCM log alone.
             summary = dict(self.all_counters(), sim_time_s=sim.t, wall_time_s=time.monotonic() - wall0)
+            if sim.model_error is not None:
+                summary["model_error"] = sim.model_error
             Path(opts.summary_out).write_text(json.dumps(summary, indent=1) + "\n")
         if opts.progress:
             self.print_progress(time.monotonic() - wall0)

@@ -43,6 +43,9 @@ def common_parser(prog: str) -> argparse.ArgumentParser:
     ap.add_argument("--realtime", action="store_true")
     ap.add_argument("--solver-iterations", type=int, default=None,
                     help="the simulator's PyBullet solver iterations (its default: 50)")
+    ap.add_argument("--model-error", type=int, default=None, metavar="SEED",
+                    help="the simulated robot differs from the model the services use (seeded masses "
+                         "+-10 %%, COMs up to 1 cm, a 10 kg torso payload 5 cm off-centre)")
     ap.add_argument("--sched", choices=["on", "off"], default="on",
                     help="real time: CPU affinity and priority per process (runner.SCHED_PLAN); lockstep "
                          "runs leave every process as started")
@@ -74,6 +77,8 @@ def run_one(name: str, args) -> dict:
     sim_argv += ["--summary-out", str(run_dir / "sim_summary.json")]
     if args.solver_iterations is not None:
         sim_argv += ["--solver-iterations", str(args.solver_iterations)]
+    if args.model_error is not None:
+        sim_argv += ["--model-error", str(args.model_error)]
     if args.realtime:
         sim_argv.append("--realtime")
     if args.gui:
@@ -130,6 +135,12 @@ def summary(r: dict) -> str:
         f"replans over 50 ms {r.get('ddp_deadline_misses')}; "
         f"sim deadline misses {sim.get('realtime_deadline_misses')} of {sim.get('ticks')} ticks",
     ]
+    e = r.get("model_error")
+    if e:
+        lines.append(f"  model error seed {e['seed']}: sim robot {e['total_mass_kg']:.1f} kg (model "
+                     f"{e['nominal_mass_kg']:.1f} kg), link masses up to "
+                     f"{100 * e['max_mass_change']:.1f} % off, "
+                     f"COMs up to {1e3 * e['max_com_shift_m']:.1f} mm, payload {e['payload']}")
     g = r.get("gait_quality")
     if g and g.get("stances"):
         slip = g["slip_max_m"]

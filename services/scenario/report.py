@@ -373,6 +373,7 @@ def check_against_sim_summary(r: dict, path: Path, ground_truth_logged: int) -> 
         r["sim_summary_error"] = f"{path}: {e}"
         return
     r["sim_summary"] = s
+    r["model_error"] = s.get("model_error")  # what the sim's robot differs by from the services' model
     if s.get("fell"):
         r["fell"] = True
     if "ticks" in s:

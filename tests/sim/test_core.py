@@ -235,3 +235,33 @@ def test_render_shows_something(quiet_sim):
     img = sim.render(160, 120)
     assert img.shape == (120, 160, 3) and img.dtype == np.uint8
     assert img.std() > 10.0  # not a blank frame
+
+
+def test_model_error_changes_the_simulated_robot_only():
+    """--model-error: the sim's robot has the perturbed masses (total = nominal links scaled + the
+    10 kg payload, as described), the nominal URDF that the other services load is untouched, the
+    same seed gives the same robot, and the perturbed robot still stands under a joint PD."""
+    err = am.ModelError(3)
+    links, desc = am.perturbed_links(err)
+    assert links == am.perturbed_links(am.ModelError(3))[0]  # seeded
+    assert links != am.perturbed_links(am.ModelError(4))[0]
+    nominal = {lk.name: lk for lk in am.LINKS}
+    for lk in links:
+        base = nominal[lk.name]
+        extra = err.payload_kg if lk.name == am.TORSO_LINK else 0.0
+        assert abs(lk.mass - extra - base.mass) <= err.mass_frac * base.mass + 1e-12
+        if lk.name != am.TORSO_LINK:
+            assert np.linalg.norm(np.subtract(lk.com, base.com)) <= err.com_m + 1e-12
+    assert desc["total_mass_kg"] == pytest.approx(sum(lk.mass for lk in links))
+    assert abs(desc["total_mass_kg"] - desc["nominal_mass_kg"] - err.payload_kg) <= (
+        err.mass_frac * desc["nominal_mass_kg"])
+    assert am.urdf_path(model_error=err) != am.urdf_path()
+    assert pin_model.load_model().inertias[1].mass == pytest.approx(nominal[am.PELVIS_LINK].mass)
+    sim = AtlasSim(SimConfig(noise=NoiseConfig.off(), model_error=err))
+    try:
+        assert sim.mass == pytest.approx(desc["total_mass_kg"], rel=1e-9)
+        assert sim.model_error == desc
+        gts = run(sim, 500)
+        assert not any(g.fell for g in gts)
+    finally:
+        sim.close()
