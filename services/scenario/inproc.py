@@ -215,12 +215,13 @@ def _overrides(args, extra: dict) -> dict:
 def main(argv=None) -> int:
     from services.common.terrain import make_terrain
     from services.footsteps import astar
-    from services.footsteps.core import straight
+    from services.footsteps.core import curved, straight
 
     ap = argparse.ArgumentParser(prog="python -m services.scenario.inproc", description=__doc__)
     ap.add_argument("--steps", type=int, default=4)
     ap.add_argument("--step-length", type=float, default=0.4)
     ap.add_argument("--step-width", type=float, default=0.22)
+    ap.add_argument("--yaw-per-step", type=float, default=0.0, help="a curved path turning this much a step [rad]")
     ap.add_argument("--period", type=float, default=0.8)
     ap.add_argument("--double-support", type=float, default=None,
                     help="[s] (default 0.15, with --long-step-options the long steps' value)")
@@ -264,7 +265,9 @@ def main(argv=None) -> int:
     pin.framesForwardKinematics(model, data, atlas_model.nominal_configuration())
     left, right = (tuple(data.oMf[f].translation[:2]) for f in pin_model.sole_frame_ids())
     opts = {}
-    if args.terrain == "flat":
+    if args.terrain == "flat" and args.yaw_per_step:
+        steps = curved(args.steps, args.step_length, args.yaw_per_step, args.step_width, start_x=left[0])
+    elif args.terrain == "flat":
         steps = straight(args.steps, args.step_length, args.step_width, start_x=left[0],
                          final_advance=args.final_advance, first_step=args.first_step)
     else:
