@@ -22,9 +22,8 @@ The plant (documented choices; the controller does not know them exactly):
   * Contact: rigid (Bullet's LCP with the default ERP 0.2 split-impulse penetration recovery, no
     contact stiffness/damping spring), which holds a flat box foot without the sinking and
     bouncing of a soft spring contact. Foot box from atlas_model.FOOT_SOLE. Lateral friction:
-    feet `foot_friction` (0.8) x terrain `terrain_friction` (1.0) -> mu = 0.8 (rubber sole on
-    concrete; the controller's QP assumes 0.6, inside it); other links 0.5; restitution 0
-    everywhere; spinning and rolling friction 0.
+    feet `foot_friction` (1.0) x terrain `terrain_friction` (1.0) -> mu = 1.0 (rubber sole on
+    concrete); other links 0.5; restitution 0 everywhere; spinning and rolling friction 0.
     Solver: `solver_iterations` (50, PyBullet's default) iterations, cone friction.
 
 Safety fallback (paper-independent, docs/CONTRACTS.md "Safety"): when a tick has no fresh command,
@@ -141,7 +140,7 @@ class SimConfig:
     damping_gain_s: float = 0.03  # fallback damping kd = this x effort limit [s]
     joint_friction_Nm: dict = field(default_factory=_default_friction)
     joint_damping_scale: float = 1.0  # x atlas_model joint damping [-]
-    foot_friction: float = 0.8
+    foot_friction: float = 1.0
     terrain_friction: float = 1.0
     other_friction: float = 0.5
     solver_iterations: int = 50

@@ -144,13 +144,9 @@ class FootSole:
                          for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))])
 
 
-# Atlas's contact sole, 0.26 x 0.13 m: MIT's Atlas model puts its heel and toe contact points at
-# x = -0.082 and x = 0.178 m in the foot frame (0.26 m apart, so the centre is at x = 0.048) and
-# about 0.13 m across; IHMC's Atlas foot is 0.265 x 0.135 m. The public description's collision
-# box (0.327 x 0.234 m, the box around the whole foot shell) is 1.8x wider than the sole and made
-# the two feet at +-0.11 m overlap. The sole's height is the public box's bottom face
-# (z = -0.049119 - 0.025 in the foot frame); the box is 0.05 m thick.
-FOOT_SOLE = FootSole(length=0.26, width=0.13, x=0.048, y=0.0, z=-0.074119, thickness=0.05)
+# Sole from the public foot collision box: 0.327 x 0.233887 x 0.05 m centred at
+# (0.023, 0, -0.049119) in the foot frame, so its bottom face is at z = -0.049119 - 0.025.
+FOOT_SOLE = FootSole(length=0.327, width=0.233887, x=0.023, y=0.0, z=-0.074119, thickness=0.05)
 
 FOOT_LINKS = ("l_foot", "r_foot")  # index 0 = left, 1 = right (CONTRACTS.md)
 PELVIS_LINK = "pelvis"  # floating base
