@@ -221,7 +221,8 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=4)
     ap.add_argument("--step-length", type=float, default=0.4)
     ap.add_argument("--step-width", type=float, default=0.22)
-    ap.add_argument("--yaw-per-step", type=float, default=0.0, help="a curved path turning this much a step [rad]")
+    ap.add_argument("--yaw-per-step", type=float, default=0.0,
+                    help="a curved path turning this much a step [rad]")
     ap.add_argument("--period", type=float, default=0.8)
     ap.add_argument("--double-support", type=float, default=None,
                     help="[s] (default 0.15, with --long-step-options the long steps' value)")
