@@ -3,12 +3,14 @@
 Definitions (docs/CONTRACTS.md): `fell` -- a body other than the feet touched the terrain, or the
 pelvis came within 0.55 m of the ground beneath it; `steps_completed` -- touchdowns within 5 cm
 (horizontal) of the planned foothold (the foothold: the sole centre 0.1 s after contact onset, once
-the foot has rolled flat); `distance_m` -- the pelvis's horizontal displacement from
-start to end; `avg_speed_mps` -- that distance over the time from the first lift-off to the last
-touchdown; RMSEs over the whole walk, desired from the plan (as the controller reports it) and
-actual from ground truth. The estimator's position RMSE is relative to the start (its initial error
-removed, issue 6; the absolute one is estimator_pos_rmse_abs_m), its velocity RMSE absolute, both
-for the pelvis in the world frame.
+the foot has rolled flat; a touchdown the foot does not stay on, or that the log ends before, is
+none); `distance_m` -- the pelvis's horizontal displacement from start to end; `avg_speed_mps` --
+the pelvis's displacement from the first lift-off to the last touchdown over that time (none for a
+run that fell); `max_step_length_m` -- the largest advance between consecutive footholds of the two
+feet along their mean heading; RMSEs over the whole walk, desired from the plan (as the controller
+reports it) and actual from ground truth. The estimator's position RMSE is relative to the start
+(its initial error removed, issue 6; the absolute one is estimator_pos_rmse_abs_m), its velocity
+RMSE absolute, both for the pelvis in the world frame.
 """
 
 from __future__ import annotations
@@ -141,9 +143,10 @@ MIN_AIR_S = 0.05  # a contact gap shorter than this is a scuff within one stance
 
 
 def _touchdowns(d: LogData):
-    """(time, foot, foothold) of every touchdown and (time, foot) of every lift-off, from ground
-    truth contact. The foothold is the sole centre SETTLE_S after contact onset: a heel strike first
-    touches with the foot still pitched, the foot then rolls flat onto its foothold."""
+    """(time, foot, foothold, settle tick) of every touchdown and (time, foot) of every lift-off,
+    from ground truth contact. The foothold is the sole centre SETTLE_S after contact onset (a heel
+    strike first touches with the foot still pitched, the foot then rolls flat onto its foothold);
+    a touchdown whose foot is not in contact then, or that the log ends before, is not counted."""
     downs, ups = [], []
     c = np.asarray(d.contact, dtype=bool)
     feet = np.asarray(d.feet)
@@ -156,8 +159,11 @@ def _touchdowns(d: LogData):
             elif c[k, f] and not c[k - 1, f] and k_up is not None:
                 if t[k] - t[k_up] >= MIN_AIR_S:
                     ups.append((t[k_up], f))
-                    k_s = min(int(np.searchsorted(t, t[k] + SETTLE_S)), len(t) - 1)
-                    downs.append((t[k], f, feet[k_s, f]))
+                    # a touchdown counts once the foot is still (or again) in contact SETTLE_S later
+                    # within the log: a touch in the log's last ticks, or a bounce, is not a foothold
+                    k_s = int(np.searchsorted(t, t[k] + SETTLE_S))
+                    if k_s < len(t) and c[k_s, f]:
+                        downs.append((t[k], f, feet[k_s, f], k_s))
                 k_up = None
     downs.sort(key=lambda e: e[0])
     ups.sort(key=lambda e: e[0])
@@ -284,24 +290,40 @@ def compute_report(d: LogData, scenario: str, terrain: str, state_source: str, w
     completed = 0
     for st in steps:
         target = np.asarray(st.p_world_sole[:2])
-        if any(f == st.foot and np.linalg.norm(p[:2] - target) <= FOOTHOLD_TOLERANCE_M for _, f, p in downs):
+        if any(f == st.foot and np.linalg.norm(p[:2] - target) <= FOOTHOLD_TOLERANCE_M
+               for _, f, p, _ in downs):
             completed += 1
     r["steps_completed"] = completed
-    if steps and downs and ups:
+    if steps and downs and ups and not r["fell"]:
+        # the pelvis's displacement over the walk (first lift-off to last touchdown) over its time
         t_first_up, t_last_down = ups[0][0], downs[-1][0]
         if t_last_down > t_first_up:
-            r["avg_speed_mps"] = r["distance_m"] / (t_last_down - t_first_up)
+            ka, kb = np.searchsorted(d.gt_t, [t_first_up, t_last_down])
+            kb = min(int(kb), len(pel) - 1)
+            walked = float(np.linalg.norm(pel[kb, :2] - pel[int(ka), :2]))
+            r["avg_speed_mps"] = walked / (t_last_down - t_first_up)
     if steps and len(downs) >= 1:
-        # step length: forward advance (along the pelvis heading) between consecutive footholds
-        holds = [(0.0, f, np.asarray(d.feet[0][f])) for f in (0, 1)] + downs
+        # step length: advance between consecutive footholds of the two feet, along the feet's mean
+        # heading (the yaws of the two soles then; the pelvis swings about it in a fast walk)
+        quat = d.feet_quat
+
+        def foot_yaw(k, f):
+            R = _quat_to_R(*quat[k][f])
+            return math.atan2(R[1, 0], R[0, 0])
+
+        holds = [(0.0, f, np.asarray(d.feet[0][f]), 0) for f in (0, 1)] + downs
         best = 0.0
         for i in range(2, len(holds)):
-            t, f, p = holds[i]
+            _, f, p, k = holds[i]
             prev = next((h for h in reversed(holds[:i]) if h[1] != f), None)
             if prev is None:
                 continue
-            k = min(np.searchsorted(d.gt_t, t), len(d.yaw) - 1)
-            heading = np.array([math.cos(d.yaw[k]), math.sin(d.yaw[k])])
+            if quat:
+                ya, yb = foot_yaw(k, f), foot_yaw(prev[3], prev[1])
+                yaw = math.atan2(math.sin(ya) + math.sin(yb), math.cos(ya) + math.cos(yb))
+            else:  # a log without foot orientations: the pelvis heading
+                yaw = d.yaw[min(k, len(d.yaw) - 1)]
+            heading = np.array([math.cos(yaw), math.sin(yaw)])
             best = max(best, float((p[:2] - prev[2][:2]) @ heading))
         r["max_step_length_m"] = best
 
