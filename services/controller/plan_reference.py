@@ -150,7 +150,7 @@ class PlanReference:
         support = c["support"]
         weight = None
         if support[0] and support[1]:
-            weight = _weight_share(p_com, kin.p_W_foot[0], kin.p_W_foot[1])
+            weight = weight_share(p_com, kin.p_W_foot[0], kin.p_W_foot[1])
         if c["t1"] - c["t0"] > 0:
             tau = min(max((tp - c["t0"]) / (c["t1"] - c["t0"]), 0.0), 1.0)
         else:
@@ -195,15 +195,4 @@ class PlanReference:
             toe_off=(bool(self.toe[k, 0]), bool(self.toe[k, 1])),
             liftoff_in_s=self.next_liftoff[k] - tp, replan_index=int(plan.replan_index),
             w_torso=np.asarray(w_t, dtype=float), wd_torso=np.asarray(wd_t, dtype=float))
-
-
-def _weight_share(p_com, p_left, p_right) -> float:
-    """references.weight_share on floats."""
-    (lx, ly, _), (rx, ry, _), (cx, cy, _) = p_left.tolist(), p_right.tolist(), p_com.tolist()
-    dx, dy = rx - lx, ry - ly
-    n2 = dx * dx + dy * dy
-    if n2 < 1e-9:
-        return 0.5
-    sh = ((cx - lx) * dx + (cy - ly) * dy) / n2
-    return min(max(1.0 - sh, 0.0), 1.0)
 

@@ -62,13 +62,15 @@ def mean_yaw(R_a: np.ndarray, R_b: np.ndarray) -> float:
 
 
 def weight_share(p_com: np.ndarray, p_left: np.ndarray, p_right: np.ndarray) -> float:
-    """Left-foot share of the weight from the COM's projection on the line between the soles."""
-    d = p_right[:2] - p_left[:2]
-    n2 = float(d @ d)
+    """Left-foot share of the weight from the COM's projection on the line between the soles
+    (on Python floats: it runs every double-support tick)."""
+    (lx, ly, _), (rx, ry, _), (cx, cy, _) = p_left.tolist(), p_right.tolist(), p_com.tolist()
+    dx, dy = rx - lx, ry - ly
+    n2 = dx * dx + dy * dy
     if n2 < 1e-9:
         return 0.5
-    s = float((p_com[:2] - p_left[:2]) @ d) / n2
-    return float(np.clip(1.0 - s, 0.0, 1.0))
+    s = ((cx - lx) * dx + (cy - ly) * dy) / n2
+    return min(max(1.0 - s, 0.0), 1.0)
 
 
 def _smooth(x: float) -> float:
