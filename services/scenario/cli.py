@@ -65,6 +65,13 @@ def run_one(name: str, args) -> dict:
     spec_fn = SCENARIOS.get(name)
     if spec_fn is None:
         raise ScenarioError(f"unknown scenario {name!r}; known: {', '.join(sorted(SCENARIOS))}")
+    for p in args.push:  # refuse a malformed push here, not in the sim's log after the stack started
+        from sim.core import Push
+
+        try:
+            Push.parse(p)
+        except ValueError as e:
+            raise ScenarioError(str(e)) from None
     sc = spec_fn(args)
     run_dir = new_run_dir(name)
     url = lcm_util.unique_test_url()

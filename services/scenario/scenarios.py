@@ -85,6 +85,22 @@ def _start_feet() -> tuple[tuple[float, float], tuple[float, float]]:
     return out[0], out[1]
 
 
+def _check_with_planner(msg, left, right) -> None:
+    """Refuse up front, with the planner's reason, a footstep plan the planner would refuse (its
+    default limits: reach, height change, crossing, timing), instead of a run that stands still."""
+    import numpy as np
+
+    from services.planner.config import PlannerConfig
+    from services.planner.core import FootstepError as PlannerRefusal
+    from services.planner.core import FootstepPlan, validate_footsteps
+
+    feet = np.array([[left[0], left[1], 0.0], [right[0], right[1], 0.0]])
+    try:
+        validate_footsteps(FootstepPlan.from_lcm(msg), 0, feet, PlannerConfig())
+    except PlannerRefusal as e:
+        raise ScenarioError(f"the planner refuses this footstep plan: {e}") from e
+
+
 def footstep_publisher(msg, repeat_s: float = 20.0):
     """on_started hook: publish the FOOTSTEP_PLAN every 0.2 s of wall time until the planner has
     acknowledged it (PLANNER_STATUS footstep_plans >= 1) or repeat_s passes. The planner ignores
@@ -176,12 +192,16 @@ def _walk(description: str, d: WalkDefaults):
         W = args.step_width or d.step_width
         period = args.period or d.period
         left, right = _start_feet()
-        if terrain_name == "flat" and d.yaw_per_step:
-            steps = curved(n, L, d.yaw_per_step, W, start_x=left[0])
-        elif terrain_name == "flat":
-            first = None if d.first_step is None else min(d.first_step, L)
-            steps = straight(n, L, W, start_x=left[0], final_advance=min(d.final_advance, L),
-                             first_step=first)
+        if terrain_name == "flat":
+            try:
+                if d.yaw_per_step:
+                    steps = curved(n, L, d.yaw_per_step, W, start_x=left[0])
+                else:
+                    first = None if d.first_step is None else min(d.first_step, L)
+                    steps = straight(n, L, W, start_x=left[0], final_advance=min(d.final_advance, L),
+                                     first_step=first)
+            except FootstepError as e:
+                raise ScenarioError(f"footsteps refused: {e}") from e
         else:
             terrain = make_terrain(terrain_name, **opts)
             goal = d.goal_x if d.goal_x is not None else _default_goal(terrain_name, opts)
@@ -193,6 +213,7 @@ def _walk(description: str, d: WalkDefaults):
             if args.steps:
                 steps = steps[: args.steps]
         msg = to_lcm(steps, int(WALK_START_S * 1e6), 1, period, d.double_support, d.torso_pitch, d.heel_toe)
+        _check_with_planner(msg, left, right)
         duration = args.duration or (WALK_START_S + 0.8 + len(steps) * period + 2.0)
         sim_args = _terrain_sim_args(terrain_name, opts)
         if d.push_mid_stride and not args.push:

@@ -1,0 +1,22 @@
+"""Bad input on the scenario command is refused before any process starts, with its reason."""
+
+from __future__ import annotations
+
+import pytest
+
+from services.scenario import cli
+
+
+@pytest.mark.parametrize("argv,reason", [
+    (["flat", "--push", "garbage"], "push 'garbage': expected 'T:FX,FY,FZ:DURATION'"),
+    (["flat", "--step-length", "3"], "the planner refuses this footstep plan: footstep 0: too long"),
+    (["flat", "--step-length", "-1"], "footsteps refused: step length -1.0"),
+    (["turn", "--step-length", "0.35", "--steps", "4", "--push", "1:0,0,0:-1"], "duration > 0 s"),
+])
+def test_refused_up_front_with_the_reason(argv, reason, capsys, monkeypatch):
+    started = []
+    monkeypatch.setattr(cli, "run_stack", lambda *a, **k: started.append(a))  # no stack may start
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert reason in err, err
+    assert not started
