@@ -110,6 +110,7 @@ def run_one(name: str, args) -> dict:
     r = report_mod.compute_report(data, name, sc.terrain, sc.state_source, res.wall_time_s, str(res.lcm_log),
                                   [str(p) for p in plots])  # fmt: skip
     r["returncodes"] = res.returncodes
+    r["services_exited_early"] = {k: {"exit_code": c, "wall_s": w} for k, (c, w) in res.exited_early.items()}
     r["cpu_s"] = {k: round(v, 2) for k, v in sorted(res.cpu_s.items())}  # per process, from /proc
     r["cpu_share_late"] = {k: round(v, 3) for k, v in sorted(res.cpu_share_late.items())}
     report_mod.check_against_sim_summary(r, run_dir / "sim_summary.json", len(data.gt_t))
@@ -165,6 +166,9 @@ def summary(r: dict) -> str:
     if r.get("cpu_share_late"):
         lines.append("  CPU s per wall s, second half of the run: " + ", ".join(
             f"{k} {v:.2f}" for k, v in r["cpu_share_late"].items()))
+    for name, e in (r.get("services_exited_early") or {}).items():
+        lines.append(f"  WARNING: service {name} ended {e['wall_s']:.1f} s into the run (exit code "
+                     f"{e['exit_code']}), before the sim finished")
     if r.get("ground_truth_missing"):
         lines.append(f"  WARNING: {r['ground_truth_missing']} ground-truth ticks missing from the log "
                      "(numbers from the log are incomplete)")

@@ -96,6 +96,9 @@ class RunResult:
     cpu_s: dict[str, float] = field(default_factory=dict)  # CPU time (user + system) per process [s]
     # CPU seconds per wall second of each process over the second half of the run (start-up excluded)
     cpu_share_late: dict[str, float] = field(default_factory=dict)
+    # services that ended before the sim did (killed, or exited by themselves): name -> (exit code,
+    # wall seconds into the run); the runner stops the others only after the sim has finished
+    exited_early: dict[str, tuple[int, float]] = field(default_factory=dict)
 
 
 def new_run_dir(name: str, base: Path | None = None) -> Path:
@@ -215,11 +218,12 @@ def run_stack(
                 print(f"scenario: wall-clock timeout {timeout_s:.0f} s, stopping", file=sys.stderr)
                 break
             for name, p in running.items():
-                if name != sim_name and p.poll() is not None and p.returncode not in (0, -15):
-                    print(
-                        f"scenario: service {name} exited with code {p.returncode}; see {run_dir}/{name}.log",
-                        file=sys.stderr,
-                    )
+                if name == sim_name or p.poll() is None or name in result.exited_early:
+                    continue
+                result.exited_early[name] = (p.returncode, round(time.monotonic() - t0, 2))
+                print(f"scenario: service {name} ended during the run (exit code {p.returncode}); "
+                      f"see {run_dir}/{name}.log", file=sys.stderr)
+                if p.returncode not in (0, -15):
                     _tail(run_dir / f"{name}.log")
                     raise RuntimeError(f"service {name} died (exit {p.returncode})")
             time.sleep(0.1)

@@ -31,3 +31,18 @@ def test_apply_sched_places_a_process_or_says_why_not():
     finally:
         p.kill()
         p.wait()
+
+
+def test_a_service_that_ends_during_the_run_is_reported(tmp_path):
+    """A service killed (SIGTERM) before the sim finished used to read like the normal stop."""
+    from services.common import lcm_util
+    from services.scenario.runner import ProcSpec, run_stack
+
+    procs = [ProcSpec("planner", ["tests.scenario.fake_proc", "0.5", "term"]),
+             ProcSpec("estimator", ["tests.scenario.fake_proc", "10"]),
+             ProcSpec("sim", ["tests.scenario.fake_proc", "2.0"], is_sim=True)]
+    res = run_stack(procs, tmp_path, lcm_util.unique_test_url(), 2.0, 30.0, progress=False, sched=False)
+    assert set(res.exited_early) == {"planner"}
+    code, wall_s = res.exited_early["planner"]
+    assert code == -15 and 0.4 < wall_s < 2.5
+    assert res.returncodes["estimator"] == -15  # stopped by the runner after the sim: not "early"
