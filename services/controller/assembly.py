@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.controller import tasks
+from services.controller import kernels, tasks
 from services.controller.contact import FREE_PITCH, HOLD, TOE, FootDecision
 from services.controller.formulation import IdProblem
 from services.controller.references import TickReference
@@ -192,21 +192,31 @@ class JointSpace:
         self.wq_diag = wq
         self.qdd_star = np.zeros(nv)
         self._tmp = np.zeros(nv - 6)
+        self.compiled = False  # kernels.posture_targets instead of the numpy form (Assembly sets it)
 
     def write(self, t: Tick) -> tuple[np.ndarray, np.ndarray]:
         """(qdd*, wq_diag) of this tick."""
         g = self.g
         qj, vj = t.q[7:], t.v[6:]
         qs, tmp = self.qdd_star[6:], self._tmp
-        np.subtract(self.q_nom, qj, out=tmp)
-        np.multiply(self.kp, tmp, out=qs)
-        np.multiply(g.kd_posture, vj, out=tmp)
-        qs -= tmp
         # The push-back is active where the normalised position s is within the margin of a limit
         # (the test of tasks.joint_limit_acc, evaluated in full only then).
-        np.subtract(qj, self.q_lo, out=tmp)
-        tmp /= self.q_range
-        if tmp.min() >= g.joint_limit_margin and tmp.max() <= 1.0 - g.joint_limit_margin:
+        near = None
+        if self.compiled:
+            try:
+                near = kernels.posture_targets(t.q, t.v, self.q_nom, self.kp, g.kd_posture, self.q_lo,
+                                               self.q_range, g.joint_limit_margin, qs)
+            except TypeError:  # arrays of another type than compiled for (read-only, other dtype)
+                near = None
+        if near is None:
+            np.subtract(self.q_nom, qj, out=tmp)
+            np.multiply(self.kp, tmp, out=qs)
+            np.multiply(g.kd_posture, vj, out=tmp)
+            qs -= tmp
+            np.subtract(qj, self.q_lo, out=tmp)
+            tmp /= self.q_range
+            near = tmp.min() < g.joint_limit_margin or tmp.max() > 1.0 - g.joint_limit_margin
+        if not near:
             return self.qdd_star, self.wq_diag
         push, active = tasks.joint_limit_acc(qj, self.q_lo, self.q_upper, g.joint_limit_gain,
                                              g.joint_limit_margin, g.joint_limit_max_acc)
@@ -385,6 +395,7 @@ class Assembly:
         self.feet = [FootMotion(i, w2, g, cfg.contact.late_reach_velocity) for i in range(2)]
         self.acceleration_tasks = [ComAcceleration(w2), TorsoOrientation(w2, g), *self.feet]
         self.joint_space = JointSpace(robot, w2, g)
+        self.joint_space.compiled = cfg.solver.compiled
         self.wrench_tasks = [CentroidalForce(w2, robot.mass), CentroidalTorque(w2, g), CenterOfPressure(w2),
                              WeightDistribution(w2)]
         self.wrench_reg = WrenchRegularisation(w2)

@@ -14,6 +14,9 @@
   multipliers), so the active-set solver is only needed on ticks where an inequality binds.
   `solve_equality_kkt_reference` is the same problem as one dense KKT system in numpy.
 * `split_reduced`: the torques of a reduced-form solution and the equations-of-motion residual.
+* `posture_targets`: assembly.JointSpace's posture target qdd_j* = kp (q_nom - q) - kd v and the
+  test whether a joint is within the push-back margin of a limit, in one pass (the same operations
+  per element as its numpy form, so the same numbers bit for bit).
 """
 
 from __future__ import annotations
@@ -210,6 +213,22 @@ def split_reduced(M, h, Jc, x, tau):
     return np.sqrt(n_r) / (np.sqrt(n_Mq) + np.sqrt(n_h) + np.sqrt(n_JF) + 1.0)
 
 
+@njit(cache=True)
+def posture_targets(q, v, q_nom, kp, kd, q_lo, q_range, margin, qs):
+    """qs[j] = kp[j] (q_nom[j] - q[7 + j]) - kd v[6 + j] for the joints; True if some joint's
+    normalised position (q - q_lo) / q_range is below margin or above 1 - margin."""
+    near = False
+    for j in range(qs.shape[0]):
+        qj = q[7 + j]
+        a = kp[j] * (q_nom[j] - qj)
+        b = kd * v[6 + j]
+        qs[j] = a - b
+        s = (qj - q_lo[j]) / q_range[j]
+        if s < margin or s > 1.0 - margin:
+            near = True
+    return near
+
+
 def solve_equality_kkt_reference(H, g, A, lo, n_eq) -> np.ndarray:
     """The same equality-constrained optimum as one dense KKT system [H A_eq'; A_eq 0] (numpy)."""
     n = H.shape[0]
@@ -240,8 +259,12 @@ def warm_up() -> None:
                   np.ones(na), C_F, -np.ones(r), np.ones(r), H, g, A, lo, up)  # fmt: skip
     solve_equality_kkt(H, g, A, lo, up, 6, np.zeros(n), 1e-9)
     split_reduced(M, np.zeros(nv), Jc, np.zeros(n), np.zeros(na))
+    nj = 30
+    posture_targets(np.zeros(nj + 7), np.zeros(nj + 6), np.zeros(nj), np.ones(nj), 1.0, np.zeros(nj),
+                    np.ones(nj), 0.05, np.zeros(nj))
     # No compilation at 1 kHz: a call with another signature raises (the controller then falls back
     # and reports it) instead of stalling the loop for seconds.
     build_reduced.disable_compile()
     solve_equality_kkt.disable_compile()
     split_reduced.disable_compile()
+    posture_targets.disable_compile()

@@ -94,3 +94,38 @@ def test_controller_with_the_equality_fast_path_gives_the_reference_torques(robo
         np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=1e-6)
         ref.tau_prev, ref.F_prev[:] = fast.tau_prev.copy(), fast.F_prev  # the same history
     assert fast.kkt_ticks > 0
+
+
+def test_compiled_posture_targets_equal_the_numpy_joint_space_bit_for_bit(robot):
+    """assembly.JointSpace with kernels.posture_targets and with its numpy form: the same qdd*, the
+    same push-back decision, on random postures, some with a joint inside the limit margin."""
+    from services.common.state import RobotState
+    from services.controller.assembly import Tick
+
+    from .conftest import make_controller
+
+    c = make_controller(robot)
+    js = c.assembly.joint_space
+    rng = np.random.default_rng(7)
+    near_seen = 0
+    for k in range(200):
+        q = robot.q_nominal.copy()
+        q[7:] += 0.1 * rng.standard_normal(robot.na)
+        if k % 3 == 0:  # one joint within the margin of its lower push-back limit
+            j = int(rng.integers(robot.na))
+            q[7 + j] = js.q_lo[j] + 0.01 * js.q_range[j]
+        v = rng.standard_normal(robot.nv)
+        t = Tick(c.kin)
+        t.q, t.v = RobotState(0, 0, q, v).q, v
+        g = c.cfg.gains  # the kernel takes these arrays as they are (no silent numpy fallback)
+        kernels.posture_targets(t.q, t.v, js.q_nom, js.kp, g.kd_posture, js.q_lo, js.q_range,
+                                g.joint_limit_margin, np.zeros(robot.na))
+        out = []
+        for compiled in (True, False):
+            js.compiled = compiled
+            qs, wq = js.write(t)
+            out.append((qs.copy(), wq.copy()))
+        np.testing.assert_array_equal(out[0][0], out[1][0])
+        np.testing.assert_array_equal(out[0][1], out[1][1])
+        near_seen += not np.array_equal(out[0][1], js.wq_diag)
+    assert near_seen >= 50  # the push-back branch was exercised
