@@ -260,6 +260,7 @@ class CentroidalTorque:
 
     def __init__(self, w2, gains):
         self.w, self.kd = w2.w_comTau, gains.kd_angular_momentum
+        self.compiled = False  # kernels.centroidal_torque_rows instead of the numpy form (Assembly sets it)
 
     def max_rows(self, nc: int) -> int:
         return 3 if nc else 0
@@ -268,6 +269,13 @@ class CentroidalTorque:
         if not t.contacts:
             return 0
         kin = t.kin
+        if self.compiled:
+            try:
+                kernels.centroidal_torque_rows(kin.R_W_foot, kin.p_W_foot, kin.p_W_com, t.S["idx"], kin.k_com,
+                                               self.kd, self.w, A, b, w)
+                return 3
+            except TypeError:  # arrays of another type than compiled for: the numpy form below
+                pass
         c = kin.p_W_com
         for k, i in enumerate(t.contacts):
             R = kin.R_W_foot[i]
@@ -398,6 +406,7 @@ class Assembly:
         self.joint_space.compiled = cfg.solver.compiled
         self.wrench_tasks = [CentroidalForce(w2, robot.mass), CentroidalTorque(w2, g), CenterOfPressure(w2),
                              WeightDistribution(w2)]
+        self.wrench_tasks[1].compiled = cfg.solver.compiled
         self.wrench_reg = WrenchRegularisation(w2)
         self.torque_reg = TorqueRegularisation(w2, robot.na)
         self.wrench_limits = WrenchLimits(cfg.contact, d_lo, d_hi)
@@ -432,7 +441,8 @@ class Assembly:
         u_F = np.tile(lim.u1, nc)
         S = dict(C_F=C_F, pat=pat, l_F=np.tile(lim.l1, nc), u_F=u_F, u_F_tick=u_F.copy(),
                  A_F=np.zeros((kf, nF)), b_F=np.zeros(kf), w_F=np.zeros(kf),
-                 wF_diag=np.full(nF, self.wF_diag_value), F_star=np.zeros(nF), nF=nF, Jc=Jc, F_prev=Fp)
+                 wF_diag=np.full(nF, self.wF_diag_value), F_star=np.zeros(nF), nF=nF, Jc=Jc, F_prev=Fp,
+                 idx=np.array(contacts, dtype=np.int64))
         self._struct[contacts] = S
         return S
 

@@ -14,6 +14,8 @@
   multipliers), so the active-set solver is only needed on ticks where an inequality binds.
   `solve_equality_kkt_reference` is the same problem as one dense KKT system in numpy.
 * `split_reduced`: the torques of a reduced-form solution and the equations-of-motion residual.
+* `centroidal_torque_rows`: assembly.CentroidalTorque's rows (tasks.skew_times's products in its
+  order, bit for bit).
 * `posture_targets`: assembly.JointSpace's posture target qdd_j* = kp (q_nom - q) - kd v and the
   test whether a joint is within the push-back margin of a limit, in one pass (the same operations
   per element as its numpy form, so the same numbers bit for bit).
@@ -214,6 +216,31 @@ def split_reduced(M, h, Jc, x, tau):
 
 
 @njit(cache=True)
+def centroidal_torque_rows(R_feet, p_feet, p_com, contacts, k_com, kd, weight, A, b, w):
+    """AcomTau (III-B.2) into A[0:3], b[0:3], w[0:3]: per contact k (foot i), the columns 6k..6k+2
+    are [p_i - x_com]x R_i and 6k+3..6k+5 are R_i; b = -kd k_com."""
+    for k in range(contacts.shape[0]):
+        i = contacts[k]
+        x = p_feet[i, 0] - p_com[0]
+        y = p_feet[i, 1] - p_com[1]
+        z = p_feet[i, 2] - p_com[2]
+        c6 = 6 * k
+        for j in range(3):
+            a0 = R_feet[i, 0, j]
+            b0 = R_feet[i, 1, j]
+            c0 = R_feet[i, 2, j]
+            A[0, c6 + j] = -z * b0 + y * c0
+            A[1, c6 + j] = z * a0 - x * c0
+            A[2, c6 + j] = -y * a0 + x * b0
+            A[0, c6 + 3 + j] = a0
+            A[1, c6 + 3 + j] = b0
+            A[2, c6 + 3 + j] = c0
+    for r in range(3):
+        b[r] = -kd * k_com[r]
+        w[r] = weight
+
+
+@njit(cache=True)
 def posture_targets(q, v, q_nom, kp, kd, q_lo, q_range, margin, qs):
     """qs[j] = kp[j] (q_nom[j] - q[7 + j]) - kd v[6 + j] for the joints; True if some joint's
     normalised position (q - q_lo) / q_range is below margin or above 1 - margin."""
@@ -259,6 +286,8 @@ def warm_up() -> None:
                   np.ones(na), C_F, -np.ones(r), np.ones(r), H, g, A, lo, up)  # fmt: skip
     solve_equality_kkt(H, g, A, lo, up, 6, np.zeros(n), 1e-9)
     split_reduced(M, np.zeros(nv), Jc, np.zeros(n), np.zeros(na))
+    centroidal_torque_rows(np.zeros((2, 3, 3)), np.zeros((2, 3)), np.zeros(3), np.zeros(2, dtype=np.int64),
+                           np.zeros(3), 1.0, 1.0, np.zeros((4, 12)), np.zeros(4), np.zeros(4))
     nj = 30
     posture_targets(np.zeros(nj + 7), np.zeros(nj + 6), np.zeros(nj), np.ones(nj), 1.0, np.zeros(nj),
                     np.ones(nj), 0.05, np.zeros(nj))
@@ -268,3 +297,4 @@ def warm_up() -> None:
     solve_equality_kkt.disable_compile()
     split_reduced.disable_compile()
     posture_targets.disable_compile()
+    centroidal_torque_rows.disable_compile()

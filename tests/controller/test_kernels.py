@@ -129,3 +129,33 @@ def test_compiled_posture_targets_equal_the_numpy_joint_space_bit_for_bit(robot)
         np.testing.assert_array_equal(out[0][1], out[1][1])
         near_seen += not np.array_equal(out[0][1], js.wq_diag)
     assert near_seen >= 50  # the push-back branch was exercised
+
+
+def test_compiled_centroidal_torque_rows_equal_the_numpy_task_bit_for_bit(robot):
+    """assembly.CentroidalTorque with kernels.centroidal_torque_rows and with its numpy form
+    (tasks.skew_times): the same rows, in single and double support, on moving states."""
+    from services.controller.assembly import CONTACT_IDX
+
+    from .conftest import make_controller, nominal_state
+
+    c = make_controller(robot)
+    task = c.assembly.wrench_tasks[1]
+    rng = np.random.default_rng(3)
+    t = c.assembly.tick
+    for _ in range(30):
+        st = nominal_state(robot, dq=0.05 * rng.standard_normal(30), v=0.3 * rng.standard_normal(36))
+        c.kin.update(st.q, st.v)
+        for flags in ((True, True), (True, False), (False, True)):
+            t.contacts = CONTACT_IDX[flags]
+            t.S = c.assembly.structure(t.contacts, c.F_prev)
+            kin = c.kin
+            kernels.centroidal_torque_rows(kin.R_W_foot, kin.p_W_foot, kin.p_W_com, t.S["idx"], kin.k_com,
+                                           task.kd, task.w, np.zeros((3, 12)), np.zeros(3), np.zeros(3))
+            out = []
+            for compiled in (True, False):
+                task.compiled = compiled
+                A, b, w = np.zeros((3, 6 * len(t.contacts))), np.zeros(3), np.zeros(3)
+                assert task.write(t, A, b, w) == 3
+                out.append((A, b, w))
+            for x, y in zip(out[0], out[1], strict=True):
+                np.testing.assert_array_equal(x, y)
