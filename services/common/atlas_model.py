@@ -89,8 +89,13 @@ class Link:
 
     def inertia_matrix(self) -> np.ndarray:
         """3x3 inertia tensor about the COM [kg m^2]."""
-        ixx, ixy, ixz, iyy, iyz, izz = self.inertia
-        return np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+        return _inertia_matrix(self.inertia)
+
+
+def _inertia_matrix(inertia) -> np.ndarray:
+    """(ixx, ixy, ixz, iyy, iyz, izz) -> the symmetric 3x3 tensor."""
+    ixx, ixy, ixz, iyy, iyz, izz = inertia
+    return np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
 
 
 @dataclass(frozen=True)
@@ -571,8 +576,7 @@ def perturbed_links(err: ModelError) -> tuple[tuple[Link, ...], dict]:
             m_new = mass + mp
             c_new = (mass * np.asarray(com) + mp * p) / m_new
             # inertia about the new COM: the link's and the payload's (a 0.1 m cube), parallel axes
-            I = Link(link.name, mass, com, inertia, (), link.colour).inertia_matrix()
-            I = I + np.eye(3) * mp * 0.1**2 / 6.0
+            I = _inertia_matrix(inertia) + np.eye(3) * mp * 0.1**2 / 6.0
             for m_k, c_k in ((mass, np.asarray(com)), (mp, p)):
                 r = c_k - c_new
                 I = I + m_k * (float(r @ r) * np.eye(3) - np.outer(r, r))

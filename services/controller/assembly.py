@@ -172,7 +172,7 @@ class JointSpace:
 
     name = "joint_space"
 
-    def __init__(self, robot, w2, gains):
+    def __init__(self, robot, w2, gains, compiled: bool = False):
         nv = robot.nv
         legs = robot.leg_joint_mask(0) | robot.leg_joint_mask(1)
         self.g, self.w_limit = gains, w2.w_joint_limit
@@ -192,7 +192,7 @@ class JointSpace:
         self.wq_diag = wq
         self.qdd_star = np.zeros(nv)
         self._tmp = np.zeros(nv - 6)
-        self.compiled = False  # kernels.posture_targets instead of the numpy form (Assembly sets it)
+        self.compiled = compiled  # kernels.posture_targets instead of the numpy form
 
     def write(self, t: Tick) -> tuple[np.ndarray, np.ndarray]:
         """(qdd*, wq_diag) of this tick."""
@@ -258,9 +258,9 @@ class CentroidalTorque:
 
     name = "centroidal_torque"
 
-    def __init__(self, w2, gains):
+    def __init__(self, w2, gains, compiled: bool = False):
         self.w, self.kd = w2.w_comTau, gains.kd_angular_momentum
-        self.compiled = False  # kernels.centroidal_torque_rows instead of the numpy form (Assembly sets it)
+        self.compiled = compiled  # kernels.centroidal_torque_rows instead of the numpy form
 
     def max_rows(self, nc: int) -> int:
         return 3 if nc else 0
@@ -402,11 +402,9 @@ class Assembly:
         self.tick = Tick(kin)
         self.feet = [FootMotion(i, w2, g, cfg.contact.late_reach_velocity) for i in range(2)]
         self.acceleration_tasks = [ComAcceleration(w2), TorsoOrientation(w2, g), *self.feet]
-        self.joint_space = JointSpace(robot, w2, g)
-        self.joint_space.compiled = cfg.solver.compiled
-        self.wrench_tasks = [CentroidalForce(w2, robot.mass), CentroidalTorque(w2, g), CenterOfPressure(w2),
-                             WeightDistribution(w2)]
-        self.wrench_tasks[1].compiled = cfg.solver.compiled
+        self.joint_space = JointSpace(robot, w2, g, cfg.solver.compiled)
+        self.wrench_tasks = [CentroidalForce(w2, robot.mass), CentroidalTorque(w2, g, cfg.solver.compiled),
+                             CenterOfPressure(w2), WeightDistribution(w2)]
         self.wrench_reg = WrenchRegularisation(w2)
         self.torque_reg = TorqueRegularisation(w2, robot.na)
         self.wrench_limits = WrenchLimits(cfg.contact, d_lo, d_hi)

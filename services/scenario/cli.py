@@ -65,9 +65,9 @@ def run_one(name: str, args) -> dict:
     spec_fn = SCENARIOS.get(name)
     if spec_fn is None:
         raise ScenarioError(f"unknown scenario {name!r}; known: {', '.join(sorted(SCENARIOS))}")
-    for p in args.push:  # refuse a malformed push here, not in the sim's log after the stack started
-        from sim.core import Push
+    from sim.core import Push
 
+    for p in args.push:  # refuse a malformed push here, not in the sim's log after the stack started
         try:
             Push.parse(p)
         except ValueError as e:
