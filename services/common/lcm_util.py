@@ -52,9 +52,16 @@ def resolve_url(url: str | None = None) -> str:
 
 
 def make_lcm(url: str | None = None):
+    """An lcm.LCM on the URL; in a fault run ($ATLAS_LINK_FAULTS set) wrapped by services.common.lossy."""
     import lcm
 
-    return lcm.LCM(resolve_url(url))
+    url = resolve_url(url)
+    lc = lcm.LCM(url)
+    if os.environ.get("ATLAS_LINK_FAULTS"):
+        from services.common import lossy
+
+        lc = lossy.wrap_from_env(lc, url)
+    return lc
 
 
 def unique_test_url(seed: int | None = None) -> str:

@@ -149,6 +149,17 @@ def encode_status(st: Status) -> bytes:
         *st.p_world_swing_desired[:3])
 
 
+def plan_is_finite(plan) -> bool:
+    """Every number of a WalkingPlan finite (a corrupt message can decode into NaN / inf)."""
+    for obj in (plan, *plan.phases):
+        for v in vars(obj).values():
+            if isinstance(v, float) and not np.isfinite(v):
+                return False
+            if isinstance(v, np.ndarray) and v.dtype.kind == "f" and not np.isfinite(v).all():
+                return False
+    return True
+
+
 def balance_target(args) -> BalanceTarget:
     foot = {"none": -1, "left": 0, "right": 1}[args.one_foot]
     return BalanceTarget(sway_lateral_m=args.sway_lateral_m, sway_vertical_m=args.sway_vertical_m,
@@ -161,7 +172,7 @@ class ControllerNode:
 
     def __init__(self, lc, controller: Controller, state_source: str, mode: str, target: BalanceTarget,
                  state_channel: str | None = None, lockstep_plan: bool = False, plan_wait_s: float = 2.0,
-                 newest_only: bool = False):
+                 newest_only: bool = False, watchdog=None):
         from atlas_lcm import footstep_plan_t, ground_truth_t, robot_state_t, walking_plan_t
 
         self.lc = lc
@@ -172,6 +183,7 @@ class ControllerNode:
         self._latest: tuple | None = None
         self.stale_skipped = 0
         self._last_answer: tuple | None = None  # (state bytes, status bytes, command bytes)
+        self.ctrl_tick = -1  # tick of the last state answered
         self.repeated_states = 0  # identical states answered again without a step
         self.mode = mode
         self.target = target
@@ -197,6 +209,33 @@ class ControllerNode:
             lc.subscribe(lcm_util.WALKING_PLAN, self.on_plan)
         if self.lockstep_plan:
             lc.subscribe(lcm_util.FOOTSTEP_PLAN, self.on_footstep_plan)
+        # link faults (services/controller/watchdog.py): the sensors' tick as the clock
+        self.watchdog = watchdog
+        self._last_cmd: Command | None = None
+        if watchdog is not None:
+            lc.subscribe(lcm_util.SENSORS, self.on_sensors)
+
+    def on_sensors(self, channel, data):
+        tick = self.watchdog.on_sensors(data, time.monotonic())
+        if tick is not None:
+            self._answer_without_state(tick)
+
+    def _answer_without_state(self, tick: int) -> None:
+        tau, kp, kd, q_d, v_d, source = self.watchdog.fallback(tick, self._last_cmd)
+        data = lcm_util.joint_command_msg(tick * 1000, tick, tau, kp, kd, q_d, v_d, source).encode()
+        self.lc.publish(lcm_util.COMMAND, data)
+        self.watchdog.on_command(tick, data, time.monotonic())
+
+    def poll_watchdog(self) -> None:
+        action = self.watchdog.poll(time.monotonic()) if self.watchdog is not None else None
+        if action is None:
+            return
+        if action[0] == "answer":
+            log.warning("no state for tick %d within %.3f s: holding, then damping, until states come again",
+                        action[1], self.watchdog.timeout_s)
+            self._answer_without_state(action[1])
+        else:
+            self.lc.publish(lcm_util.COMMAND, self.watchdog.last_command)
 
     def on_footstep_plan(self, channel, data):
         try:
@@ -238,6 +277,9 @@ class ControllerNode:
         except Exception as e:  # noqa: BLE001 - a bad plan must not stop the 1 kHz loop
             self.rejects.reject("bad_plan", str(e))
             return
+        if not plan_is_finite(plan):
+            self.rejects.reject("nonfinite_plan", f"plan {plan.replan_index}")
+            return
         if plan.status != 0:
             log.warning("walking plan %d refused (%s): keeping the previous plan", plan.replan_index,
                         plan.status_reason)
@@ -254,6 +296,13 @@ class ControllerNode:
             self._release()
 
     def on_state(self, channel, data):
+        if self.watchdog is not None:
+            try:  # a state is never ahead of the sensors: a corrupt tick field does not count
+                tick = struct.unpack_from(">q", data, 16)[0]
+            except struct.error:
+                tick = -1
+            if 0 <= tick <= max(self.watchdog.sensor_tick, 0):
+                self.watchdog.on_state(tick)
         if self.awaited_utime is not None:
             self.held.append((channel, data))
             return
@@ -279,6 +328,8 @@ class ControllerNode:
             self.repeated_states += 1
             self.lc.publish(lcm_util.CONTROLLER_STATUS, self._last_answer[1])
             self.lc.publish(lcm_util.COMMAND, self._last_answer[2])
+            if self.watchdog is not None:
+                self.watchdog.on_command(self.ctrl_tick, self._last_answer[2], time.monotonic())
             return
         try:
             st = decode_state(data, self.state_source == "ground_truth")
@@ -301,6 +352,9 @@ class ControllerNode:
         self.lc.publish(lcm_util.COMMAND, cmd_bytes)
         self._last_answer = (bytes(data), status_bytes, cmd_bytes)
         self.ticks += 1
+        self.ctrl_tick, self._last_cmd = st.tick, cmd
+        if self.watchdog is not None:
+            self.watchdog.on_command(st.tick, cmd_bytes, time.monotonic())
         if self.lockstep_plan and status.qp_status != 1:
             if (self.walk_start_utime is not None and not self.walk_started
                     and st.utime >= self.walk_start_utime):
@@ -335,6 +389,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="override a ControllerConfig field, e.g. --set contact.toe_off_free_pitch=true")
     ap.add_argument("--realtime", action="store_true",
                     help="answer only the newest queued state (older ones are skipped and counted)")
+    ap.add_argument("--state-timeout-s", type=float, default=0.0,
+                    help="link watchdog (docs/FAULTS.md), 0 = off: subscribe ATLAS_SENSORS; a sensor tick "
+                         "without a state for this long (wall clock, lockstep) or 5 ticks (real time) is "
+                         "answered with the held command, then joint damping; an unanswered command is "
+                         "sent again after this long (lockstep)")
     ap.add_argument("--log-level", default="INFO")
     return ap
 
@@ -368,19 +427,26 @@ def main(argv=None) -> int:
     cfg = load_config(args.config, **sections)
     ctrl = Controller(cfg)
     lc = lcm_util.make_lcm(args.lcm_url)
+    watchdog = None
+    if args.state_timeout_s > 0:
+        from services.controller.watchdog import LinkWatchdog
+
+        watchdog = LinkWatchdog(args.state_timeout_s, args.realtime)
     node = ControllerNode(lc, ctrl, args.state, args.mode, balance_target(args),
                           lockstep_plan=args.lockstep_plan, plan_wait_s=args.plan_wait_s,
-                          newest_only=args.realtime)
+                          newest_only=args.realtime, watchdog=watchdog)
     log.info("QP controller (%s, %s form) on %s, state from %s, mode %s", cfg.solver.name, cfg.solver.form,
              lcm_util.resolve_url(args.lcm_url), node.state_channel, args.mode)
     channels = [node.state_channel] + ([lcm_util.WALKING_PLAN] if args.mode == "walk" else [])
     channels += [lcm_util.FOOTSTEP_PLAN] if node.lockstep_plan else []
+    channels += [lcm_util.SENSORS] if watchdog is not None else []
     lcm_util.receive_only(lc, args.lcm_url, channels, log)
     lcm_util.realtime_process_setup(log)
 
     def idle():
         node.poll()
         node.flush()
+        node.poll_watchdog()
 
     lcm_util.spin(lc, 10, on_idle=idle, drain=args.realtime)
     log.info("answered %d states (%d repeated ones again), %d fallbacks, %d rejected, %d stale skipped",
@@ -389,4 +455,22 @@ def main(argv=None) -> int:
         log.info("waited for %d plans, %d timeouts", node.plan_waits, node.plan_wait_timeouts)
     if node.rejects.total:
         log.warning("rejected messages: %s", dict(node.rejects.counts))
+    write_counters(node, ctrl)
     return 0
+
+
+def write_counters(node: ControllerNode, ctrl: Controller) -> None:
+    """The node's counters at exit into $ATLAS_COUNTERS_DIR/controller.json (the scenario report's)."""
+    import json
+    import os
+    from pathlib import Path
+
+    out = os.environ.get("ATLAS_COUNTERS_DIR")
+    if not out:
+        return
+    c = {"states_answered": node.ticks, "fallbacks": ctrl.fallback_count,
+         "rejected_states": ctrl.rejected_count, "plan_wait_timeouts": node.plan_wait_timeouts,
+         **{f"rejected_{k}": v for k, v in node.rejects.counts.items()}}
+    if node.watchdog is not None:
+        c.update(node.watchdog.counters)
+    Path(out, "controller.json").write_text(json.dumps(c))

@@ -38,6 +38,11 @@ def common_parser(prog: str) -> argparse.ArgumentParser:
     ap.add_argument("--stair-run", type=float, default=None, help="[m]")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--push", action="append", default=[], help="T:FX,FY,FZ:DURATION (s, N, s); repeatable")
+    ap.add_argument("--fault", action="append", default=[], metavar="T:KIND[:ARGS]",
+                    help="inject a fault at sim time T (docs/FAULTS.md; repeatable): kill:SERVICE, "
+                         "restart:SERVICE[:DOWN_S], drop:CHANNEL:PERCENT[:DURATION_S], "
+                         "delay:CHANNEL:MS[:DURATION_S], corrupt:CHANNEL:N, nan_sensors:DURATION_S, "
+                         "freeze_imu:DURATION_S")
     ap.add_argument("--state", choices=["estimated", "ground_truth"], default=None,
                     help="state the controller and planner use (default estimated: the estimator service)")
     ap.add_argument("--realtime", action="store_true")
@@ -72,7 +77,18 @@ def run_one(name: str, args) -> dict:
             Push.parse(p)
         except ValueError as e:
             raise ScenarioError(str(e)) from None
+    from services.scenario import faults as faults_mod
+
+    for f in args.fault:  # the syntax before the scenario is built (that can take a second)
+        try:
+            faults_mod.parse(f)
+        except faults_mod.FaultError as e:
+            raise ScenarioError(str(e)) from None
     sc = spec_fn(args)
+    try:
+        faults = faults_mod.parse_all(args.fault, [p.name for p in sc.services])
+    except faults_mod.FaultError as e:
+        raise ScenarioError(str(e)) from None
     run_dir = new_run_dir(name)
     url = lcm_util.unique_test_url()
     if not args.quiet:
@@ -95,9 +111,15 @@ def run_one(name: str, args) -> dict:
     monitor = ProcSpec("monitor", ["services.monitor", "--out", str(run_dir / "timing_live.json")])
     procs = [ProcSpec("sim", sim_argv, is_sim=True), monitor] + sc.services
     timeout = args.timeout or max(120.0, sc.duration_s * 60.0)
+    extra_env = faults_mod.link_env(faults, args.seed)
+    (run_dir / "counters").mkdir()
+    extra_env["ATLAS_COUNTERS_DIR"] = str(run_dir / "counters")
+    if extra_env:
+        (run_dir / "link_faults").mkdir()
+        extra_env["ATLAS_LINK_FAULTS_STATS"] = str(run_dir / "link_faults")
     res = run_stack(
         procs, run_dir, url, sc.duration_s, timeout, on_started=sc.on_started, progress=not args.quiet,
-        sched=args.sched == "on" and args.realtime, pin=args.realtime,
+        sched=args.sched == "on" and args.realtime, pin=args.realtime, faults=faults, extra_env=extra_env,
     )
     data = report_mod.read_log(res.lcm_log)
     plots = []
@@ -114,6 +136,11 @@ def run_one(name: str, args) -> dict:
     r["cpu_s"] = {k: round(v, 2) for k, v in sorted(res.cpu_s.items())}  # per process, from /proc
     r["cpu_share_late"] = {k: round(v, 3) for k, v in sorted(res.cpu_share_late.items())}
     report_mod.check_against_sim_summary(r, run_dir / "sim_summary.json", len(data.gt_t))
+    r["interrupted"] = res.interrupted
+    r["faults"] = [faults_mod.describe(f) for f in faults]
+    r["fault_events"] = res.fault_events
+    r["link_faults_applied"] = faults_mod.read_link_stats(run_dir / "link_faults")
+    r["rejected"] = faults_mod.receiver_counters(data, r, run_dir / "counters")
     from services.monitor.node import _clean, summarize_log
 
     r["timing"] = summarize_log(res.lcm_log)  # the monitor's numbers from the logger's timestamps
@@ -132,7 +159,7 @@ def summary(r: dict) -> str:
     sim = r.get("sim_summary") or r.get("sim_counters") or {}
     lines = [
         f"scenario {r['scenario']} ({r['terrain']}, state {r['state_source']}): "
-        f"{'FELL' if r['fell'] else 'did not fall'}",
+        f"{'FELL' if r['fell'] else ('REFUSED its footsteps' if r.get('plans_refused') else 'did not fall')}",
         f"  sim {f(r['sim_time_s'], '{:.2f}')} s in {f(r['wall_time_s'], '{:.1f}')} s wall; "
         f"steps {r['steps_completed']}/{r['steps_planned']}; distance {f(r['distance_m'])} m; "
         f"speed {f(r['avg_speed_mps'])} m/s",
@@ -166,6 +193,15 @@ def summary(r: dict) -> str:
     if r.get("cpu_share_late"):
         lines.append("  CPU s per wall s, second half of the run: " + ", ".join(
             f"{k} {v:.2f}" for k, v in r["cpu_share_late"].items()))
+    for ev in r.get("fault_events") or ():
+        what = "killed" if ev["action"] == "kill" else "started again"
+        lines.append(f"  fault {ev['spec']}: {ev['service']} {what} at sim {ev['sim_s']:.2f} s")
+    if r.get("rejected"):
+        lines.append("  rejected / worked around: " + ", ".join(f"{k} {v}" for k, v in r["rejected"].items()))
+    for p in r.get("plans_refused") or ():
+        lines.append(f"  REFUSED: the planner refused footstep plan {p['plan_id']}: {p['reason']}")
+    if r.get("interrupted"):
+        lines.append("  INTERRUPTED (Ctrl-C): the numbers cover the run up to the interruption")
     for name, e in (r.get("services_exited_early") or {}).items():
         lines.append(f"  WARNING: service {name} ended {e['wall_s']:.1f} s into the run (exit code "
                      f"{e['exit_code']}), before the sim finished")
@@ -194,9 +230,16 @@ def main(argv=None) -> int:
         results.append(r)
         if "error" not in r or r.get("sim_time_s") is not None:
             print(summary(r))
+        for p in r.get("plans_refused") or ():
+            print(f"scenario {n}: error: planner refused footstep plan {p['plan_id']}: {p['reason']}",
+                  file=sys.stderr)
+        if r.get("interrupted"):
+            print(f"scenario {n}: interrupted; report {Path(r['lcm_log']).parent / 'report.json'}",
+                  file=sys.stderr)
+            return 130
     if args.name == "all":
         from services.scenario.table import write_table
 
         path = write_table(results)
         print(f"table: {path}")
-    return 0 if all(r.get("fell") is False for r in results) else 1
+    return 0 if all(r.get("fell") is False and not r.get("plans_refused") for r in results) else 1

@@ -70,6 +70,9 @@ class LogData:
     timing: list = field(default_factory=list)
     sim_status: list = field(default_factory=list)
     unknown_channels: dict = field(default_factory=lambda: defaultdict(int))
+    # messages that do not decode as their channel's type (a corrupt-link fault puts them on the wire)
+    undecodable: dict = field(default_factory=lambda: defaultdict(int))
+    planner_status: list = field(default_factory=list)
 
 
 def _quat_to_R(qx, qy, qz, qw) -> np.ndarray:
@@ -81,15 +84,7 @@ def _quat_to_R(qx, qy, qz, qw) -> np.ndarray:
 
 
 def read_log(path: str | Path) -> LogData:
-    from atlas_lcm import (
-        controller_status_t,
-        footstep_plan_t,
-        ground_truth_t,
-        robot_state_t,
-        service_status_t,
-        timing_report_t,
-        walking_plan_t,
-    )
+    from atlas_lcm import ground_truth_t
 
     d = LogData()
     offset = 0
@@ -97,6 +92,12 @@ def read_log(path: str | Path) -> LogData:
         for ev in read_events(path):  # raises LogError with the byte offset on a damaged log
             offset = ev.offset
             ch = ev.channel
+            if ch != lcm_util.GROUND_TRUTH:
+                try:
+                    _read_event(d, ch, ev.data)
+                except ValueError:  # counted, not fatal: the evaluation needs the ground truth only
+                    d.undecodable[ch] += 1
+                continue
             if ch == lcm_util.GROUND_TRUTH:
                 m = ground_truth_t.decode(ev.data)
                 if d.gt_tick and m.tick <= d.gt_tick[-1]:
@@ -116,26 +117,44 @@ def read_log(path: str | Path) -> LogData:
                 d.contact.append(m.foot_contact)
                 d.non_foot_contact.append(m.non_foot_contact)
                 d.pelvis_height.append(m.pelvis_height_above_ground_m)
-            elif ch == lcm_util.CONTROLLER_STATUS:
-                m = controller_status_t.decode(ev.data)
-                d.ctrl[m.sensor_tick] = m
-            elif ch == lcm_util.WALKING_PLAN:
-                d.plans.append(walking_plan_t.decode(ev.data))
-            elif ch == lcm_util.FOOTSTEP_PLAN:
-                d.footstep_plans.append(footstep_plan_t.decode(ev.data))
-            elif ch == lcm_util.STATE:
-                m = robot_state_t.decode(ev.data)
-                R = _quat_to_R(*m.q[3:7])
-                d.est[m.tick] = (np.asarray(m.q[0:3]), R @ np.asarray(m.v[0:3]))
-            elif ch == lcm_util.TIMING_REPORT:
-                d.timing.append(timing_report_t.decode(ev.data))
-            elif ch == lcm_util.SIM_STATUS:
-                d.sim_status.append(service_status_t.decode(ev.data))
-            elif ch not in (lcm_util.SENSORS, lcm_util.COMMAND):
-                d.unknown_channels[ch] += 1
-    except ValueError as e:  # a message that does not decode as its channel's type
+    except ValueError as e:  # a ground-truth message that does not decode
         raise LogError(f"{path}: event at byte offset {offset} does not decode: {e}") from e
     return d
+
+
+def _read_event(d: LogData, ch: str, data: bytes) -> None:
+    """One logged message of a channel other than the ground truth into `d` (ValueError if it does not
+    decode as its channel's type)."""
+    from atlas_lcm import (
+        controller_status_t,
+        footstep_plan_t,
+        robot_state_t,
+        service_status_t,
+        timing_report_t,
+        walking_plan_t,
+    )
+
+    if ch == lcm_util.CONTROLLER_STATUS:
+        m = controller_status_t.decode(data)
+        d.ctrl[m.sensor_tick] = m
+    elif ch == lcm_util.WALKING_PLAN:
+        d.plans.append(walking_plan_t.decode(data))
+    elif ch == lcm_util.FOOTSTEP_PLAN:
+        d.footstep_plans.append(footstep_plan_t.decode(data))
+    elif ch == lcm_util.STATE:
+        m = robot_state_t.decode(data)
+        if len(m.q) < 7 or len(m.v) < 3 or not np.isfinite(np.r_[m.q[0:7], m.v[0:3]]).all():
+            raise ValueError("state with non-finite or missing base coordinates")
+        R = _quat_to_R(*m.q[3:7])
+        d.est[m.tick] = (np.asarray(m.q[0:3]), R @ np.asarray(m.v[0:3]))
+    elif ch == lcm_util.TIMING_REPORT:
+        d.timing.append(timing_report_t.decode(data))
+    elif ch == lcm_util.SIM_STATUS:
+        d.sim_status.append(service_status_t.decode(data))
+    elif ch not in (lcm_util.SENSORS, lcm_util.COMMAND):
+        if ch == lcm_util.PLANNER_STATUS:
+            d.planner_status.append(service_status_t.decode(data))
+        d.unknown_channels[ch] += 1  # channels the report's own numbers do not use
 
 
 SETTLE_S = 0.1  # a touchdown's foothold is where the sole is this long after contact onset [s]
@@ -382,6 +401,10 @@ def compute_report(d: LogData, scenario: str, terrain: str, state_source: str, w
         r["sim_counters"] = dict(zip(last.counter_name, last.counter_value, strict=False))
     if d.unknown_channels:
         r["unknown_channels"] = dict(d.unknown_channels)
+    r["log_undecodable"] = dict(d.undecodable)
+    # footstep plans the planner refused (WALKING_PLAN status 1): the run did not walk what was asked
+    r["plans_refused"] = [{"utime": int(p.utime), "plan_id": int(p.plan_id), "reason": p.status_reason}
+                          for p in d.plans if p.status == 1]
     return r
 
 

@@ -99,6 +99,9 @@ class RunResult:
     # services that ended before the sim did (killed, or exited by themselves): name -> (exit code,
     # wall seconds into the run); the runner stops the others only after the sim has finished
     exited_early: dict[str, tuple[int, float]] = field(default_factory=dict)
+    # --fault: what the runner did and when (kill / restart), in order
+    fault_events: list[dict] = field(default_factory=list)
+    interrupted: bool = False  # Ctrl-C (SIGINT) ended the run; the log and report are still written
 
 
 def new_run_dir(name: str, base: Path | None = None) -> Path:
@@ -162,14 +165,20 @@ def run_stack(
     progress: bool = True,
     sched: bool = True,
     pin: bool = True,
+    faults: list | None = None,
+    extra_env: dict | None = None,
 ) -> RunResult:
     """Run the processes; `on_started(url)` is called once all are launched (e.g. to publish a
     FOOTSTEP_PLAN). Returns when the sim process exits (or timeout_s of wall time passes).
     sched: place the processes per SCHED_PLAN (lines in <run_dir>/sched.log and on stderr); pin: with
     their CPUs (real time, where sim and chain run in parallel; in lockstep one process runs at a time
-    and waking a process on the other, idle virtual CPU only adds latency)."""
+    and waking a process on the other, idle virtual CPU only adds latency).
+    faults: services.scenario.faults.Fault list; the runner applies the process ones (kill, restart) at
+    their sim time (followed on SIM_STATUS, 0.1 s resolution); extra_env: for the services only (the
+    link faults), never for the logger."""
     lcm_log = run_dir / "lcm.log"
     env = dict(os.environ, LCM_DEFAULT_URL=url, PYTHONUNBUFFERED="1")
+    service_env = dict(env, **(extra_env or {}))
     logger = subprocess.Popen(
         [lcm_program("lcm-logger"), "-q", "-f", f"--lcm-url={url}", "--flush-interval=200", str(lcm_log)],
         env=env,
@@ -184,16 +193,19 @@ def run_stack(
     t0 = time.monotonic()
     result = RunResult(run_dir=run_dir, lcm_log=lcm_log)
     sim_name = None
+    specs = {spec.name: spec for spec in procs}
+
+    def start(spec: ProcSpec, mode: str = "w") -> subprocess.Popen:
+        out = open(run_dir / f"{spec.name}.log", mode)
+        return subprocess.Popen([sys.executable, "-m", *spec.argv, "--lcm-url", url], env=service_env,
+                                cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
+
+    pending = sorted((f for f in faults or () if f.is_process), key=lambda f: f.t_s)
+    restarts: list[tuple[float, str, str]] = []  # (sim time, service, spec) of the starts still due
+    killed: set[str] = set()  # services down by a fault: their exit is not "early"
     try:
         for spec in sorted(procs, key=lambda s: s.is_sim):  # services first, the sim last
-            out = open(run_dir / f"{spec.name}.log", "w")
-            running[spec.name] = subprocess.Popen(
-                [sys.executable, "-m", *spec.argv, "--lcm-url", url],
-                env=env,
-                cwd=REPO,
-                stdout=out,
-                stderr=subprocess.STDOUT,
-            )
+            running[spec.name] = start(spec)
             sched_lines.append(apply_sched(spec.name, running[spec.name].pid, sched, pin))
             if spec.is_sim:
                 sim_name = spec.name
@@ -217,15 +229,42 @@ def run_stack(
             if time.monotonic() - t0 > timeout_s:
                 print(f"scenario: wall-clock timeout {timeout_s:.0f} s, stopping", file=sys.stderr)
                 break
+            t_sim = prog.last_t
+            while pending and t_sim >= pending[0].t_s:
+                f = pending.pop(0)
+                p = running[f.service]
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
+                killed.add(f.service)
+                wall = round(time.monotonic() - t0, 2)
+                result.fault_events.append({"spec": f.spec, "action": "kill", "service": f.service,
+                                            "sim_s": round(t_sim, 3), "wall_s": wall,
+                                            "exit_code": p.returncode})
+                if progress:
+                    print(f"  fault {f.spec}: {f.service} killed at sim {t_sim:.2f} s", file=sys.stderr)
+                if f.kind == "restart":
+                    restarts.append((f.t_s + f.down_s, f.service, f.spec))
+            for item in [r for r in restarts if t_sim >= r[0]]:
+                restarts.remove(item)
+                _, name, fspec = item
+                running[name] = start(specs[name], "a")
+                pids[name] = running[name].pid
+                killed.discard(name)
+                wall = round(time.monotonic() - t0, 2)
+                result.fault_events.append({"spec": fspec, "action": "restart", "service": name,
+                                            "sim_s": round(t_sim, 3), "wall_s": wall})
+                if progress:
+                    print(f"  fault {fspec}: {name} started again at sim {t_sim:.2f} s", file=sys.stderr)
             for name, p in running.items():
-                if name == sim_name or p.poll() is None or name in result.exited_early:
+                if name == sim_name or p.poll() is None or name in result.exited_early or name in killed:
                     continue
                 result.exited_early[name] = (p.returncode, round(time.monotonic() - t0, 2))
                 print(f"scenario: service {name} ended during the run (exit code {p.returncode}); "
                       f"see {run_dir}/{name}.log", file=sys.stderr)
                 if p.returncode not in (0, -15):
-                    _tail(run_dir / f"{name}.log")
-                    raise RuntimeError(f"service {name} died (exit {p.returncode})")
+                    raise RuntimeError(f"service {name} exited with code {p.returncode}: "
+                                       f"{_reason(run_dir / f'{name}.log')} (log: {run_dir}/{name}.log)")
             time.sleep(0.1)
         result.sim_exit_ok = sim.poll() == 0
         for name, ss in samples.items():
@@ -233,7 +272,13 @@ def run_stack(
                 (wa, ca), (wb, cb) = ss[len(ss) // 2], ss[-1]
                 if wb > wa:
                     result.cpu_share_late[name] = (cb - ca) / (wb - wa)
+    except KeyboardInterrupt:
+        # Ctrl-C: the terminal sent SIGINT to the whole process group; stop in the usual order (the
+        # services, then the logger) so that the log is complete up to here and the report says so
+        result.interrupted = True
+        print("scenario: interrupted (Ctrl-C); stopping the stack, keeping the log", file=sys.stderr)
     finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut the clean-up short
         result.wall_time_s = time.monotonic() - t0
         for p in running.values():
             if p.poll() is None:
@@ -253,6 +298,7 @@ def run_stack(
             logger.kill()
         prog.stop.set()
         prog.join(timeout=2)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     return result
 
 
@@ -268,10 +314,13 @@ def _cpu_seconds(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / _CLK_TCK  # fields 14 and 15 of stat(5)
 
 
-def _tail(path: Path, n: int = 15) -> None:
+def _reason(path: Path) -> str:
+    """The last line of a service's log that says why it stopped (an error line, else its last line)."""
     try:
-        lines = path.read_text().splitlines()[-n:]
+        lines = [ln.strip() for ln in path.read_text().splitlines() if ln.strip()]
     except OSError:
-        return
-    for line in lines:
-        print(f"    {line}", file=sys.stderr)
+        return "(no log)"
+    for ln in reversed(lines):
+        if "error" in ln.lower() or "refus" in ln.lower():
+            return ln
+    return lines[-1] if lines else "(empty log)"

@@ -47,8 +47,11 @@ def _state_services(args, estimator_args: tuple = ()) -> tuple[str, list[ProcSpe
     return source, extra
 
 
+STATE_TIMEOUT_S = 0.1  # the controller's link watchdog (docs/FAULTS.md) [s of wall clock, lockstep]
+
+
 def _controller(args, source: str, *extra: str) -> ProcSpec:
-    argv = ["services.controller", "--state", source, *extra]
+    argv = ["services.controller", "--state", source, "--state-timeout-s", str(STATE_TIMEOUT_S), *extra]
     if args.realtime:
         argv.append("--realtime")
     if args.solver:
