@@ -160,14 +160,15 @@ def setup_logging(name: str, level: str = "INFO") -> logging.Logger:
     return logging.getLogger(name)
 
 
-def spin(lc, timeout_ms: int = 100, on_idle=None, max_interrupts: int = 10, drain: bool = False) -> None:
+def spin(lc, timeout_ms=100, on_idle=None, max_interrupts: int = 10, drain: bool = False) -> None:
     """Handle messages until SIGTERM or Ctrl-C: the main loop of a service node.
 
     A signal interrupting the wait makes lcm's handle_timeout raise OSError (EINTR); that is not an
     error, the SIGTERM flag ends the loop. More than `max_interrupts` failures in a row are re-raised.
     on_idle() runs after every wait (e.g. a bounded-wait check). With `drain`, every message already
     queued is handled before on_idle() runs, so a node that keeps only its newest input (and answers
-    it in on_idle) skips what went stale in the queue."""
+    it in on_idle) skips what went stale in the queue. timeout_ms: [ms], or a function returning it
+    (read before every wait)."""
     import select
     import signal
 
@@ -178,7 +179,8 @@ def spin(lc, timeout_ms: int = 100, on_idle=None, max_interrupts: int = 10, drai
     try:
         while running[0]:
             try:
-                if lc.handle_timeout(timeout_ms) > 0 and drain:
+                wait = timeout_ms() if callable(timeout_ms) else timeout_ms
+                if lc.handle_timeout(wait) > 0 and drain:
                     while select.select([fd], [], [], 0.0)[0]:
                         lc.handle()
                 failures = 0

@@ -230,9 +230,10 @@ class ControllerNode:
         action = self.watchdog.poll(time.monotonic()) if self.watchdog is not None else None
         if action is None:
             return
-        if action[0] == "answer":
-            log.warning("no state for tick %d within %.3f s: holding, then damping, until states come again",
-                        action[1], self.watchdog.timeout_s)
+        if action[0] in ("lost", "answer"):
+            if action[0] == "lost" and self.watchdog.counters["state_lost_events"] <= 5:
+                log.warning("no state for tick %d within %.3f s: holding, then damping, until states come "
+                            "again", action[1], self.watchdog.timeout_s)
             self._answer_without_state(action[1])
         else:
             self.lc.publish(lcm_util.COMMAND, self.watchdog.last_command)
@@ -448,7 +449,9 @@ def main(argv=None) -> int:
         node.flush()
         node.poll_watchdog()
 
-    lcm_util.spin(lc, 10, on_idle=idle, drain=args.realtime)
+    # a lost state is answered within LOST_GRACE_S: the loop then wakes every ms, else every 10 ms
+    timeout_ms = (lambda: 1 if watchdog.lost else 10) if watchdog is not None else 10
+    lcm_util.spin(lc, timeout_ms, on_idle=idle, drain=args.realtime)
     log.info("answered %d states (%d repeated ones again), %d fallbacks, %d rejected, %d stale skipped",
              node.ticks, node.repeated_states, ctrl.fallback_count, ctrl.rejected_count, node.stale_skipped)
     if node.plan_waits:

@@ -23,6 +23,9 @@ HOLD_S = 0.05  # the simulator's hold window (sim.core.SimConfig.hold_s) [s]
 DAMPING_GAIN_S = 0.03  # the simulator's fallback damping: kd = this x effort limit [s]
 DT_S = 1e-3
 MAX_RESENDS = 20  # copies of one command at most (the sim has stopped, or is gone)
+# lockstep, once the state is lost: a sensor tick is answered by the watchdog when no state came this
+# long after it (a state that does come wins, so a returning estimator is not raced) [s of wall clock]
+LOST_GRACE_S = 0.002
 
 
 def damping_gains() -> np.ndarray:
@@ -70,7 +73,7 @@ class LinkWatchdog:
             return None
         if not self.lost and self.realtime and tick - self.state_tick >= self.lost_ticks:
             self._lose()
-        return tick if self.lost and tick > self.answered_tick else None
+        return tick if self.lost and self.realtime and tick > self.answered_tick else None
 
     def on_state(self, tick: int) -> None:
         self.state_tick = max(self.state_tick, tick)
@@ -83,14 +86,16 @@ class LinkWatchdog:
 
     # ---- the main loop's check (wall clock)
     def poll(self, now: float) -> tuple[str, int] | None:
-        """("answer", tick) to answer a tick without state, ("resend", tick) to send the last command
-        again, or None."""
+        """("lost", tick) when the state has just been lost, ("answer", tick) to answer a further tick
+        without state, ("resend", tick) to send the last command again, or None."""
         if self.state_tick < 0 or self.realtime:
             return None
+        if self.lost and self.sensor_tick > self.answered_tick and now - self.sensor_wall > LOST_GRACE_S:
+            return ("answer", self.sensor_tick)
         if (not self.lost and self.sensor_tick > self.state_tick and self.sensor_tick > self.answered_tick
                 and now - self.sensor_wall > self.timeout_s):
             self._lose()
-            return ("answer", self.sensor_tick)
+            return ("lost", self.sensor_tick)
         if (self.last_command is not None and self.sensor_tick <= self.answered_tick
                 and now - self.answered_wall > self.timeout_s and self.resends < MAX_RESENDS):
             self.resends += 1

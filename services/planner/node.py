@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import queue
 import threading
 import time
@@ -37,7 +38,7 @@ import numpy as np
 from services.common import lcm_util
 from services.common.overrides import with_overrides
 from services.common.walking_plan import STATUS_INVALID_FOOTSTEPS, STATUS_OK, WalkingPlan
-from services.monitor.core import peek_utime
+from services.monitor.core import FieldPeeker, peek_utime
 from services.planner.config import PlannerConfig
 from services.planner.core import ComFeetState, FootstepError, FootstepPlan, Planner, validate_footsteps
 
@@ -103,6 +104,7 @@ class NodeOptions:
     state_source: str = "ground_truth"  # "ground_truth" | "estimated"
     lockstep: bool = False  # solve synchronously in the handler (deterministic)
     touchdown_source: str = "auto"  # "auto" | "controller" | "schedule"
+    checkpoint: str | None = None  # progress file: a restarted planner resumes the walk from it
 
 
 @dataclass
@@ -136,8 +138,6 @@ class PlannerNode:
         self._raw_utime: int | None = None
         from atlas_lcm import controller_status_t
 
-        from services.monitor.core import FieldPeeker  # status fields read without a full decode
-
         self._peek_td_count = FieldPeeker(controller_status_t, "touchdown_count")
         self._peek_td_foot = FieldPeeker(controller_status_t, "touchdown_foot")
         self.fplan: FootstepPlan | None = None  # footsteps being walked
@@ -164,7 +164,18 @@ class PlannerNode:
             "states_rejected": 0,
             "statuses_rejected": 0,
             "replans_dropped": 0,
+            "resumed_from_checkpoint": 0,
         }
+        self._fplan_bytes: dict[int, bytes] = {}  # FOOTSTEP_PLAN bytes by plan_id (for the checkpoint)
+        self._resume = load_checkpoint(self.opt.checkpoint) if self.opt.checkpoint else None
+        if self._resume is not None:
+            log.info("checkpoint %s: resuming footstep plan %d from footstep %d once the robot stands",
+                     self.opt.checkpoint, self._resume["fplan"].plan_id, self._resume["next_step"])
+        from atlas_lcm import controller_status_t as _cs
+
+        self._peek_support = FieldPeeker(_cs, "support")
+        self._peek_qp_status = FieldPeeker(_cs, "qp_status")
+        self.controller_support: int | None = None
         self._lock = threading.Lock()
         self._results: queue.Queue[WalkingPlan] = queue.Queue()
         self._slot: _Request | None = None
@@ -238,6 +249,8 @@ class PlannerNode:
 
     def _new_state(self, utime: int) -> None:
         self.counters["states"] += 1
+        if self._resume is not None:
+            self._try_resume(utime)
         if (
             self.pending is not None
             and utime >= self.pending.utime
@@ -260,6 +273,7 @@ class PlannerNode:
         except Exception as e:
             self._refuse(None, f"FOOTSTEP_PLAN does not decode: {e}")
             return
+        self._fplan_bytes[fplan.plan_id] = bytes(data)
         if self.last_plan_id is not None and fplan.plan_id < self.last_plan_id:
             self._refuse(fplan, f"out of order: plan_id {fplan.plan_id} < last accepted {self.last_plan_id}")
             return
@@ -305,6 +319,20 @@ class PlannerNode:
             self.status_message = f"CONTROLLER_STATUS: {e}"
             return
         self.controller_seen_utime = int(utime)
+        try:
+            bad_state = self._peek_qp_status(data) == 1
+        except ValueError:
+            bad_state = True
+        if bad_state:
+            # the answer to a state the controller refused: its touchdown fields are not the walk's
+            # (a fresh status), so they must not look like a touchdown count going back and forth
+            self.counters["statuses_rejected"] += 1
+            return
+        if self._resume is not None:
+            try:
+                self.controller_support = self._peek_support(data)
+            except ValueError:
+                pass
         last = self.controller_touchdowns
         self.controller_touchdowns = count
         if self.opt.touchdown_source == "schedule":
@@ -319,6 +347,40 @@ class PlannerNode:
             self.counters["touchdowns_recovered"] += 1
             log.warning("touchdown %d seen only in touchdown_count: status message lost", count)
             self._touchdown(self.fplan.steps[self.next_step].foot)
+
+    # ---------------------------------------------------------------- checkpoint (restart)
+    def _save_checkpoint(self) -> None:
+        """The walk's progress (footsteps, the next one, the controller's touchdown count then, and when
+        the plan in force ends) into the checkpoint file, so that a restarted planner can resume."""
+        if not self.opt.checkpoint or self.fplan is None or self.fplan.plan_id not in self._fplan_bytes:
+            return
+        plan = self.last_good
+        end = None if plan is None or not plan.phases else plan.t0_utime + int(plan.phases[-1].t_end_s * 1e6)
+        save_checkpoint(self.opt.checkpoint, self._fplan_bytes[self.fplan.plan_id], self.next_step,
+                        self.controller_touchdowns or 0, end)
+
+    def _try_resume(self, utime: int) -> None:
+        """Resume the checkpoint's walk once the controller reports both feet down after the old
+        plan's end; the footsteps taken since the checkpoint come from its touchdown count."""
+        r = self._resume
+        if self.controller_touchdowns is None or self.controller_support != 0:
+            return
+        if r["plan_end_utime"] is not None and utime < r["plan_end_utime"]:
+            return
+        state = self.state
+        if state is None:
+            return
+        self._resume = None
+        n = r["next_step"] + max(0, self.controller_touchdowns - r["controller_touchdowns"])
+        fplan = r["fplan"]
+        if n >= len(fplan.steps):
+            log.info("checkpoint: all %d footsteps were taken; nothing to resume", len(fplan.steps))
+            return
+        self.counters["resumed_from_checkpoint"] += 1
+        log.info("resuming footstep plan %d from footstep %d of %d", fplan.plan_id, n, len(fplan.steps))
+        self._fplan_bytes[fplan.plan_id] = r["bytes"]
+        self.last_plan_id = fplan.plan_id
+        self._request(_Request(fplan, n, state, True, None, self._next_index()))
 
     # ---------------------------------------------------------------- walking logic
     def _use_schedule_touchdowns(self) -> bool:
@@ -349,6 +411,7 @@ class PlannerNode:
             return
         self.counters["touchdowns"] += 1
         self.next_step += 1
+        self._save_checkpoint()
         if self.pending is not None:
             fplan, self.pending = self.pending, None
             self._start_plan(fplan, from_standing=False)
@@ -422,6 +485,7 @@ class PlannerNode:
                     self.next_step = req.next_step
             self.last_good = plan
             self.status_message = plan.status_reason
+            self._save_checkpoint()
         else:
             key = "plans_refused" if plan.status == STATUS_INVALID_FOOTSTEPS else "solver_failures"
             self.counters[key] += 1
@@ -465,6 +529,38 @@ class PlannerNode:
         while t_end is None or time.monotonic() < t_end:
             self.lc.handle_timeout(5)
             self.poll()
+
+
+def save_checkpoint(path: str, fplan_bytes: bytes, next_step: int, controller_touchdowns: int,
+                    plan_end_utime: int | None) -> None:
+    import json
+    import os
+
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        json.dump({"footstep_plan": fplan_bytes.hex(), "next_step": next_step,
+                   "controller_touchdowns": controller_touchdowns, "plan_end_utime": plan_end_utime}, f)
+    os.replace(tmp, path)  # a kill mid-write leaves the previous checkpoint
+
+
+def load_checkpoint(path: str) -> dict | None:
+    """The checkpoint's contents (None when there is none yet; a damaged one is logged and ignored)."""
+    import json
+    from pathlib import Path
+
+    if not Path(path).exists():
+        return None
+    try:
+        from atlas_lcm import footstep_plan_t
+
+        d = json.loads(Path(path).read_text())
+        raw = bytes.fromhex(d["footstep_plan"])
+        return {"fplan": FootstepPlan.from_lcm(footstep_plan_t.decode(raw)), "bytes": raw,
+                "next_step": int(d["next_step"]), "controller_touchdowns": int(d["controller_touchdowns"]),
+                "plan_end_utime": d.get("plan_end_utime")}
+    except Exception as e:  # noqa: BLE001 - a bad checkpoint must not stop the planner
+        log.warning("checkpoint %s ignored: %s", path, e)
+        return None
 
 
 def nominal_com_height() -> float:
@@ -543,6 +639,9 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="override a PlannerConfig field, e.g. --set horizon_steps=5 (repeatable)")
     ap.add_argument("--duration", type=float, default=None, help="stop after this wall time [s]")
+    ap.add_argument("--checkpoint", default=os.environ.get("ATLAS_PLANNER_CHECKPOINT"), metavar="PATH",
+                    help="keep the walk's progress here; started again, resume from it (default "
+                         "$ATLAS_PLANNER_CHECKPOINT)")
     ap.add_argument("--log-level", default="INFO")
     args = ap.parse_args(argv)
     from services.common.lcm_util import make_lcm, setup_logging
@@ -567,7 +666,7 @@ def main(argv=None) -> int:
     node = PlannerNode(
         make_lcm(args.lcm_url),
         Planner(with_overrides(PlannerConfig(**kw), parse_overrides(args.set))),
-        NodeOptions(args.state, args.lockstep, args.touchdown_source),
+        NodeOptions(args.state, args.lockstep, args.touchdown_source, args.checkpoint),
     )
     state_ch = CH_GROUND_TRUTH if args.state == "ground_truth" else CH_STATE
     lcm_util.receive_only(node.lc, args.lcm_url, [state_ch, CH_FOOTSTEP_PLAN, CH_CONTROLLER_STATUS], log)

@@ -114,6 +114,7 @@ def run_one(name: str, args) -> dict:
     extra_env = faults_mod.link_env(faults, args.seed)
     (run_dir / "counters").mkdir()
     extra_env["ATLAS_COUNTERS_DIR"] = str(run_dir / "counters")
+    extra_env["ATLAS_PLANNER_CHECKPOINT"] = str(run_dir / "planner_checkpoint.json")
     if extra_env:
         (run_dir / "link_faults").mkdir()
         extra_env["ATLAS_LINK_FAULTS_STATS"] = str(run_dir / "link_faults")

@@ -47,7 +47,7 @@ def _state_services(args, estimator_args: tuple = ()) -> tuple[str, list[ProcSpe
     return source, extra
 
 
-STATE_TIMEOUT_S = 0.1  # the controller's link watchdog (docs/FAULTS.md) [s of wall clock, lockstep]
+STATE_TIMEOUT_S = 0.25  # the controller's link watchdog (docs/FAULTS.md) [s of wall clock, lockstep]
 
 
 def _controller(args, source: str, *extra: str) -> ProcSpec:

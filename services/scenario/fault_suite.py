@@ -1,0 +1,148 @@
+"""`make faults`: the fault set of docs/FAULTS.md, one scenario run per fault, then a table (fault,
+expected, observed, fell, counters) on stdout and as JSON (runs/faults.json) and Markdown
+(runs/faults.md).
+
+    python -m services.scenario.fault_suite [--only NAME ...] [--out runs/faults.json]
+
+Observed outcomes come from each run's report (ground truth: fell, footholds reached) and the
+counters of the receivers, never from what the fault was meant to do.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from services.scenario.runner import REPO
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    scenario: str
+    faults: tuple[str, ...]
+    expected: str
+    args: tuple[str, ...] = ()
+
+
+LINK_LOSS = ("0:drop:ATLAS_STATE:2", "0:drop:ATLAS_COMMAND:2", "0:delay:WALKING_PLAN:5")
+CASES = (
+    Case("planner_killed", "flat", ("3.0:kill:planner",),
+         "no fall; the controller walks out the plan in force (the step it is in and the rest of the "
+         "plan's horizon) and stands"),
+    Case("planner_restarted", "flat", ("3.0:restart:planner:0.5",),
+         "no fall; the walk resumes from the footsteps not yet taken: every footstep reached"),
+    Case("estimator_killed", "stand", ("3.0:kill:estimator",),
+         "the controller notices within 1 tick, holds 50 ms, then damps (the robot sinks)"),
+    Case("estimator_restarted", "stand", ("3.0:restart:estimator:0.0",),
+         "hold, damp while it is down, then standing again on the new estimator's state"),
+    Case("lossy_links", "flat", LINK_LOSS,
+         "the walk completes: every footstep, no fall; drops counted and worked around"),
+    Case("corrupt_messages", "flat", ("2.0:corrupt:ATLAS_STATE:5", "2.5:corrupt:WALKING_PLAN:1",
+                                      "3.0:corrupt:ATLAS_COMMAND:5"),
+         "rejected and counted by the receivers, nothing crashes, the walk completes"),
+    Case("nan_sensors", "flat", ("3.0:nan_sensors:0.01",),
+         "the estimator rejects the samples (counted), nothing crashes, the walk completes"),
+    Case("frozen_imu", "flat", ("3.0:freeze_imu:0.2",),
+         "the walk completes (a frozen IMU is not detected: the estimator integrates it)"),
+)
+# `make test`'s share (tests/faults/test_fault_stack.py): the CI-sized walk, two runs
+CI_CASES = (
+    Case("ci_lossy_and_corrupt", "ci_walk", LINK_LOSS + ("2.0:corrupt:ATLAS_STATE:5",),
+         "the walk completes; drops and corrupt states counted"),
+    Case("ci_planner_restarted", "flat", ("1.5:restart:planner:0.5",),
+         "the walk resumes from the footsteps not yet taken: every footstep reached",
+         ("--steps", "5", "--duration", "9")),
+)
+
+
+def run_case(case: Case, out_dir: Path, timeout_s: float = 1800.0) -> dict:
+    """Run one case as the scenario command does; its report (or the error it ended with)."""
+    out = out_dir / f"{case.name}.json"
+    argv = [sys.executable, "-m", "services.scenario", case.scenario, "--quiet", "--out", str(out),
+            *case.args]
+    for f in case.faults:
+        argv += ["--fault", f]
+    proc = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=timeout_s)
+    if not out.exists():
+        return {"error": (proc.stderr.strip().splitlines() or ["no report"])[-1], "exit_code": proc.returncode}
+    r = json.loads(out.read_text())
+    r["exit_code"] = proc.returncode
+    return r
+
+
+def observed(case: Case, r: dict) -> str:
+    """What the run shows, in words, from the report."""
+    if "error" in r and r.get("sim_time_s") is None:
+        return f"error: {r['error']}"
+    parts = [f"footsteps {r.get('steps_completed')}/{r.get('steps_planned')}" if r.get("steps_planned")
+             else f"pelvis moved {r.get('pelvis_max_deviation_m', 0):.2f} m"]
+    c = r.get("rejected") or {}
+    if c.get("controller.state_lost_events"):
+        parts.append(f"controller: state lost {c['controller.state_lost_events']}x, "
+                     f"{c.get('controller.hold_ticks', 0)} hold + {c.get('controller.damping_ticks', 0)} "
+                     "damping ticks")
+    if c.get("controller.plan_wait_timeouts"):
+        parts.append(f"{c['controller.plan_wait_timeouts']} plan waits timed out")
+    if c.get("planner.resumed_from_checkpoint"):
+        parts.append("planner resumed from its checkpoint")
+    for ev in r.get("fault_events") or ():
+        parts.append(f"{ev['service']} {ev['action']} at {ev['sim_s']:.1f} s")
+    if r.get("plans_refused"):
+        parts.append(f"{len(r['plans_refused'])} plans refused")
+    if r.get("services_exited_early"):
+        parts.append("ended early: " + ", ".join(r["services_exited_early"]))
+    return "; ".join(parts)
+
+
+def table_rows(cases, reports) -> list[dict]:
+    rows = []
+    for case, r in zip(cases, reports, strict=True):
+        rows.append({"case": case.name, "scenario": case.scenario, "fault": " ".join(case.faults),
+                     "expected": case.expected, "observed": observed(case, r), "fell": r.get("fell"),
+                     "counters": r.get("rejected") or {}, "link_faults_applied": r.get("link_faults_applied"),
+                     "wall_time_s": r.get("wall_time_s"), "report": r.get("lcm_log", "").replace("lcm.log",
+                                                                                                 "report.json")})
+    return rows
+
+
+def markdown(rows) -> str:
+    lines = ["| fault | expected | observed | fell | counters |", "|---|---|---|---|---|"]
+    for row in rows:
+        counters = ", ".join(f"{k} {v}" for k, v in row["counters"].items()) or "-"
+        lines.append(f"| `{row['scenario']}` {row['fault']} | {row['expected']} | {row['observed']} | "
+                     f"{row['fell']} | {counters} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m services.scenario.fault_suite", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--only", action="append", default=[], help="case name (repeatable)")
+    ap.add_argument("--ci", action="store_true", help="the CI-sized cases instead of the full set")
+    ap.add_argument("--out", type=Path, default=REPO / "runs" / "faults.json")
+    args = ap.parse_args(argv)
+    pool = CI_CASES if args.ci else CASES
+    cases = [c for c in pool if not args.only or c.name in args.only]
+    if not cases:
+        ap.error(f"no case named {args.only}; known: {', '.join(c.name for c in pool)}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    reports = []
+    for c in cases:
+        print(f"fault case {c.name}: {c.scenario} {' '.join(c.faults)}", file=sys.stderr, flush=True)
+        reports.append(run_case(c, args.out.parent))
+    rows = table_rows(cases, reports)
+    args.out.write_text(json.dumps(rows, indent=2))
+    md = markdown(rows)
+    args.out.with_suffix(".md").write_text(md)
+    print(md)
+    print(f"table: {args.out} and {args.out.with_suffix('.md')}")
+    return 0 if all(row["fell"] is not None for row in rows) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,38 @@
+"""The CI-sized part of `make faults` (services/scenario/fault_suite.py CI_CASES): the whole stack as
+processes in lockstep with faults injected; the outcomes are judged from the ground truth."""
+
+from __future__ import annotations
+
+import pytest
+
+from services.scenario import fault_suite
+
+
+def _case(name):
+    return next(c for c in fault_suite.CI_CASES if c.name == name)
+
+
+@pytest.mark.slow
+def test_lossy_links_and_corrupt_states_the_walk_completes(tmp_path):
+    r = fault_suite.run_case(_case("ci_lossy_and_corrupt"), tmp_path)
+    assert r.get("fell") is False, r.get("error")
+    assert r["exit_code"] == 0
+    assert r["steps_planned"] >= 4 and r["steps_completed"] == r["steps_planned"]
+    applied = {a["spec"]: a["applied"] for a in r["link_faults_applied"]}
+    assert applied["0:drop:ATLAS_STATE:2"] > 20 and applied["0:drop:ATLAS_COMMAND:2"] > 20
+    assert applied["2.0:corrupt:ATLAS_STATE:5"] == 5
+    c = r["rejected"]
+    assert c["controller.state_lost_events"] >= applied["0:drop:ATLAS_STATE:2"] // 2  # noticed, not waited out
+    assert c["controller.commands_resent"] >= 1
+    assert c["controller.rejected_bad_state"] + c.get("controller.rejected_undecodable_state", 0) >= 5
+    assert r["sim_summary"]["lockstep_timeouts"] <= 2  # the watchdog answered, the sim did not time out
+
+
+@pytest.mark.slow
+def test_planner_restarted_mid_walk_the_walk_resumes(tmp_path):
+    r = fault_suite.run_case(_case("ci_planner_restarted"), tmp_path)
+    assert r.get("fell") is False, r.get("error")
+    assert [e["action"] for e in r["fault_events"]] == ["kill", "restart"]
+    assert r["rejected"].get("planner.resumed_from_checkpoint") == 1
+    assert r["steps_planned"] == 5 and r["steps_completed"] == 5
+    assert not r["plans_refused"] and not r["services_exited_early"]

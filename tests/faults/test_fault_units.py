@@ -1,0 +1,158 @@
+"""The fault machinery without a stack: --fault parsing, the lossy link, the controller's watchdog."""
+
+from __future__ import annotations
+
+import json
+import struct
+
+import numpy as np
+import pytest
+
+from services.scenario import faults
+
+
+@pytest.mark.parametrize("spec,reason", [
+    ("garbage", "expected T:kill:SERVICE"),
+    ("x:kill:planner", "time 'x' is not a number"),
+    ("-1:kill:planner", "must be >= 0"),
+    ("1:explode:planner", "unknown kind 'explode'"),
+    ("1:kill:sim", "service 'sim'"),
+    ("1:kill", "kill takes 1 argument"),
+    ("1:drop:ATLAS_GROUND_TRUTH:5", "channel 'ATLAS_GROUND_TRUTH'"),
+    ("1:drop:ATLAS_STATE:150", "must be > 0 and <= 100"),
+    ("1:drop:ATLAS_STATE:0", "must be > 0"),
+    ("1:delay:WALKING_PLAN:nan", "must be > 0"),
+    ("1:corrupt:ATLAS_STATE:2.5", "whole number"),
+    ("1:nan_sensors:0", "duration '0' must be > 0"),
+])
+def test_malformed_faults_are_refused_with_the_reason(spec, reason):
+    with pytest.raises(faults.FaultError, match=None) as e:
+        faults.parse(spec)
+    assert reason in str(e.value)
+
+
+def test_a_fault_on_a_service_the_scenario_lacks_is_refused():
+    with pytest.raises(faults.FaultError, match="runs no estimator"):
+        faults.parse_all(["1:kill:estimator"], ["planner", "controller"])
+
+
+def test_parsed_faults_and_their_link_rules():
+    f = faults.parse("0.5:drop:ATLAS_STATE:2:3")
+    assert (f.kind, f.channel, f.percent, f.duration_s) == ("drop", "ATLAS_STATE", 2.0, 3.0)
+    assert f.link_rule(7)["start_us"] == 500_000 and f.link_rule(7)["end_us"] == 3_500_000
+    r = faults.parse("2:restart:planner:1.5")
+    assert r.is_process and r.service == "planner" and r.down_s == 1.5
+    env = faults.link_env([f, r], seed=1)
+    rules = json.loads(env["ATLAS_LINK_FAULTS"])
+    assert [x["kind"] for x in rules] == ["drop"]  # the process fault is the runner's, not a link rule
+    assert faults.link_env([r], 1) == {}
+
+
+def test_cli_refuses_a_malformed_fault_before_any_process_starts(capsys, monkeypatch):
+    from services.scenario import cli
+
+    started = []
+    monkeypatch.setattr(cli, "run_stack", lambda *a, **k: started.append(a))
+    assert cli.main(["ci_walk", "--fault", "1:drop:ATLAS_STATE:200"]) == 2
+    assert "percent '200' must be > 0 and <= 100" in capsys.readouterr().err
+    assert cli.main(["stand_pd", "--fault", "1:kill:planner"]) == 2
+    assert "this scenario runs no planner" in capsys.readouterr().err
+    assert not started
+
+
+class _Sink:
+    def __init__(self):
+        self.out = []
+
+    def publish(self, channel, data):
+        self.out.append((channel, data))
+
+
+def _msg(utime: int, n_doubles: int = 100) -> bytes:
+    return b"F" * 8 + struct.pack(">qq", utime, utime // 1000) + b"\0" * 4 + np.arange(n_doubles, dtype=">f8").tobytes()
+
+
+def _lossy(*rules):
+    from services.common import lossy
+
+    return lossy.LossyLCM(_Sink(), "memq://", [lossy.Rule(d, i) for i, d in enumerate(rules)])
+
+
+def test_drop_takes_its_share_inside_its_window_only():
+    lc = _lossy({"kind": "drop", "channel": "A", "start_us": 1_000_000, "end_us": 2_000_000, "percent": 20})
+    for k in range(3000):
+        lc.publish("A", _msg(k * 1000))
+        lc.publish("B", _msg(k * 1000))
+    got = [struct.unpack_from(">q", d, 8)[0] for c, d in lc._lc.out if c == "A"]
+    dropped = 3000 - len(got)
+    assert 150 < dropped < 250  # 20 % of the 1000 messages in the window
+    assert all(k * 1000 in got for k in range(1000)) and all(k * 1000 in got for k in range(2000, 3000))
+    assert sum(c == "B" for c, _ in lc._lc.out) == 3000
+
+
+def test_corrupt_hits_exactly_n_messages_and_leaves_a_nan():
+    lc = _lossy({"kind": "corrupt", "channel": "A", "start_us": 0, "count": 3})
+    for k in range(10):
+        lc.publish("A", _msg(k * 1000))
+    changed = [d for c, d in lc._lc.out if d != _msg(struct.unpack_from(">q", d, 8)[0])]
+    assert len(lc._lc.out) == 10 and len(lc._lc.out[3:]) == 7
+    assert sum(lc._lc.out[i][1] != _msg(i * 1000) for i in range(10)) == 3
+    assert all(b"\xff" * 16 in d for d in changed[:3])
+
+
+def test_nan_and_frozen_imu_rewrite_the_sensor_doubles():
+    from services.common import lossy
+
+    lc = _lossy({"kind": "nan", "channel": "S", "start_us": 1000, "end_us": 2000},
+                {"kind": "freeze_imu", "channel": "T", "start_us": 0})
+    lc.publish("S", _msg(0))
+    lc.publish("S", _msg(1000))
+    a, b = lc._lc.out[0][1], lc._lc.out[1][1]
+    assert a == _msg(0)
+    assert np.isnan(np.frombuffer(b[28:], ">f8")).all() and b[:28] == _msg(1000)[:28]
+    m0, m1 = bytearray(_msg(0)), bytearray(_msg(1000))
+    m1[lossy._IMU_AT : lossy._IMU_AT + 8] = b"\x01" * 8  # the IMU moved
+    lc.publish("T", bytes(m0))
+    lc.publish("T", bytes(m1))
+    out = lc._lc.out[3][1]
+    assert out[lossy._IMU_AT : lossy._IMU_AT + lossy._IMU_LEN] == bytes(m0[lossy._IMU_AT : lossy._IMU_AT + lossy._IMU_LEN])
+
+
+def test_watchdog_holds_then_damps_a_lost_state_in_lockstep():
+    from services.controller import watchdog as wd
+    from services.controller.core import Command
+
+    w = wd.LinkWatchdog(0.1, realtime=False)
+    sensors = lambda k: b"F" * 8 + struct.pack(">qq", k * 1000, k)  # noqa: E731
+    assert w.on_sensors(sensors(0), 0.0) is None
+    assert w.poll(10.0) is None  # not armed before the first state: the stack may still be starting
+    w.on_state(0)
+    w.on_command(0, b"cmd0", 0.0)
+    w.on_sensors(sensors(1), 1.0)
+    assert w.poll(1.05) is None  # the state may still come
+    assert w.poll(1.2) == ("lost", 1)
+    n = 30
+    held = Command(utime=0, sensor_tick=0, tau=np.ones(n), kp=np.ones(n), kd=np.ones(n), q_d=np.ones(n),
+                   v_d=np.zeros(n))
+    assert w.fallback(1, held)[-1] == "controller-hold"
+    w.on_command(1, b"h1", 1.2)
+    w.on_sensors(sensors(51), 1.3)
+    assert w.poll(1.3005) is None and w.poll(1.31) == ("answer", 51)  # lost: after the grace only
+    tau, kp, kd, q_d, v_d, src = w.fallback(51, held)
+    assert src == "controller-damp" and not tau.any() and not kp.any()
+    assert np.allclose(kd, wd.damping_gains())
+    w.on_state(51)
+    assert not w.lost
+
+
+def test_watchdog_resends_a_command_the_sim_did_not_answer():
+    from services.controller import watchdog as wd
+
+    w = wd.LinkWatchdog(0.1, realtime=False)
+    w.on_state(5)
+    w.on_sensors(b"F" * 8 + struct.pack(">qq", 5000, 5), 0.0)
+    w.on_command(5, b"cmd5", 0.0)
+    assert w.poll(0.05) is None
+    assert w.poll(0.2) == ("resend", 5) and w.counters["commands_resent"] == 1
+    w.on_sensors(b"F" * 8 + struct.pack(">qq", 6000, 6), 0.25)  # the sim went on
+    assert w.poll(0.3) is None
