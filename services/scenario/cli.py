@@ -133,7 +133,10 @@ def run_one(name: str, args) -> dict:
     r = report_mod.compute_report(data, name, sc.terrain, sc.state_source, res.wall_time_s, str(res.lcm_log),
                                   [str(p) for p in plots])  # fmt: skip
     r["returncodes"] = res.returncodes
-    r["services_exited_early"] = {k: {"exit_code": c, "wall_s": w} for k, (c, w) in res.exited_early.items()}
+    r["services_exited_early"] = {k: {"exit_code": c, "wall_s": w, "sim_s": res.exited_early_sim_s.get(k),
+                                      "reason": res.exited_early_reason.get(k)}
+                                  for k, (c, w) in res.exited_early.items()}
+    r["stopped_by"] = res.error
     r["cpu_s"] = {k: round(v, 2) for k, v in sorted(res.cpu_s.items())}  # per process, from /proc
     r["cpu_share_late"] = {k: round(v, 3) for k, v in sorted(res.cpu_share_late.items())}
     report_mod.check_against_sim_summary(r, run_dir / "sim_summary.json", len(data.gt_t))
@@ -234,6 +237,11 @@ def main(argv=None) -> int:
         for p in r.get("plans_refused") or ():
             print(f"scenario {n}: error: planner refused footstep plan {p['plan_id']}: {p['reason']}",
                   file=sys.stderr)
+        for s, e in (r.get("services_exited_early") or {}).items():
+            print(f"scenario {n}: error: service {s} ended early (exit code {e['exit_code']}, sim "
+                  f"{e['sim_s']} s): {e['reason']}", file=sys.stderr)
+        if r.get("stopped_by") and args.name != "all":
+            return 2
         if r.get("interrupted"):
             print(f"scenario {n}: interrupted; report {Path(r['lcm_log']).parent / 'report.json'}",
                   file=sys.stderr)
@@ -243,4 +251,6 @@ def main(argv=None) -> int:
 
         path = write_table(results)
         print(f"table: {path}")
-    return 0 if all(r.get("fell") is False and not r.get("plans_refused") for r in results) else 1
+    ok = (r.get("fell") is False and not r.get("plans_refused") and not r.get("services_exited_early")
+          for r in results)
+    return 0 if all(ok) else 1

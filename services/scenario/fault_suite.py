@@ -69,7 +69,8 @@ def run_case(case: Case, out_dir: Path, timeout_s: float = 1800.0) -> dict:
         argv += ["--fault", f]
     proc = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=timeout_s)
     if not out.exists():
-        return {"error": (proc.stderr.strip().splitlines() or ["no report"])[-1], "exit_code": proc.returncode}
+        last = (proc.stderr.strip().splitlines() or ["no report"])[-1]
+        return {"error": last, "exit_code": proc.returncode}
     r = json.loads(out.read_text())
     r["exit_code"] = proc.returncode
     return r

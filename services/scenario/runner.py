@@ -102,6 +102,9 @@ class RunResult:
     # --fault: what the runner did and when (kill / restart), in order
     fault_events: list[dict] = field(default_factory=list)
     interrupted: bool = False  # Ctrl-C (SIGINT) ended the run; the log and report are still written
+    exited_early_sim_s: dict[str, float] = field(default_factory=dict)  # sim time each ended at [s]
+    exited_early_reason: dict[str, str] = field(default_factory=dict)  # the line of its log saying why
+    error: str | None = None  # why the run was stopped (a service ended abnormally); None: it was not
 
 
 def new_run_dir(name: str, base: Path | None = None) -> Path:
@@ -260,11 +263,13 @@ def run_stack(
                 if name == sim_name or p.poll() is None or name in result.exited_early or name in killed:
                     continue
                 result.exited_early[name] = (p.returncode, round(time.monotonic() - t0, 2))
-                print(f"scenario: service {name} ended during the run (exit code {p.returncode}); "
-                      f"see {run_dir}/{name}.log", file=sys.stderr)
-                if p.returncode not in (0, -15):
-                    raise RuntimeError(f"service {name} exited with code {p.returncode}: "
-                                       f"{_reason(run_dir / f'{name}.log')} (log: {run_dir}/{name}.log)")
+                result.exited_early_sim_s[name] = round(t_sim, 3)
+                result.exited_early_reason[name] = _reason(run_dir / f"{name}.log")
+                if p.returncode not in (0, -15):  # the run stops; the report is still written
+                    result.error = (f"service {name} exited with code {p.returncode}: "
+                                    f"{result.exited_early_reason[name]} (log: {run_dir}/{name}.log)")
+            if result.error is not None:
+                break
             time.sleep(0.1)
         result.sim_exit_ok = sim.poll() == 0
         for name, ss in samples.items():

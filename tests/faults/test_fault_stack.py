@@ -22,7 +22,8 @@ def test_lossy_links_and_corrupt_states_the_walk_completes(tmp_path):
     assert applied["0:drop:ATLAS_STATE:2"] > 20 and applied["0:drop:ATLAS_COMMAND:2"] > 20
     assert applied["2.0:corrupt:ATLAS_STATE:5"] == 5
     c = r["rejected"]
-    assert c["controller.state_lost_events"] >= applied["0:drop:ATLAS_STATE:2"] // 2  # noticed, not waited out
+    # each dropped state noticed and answered by the controller, not waited out by the sim
+    assert c["controller.state_lost_events"] >= applied["0:drop:ATLAS_STATE:2"] // 2
     assert c["controller.commands_resent"] >= 1
     assert c["controller.rejected_bad_state"] + c.get("controller.rejected_undecodable_state", 0) >= 5
     assert r["sim_summary"]["lockstep_timeouts"] <= 2  # the watchdog answered, the sim did not time out

@@ -69,7 +69,8 @@ class _Sink:
 
 
 def _msg(utime: int, n_doubles: int = 100) -> bytes:
-    return b"F" * 8 + struct.pack(">qq", utime, utime // 1000) + b"\0" * 4 + np.arange(n_doubles, dtype=">f8").tobytes()
+    head = b"F" * 8 + struct.pack(">qq", utime, utime // 1000) + b"\0" * 4
+    return head + np.arange(n_doubles, dtype=">f8").tobytes()
 
 
 def _lossy(*rules):
@@ -114,8 +115,8 @@ def test_nan_and_frozen_imu_rewrite_the_sensor_doubles():
     m1[lossy._IMU_AT : lossy._IMU_AT + 8] = b"\x01" * 8  # the IMU moved
     lc.publish("T", bytes(m0))
     lc.publish("T", bytes(m1))
-    out = lc._lc.out[3][1]
-    assert out[lossy._IMU_AT : lossy._IMU_AT + lossy._IMU_LEN] == bytes(m0[lossy._IMU_AT : lossy._IMU_AT + lossy._IMU_LEN])
+    imu = slice(lossy._IMU_AT, lossy._IMU_AT + lossy._IMU_LEN)
+    assert lc._lc.out[3][1][imu] == bytes(m0[imu])
 
 
 def test_watchdog_holds_then_damps_a_lost_state_in_lockstep():
@@ -156,3 +157,32 @@ def test_watchdog_resends_a_command_the_sim_did_not_answer():
     assert w.poll(0.2) == ("resend", 5) and w.counters["commands_resent"] == 1
     w.on_sensors(b"F" * 8 + struct.pack(">qq", 6000, 6), 0.25)  # the sim went on
     assert w.poll(0.3) is None
+
+
+def test_runner_kills_and_restarts_at_sim_time_and_it_is_not_an_early_exit(tmp_path):
+    from services.common import lcm_util
+    from services.scenario.runner import ProcSpec, run_stack
+
+    procs = [ProcSpec("planner", ["tests.scenario.fake_proc", "60"]),
+             ProcSpec("sim", ["tests.faults.fake_services", "sim", "3.0"], is_sim=True)]
+    fl = [faults.parse("5.0:restart:planner:5.0"), faults.parse("20.0:kill:planner")]
+    res = run_stack(procs, tmp_path, lcm_util.unique_test_url(), 30.0, 30.0, progress=False, sched=False,
+                    faults=fl)
+    assert [(e["action"], e["service"]) for e in res.fault_events] == [
+        ("kill", "planner"), ("restart", "planner"), ("kill", "planner")]
+    kill, restart, kill2 = (e["sim_s"] for e in res.fault_events)
+    assert 5.0 <= kill < 10.0 and 10.0 <= restart < 15.0 and kill2 >= 20.0  # on the sim's clock
+    assert res.fault_events[0]["exit_code"] == -9
+    assert res.exited_early == {} and res.error is None
+
+
+def test_a_service_refusing_its_input_stops_the_run_with_its_reason(tmp_path):
+    from services.common import lcm_util
+    from services.scenario.runner import ProcSpec, run_stack
+
+    procs = [ProcSpec("planner", ["tests.faults.fake_services", "refuse"]),
+             ProcSpec("sim", ["tests.scenario.fake_proc", "20"], is_sim=True)]
+    res = run_stack(procs, tmp_path, lcm_util.unique_test_url(), 20.0, 30.0, progress=False, sched=False)
+    assert res.exited_early["planner"][0] == 2
+    assert res.error.startswith("service planner exited with code 2: [planner] ERROR footsteps refused")
+    assert res.wall_time_s < 10  # stopped, not waited out
