@@ -52,7 +52,9 @@ CASES = (
 )
 # `make test`'s share (tests/faults/test_fault_stack.py): the CI-sized walk, two runs
 CI_CASES = (
-    Case("ci_lossy_and_corrupt", "ci_walk", LINK_LOSS + ("2.0:corrupt:ATLAS_STATE:5",),
+    # 2 s of the loss (each drop costs the watchdog's 0.25 s of wall clock in lockstep)
+    Case("ci_lossy_and_corrupt", "ci_walk", ("1.0:drop:ATLAS_STATE:2:2", "1.0:drop:ATLAS_COMMAND:2:2",
+                                             "0:delay:WALKING_PLAN:5", "2.0:corrupt:ATLAS_STATE:5"),
          "the walk completes; drops and corrupt states counted"),
     Case("ci_planner_restarted", "flat", ("1.5:restart:planner:0.5",),
          "the walk resumes from the footsteps not yet taken: every footstep reached",
@@ -95,6 +97,8 @@ def observed(case: Case, r: dict) -> str:
         parts.append(f"{ev['service']} {ev['action']} at {ev['sim_s']:.1f} s")
     if r.get("plans_refused"):
         parts.append(f"{len(r['plans_refused'])} plans refused")
+    if r.get("ground_truth_missing"):
+        parts.append(f"log: {r['ground_truth_missing']} ground-truth ticks missing")
     if r.get("services_exited_early"):
         parts.append("ended early: " + ", ".join(r["services_exited_early"]))
     return "; ".join(parts)

@@ -170,6 +170,7 @@ def run_stack(
     pin: bool = True,
     faults: list | None = None,
     extra_env: dict | None = None,
+    pause_for_restart: bool = False,
 ) -> RunResult:
     """Run the processes; `on_started(url)` is called once all are launched (e.g. to publish a
     FOOTSTEP_PLAN). Returns when the sim process exits (or timeout_s of wall time passes).
@@ -178,7 +179,8 @@ def run_stack(
     and waking a process on the other, idle virtual CPU only adds latency).
     faults: services.scenario.faults.Fault list; the runner applies the process ones (kill, restart) at
     their sim time (followed on SIM_STATUS, 0.1 s resolution); extra_env: for the services only (the
-    link faults), never for the logger."""
+    link faults), never for the logger. pause_for_restart (lockstep): the sim is stopped (SIGSTOP) while
+    a restarted service boots, so its outage lasts the fault's DOWN_S of sim time, not its start-up."""
     lcm_log = run_dir / "lcm.log"
     env = dict(os.environ, LCM_DEFAULT_URL=url, PYTHONUNBUFFERED="1")
     service_env = dict(env, **(extra_env or {}))
@@ -251,7 +253,14 @@ def run_stack(
             for item in [r for r in restarts if t_sim >= r[0]]:
                 restarts.remove(item)
                 _, name, fspec = item
+                if pause_for_restart:
+                    sim.send_signal(signal.SIGSTOP)
+                log_path = run_dir / f"{name}.log"
+                skip = log_path.stat().st_size if log_path.exists() else 0
                 running[name] = start(specs[name], "a")
+                if pause_for_restart:
+                    _wait_ready(name, log_path, skip, running[name])
+                    sim.send_signal(signal.SIGCONT)
                 pids[name] = running[name].pid
                 killed.discard(name)
                 wall = round(time.monotonic() - t0, 2)
@@ -287,6 +296,7 @@ def run_stack(
         result.wall_time_s = time.monotonic() - t0
         for p in running.values():
             if p.poll() is None:
+                p.send_signal(signal.SIGCONT)  # a sim paused for a restart must see the SIGTERM
                 p.send_signal(signal.SIGTERM)
         for name, p in running.items():
             try:
@@ -317,6 +327,27 @@ def _cpu_seconds(pid: int) -> float | None:
     except (OSError, IndexError):
         return None
     return (int(fields[11]) + int(fields[12])) / _CLK_TCK  # fields 14 and 15 of stat(5)
+
+
+# a line each service logs once it has subscribed to its inputs (the runner's restart waits for it)
+READY_LINES = {"estimator": "estimating from", "planner": "planner up", "controller": "QP controller",
+               "monitor": ""}
+
+
+def _wait_ready(name: str, log_path: Path, skip: int, proc: subprocess.Popen, timeout_s: float = 60.0):
+    marker = READY_LINES.get(name)
+    t_end = time.monotonic() + (timeout_s if marker else 3.0)
+    while time.monotonic() < t_end and proc.poll() is None:
+        if marker:
+            try:
+                with open(log_path, "rb") as f:
+                    f.seek(skip)
+                    if marker.encode() in f.read():
+                        time.sleep(0.2)  # its receive filter and set-up after the line
+                        return
+            except OSError:
+                pass
+        time.sleep(0.05)
 
 
 def _reason(path: Path) -> str:

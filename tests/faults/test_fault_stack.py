@@ -19,13 +19,13 @@ def test_lossy_links_and_corrupt_states_the_walk_completes(tmp_path):
     assert r["exit_code"] == 0
     assert r["steps_planned"] >= 4 and r["steps_completed"] == r["steps_planned"]
     applied = {a["spec"]: a["applied"] for a in r["link_faults_applied"]}
-    assert applied["0:drop:ATLAS_STATE:2"] > 20 and applied["0:drop:ATLAS_COMMAND:2"] > 20
+    assert applied["1.0:drop:ATLAS_STATE:2:2"] > 10 and applied["1.0:drop:ATLAS_COMMAND:2:2"] > 10
     assert applied["2.0:corrupt:ATLAS_STATE:5"] == 5
     c = r["rejected"]
     # each dropped state noticed and answered by the controller, not waited out by the sim
-    assert c["controller.state_lost_events"] >= applied["0:drop:ATLAS_STATE:2"] // 2
+    assert c["controller.state_lost_events"] >= applied["1.0:drop:ATLAS_STATE:2:2"] // 2
     assert c["controller.commands_resent"] >= 1
-    assert c["controller.rejected_bad_state"] + c.get("controller.rejected_undecodable_state", 0) >= 5
+    assert c.get("controller.rejected_bad_state", 0) + c.get("controller.rejected_undecodable_state", 0) >= 5
     assert r["sim_summary"]["lockstep_timeouts"] <= 2  # the watchdog answered, the sim did not time out
 
 
