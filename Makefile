@@ -16,12 +16,15 @@ OUT ?=
 .PHONY: help venv types kernels jar test test-fast lint run-sim scenario scenarios model-check bench plan-demo spy replay replay-check analyze clean
 
 help:
-	@echo "make run-sim      run the default scenario headless and print a summary (GUI=1 for a window)"
+	@echo "make run-sim      run the default scenario headless and print a summary (GUI=1 for a window,"
+	@echo "                  VIEW=1 for the browser viewer, its URL printed)"
 	@echo "make test         create .venv, install, generate LCM types, run the test suite"
 	@echo "make scenario NAME=<name> ARGS='--opt v' OUT=report.json"
 	@echo "make model-check  pinocchio vs PyBullet agreement of the Atlas model (JSON)"
 	@echo "make bench        timing benchmarks (p50/p99/max)"
 	@echo "make lint         ruff"
+	@echo "make view         browser viewer of a running stack (LCM_URL=..., PORT=7000); LOG=runs/<run>/lcm.log replays"
+	@echo "make view-snapshot LOG=... T=<sim s> OUT=shot.png   the viewer's page at T, headless Chromium"
 
 $(STAMP_VENV): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -56,10 +59,12 @@ lint: $(STAMP_VENV)
 	$(VENV)/bin/ruff check .
 
 run-sim: $(STAMP_KERNELS)
-	$(PY) -m services.scenario run-sim $(if $(GUI),--gui) $(if $(REALTIME),--realtime) $(ARGS)
+	$(PY) -m services.scenario run-sim $(if $(GUI),--gui) $(if $(REALTIME),--realtime) \
+		$(if $(VIEW),--view $(if $(VIEW_PORT),--view-port $(VIEW_PORT))) $(ARGS)
 
 scenario: $(STAMP_KERNELS)
-	$(PY) -m services.scenario $(NAME) $(if $(OUT),--out $(OUT)) $(if $(GUI),--gui) $(ARGS)
+	$(PY) -m services.scenario $(NAME) $(if $(OUT),--out $(OUT)) $(if $(GUI),--gui) \
+		$(if $(VIEW),--view $(if $(VIEW_PORT),--view-port $(VIEW_PORT))) $(ARGS)
 
 scenarios: $(STAMP_KERNELS)
 	$(PY) -m services.scenario all $(ARGS)

@@ -51,6 +51,9 @@ def common_parser(prog: str) -> argparse.ArgumentParser:
                          "runs leave every process as started")
     ap.add_argument("--duration", type=float, default=None, help="sim time [s]")
     ap.add_argument("--gui", action="store_true")
+    ap.add_argument("--view", action="store_true",
+                    help="also start the browser viewer on the run's LCM channels (prints its URL)")
+    ap.add_argument("--view-port", type=int, default=7000, help="the viewer's HTTP port")
     ap.add_argument("--noise", choices=["on", "off"], default="on")
     ap.add_argument("--render-every", type=int, default=0, help="write a PNG every N ticks")
     ap.add_argument("--solver", default=None, help="controller QP solver")
@@ -59,6 +62,25 @@ def common_parser(prog: str) -> argparse.ArgumentParser:
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument("--timeout", type=float, default=None, help="wall-clock limit [s]")
     return ap
+
+
+def viewer_spec(sim_argv: list[str], port: int) -> ProcSpec:
+    """The viewer as one more service of the run, told the sim's terrain (it cannot ask the sim).
+    Refuses a port already in use before anything starts."""
+    import socket
+
+    from sim.__main__ import build_parser as sim_parser
+    from sim.__main__ import terrain_opts
+
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            raise ScenarioError(f"viewer port {port} is in use (another viewer?): choose another with "
+                                "--view-port (make run-sim VIEW=1 VIEW_PORT=...)") from None
+    sim_args = sim_parser().parse_args(sim_argv[1:])
+    return ProcSpec("viewer", ["services.viewer", "--port", str(port), "--terrain", sim_args.terrain,
+                               "--terrain-opts", json.dumps(terrain_opts(sim_args))])  # fmt: skip
 
 
 def run_one(name: str, args) -> dict:
@@ -94,6 +116,10 @@ def run_one(name: str, args) -> dict:
         sim_argv += ["--render-every", str(args.render_every), "--render-dir", str(run_dir / "frames")]
     monitor = ProcSpec("monitor", ["services.monitor", "--out", str(run_dir / "timing_live.json")])
     procs = [ProcSpec("sim", sim_argv, is_sim=True), monitor] + sc.services
+    if args.view:
+        procs.append(viewer_spec(sim_argv, args.view_port))
+        print(f"  viewer http://127.0.0.1:{args.view_port}/ (live while the run goes on; afterwards "
+              f"make view LOG={run_dir / 'lcm.log'})", file=sys.stderr)
     timeout = args.timeout or max(120.0, sc.duration_s * 60.0)
     res = run_stack(
         procs, run_dir, url, sc.duration_s, timeout, on_started=sc.on_started, progress=not args.quiet,

@@ -46,6 +46,7 @@ SCHED_PLAN = {
     "lcm-logger": (None, 0, -5, True),
     "planner": (None, 0, -5, True),
     "monitor": (None, 0, 5, True),
+    "viewer": (None, 0, 10, True),  # a browser view: last in line for the CPUs
 }
 
 

@@ -118,18 +118,21 @@ async def _serve(args) -> int:
         server, port = _listen(make_app(hub), args.host, args.port)
         pending: list = [None]
         overwritten = [0]
+        slot = threading.Lock()
 
         def hand_over():  # in the server's loop: publish the newest frame the LCM thread left
-            frame, pending[0] = pending[0], None
+            with slot:
+                frame, pending[0] = pending[0], None
             if frame is not None:
                 hub.publish(frame)
 
         def on_frame(frame):  # in the LCM thread: one slot, the newest frame wins
-            if pending[0] is not None:
-                overwritten[0] += 1
-            else:
+            with slot:
+                empty = pending[0] is None
+                overwritten[0] += 0 if empty else 1
+                pending[0] = frame
+            if empty:
                 loop.call_soon_threadsafe(hand_over)
-            pending[0] = frame
 
         source = LiveSource(args.lcm_url, args.period, on_frame)
         thread = threading.Thread(target=source.run, name="lcm", daemon=True)
