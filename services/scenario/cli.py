@@ -133,6 +133,12 @@ def run_one(name: str, args) -> dict:
         plots = plots_mod.make_plots(data, run_dir)
     except Exception as e:  # plots are a convenience: say why they are missing, keep the report
         print(f"scenario: plots failed: {e}", file=sys.stderr)
+    try:  # a short GIF of the walk beside the plots (services/viewer/animation.py)
+        from services.viewer.animation import write_animation
+
+        plots.append(write_animation(res.lcm_log, run_dir / "walk.gif"))
+    except Exception as e:
+        print(f"scenario: animation failed: {e}", file=sys.stderr)
     r = report_mod.compute_report(data, name, sc.terrain, sc.state_source, res.wall_time_s, str(res.lcm_log),
                                   [str(p) for p in plots])  # fmt: skip
     r["returncodes"] = res.returncodes

@@ -334,3 +334,20 @@ def test_snapshot_shows_the_robot_at_the_pelvis(synth_log, tmp_path):
     terrain_like = [np.abs(chroma(px) - terrain).sum() < 0.04 for px in bright]
     assert sum(robot_like) >= len(patch) // 2, (patch, info)
     assert not any(terrain_like)
+
+
+# ---- the run's animation -----------------------------------------------------------------------
+
+
+def test_animation_of_a_log_is_a_small_gif_of_the_run(synth_log, tmp_path):
+    from PIL import Image
+
+    from services.viewer.animation import write_animation
+
+    out = write_animation(synth_log, tmp_path / "walk.gif")
+    im = Image.open(out)
+    assert im.format == "GIF" and im.n_frames >= 2
+    assert out.stat().st_size < 500_000
+    first = np.asarray(im.convert("RGB"))[40:].copy()  # below the title (its time changes anyway)
+    im.seek(im.n_frames - 1)
+    assert not np.array_equal(first, np.asarray(im.convert("RGB"))[40:])  # the robot sways 2 cm
