@@ -13,7 +13,7 @@ NAME ?= stand_pd
 ARGS ?=
 OUT ?=
 
-.PHONY: help venv types kernels jar test test-fast lint run-sim scenario scenarios model-check bench plan-demo spy replay replay-check analyze clean
+.PHONY: help venv constraints types kernels jar test test-fast lint run-sim scenario scenarios model-check bench plan-demo spy replay replay-check analyze clean
 
 help:
 	@echo "make run-sim      run the default scenario headless and print a summary (GUI=1 for a window,"
@@ -26,11 +26,18 @@ help:
 	@echo "make view         browser viewer of a running stack (LCM_URL=..., PORT=7000); LOG=runs/<run>/lcm.log replays"
 	@echo "make view-snapshot LOG=... T=<sim s> OUT=shot.png   the viewer's page at T, headless Chromium"
 
-$(STAMP_VENV): pyproject.toml
+# constraints.txt pins every package to the version `make test` last passed with (make constraints).
+$(STAMP_VENV): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e ".[test]"
+	$(PY) -m pip install -q -c constraints.txt -e ".[test]"
 	touch $@
+
+# After `pip install -U <pkg>` in .venv and a passing `make test`: record the venv's versions.
+constraints: $(STAMP_VENV)
+	{ echo "# Versions make test passed with; regenerate with make constraints (README)."; \
+	  $(PY) -m pip freeze --exclude-editable; } > constraints.txt
+	touch $(STAMP_VENV)
 
 venv: $(STAMP_VENV)
 
