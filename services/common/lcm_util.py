@@ -1,7 +1,8 @@
 """LCM plumbing shared by all nodes: URLs, message <-> numpy conversion, validation counters.
 
-Every node reads its URL from --lcm-url, else $LCM_DEFAULT_URL, else DEFAULT_URL. Multicast
-always uses ttl=0 so no packet leaves the machine.
+Every node reads its URL from --lcm-url, else $LCM_DEFAULT_URL, else DEFAULT_URL. Multicast uses
+ttl=0 so no packet leaves the machine, unless $ATLAS_LCM_LAN=1 opts in to a larger ttl (services on
+two hosts, README).
 """
 
 from __future__ import annotations
@@ -37,15 +38,28 @@ TIMING_REPORT = "TIMING_REPORT"
 log = logging.getLogger("lcm_util")
 
 
+LAN_ENV = "ATLAS_LCM_LAN"  # "1": multicast with ttl > 0 is allowed (packets leave the host)
+_lan_logged: set = set()
+
+
+def lan_allowed() -> bool:
+    return os.environ.get(LAN_ENV) == "1"
+
+
 def resolve_url(url: str | None = None) -> str:
-    """The LCM URL to use; refuse multicast URLs whose ttl is not 0."""
+    """The LCM URL to use; refuse multicast URLs whose ttl is not 0 unless $ATLAS_LCM_LAN=1."""
     url = url or os.environ.get("LCM_DEFAULT_URL") or DEFAULT_URL
     if url.startswith("udpm://"):
         m = re.search(r"[?&]ttl=(\d+)", url)
         if m is None:
             url += ("&" if "?" in url else "?") + "ttl=0"
         elif m.group(1) != "0":
-            raise ValueError(f"LCM URL {url!r}: ttl must be 0 (packets must not leave the machine)")
+            if not lan_allowed():
+                raise ValueError(f"LCM URL {url!r}: ttl must be 0 (packets must not leave the machine; "
+                                 f"set {LAN_ENV}=1 to run services on several hosts)")
+            if url not in _lan_logged:
+                _lan_logged.add(url)
+                log.warning("LCM URL %s: ttl %s, packets leave this host (%s=1)", url, m.group(1), LAN_ENV)
         if "recv_buf_size=" not in url:
             url += f"&recv_buf_size={RECV_BUF_BYTES}"
     return url
@@ -64,11 +78,11 @@ def make_lcm(url: str | None = None):
     return lc
 
 
-def unique_test_url(seed: int | None = None) -> str:
-    """A multicast URL on a fresh port (ttl=0), so concurrent runs never cross-talk."""
+def unique_test_url(seed: int | None = None, ttl: int = 0) -> str:
+    """A multicast URL on a fresh port (ttl=0 unless asked), so concurrent runs never cross-talk."""
     rng = random.Random(seed if seed is not None else (os.getpid() * 7919) ^ random.getrandbits(32))
     port = rng.randrange(20000, 60000)
-    return f"udpm://239.255.76.67:{port}?ttl=0&recv_buf_size={RECV_BUF_BYTES}"
+    return f"udpm://239.255.76.67:{port}?ttl={ttl}&recv_buf_size={RECV_BUF_BYTES}"
 
 
 class RejectCounter:

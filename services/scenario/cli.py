@@ -59,6 +59,10 @@ def common_parser(prog: str) -> argparse.ArgumentParser:
     ap.add_argument("--view", action="store_true",
                     help="also start the browser viewer on the run's LCM channels (prints its URL)")
     ap.add_argument("--view-port", type=int, default=7000, help="the viewer's HTTP port")
+    ap.add_argument("--lan", action="store_true",
+                    help="multicast with ttl=1: services on another host take part (needs ATLAS_LCM_LAN=1)")
+    ap.add_argument("--launch-prefix", action="append", default=[], metavar="SERVICE=COMMAND",
+                    help="start SERVICE through COMMAND (e.g. controller='ip netns exec hostb'); repeatable")
     ap.add_argument("--noise", choices=["on", "off"], default="on")
     ap.add_argument("--render-every", type=int, default=0, help="write a PNG every N ticks")
     ap.add_argument("--solver", default=None, help="controller QP solver")
@@ -67,6 +71,22 @@ def common_parser(prog: str) -> argparse.ArgumentParser:
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument("--timeout", type=float, default=None, help="wall-clock limit [s]")
     return ap
+
+
+def parse_launch_prefixes(items: list[str], names: list[str]) -> dict[str, list[str]]:
+    """--launch-prefix SERVICE=COMMAND items -> {service: argv prefix}; unknown services refused."""
+    import shlex
+
+    out: dict[str, list[str]] = {}
+    for item in items:
+        name, sep, cmd = item.partition("=")
+        if not sep or not cmd.strip():
+            raise ScenarioError(f"--launch-prefix {item!r}: expected SERVICE=COMMAND")
+        if name not in names:
+            raise ScenarioError(f"--launch-prefix {item!r}: this scenario runs no {name!r} "
+                                f"(it runs {', '.join(sorted(names))})")
+        out[name] = shlex.split(cmd)
+    return out
 
 
 def viewer_spec(sim_argv: list[str], port: int) -> ProcSpec:
@@ -112,7 +132,10 @@ def run_one(name: str, args) -> dict:
     except faults_mod.FaultError as e:
         raise ScenarioError(str(e)) from None
     run_dir = new_run_dir(name)
-    url = lcm_util.unique_test_url()
+    if args.lan and not lcm_util.lan_allowed():
+        raise ScenarioError(f"--lan: packets would leave this host; set {lcm_util.LAN_ENV}=1 to allow it")
+    url = lcm_util.unique_test_url(ttl=1 if args.lan else 0)
+    prefixes = parse_launch_prefixes(args.launch_prefix, [p.name for p in sc.services] + ["sim", "monitor"])
     if not args.quiet:
         print(f"scenario {name}: {sc.description}\n  run folder {run_dir}\n  lcm {url}", file=sys.stderr)
     sim_argv = ["sim", "--duration", str(sc.duration_s), "--terrain", sc.terrain, "--seed", str(args.seed),
@@ -147,7 +170,7 @@ def run_one(name: str, args) -> dict:
     res = run_stack(
         procs, run_dir, url, sc.duration_s, timeout, on_started=sc.on_started, progress=not args.quiet,
         sched=args.sched == "on" and args.realtime, pin=args.realtime, faults=faults, extra_env=extra_env,
-        pause_for_restart=not args.realtime,
+        pause_for_restart=not args.realtime, launch_prefix=prefixes,
     )
     data = report_mod.read_log(res.lcm_log)
     plots = []

@@ -172,6 +172,7 @@ def run_stack(
     faults: list | None = None,
     extra_env: dict | None = None,
     pause_for_restart: bool = False,
+    launch_prefix: dict | None = None,
 ) -> RunResult:
     """Run the processes; `on_started(url)` is called once all are launched (e.g. to publish a
     FOOTSTEP_PLAN). Returns when the sim process exits (or timeout_s of wall time passes).
@@ -181,7 +182,9 @@ def run_stack(
     faults: services.scenario.faults.Fault list; the runner applies the process ones (kill, restart) at
     their sim time (followed on SIM_STATUS, 0.1 s resolution); extra_env: for the services only (the
     link faults), never for the logger. pause_for_restart (lockstep): the sim is stopped (SIGSTOP) while
-    a restarted service boots, so its outage lasts the fault's DOWN_S of sim time, not its start-up."""
+    a restarted service boots, so its outage lasts the fault's DOWN_S of sim time, not its start-up.
+    launch_prefix: {service: argv} put before that service's command (another host's network
+    namespace, for instance)."""
     lcm_log = run_dir / "lcm.log"
     env = dict(os.environ, LCM_DEFAULT_URL=url, PYTHONUNBUFFERED="1")
     service_env = dict(env, **(extra_env or {}))
@@ -203,8 +206,9 @@ def run_stack(
 
     def start(spec: ProcSpec, mode: str = "w") -> subprocess.Popen:
         out = open(run_dir / f"{spec.name}.log", mode)
-        return subprocess.Popen([sys.executable, "-m", *spec.argv, "--lcm-url", url], env=service_env,
-                                cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
+        prefix = (launch_prefix or {}).get(spec.name, [])
+        argv = [*prefix, sys.executable, "-m", *spec.argv, "--lcm-url", url]
+        return subprocess.Popen(argv, env=service_env, cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
 
     pending = sorted((f for f in faults or () if f.is_process), key=lambda f: f.t_s)
     restarts: list[tuple[float, str, str]] = []  # (sim time, service, spec) of the starts still due

@@ -12,8 +12,12 @@ from services.scenario import cli
     (["flat", "--step-length", "3"], "the planner refuses this footstep plan: footstep 0: too long"),
     (["flat", "--step-length", "-1"], "footsteps refused: step length -1.0"),
     (["turn", "--step-length", "0.35", "--steps", "4", "--push", "1:0,0,0:-1"], "duration > 0 s"),
+    (["flat", "--lan"], "--lan: packets would leave this host; set ATLAS_LCM_LAN=1"),
+    (["flat", "--launch-prefix", "controller"], "expected SERVICE=COMMAND"),
+    (["flat", "--launch-prefix", "viewer=ip netns exec b"], "this scenario runs no 'viewer'"),
 ])
 def test_refused_up_front_with_the_reason(argv, reason, capsys, monkeypatch):
+    monkeypatch.delenv("ATLAS_LCM_LAN", raising=False)
     started = []
     monkeypatch.setattr(cli, "run_stack", lambda *a, **k: started.append(a))  # no stack may start
     assert cli.main(argv) == 2
