@@ -44,12 +44,6 @@ from services.planner.core import ComFeetState, FootstepError, FootstepPlan, Pla
 
 log = logging.getLogger("planner")
 
-CH_FOOTSTEP_PLAN = "FOOTSTEP_PLAN"
-CH_WALKING_PLAN = "WALKING_PLAN"
-CH_CONTROLLER_STATUS = "CONTROLLER_STATUS"
-CH_GROUND_TRUTH = "ATLAS_GROUND_TRUTH"
-CH_STATE = "ATLAS_STATE"
-CH_PLANNER_STATUS = "PLANNER_STATUS"
 STATUS_PERIOD_US = 100_000  # PLANNER_STATUS period in sim time [us]
 CONTROLLER_SEEN_US = 1_000_000  # auto touchdown source: a controller seen within this sim time [us]
 
@@ -183,11 +177,11 @@ class PlannerNode:
         self._stop = False
         self._worker: threading.Thread | None = None
         if self.opt.state_source == "ground_truth":
-            lc.subscribe(CH_GROUND_TRUTH, self._on_ground_truth)
+            lc.subscribe(lcm_util.GROUND_TRUTH, self._on_ground_truth)
         else:
-            lc.subscribe(CH_STATE, self._on_state)
-        lc.subscribe(CH_FOOTSTEP_PLAN, self._on_footstep_plan)
-        lc.subscribe(CH_CONTROLLER_STATUS, self._on_controller_status)
+            lc.subscribe(lcm_util.STATE, self._on_state)
+        lc.subscribe(lcm_util.FOOTSTEP_PLAN, self._on_footstep_plan)
+        lc.subscribe(lcm_util.CONTROLLER_STATUS, self._on_controller_status)
         if not self.opt.lockstep:
             self._worker = threading.Thread(target=self._work, name="planner-ddp", daemon=True)
             self._worker.start()
@@ -501,7 +495,7 @@ class PlannerNode:
 
     # ---------------------------------------------------------------- publishing
     def _publish_plan(self, plan: WalkingPlan) -> None:
-        self.lc.publish(CH_WALKING_PLAN, plan.encode())
+        self.lc.publish(lcm_util.WALKING_PLAN, plan.encode())
         self.counters["plans_published"] += 1
         self._publish_status(plan.utime)
 
@@ -514,7 +508,7 @@ class PlannerNode:
         msg = status_msg(
             "planner", utime, level, self.status_message, self.last_solve_ms * 1e3, self.counters
         )
-        self.lc.publish(CH_PLANNER_STATUS, msg.encode())
+        self.lc.publish(lcm_util.PLANNER_STATUS, msg.encode())
         self.last_status_utime = utime
 
     def close(self) -> None:
@@ -668,8 +662,9 @@ def main(argv=None) -> int:
         Planner(with_overrides(PlannerConfig(**kw), parse_overrides(args.set))),
         NodeOptions(args.state, args.lockstep, args.touchdown_source, args.checkpoint),
     )
-    state_ch = CH_GROUND_TRUTH if args.state == "ground_truth" else CH_STATE
-    lcm_util.receive_only(node.lc, args.lcm_url, [state_ch, CH_FOOTSTEP_PLAN, CH_CONTROLLER_STATUS], log)
+    state_ch = lcm_util.GROUND_TRUTH if args.state == "ground_truth" else lcm_util.STATE
+    channels = [state_ch, lcm_util.FOOTSTEP_PLAN, lcm_util.CONTROLLER_STATUS]
+    lcm_util.receive_only(node.lc, args.lcm_url, channels, log)
     log.info(
         "planner up: state %s, %s, touchdowns %s, m %.1f kg, COM height %.3f m",
         args.state,
