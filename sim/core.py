@@ -48,10 +48,10 @@ import numpy as np
 import pybullet as pb
 
 from services.common import atlas_model as am
+from services.common.constants import GRAVITY_MPS2
 from services.common.state import NQ, NUM_JOINTS, NV
 from services.common.terrain import Terrain, make_terrain
 
-GRAVITY = 9.81  # [m/s^2]
 FALL_PELVIS_HEIGHT_M = 0.55  # docs/CONTRACTS.md: fell if the pelvis is this close to the ground [m]
 FOOT_CONTACT_MIN_N = 1.0  # a foot is "in contact" above this total normal force [N]
 _F64 = np.float64  # np.array(list_of_floats, _F64) skips the type discovery: 2x cheaper
@@ -295,7 +295,7 @@ class AtlasSim:
     def _build_world(self) -> None:
         c, cid = self.config, self.client
         pb.resetSimulation(physicsClientId=cid)
-        pb.setGravity(0, 0, -GRAVITY, physicsClientId=cid)
+        pb.setGravity(0, 0, -GRAVITY_MPS2, physicsClientId=cid)
         pb.setPhysicsEngineParameter(
             fixedTimeStep=c.dt_s,
             numSolverIterations=c.solver_iterations,
@@ -543,7 +543,7 @@ class AtlasSim:
             dt = self.config.dt_s
             ax, ay, az = (ux - prev[0]) / dt, (uy - prev[1]) / dt, (uz - prev[2]) / dt
         self._v_pelvis_prev = (ux, uy, uz)
-        ax, ay, az = ax + 0.0, ay + 0.0, az + GRAVITY  # a - g; "+ 0.0" as the array add did (-0.0 -> 0.0)
+        ax, ay, az = ax + 0.0, ay + 0.0, az + GRAVITY_MPS2  # a - g; "+ 0.0" turns -0.0 into 0.0
         self._p_pelvis, self._quat_pelvis = p_wp, q_wp
         # In the pelvis frame (R^T x): linear velocity, angular velocity, specific force.
         self._pelvis_vel_acc = (

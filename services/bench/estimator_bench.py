@@ -18,6 +18,8 @@ import time
 
 import numpy as np
 
+from services.common.constants import GRAVITY_MPS2
+
 N_TICKS = 5000
 WARMUP = 200
 
@@ -47,7 +49,8 @@ def _samples(n: int, seed: int = 0):
             v_measured=rng.normal(0, 5e-3, am.NUM_JOINTS), tau_measured=np.zeros(am.NUM_JOINTS),
             quat_world_imu=matrix_to_quat(pin.exp3(rng.normal(0, 1e-3, 3))),
             angular_velocity_imu=rng.normal(0, 2e-3, 3),
-            linear_acceleration_imu=np.array([0.0, 0.0, 9.81]) + rng.normal(0, 0.03, 3), wrench_foot_ft=w))
+            linear_acceleration_imu=np.array([0.0, 0.0, GRAVITY_MPS2]) + rng.normal(0, 0.03, 3),
+            wrench_foot_ft=w))
     return out
 
 

@@ -49,8 +49,7 @@ import pybullet as p
 
 from services.common import atlas_model as am
 from services.common import pin_model as pm
-
-GRAVITY = 9.81  # [m/s^2], same in both engines (pinocchio's model default is 9.81)
+from services.common.constants import GRAVITY_MPS2
 
 
 def skew(a: np.ndarray) -> np.ndarray:
@@ -78,7 +77,7 @@ class PyBulletAtlas:
         self.client = p.connect(p.DIRECT)
         self.body = p.loadURDF(str(am.urdf_path()), flags=p.URDF_USE_INERTIA_FROM_FILE,
                                physicsClientId=self.client)
-        p.setGravity(0, 0, -GRAVITY, physicsClientId=self.client)
+        p.setGravity(0, 0, -GRAVITY_MPS2, physicsClientId=self.client)
         info = p.getDynamicsInfo(self.body, -1, physicsClientId=self.client)
         self.c_P_I = np.array(info[3])  # pelvis COM in the pelvis frame [m]
         self.R_P_I = np.array(p.getMatrixFromQuaternion(info[4])).reshape(3, 3)

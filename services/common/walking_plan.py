@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-GRAVITY_MPS2 = 9.81  # gravity used by the planner and the policy's acceleration [m/s^2]
+from services.common.constants import GRAVITY_MPS2
 
 SUPPORT_DOUBLE = 0
 SUPPORT_LEFT = 1  # left stance (right foot swings)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from services.common.constants import GRAVITY_MPS2
 from services.controller import kernels, tasks
 from services.controller.contact import FREE_PITCH, HOLD, TOE, FootDecision
 from services.controller.formulation import IdProblem
@@ -236,7 +237,7 @@ class CentroidalForce:
 
     def __init__(self, w2, mass: float):
         self.w, self.mass = w2.w_comF, mass
-        self.g_vec = np.array([0.0, 0.0, tasks.GRAVITY])
+        self.g_vec = np.array([0.0, 0.0, GRAVITY_MPS2])
 
     def max_rows(self, nc: int) -> int:
         return 3 if nc else 0

@@ -26,9 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.common.constants import GRAVITY_MPS2
 from services.controller.config import ContactConfig
 from services.controller.references import TickReference
-from services.controller.tasks import GRAVITY
 
 HOLD, TRACK, FREE_PITCH, TOE = "hold", "track", "free_pitch", "toe"
 
@@ -51,8 +51,8 @@ class FootDecision:
 class ContactManager:
     def __init__(self, cfg: ContactConfig, mass: float, sole_length: float):
         self.cfg = cfg
-        self.fz_full = cfg.fz_max_factor * mass * GRAVITY
-        self.weight = mass * GRAVITY
+        self.fz_full = cfg.fz_max_factor * mass * GRAVITY_MPS2
+        self.weight = mass * GRAVITY_MPS2
         self.fz_ramp_start = np.full(2, np.nan)  # QP Fz when the lift-off ramp started [N]
         self.x_toe = 0.5 * sole_length - cfg.cop_margin_m
         self.x_heel = -0.5 * sole_length + cfg.cop_margin_m

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from services.common.constants import GRAVITY_MPS2
 from services.common.walking_plan import (
-    GRAVITY_MPS2,
     WalkingPlan,
     quat_to_matrix,
     slerp_motion_floats,

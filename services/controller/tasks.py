@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pinocchio as pin
 
-GRAVITY = 9.81  # [m/s^2]
+from services.common.constants import GRAVITY_MPS2
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -56,7 +56,7 @@ def com_force_rows(R_W_feet: list[np.ndarray], mass: float, comdd_star: np.ndarr
     A = np.zeros((3, 6 * len(R_W_feet)))
     for i, R in enumerate(R_W_feet):
         A[:, 6 * i : 6 * i + 3] = R
-    return A, mass * (comdd_star + np.array([0.0, 0.0, GRAVITY]))
+    return A, mass * (comdd_star + np.array([0.0, 0.0, GRAVITY_MPS2]))
 
 
 def com_torque_rows(R_W_feet: list[np.ndarray], p_W_feet: list[np.ndarray], p_W_com: np.ndarray,

@@ -44,9 +44,10 @@ from dataclasses import dataclass
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
+from services.common.constants import GRAVITY_MPS2
 from services.estimator import fast as kernels
 
-GRAVITY_W = np.array([0.0, 0.0, -9.81])  # [m/s^2]
+GRAVITY_W = np.array([0.0, 0.0, -GRAVITY_MPS2])  # [m/s^2]
 
 
 @dataclass(frozen=True)

@@ -73,6 +73,7 @@ import numpy as np
 import pinocchio as pin
 
 from services.common import atlas_model as am
+from services.common.constants import GRAVITY_MPS2
 from services.common.overrides import with_overrides
 from services.common.pin_model import load_model, sole_frame_ids
 from services.common.state import NQ, NUM_JOINTS, NV, RobotState
@@ -241,7 +242,7 @@ class Estimator:
         self._error = False
         self._lp_dt = None
         self._lp_alpha = 1.0
-        self._f_total_z = self.mass * 9.81  # last total vertical ground force [N]
+        self._f_total_z = self.mass * GRAVITY_MPS2  # last total vertical ground force [N]
         self._slip_holdoff = 0  # ticks left without slip detection (after a sensor gap)
         self._still_rate_error = np.zeros(3)  # for the attitude's standing-still aid [rad/s]
 
@@ -509,12 +510,12 @@ class Estimator:
                       and f_imu is not None)
         if self.still and self.config.fast_path:
             leg_rate, f_norm, w_max = kernels.still_inputs(self.v_joints_filtered, self._legs, f_imu, omega)
-            self.still = (leg_rate < c.still_joint_rate and abs(f_norm - 9.81) < c.still_accel
+            self.still = (leg_rate < c.still_joint_rate and abs(f_norm - GRAVITY_MPS2) < c.still_accel
                           and w_max < c.still_gyro)
         elif self.still:
             self.still = bool(
                 np.abs(self.v_joints_filtered[self._legs]).max() < c.still_joint_rate
-                and abs(math.sqrt(float(f_imu @ f_imu)) - 9.81) < c.still_accel
+                and abs(math.sqrt(float(f_imu @ f_imu)) - GRAVITY_MPS2) < c.still_accel
                 and np.abs(omega).max() < c.still_gyro
             )
         if self.still:  # the planted feet's apparent rotation rate = omega - true pelvis rate

@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from services.common.constants import GRAVITY_MPS2
 from services.common.walking_plan import (
-    GRAVITY_MPS2,
     STATUS_INVALID_FOOTSTEPS,
     STATUS_OK,
     STATUS_SOLVER_FAILURE,

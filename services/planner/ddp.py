@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
-from services.common.walking_plan import GRAVITY_MPS2
+from services.common.constants import GRAVITY_MPS2
 from services.planner import dynamics as dyn
 from services.planner import kernels
 from services.planner.config import SolverSettings

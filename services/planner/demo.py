@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from services.common.walking_plan import GRAVITY_MPS2
+from services.common.constants import GRAVITY_MPS2
 from services.planner.config import PlannerConfig
 from services.planner.core import ComFeetState, Footstep, FootstepPlan, Planner
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.common.walking_plan import GRAVITY_MPS2
+from services.common.constants import GRAVITY_MPS2
 
 NX = 6
 NU = 3

@@ -15,7 +15,7 @@ import math
 import numpy as np
 from numba import njit
 
-from services.common.walking_plan import GRAVITY_MPS2
+from services.common.constants import GRAVITY_MPS2
 
 
 @njit(cache=True, nogil=True)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from services.common import atlas_model, lcm_util
+from services.common.constants import GRAVITY_MPS2
 from services.common.state import NQ, NUM_JOINTS, NV, RobotState
 
 
@@ -56,7 +57,7 @@ def sensors_msg(tick: int):
     m.tau_measured = [0.0] * NUM_JOINTS
     m.quat_world_imu = [0.0, 0.0, 0.0, 1.0]
     m.angular_velocity_imu = [0.0, 0.0, 0.0]
-    m.linear_acceleration_imu = [0.0, 0.0, 9.81]
+    m.linear_acceleration_imu = [0.0, 0.0, GRAVITY_MPS2]
     m.wrench_foot_ft = [[0.0, 0.0, 900.0, 0.0, 0.0, 0.0] for _ in range(2)]
     return m
 

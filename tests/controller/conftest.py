@@ -6,12 +6,11 @@ import numpy as np
 import pytest
 
 from services.common import atlas_model as am
+from services.common.constants import GRAVITY_MPS2
 from services.common.state import RobotState
 from services.controller.config import load_config
 from services.controller.core import Controller
 from services.controller.robot import atlas_robot_model
-
-GRAVITY = 9.81
 
 
 @pytest.fixture(scope="session")
@@ -25,7 +24,7 @@ def nominal_state(robot, tick: int = 0, dq: np.ndarray | None = None,
     q = am.nominal_configuration().copy()
     if dq is not None:
         q[7:] += dq
-    w = robot.mass * GRAVITY
+    w = robot.mass * GRAVITY_MPS2
     return RobotState(utime=tick * 1000, tick=tick, q=q, v=np.zeros(36) if v is None else v,
                       contact=np.array([True, True]), force_z=np.array([0.5 * w, 0.5 * w]))
 

@@ -6,6 +6,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from services.common.constants import GRAVITY_MPS2
 from services.controller import tasks
 from services.controller.robot import Kinematics
 
@@ -16,7 +17,7 @@ def test_com_force_rows_balance_weight():
     R = [np.eye(3), pin.utils.rpyToMatrix(0.0, 0.0, 0.5)]
     A, b = tasks.com_force_rows(R, M_KG, np.zeros(3))
     F = np.zeros(12)
-    F[2] = F[8] = 0.5 * M_KG * tasks.GRAVITY  # vertical forces: yaw does not change the sole z axis
+    F[2] = F[8] = 0.5 * M_KG * GRAVITY_MPS2  # vertical forces: yaw does not change the sole z axis
     assert np.allclose(A @ F, b)
     A, b = tasks.com_force_rows(R, M_KG, np.array([1.0, 0.0, 0.0]))
     assert b[0] == pytest.approx(M_KG)  # F = m (comdd + g)

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from scipy.spatial import Delaunay
 
-from services.common.walking_plan import GRAVITY_MPS2, quat_from_rpy, quat_to_matrix
+from services.common.constants import GRAVITY_MPS2
+from services.common.walking_plan import quat_from_rpy, quat_to_matrix
 from services.planner.config import PlannerConfig
 from services.planner.core import ComFeetState, Footstep, FootstepPlan, Planner
 from services.planner.demo import straight_walk

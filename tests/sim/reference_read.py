@@ -9,8 +9,9 @@ import numpy as np
 import pybullet as pb
 
 from services.common import atlas_model as am
+from services.common.constants import GRAVITY_MPS2
 from services.common.state import NQ, NV
-from sim.core import FOOT_CONTACT_MIN_N, GRAVITY, AtlasSim, GroundTruth, Sensors
+from sim.core import FOOT_CONTACT_MIN_N, AtlasSim, GroundTruth, Sensors
 
 
 def _quat_to_rot(qx: float, qy: float, qz: float, qw: float) -> np.ndarray:
@@ -67,7 +68,7 @@ class ReferenceAtlasSim(AtlasSim):
         prev = getattr(self, "_ref_v_prev", None) if self.tick > 0 else None
         a_w = np.zeros(3) if prev is None else (v_wp - prev) / self.config.dt_s
         self._ref_v_prev = v_wp
-        self._specific_force = R.T @ (a_w + np.array([0.0, 0.0, GRAVITY]))
+        self._specific_force = R.T @ (a_w + np.array([0.0, 0.0, GRAVITY_MPS2]))
         ls = pb.getLinkStates(
             robot, self._all_links, computeLinkVelocity=1, computeForwardKinematics=1, physicsClientId=cid
         )

@@ -10,7 +10,8 @@ from sim_helpers import KD, KP, Q_NOMINAL
 
 from services.common import atlas_model as am
 from services.common import pin_model
-from sim.core import GRAVITY, AtlasSim, CommandError, JointCommand, NoiseConfig, Push, SimConfig
+from services.common.constants import GRAVITY_MPS2
+from sim.core import AtlasSim, CommandError, JointCommand, NoiseConfig, Push, SimConfig
 
 
 def stand(sim: AtlasSim) -> JointCommand:
@@ -57,8 +58,9 @@ def test_stands_under_joint_pd_for_one_second(quiet_sim):
     assert 0.8 < gt.pelvis_height_m < 0.9
     # Static: the contact forces carry the weight, split between the feet.
     total = gt.wrench_world_foot[:, :3].sum(axis=0)
-    np.testing.assert_allclose(total, [0.0, 0.0, sim.mass * GRAVITY], atol=0.05 * sim.mass * GRAVITY)
-    assert np.all(gt.wrench_world_foot[:, 2] > 0.3 * sim.mass * GRAVITY)
+    weight = sim.mass * GRAVITY_MPS2
+    np.testing.assert_allclose(total, [0.0, 0.0, weight], atol=0.05 * weight)
+    assert np.all(gt.wrench_world_foot[:, 2] > 0.3 * sim.mass * GRAVITY_MPS2)
     assert sim.counters["commands_applied"] == 1000
 
 
@@ -111,7 +113,7 @@ def test_sensors_equal_ground_truth_without_noise(quiet_sim):
     np.testing.assert_allclose(s.angular_velocity_imu, gt.v[3:6], atol=1e-12)
     # Nearly static: the accelerometer measures R^T (0, 0, g).
     R = pin.Quaternion(*gt.q[[6, 3, 4, 5]]).toRotationMatrix()
-    np.testing.assert_allclose(s.linear_acceleration_imu, R.T @ [0, 0, GRAVITY], atol=0.3)
+    np.testing.assert_allclose(s.linear_acceleration_imu, R.T @ [0, 0, GRAVITY_MPS2], atol=0.3)
     # F/T: the world contact wrench rotated into the foot frame.
     for k in range(2):
         Rf = pin.Quaternion(*gt.quat_world_foot[k][[3, 0, 1, 2]]).toRotationMatrix()
@@ -134,7 +136,7 @@ def test_accelerometer_is_finite_difference_specific_force(quiet_sim):
     Rb = pin.Quaternion(*b.q[[6, 3, 4, 5]]).toRotationMatrix()
     acc_world = (Rb @ b.v[:3] - Ra @ a.v[:3]) / 1e-3
     np.testing.assert_allclose(
-        sim.sensors().linear_acceleration_imu, Rb.T @ (acc_world + [0, 0, GRAVITY]), atol=1e-6
+        sim.sensors().linear_acceleration_imu, Rb.T @ (acc_world + [0, 0, GRAVITY_MPS2]), atol=1e-6
     )
 
 
