@@ -43,6 +43,7 @@ import numpy as np
 
 from services.common import lcm_util
 from services.common.lcm_util import RejectCounter
+from services.common.status import SERVICE_DEGRADED, SERVICE_OK
 from sim.core import AtlasSim, GroundTruth, JointCommand
 from sim.messages import CommandRejected, decode_command, encode_ground_truth, encode_sensors
 
@@ -298,7 +299,8 @@ class SimNode:
         if isinstance(self.pacer, RealtimePacer):
             message = f"rtf {self.pacer.realtime_factor:.2f}; {message}"
         msg = lcm_util.status_msg(
-            "sim", self.sim.utime, 1 if degraded else 0, message, self._compute_us, self.all_counters()
+            "sim", self.sim.utime, SERVICE_DEGRADED if degraded else SERVICE_OK, message, self._compute_us,
+            self.all_counters(),
         )
         self.lc.publish(self.options.status_channel, msg.encode())
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from services.common.state import RobotState
+from services.common.status import QP_OK
 from services.controller.config import load_config
 from services.controller.core import Controller
 from services.controller.qp import available_solvers
@@ -80,7 +81,7 @@ def replay(states: list[RobotState], solver: str, form: str, plain: bool = False
         cmd, s = ctrl.step(st, TARGET)
         rows[i] = ((time.perf_counter() - t0) * 1e6, s.model_us, s.assembly_us, s.solve_us)
         taus[i] = cmd.tau
-        fails += s.qp_status != 0
+        fails += s.qp_status != QP_OK
     return rows, taus, fails
 
 

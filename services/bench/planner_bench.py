@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from services.common.status import PLAN_OK
 from services.planner.config import PlannerConfig
 from services.planner.core import ComFeetState, Footstep, FootstepPlan, Planner
 from services.planner.ddp import DDP
@@ -92,7 +93,7 @@ def walk(name: str, planner: Planner, rng, cold_too: bool = True) -> dict:
     state = ComFeetState(0, np.array([0, 0, cfg.com_height_m, 0, 0, 0]), np.array([[0, w, 0], [0, -w, 0.0]]),
                          np.array([[0, 0, 0, 1.0]] * 2))
     res = planner.plan(fplan, 0, state, from_standing=True)
-    assert res.plan.status == 0, res.plan.status_reason
+    assert res.plan.status == PLAN_OK, res.plan.status_reason
     out = {"first_ms": [res.plan.solve_ms], "replan_ms": [], "iterations": [], "cost_per_knot": [],
            "cold_ms": [], "cold_iterations": [], "knots": []}
     prev = res.plan
@@ -103,7 +104,7 @@ def walk(name: str, planner: Planner, rng, cold_too: bool = True) -> dict:
         st = ComFeetState(prev.t0_utime + int(round(t_td * 1e6)), X, prev.phases[i_ds].p_world_foot_end,
                           prev.phases[i_ds].quat_world_foot_end)
         r = planner.plan(fplan, k, st, from_standing=False, previous=prev)
-        assert r.plan.status == 0, r.plan.status_reason
+        assert r.plan.status == PLAN_OK, r.plan.status_reason
         out["replan_ms"].append(r.plan.solve_ms)
         out["iterations"].append(r.plan.iterations)
         out["cost_per_knot"].append(r.plan.cost / r.plan.num_knots)

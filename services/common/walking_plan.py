@@ -44,15 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.common.constants import GRAVITY_MPS2
-
-SUPPORT_DOUBLE = 0
-SUPPORT_LEFT = 1  # left stance (right foot swings)
-SUPPORT_RIGHT = 2
-
-STATUS_OK = 0
-STATUS_INVALID_FOOTSTEPS = 1
-STATUS_SOLVER_FAILURE = 2
-
+from services.common.status import PLAN_OK, SUPPORT_LEFT, SUPPORT_RIGHT
 
 # --------------------------------------------------------------------------------------------------
 # Quaternion helpers (x y z w)
@@ -307,7 +299,7 @@ class WalkingPlan:
     utime: int = 0  # sim time of the state the plan was computed from [us]
     plan_id: int = 0  # id of the footstep plan this answers
     replan_index: int = 0  # increases with every published plan
-    status: int = STATUS_OK  # 0 ok, 1 invalid footsteps, 2 solver failure
+    status: int = PLAN_OK  # PLAN_OK, PLAN_INVALID_FOOTSTEPS or PLAN_SOLVER_FAILURE
     status_reason: str = ""
     solve_ms: float = 0.0  # wall-clock compute time of this replan [ms]
     iterations: int = 0  # DDP iterations

@@ -20,6 +20,17 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
+from services.common.status import (
+    MODE_FALLBACK,
+    MODE_HOLD,
+    QP_BAD_STATE,
+    QP_FAILED,
+    QP_OK,
+    SUPPORT_DOUBLE,
+    SUPPORT_LEFT,
+    SUPPORT_NONE,
+    SUPPORT_RIGHT,
+)
 from services.controller import kernels, tasks
 from services.controller.assembly import CONTACT_IDX, Assembly
 from services.controller.config import ControllerConfig
@@ -29,9 +40,8 @@ from services.controller.qp import QpResult, make_solver
 from services.controller.references import BalanceReference, BalanceTarget, SwingSample, TickReference
 from services.controller.robot import Kinematics, RobotModel, atlas_robot_model
 
-MODE_HOLD, MODE_BALANCE, MODE_WALK, MODE_FALLBACK = 0, 1, 2, 3
-QP_OK, QP_BAD_STATE, QP_FAILED, QP_CHECK_FAILED = 0, 1, 2, 3
-_SUPPORT = {(True, True): 0, (True, False): 1, (False, True): 2, (False, False): 3}  # Status.support
+_SUPPORT = {(True, True): SUPPORT_DOUBLE, (True, False): SUPPORT_LEFT, (False, True): SUPPORT_RIGHT,
+            (False, False): SUPPORT_NONE}  # Status.support of the (left, right) contact flags
 
 
 @dataclass

@@ -30,6 +30,7 @@ import numpy as np
 
 from services.common import lcm_util
 from services.common.state import RobotState
+from services.common.status import PLAN_OK, QP_BAD_STATE
 from services.controller.config import load_config
 from services.controller.core import Command, Controller, Status
 from services.controller.references import BalanceTarget
@@ -281,7 +282,7 @@ class ControllerNode:
         if not plan_is_finite(plan):
             self.rejects.reject("nonfinite_plan", f"plan {plan.replan_index}")
             return
-        if plan.status != 0:
+        if plan.status != PLAN_OK:
             log.warning("walking plan %d refused (%s): keeping the previous plan", plan.replan_index,
                         plan.status_reason)
             return
@@ -342,7 +343,7 @@ class ControllerNode:
             self.rejects.reject("wrong_source", f"state source {st.source!r} on {channel}")
         reference = self.plan if (self.mode == "walk" and self.plan is not None) else self.target
         cmd, status = self.ctrl.step(st, reference)
-        if status.qp_status == 1:
+        if status.qp_status == QP_BAD_STATE:
             self.rejects.reject("bad_state", status.qp_status_text)
         status.stale_state_count = self.stale_skipped
         cmd_bytes = encode_command(cmd)
@@ -356,7 +357,7 @@ class ControllerNode:
         self.ctrl_tick, self._last_cmd = st.tick, cmd
         if self.watchdog is not None:
             self.watchdog.on_command(st.tick, cmd_bytes, time.monotonic())
-        if self.lockstep_plan and status.qp_status != 1:
+        if self.lockstep_plan and status.qp_status != QP_BAD_STATE:
             if (self.walk_start_utime is not None and not self.walk_started
                     and st.utime >= self.walk_start_utime):
                 self.walk_started = True

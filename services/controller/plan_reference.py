@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from services.common.constants import GRAVITY_MPS2
+from services.common.status import MODE_WALK
 from services.common.walking_plan import (
     WalkingPlan,
     quat_to_matrix,
@@ -158,9 +159,9 @@ class PlanReference:
         c0, c1 = c["cop0"], c["cop1"]
         cop = np.array([[c0[i][j] + tau * (c1[i][j] - c0[i][j]) for j in range(2)] for i in range(2)])
         return TickReference(
-            mode=2, support=support, comdd=comdd, p_com=p_com, R_torso=quat_to_matrix(q_t), swing=swing,
-            swing_progress=progress, cop=cop, weight_left=weight, heel_strike=c["heel"], toe_off=c["toe"],
-            liftoff_in_s=self.next_liftoff[k] - tp, replan_index=int(plan.replan_index),
+            mode=MODE_WALK, support=support, comdd=comdd, p_com=p_com, R_torso=quat_to_matrix(q_t),
+            swing=swing, swing_progress=progress, cop=cop, weight_left=weight, heel_strike=c["heel"],
+            toe_off=c["toe"], liftoff_in_s=self.next_liftoff[k] - tp, replan_index=int(plan.replan_index),
             w_torso=np.array(w_t), wd_torso=np.array(wd_t))
 
     def evaluate_reference(self, t: float, kin, gains) -> TickReference:
@@ -189,7 +190,7 @@ class PlanReference:
             weight = weight_share(p_com, kin.p_W_foot[0], kin.p_W_foot[1])
         cop = np.array([plan.cop_foot_at(tp, 0), plan.cop_foot_at(tp, 1)])
         return TickReference(
-            mode=2, support=support, comdd=np.asarray(comdd, dtype=float), p_com=np.asarray(p_com),
+            mode=MODE_WALK, support=support, comdd=np.asarray(comdd, dtype=float), p_com=np.asarray(p_com),
             R_torso=quat_to_matrix(q_t), swing=swing, swing_progress=progress, cop=cop, weight_left=weight,
             heel_strike=(bool(self.heel[k, 0]), bool(self.heel[k, 1])),
             toe_off=(bool(self.toe[k, 0]), bool(self.toe[k, 1])),

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
+from services.common.status import MODE_BALANCE
 from services.controller.tasks import linear_pd
 
 
@@ -30,7 +31,7 @@ class SwingSample:
 
 @dataclass
 class TickReference:
-    mode: int  # 1 balance, 2 walking (controller_status_t.mode)
+    mode: int  # MODE_BALANCE or MODE_WALK (controller_status_t.mode)
     support: tuple[bool, bool]  # scheduled contact of (left, right)
     comdd: np.ndarray  # desired COM acceleration [m/s^2] (world)
     p_com: np.ndarray  # desired COM position [m] (for status / logging)
@@ -195,6 +196,6 @@ class BalanceReference:
                 if s < self._t_down:
                     support[sw] = False
                     weight = None  # single support
-        return TickReference(mode=1, support=(support[0], support[1]), comdd=comdd, p_com=pc,
+        return TickReference(mode=MODE_BALANCE, support=(support[0], support[1]), comdd=comdd, p_com=pc,
                              R_torso=self.R_torso, swing=swing, swing_progress=progress,
                              cop=np.zeros((2, 2)), weight_left=weight, liftoff_in_s=liftoff)

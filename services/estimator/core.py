@@ -77,6 +77,7 @@ from services.common.constants import GRAVITY_MPS2
 from services.common.overrides import with_overrides
 from services.common.pin_model import load_model, sole_frame_ids
 from services.common.state import NQ, NUM_JOINTS, NV, RobotState
+from services.common.status import SERVICE_DEGRADED, SERVICE_ERROR, SERVICE_OK
 from services.estimator import fast as kernels
 from services.estimator.attitude import AttitudeConfig, AttitudeFilter, matrix_to_quat, quat_to_matrix
 from services.estimator.base_kf import BaseKF, BaseKFConfig
@@ -84,7 +85,6 @@ from services.estimator.contact import ContactConfig, FootContact
 from services.estimator.fast import LegKinematics
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-STATUS_OK, STATUS_DEGRADED, STATUS_ERROR = 0, 1, 2
 
 TOUCHDOWN_COUNTERS = ("touchdowns_left", "touchdowns_right")
 SLIP_COUNTERS = ("slips_left", "slips_right")
@@ -257,11 +257,11 @@ class Estimator:
             self._message = "; ".join(self._problems)
             self._last_problem_utime = utime
         if not self.initialized or self._error:
-            level = STATUS_ERROR
+            level = SERVICE_ERROR
         elif utime - self._last_problem_utime <= self.config.degraded_hold_s * 1e6:
-            level = STATUS_DEGRADED
+            level = SERVICE_DEGRADED
         else:
-            level = STATUS_OK
+            level = SERVICE_OK
             self._message = "ok"
         compute_us = (time.perf_counter() - t0) * 1e6
         return EstimatorStatus(level, self._message, compute_us, dict(self.counters), utime)

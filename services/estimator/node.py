@@ -23,6 +23,7 @@ import numpy as np
 
 from services.common import lcm_util
 from services.common.state import NQ, NV, RobotState
+from services.common.status import SERVICE_DEGRADED, SERVICE_OK
 from services.estimator.core import Estimator, EstimatorConfig, SensorSample
 
 # ---- 1 kHz codecs: the same bytes / values as the lcm-gen classes, without their per-field Python work.
@@ -142,11 +143,11 @@ class EstimatorNode:
                     self._pending = None
                 self.lc.publish(self.state_channel, encode_state(state))
         self.handled += 1
-        if status is None or (self.handled - 1) % self.status_every == 0 or status.status != 0:
+        if status is None or (self.handled - 1) % self.status_every == 0 or status.status != SERVICE_OK:
             counters = dict(status.counters) if status is not None else dict(self.core.counters)
             counters["rejected_decode"] = self.rejects.counts["decode"]
             counters["skipped_states"] = self.skipped
-            level = status.status if status is not None else 1
+            level = status.status if status is not None else SERVICE_DEGRADED
             text = status.message if status is not None else self.rejects.last_message
             utime = status.utime if status is not None else (self.core.last_utime or 0)
             compute_us = (time.perf_counter() - t0) * 1e6

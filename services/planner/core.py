@@ -30,11 +30,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.common.constants import GRAVITY_MPS2
+from services.common.status import PLAN_INVALID_FOOTSTEPS, PLAN_OK, PLAN_SOLVER_FAILURE, SUPPORT_DOUBLE
 from services.common.walking_plan import (
-    STATUS_INVALID_FOOTSTEPS,
-    STATUS_OK,
-    STATUS_SOLVER_FAILURE,
-    SUPPORT_DOUBLE,
     WalkingPhase,
     WalkingPlan,
     ds_ramp_endpoints,
@@ -230,7 +227,7 @@ class Planner:
         state = ComFeetState(0, np.array([0.0, 0.0, cfg.com_height_m, 0.0, 0.0, 0.0]),
                              np.array([[0.0, w, 0.0], [0.0, -w, 0.0]]), np.array([[0.0, 0.0, 0.0, 1.0]] * 2))
         first = self.plan(fplan, 0, state).plan
-        if first.status == STATUS_OK:
+        if first.status == PLAN_OK:
             self.plan(fplan, 1, state, from_standing=False, previous=first)
         if not Planner._gc_frozen:
             gc.collect()
@@ -564,7 +561,7 @@ class Planner:
     def warm_policy(self, prev: WalkingPlan | None, next_step: int, N: int) -> Policy | None:
         """The previous solution shifted in time (IV-A): the new plan's t = 0 is aligned with
         the start of the previous plan's double support before footstep `next_step`."""
-        if (prev is None or prev.status != STATUS_OK or prev.num_knots < 2
+        if (prev is None or prev.status != PLAN_OK or prev.num_knots < 2
                 or abs(prev.dt - self.config.dt_s) > 1e-12):
             return None
         t_shift = None
@@ -582,7 +579,7 @@ class Planner:
 
     # ---------------------------------------------------------------- plan
     def refuse(self, fplan: FootstepPlan | None, state_utime: int, reason: str,
-               status: int = STATUS_INVALID_FOOTSTEPS, replan_index: int = 0) -> WalkingPlan:
+               status: int = PLAN_INVALID_FOOTSTEPS, replan_index: int = 0) -> WalkingPlan:
         """A plan with status != 0 and the reason (the controller keeps its previous plan)."""
         return WalkingPlan(utime=state_utime, plan_id=fplan.plan_id if fplan else -1,
                            replan_index=replan_index,
@@ -625,12 +622,12 @@ class Planner:
         n_remaining = max(0, len(fplan.steps) - next_step - 1)
         if not math.isfinite(sol.cost):
             res = PlanResult(self.refuse(fplan, state.utime, f"DDP failed: {sol.status}",
-                                         STATUS_SOLVER_FAILURE, replan_index), sol, prob)
+                                         PLAN_SOLVER_FAILURE, replan_index), sol, prob)
             return res
         # the last knot carries the terminal LQR policy (II-B), held after the horizon
         u_last = prob.u_terminal - sol.K_lqr @ (sol.X[-1] - Xref[-1])
         plan = WalkingPlan(
-            utime=state.utime, plan_id=fplan.plan_id, replan_index=replan_index, status=STATUS_OK,
+            utime=state.utime, plan_id=fplan.plan_id, replan_index=replan_index, status=PLAN_OK,
             status_reason="" if sol.converged else f"not converged in {sol.iterations} it. ({sol.status})",
             iterations=sol.iterations, cost=sol.cost, t0_utime=state.utime, dt=cfg.dt_s, mass_kg=cfg.mass_kg,
             com_state=sol.X, com_control=np.vstack([sol.u, u_last]),

@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from services.common.constants import GRAVITY_MPS2
+from services.common.status import PLAN_OK
 from services.planner.config import PlannerConfig
 from services.planner.core import ComFeetState, Footstep, FootstepPlan, Planner
 
@@ -109,7 +110,7 @@ def main(argv=None) -> int:
     hf = stairs_height_fn(args.stair_height, args.step_length) if stairs else None
     planner = Planner(PlannerConfig(horizon_steps=max(3, args.steps)), height_fn=hf)
     res = planner.plan(fplan, 0, state, from_standing=True)
-    if res.plan.status != 0:
+    if res.plan.status != PLAN_OK:
         print(f"plan refused: {res.plan.status_reason}")
         return 1
     figure(res, args.out)

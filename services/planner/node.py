@@ -37,7 +37,15 @@ import numpy as np
 
 from services.common import lcm_util
 from services.common.overrides import with_overrides
-from services.common.walking_plan import STATUS_INVALID_FOOTSTEPS, STATUS_OK, WalkingPlan
+from services.common.status import (
+    PLAN_INVALID_FOOTSTEPS,
+    PLAN_OK,
+    SERVICE_DEGRADED,
+    SERVICE_ERROR,
+    SERVICE_OK,
+    SUPPORT_DOUBLE,
+)
+from services.common.walking_plan import WalkingPlan
 from services.monitor.core import FieldPeeker, peek_utime
 from services.planner.config import PlannerConfig
 from services.planner.core import ComFeetState, FootstepError, FootstepPlan, Planner, validate_footsteps
@@ -357,7 +365,7 @@ class PlannerNode:
         """Resume the checkpoint's walk once the controller reports both feet down after the old
         plan's end; the footsteps taken since the checkpoint come from its touchdown count."""
         r = self._resume
-        if self.controller_touchdowns is None or self.controller_support != 0:
+        if self.controller_touchdowns is None or self.controller_support != SUPPORT_DOUBLE:
             return
         if r["plan_end_utime"] is not None and utime < r["plan_end_utime"]:
             return
@@ -472,7 +480,7 @@ class PlannerNode:
 
     def _accept(self, plan: WalkingPlan) -> None:
         req = getattr(plan, "_request", None)
-        if plan.status == STATUS_OK:
+        if plan.status == PLAN_OK:
             if req is not None:
                 if req.fplan is not self.fplan:
                     self.fplan = req.fplan
@@ -481,7 +489,7 @@ class PlannerNode:
             self.status_message = plan.status_reason
             self._save_checkpoint()
         else:
-            key = "plans_refused" if plan.status == STATUS_INVALID_FOOTSTEPS else "solver_failures"
+            key = "plans_refused" if plan.status == PLAN_INVALID_FOOTSTEPS else "solver_failures"
             self.counters[key] += 1
             self.status_message = plan.status_reason
             log.warning("plan %d refused (status %d): %s", plan.plan_id, plan.status, plan.status_reason)
@@ -490,7 +498,7 @@ class PlannerNode:
 
     def _refuse(self, fplan: FootstepPlan | None, reason: str) -> None:
         utime = self._raw_utime if self._raw_utime is not None else 0
-        plan = self.planner.refuse(fplan, utime, reason, STATUS_INVALID_FOOTSTEPS, self._next_index())
+        plan = self.planner.refuse(fplan, utime, reason, PLAN_INVALID_FOOTSTEPS, self._next_index())
         self._accept(plan)
 
     # ---------------------------------------------------------------- publishing
@@ -502,9 +510,10 @@ class PlannerNode:
     def _publish_status(self, utime: int) -> None:
         from services.common.lcm_util import status_msg
 
-        level = 0 if not self.status_message else (1 if self.last_good is not None else 2)
+        level = SERVICE_OK if not self.status_message else (
+            SERVICE_DEGRADED if self.last_good is not None else SERVICE_ERROR)
         if self.counters["plans_refused"] == 0 and self.counters["solver_failures"] == 0:
-            level = 0
+            level = SERVICE_OK
         msg = status_msg(
             "planner", utime, level, self.status_message, self.last_solve_ms * 1e3, self.counters
         )

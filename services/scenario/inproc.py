@@ -17,6 +17,7 @@ import numpy as np
 
 from services.common import atlas_model
 from services.common.state import RobotState
+from services.common.status import PLAN_OK, QP_OK
 
 
 @dataclass
@@ -119,12 +120,12 @@ def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain
         if plan is None and gt.utime >= fplan.utime:
             replan += 1
             r = planner.plan(fplan, 0, cfs, True, None, replan)
-            if r.plan.status != 0:
+            if r.plan.status != PLAN_OK:
                 raise RuntimeError(f"planner refused the footsteps: {r.plan.status_reason}")
             plan = r.plan
             res.plans += 1
         cmd, status = ctrl.step(st, plan if plan is not None else None)
-        if status.qp_status != 0:
+        if status.qp_status != QP_OK:
             res.qp_failures += 1
         if status.touchdown_foot >= 0 and plan is not None:
             res.touchdowns.append((gt.t if hasattr(gt, "t") else gt.utime * 1e-6, status.touchdown_foot,
@@ -134,7 +135,7 @@ def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain
                 if next_step < len(fplan.steps):
                     replan += 1
                     r = planner.plan(fplan, next_step, cfs, False, plan, replan)
-                    if r.plan.status == 0:
+                    if r.plan.status == PLAN_OK:
                         plan = r.plan
                         res.plans += 1
         delayed.append(JointCommand(cmd.tau, cmd.kp, cmd.kd, cmd.q_d, cmd.v_d, sensor_tick=gt.tick))

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from services.common.status import MODE_HOLD, MODE_WALK, SUPPORT_LEFT, SUPPORT_RIGHT
 from services.scenario.report import LogData
 
 
@@ -22,12 +23,13 @@ def make_plots(d: LogData, out_dir: Path) -> list[Path]:
     com = np.asarray(d.com)
     feet = np.asarray(d.feet)
     ticks = np.asarray(d.gt_tick)
-    ct = sorted(k for k in d.ctrl if d.ctrl[k].mode != 0)
+    ct = sorted(k for k in d.ctrl if d.ctrl[k].mode != MODE_HOLD)
     tc = np.asarray(ct) * 1e-3
     com_d = np.asarray([d.ctrl[k].p_world_com_desired for k in ct]) if ct else None
     acc_d = np.asarray([d.ctrl[k].a_world_com_desired for k in ct]) if ct else None
     sw_d = np.asarray([d.ctrl[k].p_world_swing_desired for k in ct]) if ct else None
-    walking = np.asarray([d.ctrl[k].mode == 2 and d.ctrl[k].support in (1, 2) for k in ct]) if ct else None
+    walking = np.asarray([d.ctrl[k].mode == MODE_WALK and d.ctrl[k].support in (SUPPORT_LEFT, SUPPORT_RIGHT)
+                          for k in ct]) if ct else None
 
     paths = []
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)

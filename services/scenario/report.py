@@ -24,6 +24,14 @@ from pathlib import Path
 import numpy as np
 
 from services.common import lcm_util
+from services.common.status import (
+    MODE_HOLD,
+    MODE_WALK,
+    PLAN_INVALID_FOOTSTEPS,
+    PLAN_OK,
+    SUPPORT_LEFT,
+    SUPPORT_RIGHT,
+)
 from services.tools.lcmlog import LogError, read_events
 
 FALL_PELVIS_HEIGHT_M = 0.55
@@ -355,14 +363,14 @@ def compute_report(d: LogData, scenario: str, terrain: str, state_source: str, w
         for tk, m in d.ctrl.items():
             tick_ms.append(m.tick_us * 1e-3)
             i = idx.get(tk)
-            if i is None or m.mode == 0:
+            if i is None or m.mode == MODE_HOLD:
                 continue
             com_err.append(np.sum((np.asarray(m.p_world_com_desired) - com[i]) ** 2))
             sw_d = np.asarray(m.p_world_swing_desired)
             # a swing reference exists (the controller sends zeros when the plan has no swing foot,
             # e.g. a late touchdown reaching down in double support)
-            if m.support in (1, 2) and m.mode == 2 and sw_d.any():
-                swing = 1 if m.support == 1 else 0
+            if m.support in (SUPPORT_LEFT, SUPPORT_RIGHT) and m.mode == MODE_WALK and sw_d.any():
+                swing = 1 if m.support == SUPPORT_LEFT else 0  # the foot that swings
                 swing_err.append(np.sum((sw_d - feet[i, swing]) ** 2))
         r["com_rmse_m"] = float(math.sqrt(np.mean(com_err))) if com_err else None
         if com_err:  # mean COM error over the last 0.5 s (at rest after a balance task)
@@ -371,7 +379,7 @@ def compute_report(d: LogData, scenario: str, terrain: str, state_source: str, w
         r["swing_foot_rmse_m"] = float(math.sqrt(np.mean(swing_err))) if swing_err else None
         r["qp_tick_ms"] = stats_ms(tick_ms)
         r["qp_deadline_misses"] = int(np.sum(np.asarray(tick_ms) > QP_BUDGET_MS))
-    solves = [p.solve_ms for p in d.plans if p.status == 0]
+    solves = [p.solve_ms for p in d.plans if p.status == PLAN_OK]
     if solves:
         r["ddp_solve_ms"] = stats_ms(solves)
         r["ddp_deadline_misses"] = int(np.sum(np.asarray(solves) > DDP_BUDGET_MS))
@@ -404,7 +412,7 @@ def compute_report(d: LogData, scenario: str, terrain: str, state_source: str, w
     r["log_undecodable"] = dict(d.undecodable)
     # footstep plans the planner refused (WALKING_PLAN status 1): the run did not walk what was asked
     r["plans_refused"] = [{"utime": int(p.utime), "plan_id": int(p.plan_id), "reason": p.status_reason}
-                          for p in d.plans if p.status == 1]
+                          for p in d.plans if p.status == PLAN_INVALID_FOOTSTEPS]
     return r
 
 

@@ -26,6 +26,7 @@ import numpy as np
 
 from services.common import lcm_util
 from services.common.atlas_model import FOOT_SOLE
+from services.common.status import MODE_WALK
 from services.monitor.core import Monitor
 from services.monitor.node import _clean
 from services.scenario.report import LogError
@@ -158,7 +159,7 @@ def _plots(s: _Series, mon: Monitor, out: Path, notes: list[str]) -> tuple[list[
             for f, name in ((0, "left"), (1, "right")):
                 ax[j, 1].plot(t, feet[:, f, j], label=f"{name} foot actual")
             if s.ctrl_t:
-                walking = np.asarray(s.ctrl_mode) == 2
+                walking = np.asarray(s.ctrl_mode) == MODE_WALK
                 if walking.any():
                     sw = np.asarray(s.swing_des)[walking]
                     ax[j, 1].plot(np.asarray(s.ctrl_t)[walking], sw[:, j], ".", ms=1, label="swing desired")

@@ -13,6 +13,7 @@ import numpy as np
 from services.common import atlas_model, lcm_util
 from services.common.constants import GRAVITY_MPS2
 from services.common.state import NQ, NUM_JOINTS, NV, RobotState
+from services.common.status import MODE_BALANCE, SERVICE_OK
 
 
 def standing_state(tick: int, z: float = 0.853, sway_m: float = 0.0) -> RobotState:
@@ -75,7 +76,8 @@ def controller_status_msg(tick: int, tick_us: float):
     from atlas_lcm import controller_status_t
 
     m = controller_status_t()
-    m.utime, m.sensor_tick, m.mode, m.solver, m.qp_status_text = tick * 1000, tick, 1, "synthetic", "ok"
+    m.utime, m.sensor_tick, m.solver, m.qp_status_text = tick * 1000, tick, "synthetic", "ok"
+    m.mode = MODE_BALANCE
     m.tick_us = tick_us
     m.plan_replan_index = -1
     m.touchdown_foot = -1
@@ -93,7 +95,7 @@ def walking_plan_msg(tick: int, solve_ms: float, index: int):
 
 
 def status_msg(channel_service: str, tick: int, compute_us: float, counters: dict | None = None):
-    return lcm_util.status_msg(channel_service, tick * 1000, 0, "", compute_us, counters or {})
+    return lcm_util.status_msg(channel_service, tick * 1000, SERVICE_OK, "", compute_us, counters or {})
 
 
 def lockstep_events(n_ticks: int, rtf: float = 2.0, latency_us=300, controller_tick_us=None,

@@ -19,6 +19,7 @@ import numpy as np
 
 from services.common import atlas_model as am
 from services.common import terrain as terrain_mod
+from services.common.status import PLAN_OK
 
 ROBOT_LINKS = tuple(link for link in am.LINKS if link.shapes)  # links with something to draw
 PELVIS_INDEX = [link.name for link in ROBOT_LINKS].index(am.PELVIS_LINK)
@@ -220,7 +221,7 @@ class FrameBuilder:
         if status is not None:
             frame["com_desired"] = [round(float(v), 4) for v in status.p_world_com_desired]
             frame["com_measured"] = [round(float(v), 4) for v in status.p_world_com_measured]
-        if plan is not None and plan.status == 0:
+        if plan is not None and plan.status == PLAN_OK:
             frame["adjusted"] = adjusted_footholds(plan, fp)
             stride = max(1, plan.num_knots // 80)
             frame["com_plan"] = [[round(float(v), 3) for v in plan.com_state[i][:3]]

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
+from services.common.status import MODE_FALLBACK, MODE_HOLD, QP_BAD_STATE, QP_OK
 from services.controller.config import ConfigError, ControllerConfig, load_config
-from services.controller.core import MODE_FALLBACK, MODE_HOLD, QP_BAD_STATE, QP_OK
 
 from .conftest import make_controller, nominal_state
 

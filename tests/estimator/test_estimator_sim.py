@@ -18,8 +18,9 @@ import estimator_logs as L
 import numpy as np
 import pytest
 
+from services.common.status import SERVICE_DEGRADED, SERVICE_OK
 from services.estimator.contact import ContactConfig
-from services.estimator.core import STATUS_DEGRADED, STATUS_OK, Estimator, EstimatorConfig, SensorSample
+from services.estimator.core import Estimator, EstimatorConfig, SensorSample
 
 SETTLE = 20  # ticks: the first samples, before the feet have loaded, are not scored
 
@@ -71,7 +72,7 @@ def test_standing_drift_below_1cm_over_10s(logs, runs):
     assert err["velocity_rmse_mps"] < 0.01, err
     assert err["attitude_max_rad"] < 5e-3, err
     assert err["omega_rmse_radps"] < 5e-3, err  # gyro noise is 2e-3 per axis; the bias is removed
-    assert np.all(res["status"][SETTLE:] == STATUS_OK)
+    assert np.all(res["status"][SETTLE:] == SERVICE_OK)
     assert np.array_equal(res["contact"][SETTLE:], log["gt_contact"][SETTLE:])
     assert np.all(np.abs(res["force_z"][SETTLE:] - log["gt_wrench"][SETTLE:, :, 2]) < 30.0)
 
@@ -137,7 +138,7 @@ def test_bad_input_on_a_sim_log_degrades_gracefully(logs):
     assert published.sum() == len(log["utime"]) - 25
     assert np.all(np.isfinite(res["q"][published])) and np.all(np.isfinite(res["v"][published]))
     assert np.all(np.isfinite(res["force_z"][published]))
-    assert res["status"][3025] == STATUS_DEGRADED and res["status"][6000] == STATUS_DEGRADED
+    assert res["status"][3025] == SERVICE_DEGRADED and res["status"][6000] == SERVICE_DEGRADED
     assert "stuck" in st[6000 - 25].message
     assert res["contact"][5100:7000, 1].all()  # the fallback force keeps the right foot in stance
     assert err["drift_max_m"] < 0.015, err

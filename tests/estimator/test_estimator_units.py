@@ -9,10 +9,11 @@ import pinocchio as pin
 import pytest
 
 from services.common import atlas_model as am
+from services.common.status import SERVICE_DEGRADED, SERVICE_OK
 from services.estimator.attitude import AttitudeConfig, AttitudeFilter, matrix_to_quat, quat_to_matrix
 from services.estimator.base_kf import GRAVITY_W, BaseKF
 from services.estimator.contact import ContactConfig, FootContact
-from services.estimator.core import STATUS_DEGRADED, STATUS_OK, Estimator, EstimatorConfig, SensorSample
+from services.estimator.core import Estimator, EstimatorConfig, SensorSample
 
 DT = 0.001
 
@@ -157,7 +158,7 @@ def test_initial_state_is_standing_on_the_ground():
     assert np.allclose(st.q[:3], [1.5, -0.5, q0[2]], atol=2e-3)
     assert np.allclose(st.q[7:], q0[7:], atol=1e-3)
     assert np.allclose(est.p_W_foot[:, 2], 0.0, atol=2e-3)  # soles on z = 0
-    assert np.all(st.contact) and status.status == STATUS_OK
+    assert np.all(st.contact) and status.status == SERVICE_OK
     st.validate()
 
 
@@ -171,7 +172,7 @@ def test_synthetic_stand_stays_put_and_bias_is_learned():
     assert np.linalg.norm(st.q[:3] - q0[:3]) < 3e-3
     assert np.linalg.norm(st.v[:3]) < 0.02
     assert np.allclose(est.attitude.b_gyro, bias, atol=1e-3)
-    assert status.status == STATUS_OK and status.counters["published"] == 5000
+    assert status.status == SERVICE_OK and status.counters["published"] == 5000
 
 
 def test_wrong_joint_count_is_rejected_and_counted():
@@ -182,7 +183,7 @@ def test_wrong_joint_count_is_rejected_and_counted():
     bad.num_joints = 29
     bad.q_measured = bad.q_measured[:29]
     st, status = est.step(bad)
-    assert status.counters["rejected_joint_count"] == 1 and status.status == STATUS_DEGRADED
+    assert status.counters["rejected_joint_count"] == 1 and status.status == SERVICE_DEGRADED
     assert "num_joints=29" in status.message
     assert st is not None and st.tick == 100 and np.all(np.isfinite(st.q)) and np.all(np.isfinite(st.v))
     st2, _ = est.step(_standing_sample(101, rng))
@@ -220,11 +221,11 @@ def test_nan_inputs_never_produce_nan_output(field):
         st, status = est.step(s)
         assert st is not None and np.all(np.isfinite(st.q)) and np.all(np.isfinite(st.v))
         assert np.all(np.isfinite(st.force_z))
-        assert status.status == STATUS_DEGRADED
+        assert status.status == SERVICE_DEGRADED
     assert np.linalg.norm(st.q[:3] - am.nominal_configuration()[:3]) < 0.01
     assert np.all(st.contact)  # the F/T fallback keeps both feet loaded
     _, status = _run(est, 200, rng, start=700)[-1]
-    assert status.status == STATUS_OK  # recovers after degraded_hold_s
+    assert status.status == SERVICE_OK  # recovers after degraded_hold_s
 
 
 def test_missing_messages_are_counted_and_bridged():
@@ -233,7 +234,7 @@ def test_missing_messages_are_counted_and_bridged():
     _run(est, 500, rng)
     st, status = est.step(_standing_sample(530, rng))  # ticks 500..529 missing
     assert status.counters["sensor_gaps"] == 1 and status.counters["missed_ticks"] == 30
-    assert status.status == STATUS_DEGRADED and "missing" in status.message
+    assert status.status == SERVICE_DEGRADED and "missing" in status.message
     assert st.tick == 530 and np.linalg.norm(st.q[:3] - am.nominal_configuration()[:3]) < 5e-3
     st, status = est.step(_standing_sample(2000, rng))  # 1.5 s: longer than max_gap_s
     assert status.counters["resets"] == 1 and np.all(np.isfinite(st.q))
@@ -250,6 +251,6 @@ def test_stuck_foot_sensor_is_flagged_and_replaced():
         s.wrench_foot_ft[1] = stuck
         st, status = est.step(s)
     assert status.counters["ft_stuck_right"] > 0 and "stuck" in status.message
-    assert status.status == STATUS_DEGRADED
+    assert status.status == SERVICE_DEGRADED
     assert st.contact[1] and 600 < st.force_z[1] < 1100  # weight minus the other foot
     assert np.linalg.norm(st.q[:3] - am.nominal_configuration()[:3]) < 5e-3

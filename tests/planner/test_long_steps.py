@@ -6,7 +6,7 @@ import pytest
 
 from services.common.constants import GRAVITY_MPS2
 from services.common.overrides import with_overrides
-from services.common.walking_plan import SUPPORT_DOUBLE
+from services.common.status import SUPPORT_DOUBLE
 from services.controller.config import ConfigError, load_config
 from services.controller.node import parse_overrides as controller_overrides
 from services.planner.config import CostWeights, PlannerConfig
