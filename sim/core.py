@@ -51,6 +51,7 @@ from services.common import atlas_model as am
 from services.common.constants import GRAVITY_MPS2
 from services.common.state import NQ, NUM_JOINTS, NV
 from services.common.terrain import Terrain, make_terrain
+from services.common.walking_plan import quat_mul, quat_to_matrix_tuple
 
 FALL_PELVIS_HEIGHT_M = 0.55  # docs/CONTRACTS.md: fell if the pelvis is this close to the ground [m]
 FOOT_CONTACT_MIN_N = 1.0  # a foot is "in contact" above this total normal force [N]
@@ -223,29 +224,6 @@ class GroundTruth:
         return bool(self.non_foot_contact or self.pelvis_height_m < FALL_PELVIS_HEIGHT_M)
 
 
-def _rot(qx: float, qy: float, qz: float, qw: float) -> tuple:
-    """Rotation matrix of the quaternion x y z w, as a flat row-major 9-tuple of floats."""
-    return (
-        1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw),
-        2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw),
-        2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy),
-    )  # fmt: skip
-
-
-def _quat_mul(a, b) -> np.ndarray:
-    """Hamilton product a * b, both x y z w."""
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ]
-    )
-
-
 def build_terrain(client: int, terrain: Terrain, lateral_friction: float = 1.0) -> list[int]:
     """Create the terrain's boxes as static PyBullet bodies (restitution 0); their body ids."""
     ids = []
@@ -400,7 +378,7 @@ class AtlasSim:
             yaw = c.initial_yaw_rad
             q0[0] += c.initial_x_m
             q0[2] += self.terrain.height_at(c.initial_x_m, 0.0)
-            q0[3:7] = _quat_mul([0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)], q0[3:7])
+            q0[3:7] = quat_mul([0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)], q0[3:7])
         q0 = np.asarray(q0, dtype=float)
         if q0.shape != (NQ,):
             raise SimError(f"reset q0 shape {q0.shape}, expected ({NQ},)")
@@ -530,7 +508,7 @@ class AtlasSim:
         v_wc, (wx, wy, wz) = pb.getBaseVelocity(robot, physicsClientId=cid)
         p_wp, q_wp = pb.multiplyTransforms(p_wc, q_wc, *self._inv_inertial)
         self._p_base_com = p_wc
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rot(*q_wp)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_matrix_tuple(*q_wp)
         # Pelvis-origin velocity (world) = base COM velocity + w x (p_pelvis - p_com).
         rx, ry, rz = p_wp[0] - p_wc[0], p_wp[1] - p_wc[1], p_wp[2] - p_wc[2]
         ux = v_wc[0] + (wy * rz - wz * ry)
@@ -573,7 +551,7 @@ class AtlasSim:
         # Sole frames: foot link frame (worldLinkFrame) composed with the sole offset.
         feet = [ls[lid] for lid in self.foot_ids]
         self._quat_foot = [st[5] for st in feet]
-        self._R_foot = [_rot(*st[5]) for st in feet]
+        self._R_foot = [quat_to_matrix_tuple(*st[5]) for st in feet]
         # Both feet's R @ offset in one (6, 3) @ (3,): the same bits as two (3, 3) products.
         Rf = np.array(self._R_foot[0] + self._R_foot[1], _F64).reshape(6, 3)
         p = (np.array(feet[0][4] + feet[1][4], _F64) + Rf @ self._sole_offset).tolist()

@@ -75,14 +75,18 @@ def quat_mul(a, b) -> np.ndarray:
     ])
 
 
+def quat_to_matrix_tuple(x, y, z, w) -> tuple:
+    """Rotation matrix of a unit quaternion x y z w as a flat row-major 9-tuple (scalar code paths)."""
+    return (
+        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+    )  # fmt: skip
+
+
 def quat_to_matrix(q) -> np.ndarray:
-    """Rotation matrix of a unit quaternion x y z w."""
-    x, y, z, w = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    """Rotation matrix (3, 3) of a unit quaternion x y z w (not normalized here)."""
+    return np.array(quat_to_matrix_tuple(*q)).reshape(3, 3)
 
 
 def yaw_of_quat(q) -> float:

@@ -32,6 +32,7 @@ from services.common.status import (
     SUPPORT_LEFT,
     SUPPORT_RIGHT,
 )
+from services.common.walking_plan import quat_to_matrix
 from services.tools.lcmlog import LogError, read_events
 
 FALL_PELVIS_HEIGHT_M = 0.55
@@ -83,14 +84,6 @@ class LogData:
     planner_status: list = field(default_factory=list)
 
 
-def _quat_to_R(qx, qy, qz, qw) -> np.ndarray:
-    return np.array([
-        [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
-        [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
-        [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)],
-    ])  # fmt: skip
-
-
 def read_log(path: str | Path) -> LogData:
     from atlas_lcm import ground_truth_t
 
@@ -111,7 +104,7 @@ def read_log(path: str | Path) -> LogData:
                 if d.gt_tick and m.tick <= d.gt_tick[-1]:
                     continue  # tick 0 is republished while the sim waits for its first command
                 q, v = m.state.q, m.state.v
-                R = _quat_to_R(*q[3:7])
+                R = quat_to_matrix(q[3:7])
                 d.gt_t.append(m.utime * 1e-6)
                 d.gt_tick.append(m.tick)
                 d.pelvis.append(q[0:3])
@@ -153,7 +146,7 @@ def _read_event(d: LogData, ch: str, data: bytes) -> None:
         m = robot_state_t.decode(data)
         if len(m.q) < 7 or len(m.v) < 3 or not np.isfinite(np.r_[m.q[0:7], m.v[0:3]]).all():
             raise ValueError("state with non-finite or missing base coordinates")
-        R = _quat_to_R(*m.q[3:7])
+        R = quat_to_matrix(m.q[3:7])
         d.est[m.tick] = (np.asarray(m.q[0:3]), R @ np.asarray(m.v[0:3]))
     elif ch == lcm_util.TIMING_REPORT:
         d.timing.append(timing_report_t.decode(data))
@@ -255,7 +248,7 @@ def gait_quality(d: LogData) -> dict | None:
         kr = int(np.searchsorted(t, t[k0] + SETTLE_S))
         row: dict = {"foot": f, "t_start_s": float(t[k0]), "t_end_s": float(t[k1 - 1])}
         if kr < k1:
-            R = np.array([_quat_to_R(*q) for q in quat[kr:k1, f]])
+            R = np.array([quat_to_matrix(q) for q in quat[kr:k1, f]])
             z_ref = R[0][:, 2]
             tilt = np.arccos(np.clip(R[:, :, 2] @ z_ref, -1.0, 1.0))
             flat = tilt < FLAT_TILT_RAD
@@ -335,7 +328,7 @@ def compute_report(d: LogData, scenario: str, terrain: str, state_source: str, w
         quat = d.feet_quat
 
         def foot_yaw(k, f):
-            R = _quat_to_R(*quat[k][f])
+            R = quat_to_matrix(quat[k][f])
             return math.atan2(R[1, 0], R[0, 0])
 
         holds = [(0.0, f, np.asarray(d.feet[0][f]), 0) for f in (0, 1)] + downs

@@ -20,6 +20,7 @@ import numpy as np
 from services.common import atlas_model as am
 from services.common import terrain as terrain_mod
 from services.common.status import PLAN_OK
+from services.common.walking_plan import quat_to_matrix
 
 ROBOT_LINKS = tuple(link for link in am.LINKS if link.shapes)  # links with something to draw
 PELVIS_INDEX = [link.name for link in ROBOT_LINKS].index(am.PELVIS_LINK)
@@ -113,21 +114,13 @@ def msg_utime(data: bytes) -> int:
     return struct.unpack_from(">q", data, 8)[0]
 
 
-def _quat_R(x, y, z, w) -> np.ndarray:
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
-
-
 def cop_and_force(p_sole, quat_foot, wrench) -> tuple[list[float], list[float]] | None:
     """Centre of pressure on the sole plane and the contact force [N] of one foot, from the world
     wrench about the sole centre; None when the normal force is below MIN_CONTACT_FORCE_N.
     The CoP d (offset from the sole centre, in the sole plane with normal n) has no moment
     tangential to the plane: d = n x tau / (n . f)."""
     f, tau = np.asarray(wrench[:3], float), np.asarray(wrench[3:], float)
-    n = _quat_R(*quat_foot)[:, 2]
+    n = quat_to_matrix(quat_foot)[:, 2]
     fn = float(n @ f)
     if fn < MIN_CONTACT_FORCE_N:
         return None
