@@ -16,6 +16,7 @@ import pytest
 
 from services.common import atlas_model as am
 from services.common import lcm_util
+from services.common.walking_plan import quat_to_matrix
 from services.tools import lcmlog, synthlog
 from services.viewer import scene, server
 
@@ -79,9 +80,9 @@ def test_cop_from_the_wrench_about_the_sole_centre():
     assert scene.cop_and_force([0, 0, 0], [0, 0, 0, 1], [0, 0, 5.0, 0, 0, 0]) is None  # no contact
     # a sole pitched by 0.3 rad: the CoP stays on the sole plane
     q = [0.0, np.sin(0.15), 0.0, np.cos(0.15)]
-    n = scene._quat_R(*q)[:, 2]
+    n = quat_to_matrix(q)[:, 2]
     f = 800.0 * n
-    d_true = 0.05 * scene._quat_R(*q)[:, 0]
+    d_true = 0.05 * quat_to_matrix(q)[:, 0]
     tau = np.cross(d_true, f)  # a pure force at d_true, moment about the sole centre
     cop, _ = scene.cop_and_force([0, 0, 0], q, list(f) + list(tau))
     np.testing.assert_allclose(cop, d_true, atol=1e-4)
