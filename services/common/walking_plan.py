@@ -100,12 +100,9 @@ def mean_yaw(a: float, b: float) -> float:
     return math.atan2(math.sin(a) + math.sin(b), math.cos(a) + math.cos(b))
 
 
-def _min_jerk(tau: float) -> tuple[float, float, float]:
-    """s, ds/dtau, d2s/dtau2 of the minimum-jerk scaling 10 tau^3 - 15 tau^4 + 6 tau^5."""
-    if tau <= 0.0:
-        return 0.0, 0.0, 0.0
-    if tau >= 1.0:
-        return 1.0, 0.0, 0.0
+def min_jerk(tau: float) -> tuple[float, float, float]:
+    """s, ds/dtau, d2s/dtau2 of the minimum-jerk scaling s = 10 tau^3 - 15 tau^4 + 6 tau^5, for
+    0 <= tau <= 1 (not clamped here: callers handle the ends)."""
     t2 = tau * tau
     return (t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2), 30.0 * t2 * (1.0 - tau) ** 2,
             60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau))
@@ -146,10 +143,7 @@ def slerp_motion_floats(q0, q1, t: float, t0: float, t1: float):
     elif tau >= 1.0:
         s, ds, dds = 1.0, 0.0, 0.0
     else:
-        t2 = tau * tau
-        s = t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2)
-        ds = 30.0 * t2 * (1.0 - tau) ** 2
-        dds = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau)
+        s, ds, dds = min_jerk(tau)
     d = ax * bx + ay * by + az * bz + aw * bw
     if d < 0.0:
         bx, by, bz, bw, d = -bx, -by, -bz, -bw, -d

@@ -31,6 +31,7 @@ from services.common.status import (
     SUPPORT_NONE,
     SUPPORT_RIGHT,
 )
+from services.common.walking_plan import min_jerk
 from services.controller import kernels, tasks
 from services.controller.assembly import CONTACT_IDX, Assembly
 from services.controller.config import ControllerConfig
@@ -200,10 +201,8 @@ class Controller:
             if tau >= 1.0:
                 self._liftoff[i] = None
                 continue
-            t2 = tau * tau
-            b = 1.0 - t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2)
-            bd = -30.0 * t2 * (1.0 - tau) ** 2 / T
-            bdd = -60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / (T * T)
+            s_mj, ds_mj, dds_mj = min_jerk(tau)
+            b, bd, bdd = 1.0 - s_mj, -ds_mj / T, -dds_mj / (T * T)
             dp, dr = lo[1], lo[2]
             E = pin.exp3(b * dr)
             w_rot = bd * dr

@@ -75,7 +75,8 @@ def weight_share(p_com: np.ndarray, p_left: np.ndarray, p_right: np.ndarray) -> 
 
 
 def _smooth(x: float) -> float:
-    """Quintic smoothstep on [0, 1] with zero velocity and acceleration at both ends."""
+    """Quintic smoothstep on [0, 1] with zero velocity and acceleration at both ends: the curve of
+    walking_plan.min_jerk, in Horner form (it rounds differently, so the balance references keep it)."""
     x = min(max(x, 0.0), 1.0)
     return x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
 
