@@ -49,7 +49,8 @@ class AttitudeConfig:
 
 
 def quat_to_matrix(quat_xyzw: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a quaternion given as x y z w (normalized here)."""
+    """Rotation matrix of a quaternion given as x y z w, normalized here (measured quaternions; Eigen's
+    formula, mirrored by fast.quat_to_matrix). Unit quaternions elsewhere: walking_plan.quat_to_matrix."""
     return pin.Quaternion(quat_xyzw).normalized().toRotationMatrix()
 
 
