@@ -43,16 +43,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-GRAVITY_MPS2 = 9.81  # gravity used by the planner and the policy's acceleration [m/s^2]
-
-SUPPORT_DOUBLE = 0
-SUPPORT_LEFT = 1  # left stance (right foot swings)
-SUPPORT_RIGHT = 2
-
-STATUS_OK = 0
-STATUS_INVALID_FOOTSTEPS = 1
-STATUS_SOLVER_FAILURE = 2
-
+from services.common.constants import GRAVITY_MPS2
+from services.common.status import PLAN_OK, SUPPORT_LEFT, SUPPORT_RIGHT
 
 # --------------------------------------------------------------------------------------------------
 # Quaternion helpers (x y z w)
@@ -83,14 +75,18 @@ def quat_mul(a, b) -> np.ndarray:
     ])
 
 
+def quat_to_matrix_tuple(x, y, z, w) -> tuple:
+    """Rotation matrix of a unit quaternion x y z w as a flat row-major 9-tuple (scalar code paths)."""
+    return (
+        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+    )  # fmt: skip
+
+
 def quat_to_matrix(q) -> np.ndarray:
-    """Rotation matrix of a unit quaternion x y z w."""
-    x, y, z, w = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    """Rotation matrix (3, 3) of a unit quaternion x y z w (not normalized here)."""
+    return np.array(quat_to_matrix_tuple(*q)).reshape(3, 3)
 
 
 def yaw_of_quat(q) -> float:
@@ -104,12 +100,9 @@ def mean_yaw(a: float, b: float) -> float:
     return math.atan2(math.sin(a) + math.sin(b), math.cos(a) + math.cos(b))
 
 
-def _min_jerk(tau: float) -> tuple[float, float, float]:
-    """s, ds/dtau, d2s/dtau2 of the minimum-jerk scaling 10 tau^3 - 15 tau^4 + 6 tau^5."""
-    if tau <= 0.0:
-        return 0.0, 0.0, 0.0
-    if tau >= 1.0:
-        return 1.0, 0.0, 0.0
+def min_jerk(tau: float) -> tuple[float, float, float]:
+    """s, ds/dtau, d2s/dtau2 of the minimum-jerk scaling s = 10 tau^3 - 15 tau^4 + 6 tau^5, for
+    0 <= tau <= 1 (not clamped here: callers handle the ends)."""
     t2 = tau * tau
     return (t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2), 30.0 * t2 * (1.0 - tau) ** 2,
             60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau))
@@ -150,10 +143,7 @@ def slerp_motion_floats(q0, q1, t: float, t0: float, t1: float):
     elif tau >= 1.0:
         s, ds, dds = 1.0, 0.0, 0.0
     else:
-        t2 = tau * tau
-        s = t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2)
-        ds = 30.0 * t2 * (1.0 - tau) ** 2
-        dds = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau)
+        s, ds, dds = min_jerk(tau)
     d = ax * bx + ay * by + az * bz + aw * bw
     if d < 0.0:
         bx, by, bz, bw, d = -bx, -by, -bz, -bw, -d
@@ -307,7 +297,7 @@ class WalkingPlan:
     utime: int = 0  # sim time of the state the plan was computed from [us]
     plan_id: int = 0  # id of the footstep plan this answers
     replan_index: int = 0  # increases with every published plan
-    status: int = STATUS_OK  # 0 ok, 1 invalid footsteps, 2 solver failure
+    status: int = PLAN_OK  # PLAN_OK, PLAN_INVALID_FOOTSTEPS or PLAN_SOLVER_FAILURE
     status_reason: str = ""
     solve_ms: float = 0.0  # wall-clock compute time of this replan [ms]
     iterations: int = 0  # DDP iterations

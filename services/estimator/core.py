@@ -73,9 +73,11 @@ import numpy as np
 import pinocchio as pin
 
 from services.common import atlas_model as am
+from services.common.constants import GRAVITY_MPS2
 from services.common.overrides import with_overrides
 from services.common.pin_model import load_model, sole_frame_ids
 from services.common.state import NQ, NUM_JOINTS, NV, RobotState
+from services.common.status import SERVICE_DEGRADED, SERVICE_ERROR, SERVICE_OK
 from services.estimator import fast as kernels
 from services.estimator.attitude import AttitudeConfig, AttitudeFilter, matrix_to_quat, quat_to_matrix
 from services.estimator.base_kf import BaseKF, BaseKFConfig
@@ -83,7 +85,6 @@ from services.estimator.contact import ContactConfig, FootContact
 from services.estimator.fast import LegKinematics
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-STATUS_OK, STATUS_DEGRADED, STATUS_ERROR = 0, 1, 2
 
 TOUCHDOWN_COUNTERS = ("touchdowns_left", "touchdowns_right")
 SLIP_COUNTERS = ("slips_left", "slips_right")
@@ -241,7 +242,7 @@ class Estimator:
         self._error = False
         self._lp_dt = None
         self._lp_alpha = 1.0
-        self._f_total_z = self.mass * 9.81  # last total vertical ground force [N]
+        self._f_total_z = self.mass * GRAVITY_MPS2  # last total vertical ground force [N]
         self._slip_holdoff = 0  # ticks left without slip detection (after a sensor gap)
         self._still_rate_error = np.zeros(3)  # for the attitude's standing-still aid [rad/s]
 
@@ -256,11 +257,11 @@ class Estimator:
             self._message = "; ".join(self._problems)
             self._last_problem_utime = utime
         if not self.initialized or self._error:
-            level = STATUS_ERROR
+            level = SERVICE_ERROR
         elif utime - self._last_problem_utime <= self.config.degraded_hold_s * 1e6:
-            level = STATUS_DEGRADED
+            level = SERVICE_DEGRADED
         else:
-            level = STATUS_OK
+            level = SERVICE_OK
             self._message = "ok"
         compute_us = (time.perf_counter() - t0) * 1e6
         return EstimatorStatus(level, self._message, compute_us, dict(self.counters), utime)
@@ -509,12 +510,12 @@ class Estimator:
                       and f_imu is not None)
         if self.still and self.config.fast_path:
             leg_rate, f_norm, w_max = kernels.still_inputs(self.v_joints_filtered, self._legs, f_imu, omega)
-            self.still = (leg_rate < c.still_joint_rate and abs(f_norm - 9.81) < c.still_accel
+            self.still = (leg_rate < c.still_joint_rate and abs(f_norm - GRAVITY_MPS2) < c.still_accel
                           and w_max < c.still_gyro)
         elif self.still:
             self.still = bool(
                 np.abs(self.v_joints_filtered[self._legs]).max() < c.still_joint_rate
-                and abs(math.sqrt(float(f_imu @ f_imu)) - 9.81) < c.still_accel
+                and abs(math.sqrt(float(f_imu @ f_imu)) - GRAVITY_MPS2) < c.still_accel
                 and np.abs(omega).max() < c.still_gyro
             )
         if self.still:  # the planted feet's apparent rotation rate = omega - true pelvis rate

@@ -37,19 +37,21 @@ import numpy as np
 
 from services.common import lcm_util
 from services.common.overrides import with_overrides
-from services.common.walking_plan import STATUS_INVALID_FOOTSTEPS, STATUS_OK, WalkingPlan
+from services.common.status import (
+    PLAN_INVALID_FOOTSTEPS,
+    PLAN_OK,
+    SERVICE_DEGRADED,
+    SERVICE_ERROR,
+    SERVICE_OK,
+    SUPPORT_DOUBLE,
+)
+from services.common.walking_plan import WalkingPlan
 from services.monitor.core import FieldPeeker, peek_utime
 from services.planner.config import PlannerConfig
 from services.planner.core import ComFeetState, FootstepError, FootstepPlan, Planner, validate_footsteps
 
 log = logging.getLogger("planner")
 
-CH_FOOTSTEP_PLAN = "FOOTSTEP_PLAN"
-CH_WALKING_PLAN = "WALKING_PLAN"
-CH_CONTROLLER_STATUS = "CONTROLLER_STATUS"
-CH_GROUND_TRUTH = "ATLAS_GROUND_TRUTH"
-CH_STATE = "ATLAS_STATE"
-CH_PLANNER_STATUS = "PLANNER_STATUS"
 STATUS_PERIOD_US = 100_000  # PLANNER_STATUS period in sim time [us]
 CONTROLLER_SEEN_US = 1_000_000  # auto touchdown source: a controller seen within this sim time [us]
 
@@ -183,11 +185,11 @@ class PlannerNode:
         self._stop = False
         self._worker: threading.Thread | None = None
         if self.opt.state_source == "ground_truth":
-            lc.subscribe(CH_GROUND_TRUTH, self._on_ground_truth)
+            lc.subscribe(lcm_util.GROUND_TRUTH, self._on_ground_truth)
         else:
-            lc.subscribe(CH_STATE, self._on_state)
-        lc.subscribe(CH_FOOTSTEP_PLAN, self._on_footstep_plan)
-        lc.subscribe(CH_CONTROLLER_STATUS, self._on_controller_status)
+            lc.subscribe(lcm_util.STATE, self._on_state)
+        lc.subscribe(lcm_util.FOOTSTEP_PLAN, self._on_footstep_plan)
+        lc.subscribe(lcm_util.CONTROLLER_STATUS, self._on_controller_status)
         if not self.opt.lockstep:
             self._worker = threading.Thread(target=self._work, name="planner-ddp", daemon=True)
             self._worker.start()
@@ -363,7 +365,7 @@ class PlannerNode:
         """Resume the checkpoint's walk once the controller reports both feet down after the old
         plan's end; the footsteps taken since the checkpoint come from its touchdown count."""
         r = self._resume
-        if self.controller_touchdowns is None or self.controller_support != 0:
+        if self.controller_touchdowns is None or self.controller_support != SUPPORT_DOUBLE:
             return
         if r["plan_end_utime"] is not None and utime < r["plan_end_utime"]:
             return
@@ -478,7 +480,7 @@ class PlannerNode:
 
     def _accept(self, plan: WalkingPlan) -> None:
         req = getattr(plan, "_request", None)
-        if plan.status == STATUS_OK:
+        if plan.status == PLAN_OK:
             if req is not None:
                 if req.fplan is not self.fplan:
                     self.fplan = req.fplan
@@ -487,7 +489,7 @@ class PlannerNode:
             self.status_message = plan.status_reason
             self._save_checkpoint()
         else:
-            key = "plans_refused" if plan.status == STATUS_INVALID_FOOTSTEPS else "solver_failures"
+            key = "plans_refused" if plan.status == PLAN_INVALID_FOOTSTEPS else "solver_failures"
             self.counters[key] += 1
             self.status_message = plan.status_reason
             log.warning("plan %d refused (status %d): %s", plan.plan_id, plan.status, plan.status_reason)
@@ -496,25 +498,26 @@ class PlannerNode:
 
     def _refuse(self, fplan: FootstepPlan | None, reason: str) -> None:
         utime = self._raw_utime if self._raw_utime is not None else 0
-        plan = self.planner.refuse(fplan, utime, reason, STATUS_INVALID_FOOTSTEPS, self._next_index())
+        plan = self.planner.refuse(fplan, utime, reason, PLAN_INVALID_FOOTSTEPS, self._next_index())
         self._accept(plan)
 
     # ---------------------------------------------------------------- publishing
     def _publish_plan(self, plan: WalkingPlan) -> None:
-        self.lc.publish(CH_WALKING_PLAN, plan.encode())
+        self.lc.publish(lcm_util.WALKING_PLAN, plan.encode())
         self.counters["plans_published"] += 1
         self._publish_status(plan.utime)
 
     def _publish_status(self, utime: int) -> None:
         from services.common.lcm_util import status_msg
 
-        level = 0 if not self.status_message else (1 if self.last_good is not None else 2)
+        level = SERVICE_OK if not self.status_message else (
+            SERVICE_DEGRADED if self.last_good is not None else SERVICE_ERROR)
         if self.counters["plans_refused"] == 0 and self.counters["solver_failures"] == 0:
-            level = 0
+            level = SERVICE_OK
         msg = status_msg(
             "planner", utime, level, self.status_message, self.last_solve_ms * 1e3, self.counters
         )
-        self.lc.publish(CH_PLANNER_STATUS, msg.encode())
+        self.lc.publish(lcm_util.PLANNER_STATUS, msg.encode())
         self.last_status_utime = utime
 
     def close(self) -> None:
@@ -668,8 +671,9 @@ def main(argv=None) -> int:
         Planner(with_overrides(PlannerConfig(**kw), parse_overrides(args.set))),
         NodeOptions(args.state, args.lockstep, args.touchdown_source, args.checkpoint),
     )
-    state_ch = CH_GROUND_TRUTH if args.state == "ground_truth" else CH_STATE
-    lcm_util.receive_only(node.lc, args.lcm_url, [state_ch, CH_FOOTSTEP_PLAN, CH_CONTROLLER_STATUS], log)
+    state_ch = lcm_util.GROUND_TRUTH if args.state == "ground_truth" else lcm_util.STATE
+    channels = [state_ch, lcm_util.FOOTSTEP_PLAN, lcm_util.CONTROLLER_STATUS]
+    lcm_util.receive_only(node.lc, args.lcm_url, channels, log)
     log.info(
         "planner up: state %s, %s, touchdowns %s, m %.1f kg, COM height %.3f m",
         args.state,

@@ -24,6 +24,15 @@ from pathlib import Path
 import numpy as np
 
 from services.common import lcm_util
+from services.common.status import (
+    MODE_HOLD,
+    MODE_WALK,
+    PLAN_INVALID_FOOTSTEPS,
+    PLAN_OK,
+    SUPPORT_LEFT,
+    SUPPORT_RIGHT,
+)
+from services.common.walking_plan import quat_to_matrix
 from services.tools.lcmlog import LogError, read_events
 
 FALL_PELVIS_HEIGHT_M = 0.55
@@ -75,14 +84,6 @@ class LogData:
     planner_status: list = field(default_factory=list)
 
 
-def _quat_to_R(qx, qy, qz, qw) -> np.ndarray:
-    return np.array([
-        [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
-        [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
-        [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)],
-    ])  # fmt: skip
-
-
 def read_log(path: str | Path) -> LogData:
     from atlas_lcm import ground_truth_t
 
@@ -103,7 +104,7 @@ def read_log(path: str | Path) -> LogData:
                 if d.gt_tick and m.tick <= d.gt_tick[-1]:
                     continue  # tick 0 is republished while the sim waits for its first command
                 q, v = m.state.q, m.state.v
-                R = _quat_to_R(*q[3:7])
+                R = quat_to_matrix(q[3:7])
                 d.gt_t.append(m.utime * 1e-6)
                 d.gt_tick.append(m.tick)
                 d.pelvis.append(q[0:3])
@@ -145,7 +146,7 @@ def _read_event(d: LogData, ch: str, data: bytes) -> None:
         m = robot_state_t.decode(data)
         if len(m.q) < 7 or len(m.v) < 3 or not np.isfinite(np.r_[m.q[0:7], m.v[0:3]]).all():
             raise ValueError("state with non-finite or missing base coordinates")
-        R = _quat_to_R(*m.q[3:7])
+        R = quat_to_matrix(m.q[3:7])
         d.est[m.tick] = (np.asarray(m.q[0:3]), R @ np.asarray(m.v[0:3]))
     elif ch == lcm_util.TIMING_REPORT:
         d.timing.append(timing_report_t.decode(data))
@@ -247,7 +248,7 @@ def gait_quality(d: LogData) -> dict | None:
         kr = int(np.searchsorted(t, t[k0] + SETTLE_S))
         row: dict = {"foot": f, "t_start_s": float(t[k0]), "t_end_s": float(t[k1 - 1])}
         if kr < k1:
-            R = np.array([_quat_to_R(*q) for q in quat[kr:k1, f]])
+            R = np.array([quat_to_matrix(q) for q in quat[kr:k1, f]])
             z_ref = R[0][:, 2]
             tilt = np.arccos(np.clip(R[:, :, 2] @ z_ref, -1.0, 1.0))
             flat = tilt < FLAT_TILT_RAD
@@ -327,7 +328,7 @@ def compute_report(d: LogData, scenario: str, terrain: str, state_source: str, w
         quat = d.feet_quat
 
         def foot_yaw(k, f):
-            R = _quat_to_R(*quat[k][f])
+            R = quat_to_matrix(quat[k][f])
             return math.atan2(R[1, 0], R[0, 0])
 
         holds = [(0.0, f, np.asarray(d.feet[0][f]), 0) for f in (0, 1)] + downs
@@ -355,14 +356,14 @@ def compute_report(d: LogData, scenario: str, terrain: str, state_source: str, w
         for tk, m in d.ctrl.items():
             tick_ms.append(m.tick_us * 1e-3)
             i = idx.get(tk)
-            if i is None or m.mode == 0:
+            if i is None or m.mode == MODE_HOLD:
                 continue
             com_err.append(np.sum((np.asarray(m.p_world_com_desired) - com[i]) ** 2))
             sw_d = np.asarray(m.p_world_swing_desired)
             # a swing reference exists (the controller sends zeros when the plan has no swing foot,
             # e.g. a late touchdown reaching down in double support)
-            if m.support in (1, 2) and m.mode == 2 and sw_d.any():
-                swing = 1 if m.support == 1 else 0
+            if m.support in (SUPPORT_LEFT, SUPPORT_RIGHT) and m.mode == MODE_WALK and sw_d.any():
+                swing = 1 if m.support == SUPPORT_LEFT else 0  # the foot that swings
                 swing_err.append(np.sum((sw_d - feet[i, swing]) ** 2))
         r["com_rmse_m"] = float(math.sqrt(np.mean(com_err))) if com_err else None
         if com_err:  # mean COM error over the last 0.5 s (at rest after a balance task)
@@ -371,7 +372,7 @@ def compute_report(d: LogData, scenario: str, terrain: str, state_source: str, w
         r["swing_foot_rmse_m"] = float(math.sqrt(np.mean(swing_err))) if swing_err else None
         r["qp_tick_ms"] = stats_ms(tick_ms)
         r["qp_deadline_misses"] = int(np.sum(np.asarray(tick_ms) > QP_BUDGET_MS))
-    solves = [p.solve_ms for p in d.plans if p.status == 0]
+    solves = [p.solve_ms for p in d.plans if p.status == PLAN_OK]
     if solves:
         r["ddp_solve_ms"] = stats_ms(solves)
         r["ddp_deadline_misses"] = int(np.sum(np.asarray(solves) > DDP_BUDGET_MS))
@@ -404,7 +405,7 @@ def compute_report(d: LogData, scenario: str, terrain: str, state_source: str, w
     r["log_undecodable"] = dict(d.undecodable)
     # footstep plans the planner refused (WALKING_PLAN status 1): the run did not walk what was asked
     r["plans_refused"] = [{"utime": int(p.utime), "plan_id": int(p.plan_id), "reason": p.status_reason}
-                          for p in d.plans if p.status == 1]
+                          for p in d.plans if p.status == PLAN_INVALID_FOOTSTEPS]
     return r
 
 

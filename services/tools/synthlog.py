@@ -11,7 +11,9 @@ from __future__ import annotations
 import numpy as np
 
 from services.common import atlas_model, lcm_util
+from services.common.constants import GRAVITY_MPS2
 from services.common.state import NQ, NUM_JOINTS, NV, RobotState
+from services.common.status import MODE_BALANCE, SERVICE_OK
 
 
 def standing_state(tick: int, z: float = 0.853, sway_m: float = 0.0) -> RobotState:
@@ -56,7 +58,7 @@ def sensors_msg(tick: int):
     m.tau_measured = [0.0] * NUM_JOINTS
     m.quat_world_imu = [0.0, 0.0, 0.0, 1.0]
     m.angular_velocity_imu = [0.0, 0.0, 0.0]
-    m.linear_acceleration_imu = [0.0, 0.0, 9.81]
+    m.linear_acceleration_imu = [0.0, 0.0, GRAVITY_MPS2]
     m.wrench_foot_ft = [[0.0, 0.0, 900.0, 0.0, 0.0, 0.0] for _ in range(2)]
     return m
 
@@ -74,7 +76,8 @@ def controller_status_msg(tick: int, tick_us: float):
     from atlas_lcm import controller_status_t
 
     m = controller_status_t()
-    m.utime, m.sensor_tick, m.mode, m.solver, m.qp_status_text = tick * 1000, tick, 1, "synthetic", "ok"
+    m.utime, m.sensor_tick, m.solver, m.qp_status_text = tick * 1000, tick, "synthetic", "ok"
+    m.mode = MODE_BALANCE
     m.tick_us = tick_us
     m.plan_replan_index = -1
     m.touchdown_foot = -1
@@ -92,7 +95,7 @@ def walking_plan_msg(tick: int, solve_ms: float, index: int):
 
 
 def status_msg(channel_service: str, tick: int, compute_us: float, counters: dict | None = None):
-    return lcm_util.status_msg(channel_service, tick * 1000, 0, "", compute_us, counters or {})
+    return lcm_util.status_msg(channel_service, tick * 1000, SERVICE_OK, "", compute_us, counters or {})
 
 
 def lockstep_events(n_ticks: int, rtf: float = 2.0, latency_us=300, controller_tick_us=None,
