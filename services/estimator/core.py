@@ -61,6 +61,8 @@ Bad input (never a NaN published; each problem is counted and named in the statu
 - NaN joint values: the last good value is used; a leg with a bad joint gives no kinematic
   measurement.
 - NaN or stuck foot sensor: its normal force comes from the accelerometer fallback.
+- Frozen IMU (gyro and accelerometer repeating bit for bit for imu_frozen_ticks samples): as NaN
+  rate and specific force; the frozen orientation is still used as a measurement.
 """
 
 from __future__ import annotations
@@ -90,7 +92,7 @@ TOUCHDOWN_COUNTERS = ("touchdowns_left", "touchdowns_right")
 SLIP_COUNTERS = ("slips_left", "slips_right")
 COUNTER_NAMES = (
     "ticks", "published", "repeated", "rejected_joint_count", "rejected_malformed", "rejected_stale",
-    "sensor_gaps", "missed_ticks", "resets", "imu_invalid", "joint_invalid",
+    "sensor_gaps", "missed_ticks", "resets", "imu_invalid", "imu_frozen", "joint_invalid",
     "ft_invalid_left", "ft_invalid_right", "ft_stuck_left", "ft_stuck_right",
     "touchdowns_left", "touchdowns_right", "slips_left", "slips_right", "no_stance_ticks",
     "output_nonfinite",
@@ -115,6 +117,9 @@ class EstimatorConfig:
     still_accel: float = 0.3
     still_gyro: float = 0.03
     imu_invalid_q_scale: float = 100.0  # process-noise inflation without an accelerometer sample
+    # a live IMU always has noise: gyro and accelerometer repeating bit for bit for this many
+    # samples mean a frozen IMU, whose readings are then not used until they change [ticks]
+    imu_frozen_ticks: int = 5
     quat_norm_tol: float = 0.05  # |‖quat‖ - 1| above this: the IMU quaternion is invalid
     degraded_hold_s: float = 0.1  # a problem keeps status "degraded" this long [s]
     # after a sensor gap the predicted base velocity is poor: no foot is called slipping for this
@@ -207,6 +212,8 @@ class Estimator:
         self._legs_fk = LegKinematics(self.model, self.sole_ids) if config.fast_path else None
         if config.fast_path:
             kernels.warm_up()  # compile / load the kernels now, not in the first ticks
+        self._imu_prev = np.full(6, np.nan)  # last gyro + accelerometer sample (frozen-IMU check)
+        self._imu_repeats = 0
         self._R_meas = np.eye(3)  # fast_path buffers: this tick's measured orientation,
         self._Rp = np.zeros((2, 3))  # R p_P_anchor_i [m], R v_P_anchor_i [m/s] (rows),
         self._Rv = np.zeros((2, 3))
@@ -247,6 +254,17 @@ class Estimator:
         self._still_rate_error = np.zeros(3)  # for the attitude's standing-still aid [rad/s]
 
     # ------------------------------------------------------------------------------ helpers
+    def _imu_frozen(self, gyro: np.ndarray, f_imu: np.ndarray) -> bool:
+        """True once gyro and accelerometer have repeated bit for bit for imu_frozen_ticks samples."""
+        prev = self._imu_prev
+        if gyro[0] == prev[0] and (gyro == prev[:3]).all() and (f_imu == prev[3:]).all():
+            self._imu_repeats += 1
+        else:
+            self._imu_repeats = 0
+            prev[:3] = gyro
+            prev[3:] = f_imu
+        return self._imu_repeats >= self.config.imu_frozen_ticks
+
     def _problem(self, counter: str | None, text: str) -> None:
         if counter is not None:
             self.counters[counter] += 1
@@ -369,6 +387,11 @@ class Estimator:
         if not all_finite:
             gyro = gyro if math.isfinite(gyro.sum()) else None
             f_imu = f_imu if math.isfinite(f_imu.sum()) else None
+        if gyro is not None and f_imu is not None and self._imu_frozen(gyro, f_imu):
+            # the frozen rate and specific force are not integrated; the frozen orientation stays a
+            # measurement (over a short freeze it is closer than the last rate dead-reckoned)
+            self._problem("imu_frozen", f"tick {tick}: IMU gyro and accelerometer repeat bit for bit")
+            gyro, f_imu = None, None
         if not quat_ok or gyro is None or f_imu is None:
             bad = [nm for nm, ok in (("quaternion", quat_ok), ("gyro", gyro is not None),
                                      ("accelerometer", f_imu is not None)) if not ok]

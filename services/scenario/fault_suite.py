@@ -48,7 +48,8 @@ CASES = (
     Case("nan_sensors", "flat", ("3.0:nan_sensors:0.01",),
          "the estimator rejects the samples (counted), nothing crashes, the walk completes"),
     Case("frozen_imu", "flat", ("3.0:freeze_imu:0.2",),
-         "the walk completes (a frozen IMU is not detected: the estimator integrates it)"),
+         "the estimator flags the frozen IMU and stops integrating its rate and specific force; "
+         "the walk completes"),
 )
 # `make test`'s share (tests/faults/test_fault_stack.py): the CI-sized walk, two runs
 CI_CASES = (

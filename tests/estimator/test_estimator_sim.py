@@ -262,3 +262,36 @@ def test_rolling_feet_are_anchored_at_their_centre_of_pressure():
         rmse[cop] = float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
     assert rmse[True] < 0.015, rmse
     assert rmse[True] < 0.5 * rmse[False], rmse
+
+
+@needs_sim
+def test_frozen_imu_is_detected_and_not_integrated(walk_log):
+    """The IMU's readings frozen for 0.2 s mid-walk: flagged after imu_frozen_ticks, its rate and
+    specific force not used while frozen, and the base drifts less than when they are integrated."""
+    name, log = walk_log
+    start, ticks = 4000, 200
+    frozen = {}
+
+    def freeze(k, s: SensorSample):
+        if start <= k < start + ticks:
+            f = frozen.setdefault("imu", (s.quat_world_imu.copy(), s.angular_velocity_imu.copy(),
+                                          s.linear_acceleration_imu.copy()))
+            s.quat_world_imu, s.angular_velocity_imu, s.linear_acceleration_imu = (a.copy() for a in f)
+        return s
+
+    def window_error(estimator):
+        res = L.run_estimator(log, estimator, corrupt=freeze)
+        sl = slice(start, start + ticks + 100)
+        part = {k: (v[sl] if isinstance(v, np.ndarray) and len(v) == len(log["utime"]) else v)
+                for k, v in log.items()}
+        sub = {k: (v[sl] if isinstance(v, np.ndarray) and len(v) == len(log["utime"]) else v)
+               for k, v in res.items()}
+        return res, L.errors(part, sub, skip=0)
+
+    res, err = window_error(Estimator())
+    _, err_integrated = window_error(Estimator(EstimatorConfig(imu_frozen_ticks=10**9)))
+    c = res["statuses"][-1].counters
+    assert c["imu_frozen"] == ticks - EstimatorConfig().imu_frozen_ticks, c
+    assert err["drift_max_m"] < 0.85 * err_integrated["drift_max_m"], (err, err_integrated)
+    assert err["height_abs_max_m"] < 0.5 * err_integrated["height_abs_max_m"], (err, err_integrated)
+    assert err["attitude_max_rad"] < 0.02, err
