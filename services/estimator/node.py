@@ -14,10 +14,13 @@ core's (see services/bench/estimator_bench.py for both).
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import select
 import struct
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -228,4 +231,7 @@ def main(argv=None) -> int:
     c = node.core.counters
     log.info("handled %d sensor messages, %d states, %d of them not published (newer queued); counters %s",
              node.handled, c["published"], node.skipped, {k: v for k, v in c.items() if v})
+    out = os.environ.get("ATLAS_COUNTERS_DIR")
+    if out:  # the scenario report's receiver counters
+        Path(out, "estimator.json").write_text(json.dumps(dict(c)))
     return 0

@@ -144,10 +144,17 @@ def read_link_stats(folder) -> list[dict]:
     return out
 
 
+# the estimator's counters of inputs it refused or worked around (services/estimator/core.py)
+ESTIMATOR_REJECTIONS = ("rejected_joint_count", "rejected_malformed", "rejected_stale", "sensor_gaps",
+                        "missed_ticks", "resets", "imu_invalid", "imu_frozen", "joint_invalid",
+                        "ft_invalid_left", "ft_invalid_right", "ft_stuck_left", "ft_stuck_right",
+                        "output_nonfinite")
+
+
 def receiver_counters(data, report: dict, counters_dir=None) -> dict:
     """Messages the receivers refused or worked around, by receiver: the sim's rejected commands (its
-    summary), the controller's node counters ($ATLAS_COUNTERS_DIR/controller.json), the newest
-    estimator and planner status counters in the log; zero counts left out."""
+    summary), the controller's and the estimator's counters at exit ($ATLAS_COUNTERS_DIR/controller.json,
+    estimator.json), the newest planner status counters in the log; zero counts left out."""
     from pathlib import Path
 
     out: dict = {}
@@ -159,6 +166,11 @@ def receiver_counters(data, report: dict, counters_dir=None) -> dict:
         for k, v in json.loads(Path(counters_dir, "controller.json").read_text()).items():
             if v and k != "states_answered":
                 out[f"controller.{k}"] = v
+    est = Path(counters_dir, "estimator.json") if counters_dir is not None else None
+    if est is not None and est.exists():
+        for k, v in json.loads(est.read_text()).items():
+            if v and k in ESTIMATOR_REJECTIONS:
+                out[f"estimator.{k}"] = v
     if data.planner_status:
         st = data.planner_status[-1]
         for k, v in zip(st.counter_name, st.counter_value, strict=False):

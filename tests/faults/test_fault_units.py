@@ -186,3 +186,17 @@ def test_a_service_refusing_its_input_stops_the_run_with_its_reason(tmp_path):
     assert res.exited_early["planner"][0] == 2
     assert res.error.startswith("service planner exited with code 2: [planner] ERROR footsteps refused")
     assert res.wall_time_s < 10  # stopped, not waited out
+
+
+def test_receiver_counters_take_the_services_exit_counters(tmp_path):
+    """The report's `rejected`: the sim's refusals, the controller's and the estimator's counters at
+    exit (only what they refused or worked around, zero counts left out)."""
+    from types import SimpleNamespace
+
+    (tmp_path / "controller.json").write_text(json.dumps({"states_answered": 900, "hold_ticks": 4,
+                                                          "fallbacks": 0}))
+    (tmp_path / "estimator.json").write_text(json.dumps({"ticks": 1000, "published": 1000,
+                                                         "imu_frozen": 195, "imu_invalid": 0}))
+    report = {"sim_summary": {"rejected_nonfinite": 2, "ticks": 1000}}
+    out = faults.receiver_counters(SimpleNamespace(planner_status=[]), report, tmp_path)
+    assert out == {"sim.rejected_nonfinite": 2, "controller.hold_ticks": 4, "estimator.imu_frozen": 195}
