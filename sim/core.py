@@ -48,7 +48,12 @@ import numpy as np
 import pybullet as pb
 
 from services.common import atlas_model as am
-from services.common.constants import GRAVITY_MPS2
+from services.common.constants import (
+    FALLBACK_DAMPING_GAIN_S,
+    FALLBACK_HOLD_S,
+    GRAVITY_MPS2,
+    fallback_damping_kd,
+)
 from services.common.state import NQ, NUM_JOINTS, NV
 from services.common.terrain import Terrain, make_terrain
 from services.common.walking_plan import quat_mul, quat_to_matrix_tuple
@@ -137,8 +142,8 @@ class SimConfig:
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     initial_x_m: float = 0.0
     initial_yaw_rad: float = 0.0
-    hold_s: float = 0.05
-    damping_gain_s: float = 0.03  # fallback damping kd = this x effort limit [s]
+    hold_s: float = FALLBACK_HOLD_S
+    damping_gain_s: float = FALLBACK_DAMPING_GAIN_S  # fallback damping kd = this x effort limit [s]
     joint_friction_Nm: dict = field(default_factory=_default_friction)
     joint_damping_scale: float = 1.0  # x atlas_model joint damping [-]
     foot_friction: float = 1.0
@@ -318,7 +323,7 @@ class AtlasSim:
         i_min = np.array(
             [min(pb.getDynamicsInfo(self.robot, j, physicsClientId=cid)[2]) for j in self.joint_ids]
         )
-        self._kd_damp = np.minimum(c.damping_gain_s * self._effort, i_min / c.dt_s)
+        self._kd_damp = fallback_damping_kd(self._effort, i_min, c.damping_gain_s, c.dt_s)
         # Inertial offset of the base: T_pelvis_inertial, and its inverse for pelvis <- inertial.
         dyn = pb.getDynamicsInfo(self.robot, -1, physicsClientId=cid)
         self._p_pelvis_inertial, self._q_pelvis_inertial = dyn[3], dyn[4]

@@ -31,6 +31,7 @@ import numpy as np
 from services.common import lcm_util
 from services.common.state import RobotState
 from services.common.status import PLAN_OK, QP_BAD_STATE
+from services.controller import watchdog as watchdog_mod
 from services.controller.config import load_config
 from services.controller.core import Command, Controller, Status
 from services.controller.references import BalanceTarget
@@ -300,7 +301,7 @@ class ControllerNode:
     def on_state(self, channel, data):
         if self.watchdog is not None:
             try:  # a state is never ahead of the sensors: a corrupt tick field does not count
-                tick = struct.unpack_from(">q", data, 16)[0]
+                tick = watchdog_mod.message_tick(data)
             except struct.error:
                 tick = -1
             if 0 <= tick <= max(self.watchdog.sensor_tick, 0):
@@ -431,9 +432,7 @@ def main(argv=None) -> int:
     lc = lcm_util.make_lcm(args.lcm_url)
     watchdog = None
     if args.state_timeout_s > 0:
-        from services.controller.watchdog import LinkWatchdog
-
-        watchdog = LinkWatchdog(args.state_timeout_s, args.realtime)
+        watchdog = watchdog_mod.LinkWatchdog(args.state_timeout_s, args.realtime)
     node = ControllerNode(lc, ctrl, args.state, args.mode, balance_target(args),
                           lockstep_plan=args.lockstep_plan, plan_wait_s=args.plan_wait_s,
                           newest_only=args.realtime, watchdog=watchdog)

@@ -18,9 +18,8 @@ import struct
 import numpy as np
 
 from services.common import atlas_model as am
+from services.common.constants import FALLBACK_DAMPING_GAIN_S, FALLBACK_HOLD_S, fallback_damping_kd
 
-HOLD_S = 0.05  # the simulator's hold window (sim.core.SimConfig.hold_s) [s]
-DAMPING_GAIN_S = 0.03  # the simulator's fallback damping: kd = this x effort limit [s]
 DT_S = 1e-3
 MAX_RESENDS = 20  # copies of one command at most (the sim has stopped, or is gone)
 # lockstep, once the state is lost: a sensor tick is answered by the watchdog when no state came this
@@ -29,17 +28,15 @@ LOST_GRACE_S = 0.002
 
 
 def damping_gains() -> np.ndarray:
-    """(30,) kd of the damping fallback, as the simulator computes it: DAMPING_GAIN_S x effort limit,
-    capped at the child link's smallest principal inertia / dt (explicit stability at 1 ms)."""
-    out = []
-    for j in (am.JOINT_BY_NAME[n] for n in am.JOINT_NAMES):  # command order
-        i_min = float(np.linalg.eigvalsh(am.LINK_BY_NAME[j.child].inertia_matrix()).min())
-        out.append(min(DAMPING_GAIN_S * j.effort, i_min / DT_S))
-    return np.array(out)
+    """(30,) kd of the damping fallback, as the simulator computes it (constants.fallback_damping_kd),
+    from the model's inertias."""
+    joints = [am.JOINT_BY_NAME[n] for n in am.JOINT_NAMES]  # command order
+    i_min = [float(np.linalg.eigvalsh(am.LINK_BY_NAME[j.child].inertia_matrix()).min()) for j in joints]
+    return fallback_damping_kd([j.effort for j in joints], i_min, FALLBACK_DAMPING_GAIN_S, DT_S)
 
 
-def sensor_tick(data: bytes) -> int:
-    """The tick of a sensors_t message (fingerprint, utime, tick) without decoding it."""
+def message_tick(data: bytes) -> int:
+    """The tick of a sensors_t or robot_state_t message (fingerprint, utime, tick) without decoding it."""
     return struct.unpack_from(">q", data, 16)[0]
 
 
@@ -63,7 +60,7 @@ class LinkWatchdog:
     def on_sensors(self, data: bytes, now: float) -> int | None:
         """A sensors message; returns the tick to answer at once (lost mode) or None."""
         try:
-            tick = sensor_tick(data)
+            tick = message_tick(data)
         except struct.error:
             return None
         if tick <= self.sensor_tick:
@@ -111,8 +108,8 @@ class LinkWatchdog:
     # ---- the fallback command
     def fallback(self, tick: int, held) -> tuple:
         """(tau, kp, kd, q_d, v_d, source) for `tick` without a state: `held` (the last Command) within
-        HOLD_S of the last state, else joint damping."""
-        if held is not None and (tick - self.state_tick) * DT_S <= HOLD_S + 1e-9:
+        FALLBACK_HOLD_S of the last state, else joint damping."""
+        if held is not None and (tick - self.state_tick) * DT_S <= FALLBACK_HOLD_S + 1e-9:
             self.counters["hold_ticks"] += 1
             return held.tau, held.kp, held.kd, held.q_d, held.v_d, "controller-hold"
         self.counters["damping_ticks"] += 1
