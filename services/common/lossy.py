@@ -4,7 +4,7 @@ IMU, as $ATLAS_LINK_FAULTS (JSON, written by services.scenario.faults) says.
 
 The fault window is in sim time, read from each message's own utime (every channel it applies to
 starts with an int64 utime after the fingerprint), so a lockstep run faults the same ticks each
-time; the random draws are seeded. The lcm-logger is a separate process on the wire: it records
+time; the random draws are seeded. The logger is a separate process on the wire: it records
 the traffic after the fault (what the receivers got). Counts are written at exit to
 $ATLAS_LINK_FAULTS_STATS/<service>-<pid>.json.
 """

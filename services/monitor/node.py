@@ -1,5 +1,7 @@
 """LCM shell of the timing monitor: every channel in, TIMING_REPORT out (periodically and once
-more on SIGTERM/SIGINT), final numbers as JSON with --out.
+more on SIGTERM/SIGINT), final numbers as JSON with --out. On udpm it drains its own socket every
+--batch-ms (services.common.lcm_rx) instead of waking for each of the ~5000 datagrams a second;
+the arrival times are the kernel's receive stamps.
 
 Offline: `--from-log LOG` feeds a recorded log through the same core, with the logger's receive
 timestamps as wall times (no LCM needed), and writes/prints the same JSON.
@@ -50,7 +52,7 @@ def summarize_log(log_path: str | Path, budgets: Budgets = Budgets()) -> dict:
     for ev in read_events(log_path):
         mon.handle(ev.channel, ev.data, ev.timestamp_us * 1e-6)
     s = mon.summary()
-    s["source"] = {"log": str(log_path), "wall_clock": "lcm-logger receive timestamps"}
+    s["source"] = {"log": str(log_path), "wall_clock": "the logger's receive timestamps"}
     return s
 
 
@@ -64,6 +66,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--controller-budget-ms", type=float, default=Budgets.controller_tick_ms)
     ap.add_argument("--replan-budget-ms", type=float, default=Budgets.replan_ms)
     ap.add_argument("--estimator-budget-ms", type=float, default=Budgets.estimator_ms)
+    ap.add_argument("--batch-ms", type=float, default=5.0,
+                    help="udpm: drain the socket every this many ms (arrival times are the kernel's)")
     ap.add_argument("--quiet", action="store_true", help="no summary lines on stderr at the end")
     return ap
 
@@ -89,20 +93,28 @@ def main(argv=None) -> None:
         return
 
     log = lcm_util.setup_logging("monitor")
-    lc = lcm_util.make_lcm(args.lcm_url)
+    lc = lcm_util.make_lcm(args.lcm_url)  # publishes the reports; receives nothing
     mon = Monitor(budgets)
-    clock = time.monotonic
+    clock = time.time  # the clock of the kernel's arrival stamps
     t0 = clock()
+    batch = None
+    if lcm_util.resolve_url(args.lcm_url).startswith("udpm://"):
+        from services.common.lcm_rx import BatchReceiver
 
-    def on_any(channel, data):
-        mon.handle(channel, data, clock() - t0)
-
-    lc.subscribe(".*", on_any)
+        batch = BatchReceiver(args.lcm_url)  # one wake-up per --batch-ms, kernel arrival times
+    else:  # memq:// and other providers: an ordinary subscription, stamped on delivery
+        lc.subscribe(".*", lambda channel, data: mon.handle(channel, data, clock() - t0))
     running = [True]
     signal.signal(signal.SIGTERM, lambda *_: running.__setitem__(0, False))
-    log.info("monitoring every channel on %s, report every %.1f s on %s",
-             lcm_util.resolve_url(args.lcm_url), args.period_s, args.channel)  # fmt: skip
+    log.info("monitoring every channel on %s (%s), report every %.1f s on %s",
+             lcm_util.resolve_url(args.lcm_url),
+             f"drained every {args.batch_ms:g} ms, kernel arrival times" if batch else "per message",
+             args.period_s, args.channel)  # fmt: skip
     next_report = t0 + args.period_s
+
+    def drain() -> None:
+        for t, channel, data in batch.drain():
+            mon.handle(channel, data, t - t0)
 
     def report(final: bool = False) -> dict:
         # periodic: percentiles over the last PERIODIC_WINDOW samples (O(1) per report); final: all
@@ -116,7 +128,11 @@ def main(argv=None) -> None:
     try:
         while running[0]:
             try:
-                lc.handle_timeout(50)
+                if batch is not None:
+                    time.sleep(args.batch_ms * 1e-3)
+                    drain()
+                else:
+                    lc.handle_timeout(50)
                 errors = 0
             except OSError:  # a signal interrupted the wait (SIGTERM): the loop condition decides
                 errors += 1
@@ -129,6 +145,10 @@ def main(argv=None) -> None:
                 next_report = now + args.period_s
     except KeyboardInterrupt:
         pass
+    if batch is not None:
+        drain()  # what arrived before the signal
+        if batch.counters["malformed"] or batch.counters["fragments_dropped"]:
+            log.warning("receiver: %s", batch.counters)
     s = report(final=True)  # SIGTERM / SIGINT
     if not args.quiet:
         for line in realtime_lines(s):

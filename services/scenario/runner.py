@@ -1,5 +1,5 @@
 """Start the services of a scenario as separate OS processes on a private LCM URL, log every
-channel with lcm-logger, wait for the simulator to finish, stop the rest.
+channel with services.tools.logger, wait for the simulator to finish, stop the rest.
 
 Each run gets its own folder (runs/<time>_<name>/) with lcm.log, one <service>.log per process
 (its stderr/stdout) and the JSON report.
@@ -7,6 +7,7 @@ Each run gets its own folder (runs/<time>_<name>/) with lcm.log, one <service>.l
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 import subprocess
@@ -17,7 +18,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from services.common import lcm_util
-from services.tools.lcmbin import lcm_program
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -43,7 +43,7 @@ SCHED_PLAN = {
     "controller": (1, 0, -10, False),
     "stand_pd": (1, 0, -10, False),
     "estimator": (0, 0, -10, False),
-    "lcm-logger": (None, 0, -5, True),
+    "logger": (None, 0, -5, True),
     "planner": (None, 0, -5, True),
     "monitor": (None, 0, 5, True),
     "viewer": (None, 0, 10, True),  # a browser view: last in line for the CPUs
@@ -155,6 +155,8 @@ class Progress(threading.Thread):
                 )
 
         lc.subscribe(lcm_util.SIM_STATUS, on_status)
+        # the kernel drops the other channels: this thread is not woken 5000 times a second
+        lcm_util.receive_only(lc, self.url, [lcm_util.SIM_STATUS], logging.getLogger("scenario"))
         while not self.stop.is_set():
             lc.handle_timeout(100)
 
@@ -188,16 +190,26 @@ def run_stack(
     lcm_log = run_dir / "lcm.log"
     env = dict(os.environ, LCM_DEFAULT_URL=url, PYTHONUNBUFFERED="1")
     service_env = dict(env, **(extra_env or {}))
+    ready = run_dir / ".logger_ready"
+    ready.unlink(missing_ok=True)
     logger = subprocess.Popen(
-        [lcm_program("lcm-logger"), "-q", "-f", f"--lcm-url={url}", "--flush-interval=200", str(lcm_log)],
+        [sys.executable, "-m", "services.tools.logger", "--lcm-url", url, "--flush-interval-ms", "200",
+         "--ready-file", str(ready), str(lcm_log)],
         env=env,
         stdout=subprocess.DEVNULL,
-        stderr=open(run_dir / "lcm-logger.log", "w"),
+        stderr=open(run_dir / "logger.log", "w"),
     )
-    sched_lines = [apply_sched("lcm-logger", logger.pid, sched, pin)]
+    sched_lines = [apply_sched("logger", logger.pid, sched, pin)]
     prog = Progress(url, duration_s, enabled=progress)
     prog.start()
-    time.sleep(0.3)  # logger subscribed before anything is published
+    deadline = time.monotonic() + 20.0  # the logger receives before anything is published
+    while not ready.exists() and logger.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    if not ready.exists():
+        logger.kill()
+        prog.stop.set()
+        raise RuntimeError(f"the logger did not start: see {run_dir / 'logger.log'}")
+    ready.unlink()
     running: dict[str, subprocess.Popen] = {}
     t0 = time.monotonic()
     result = RunResult(run_dir=run_dir, lcm_log=lcm_log)
@@ -227,7 +239,7 @@ def run_stack(
             on_started(url)
         assert sim_name is not None, "a scenario needs a sim process"
         sim = running[sim_name]
-        pids = dict({n: p.pid for n, p in running.items()}, **{"lcm-logger": logger.pid})
+        pids = dict({n: p.pid for n, p in running.items()}, **{"logger": logger.pid})
         samples: dict[str, list] = {n: [] for n in pids}
         while sim.poll() is None:
             now = time.monotonic()

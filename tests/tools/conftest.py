@@ -26,7 +26,7 @@ def synth_log(tmp_path) -> Path:
 @pytest.fixture(scope="session")
 def sim_log(tmp_path_factory) -> Path:
     """lcm.log of `python -m sim` + `python -m services.stand_pd` + the monitor, ~1 s of sim time,
-    recorded by the scenario runner's process stack (lcm-logger included)."""
+    recorded by the scenario runner's process stack (its logger included)."""
     if not (REPO / "sim" / "__main__.py").exists() or importlib.util.find_spec("pybullet") is None:
         pytest.skip("the simulator (python -m sim) is not there yet")
     from services.scenario.runner import ProcSpec, run_stack
@@ -37,8 +37,6 @@ def sim_log(tmp_path_factory) -> Path:
         ProcSpec("monitor", ["services.monitor", "--out", str(d / "timing.json"), "--period-s", "0.5"]),
         ProcSpec("sim", ["sim", "--duration", str(SIM_SECONDS)], is_sim=True),
     ]
-    # the runner starts the real lcm-logger (services.tools.lcmbin), not the .venv/bin wrapper that
-    # SIGKILLs it on SIGINT and truncates the log
     res = run_stack(procs, d, lcm_util.unique_test_url(), SIM_SECONDS, timeout_s=60, progress=False)
     assert res.sim_exit_ok, f"sim failed: see {d}/sim.log:\n" + (d / "sim.log").read_text()[-2000:]
     assert res.lcm_log.exists() and res.lcm_log.stat().st_size > 0
