@@ -60,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--render-dir", default="runs/frames")
     ap.add_argument("--summary-out", default=None, help="write the final counters here as JSON")
     ap.add_argument("--solver-iterations", type=int, default=50, help="PyBullet LCP iterations per step")
+    ap.add_argument("--solver-residual", type=float, default=SimConfig.solver_residual,
+                    help="the LCP stops before its iterations once every constraint's velocity error "
+                         "is below this [m/s]")
     ap.add_argument("--model-error", type=int, default=None, metavar="SEED",
                     help="simulate a robot that differs from the others' model: link masses +-10 %%, "
                          "COMs up to 1 cm off, a 10 kg payload on the torso 5 cm off-centre (seeded)")
@@ -119,6 +122,7 @@ def main(argv=None) -> int:
         hold_s=args.hold,
         pushes=pushes,
         solver_iterations=args.solver_iterations,
+        solver_residual=args.solver_residual,
         model_error=None if args.model_error is None else am.ModelError(args.model_error),
     )
     options = NodeOptions(

@@ -24,7 +24,9 @@ The plant (documented choices; the controller does not know them exactly):
     bouncing of a soft spring contact. Foot box from atlas_model.FOOT_SOLE. Lateral friction:
     feet `foot_friction` (1.0) x terrain `terrain_friction` (1.0) -> mu = 1.0 (rubber sole on
     concrete); other links 0.5; restitution 0 everywhere; spinning and rolling friction 0.
-    Solver: `solver_iterations` (50, PyBullet's default) iterations, cone friction.
+    Solver: at most `solver_iterations` (50, PyBullet's default) iterations, fewer once every
+    constraint's velocity error is below `solver_residual` [m/s] (PyBullet's 1e-7 by default); cone
+    friction.
 
 Safety fallback (paper-independent, docs/CONTRACTS.md "Safety"): when a tick has no fresh command,
 the last command is held (re-evaluated with the current state) for at most `hold_s` (50 ms), then
@@ -150,6 +152,7 @@ class SimConfig:
     terrain_friction: float = 1.0
     other_friction: float = 0.5
     solver_iterations: int = 50
+    solver_residual: float = 1e-7  # the LCP stops early below this velocity error [m/s]
     pushes: tuple[Push, ...] = ()
     # The simulated robot differs from the model the other services use (atlas_model.ModelError,
     # seeded): masses, COMs, a payload on the torso. None: the nominal model.
@@ -282,6 +285,7 @@ class AtlasSim:
         pb.setPhysicsEngineParameter(
             fixedTimeStep=c.dt_s,
             numSolverIterations=c.solver_iterations,
+            solverResidualThreshold=c.solver_residual,
             numSubSteps=0,
             deterministicOverlappingPairs=1,
             enableConeFriction=1,
