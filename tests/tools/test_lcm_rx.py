@@ -82,7 +82,8 @@ def test_logger_writes_a_log_lcm_reads_back(tmp_path):
     url = lcm_util.unique_test_url()
     out, ready = tmp_path / "t.log", tmp_path / "ready"
     proc = subprocess.Popen([sys.executable, "-m", "services.tools.logger", "--lcm-url", url,
-                             "--ready-file", str(ready), str(out)], cwd=REPO, stderr=subprocess.PIPE, text=True)
+                             "--ready-file", str(ready), str(out)],
+                            cwd=REPO, stderr=subprocess.PIPE, text=True)
     t_end = time.monotonic() + 20
     while not ready.exists() and time.monotonic() < t_end and proc.poll() is None:
         time.sleep(0.02)
