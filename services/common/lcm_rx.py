@@ -54,9 +54,12 @@ class BatchReceiver:
             ...
         rx.wait(0.005)                                   # sleep until data or the timeout
 
-    `t_arrival_s` is CLOCK_REALTIME seconds (time.time()'s clock)."""
+    `t_arrival_s` is CLOCK_REALTIME seconds (time.time()'s clock). With `channels`, the kernel drops
+    every other channel's datagrams (lcm_util's channel filter; ATLAS_LCM_FILTER=0 turns it off)."""
 
-    def __init__(self, url: str | None = None):
+    def __init__(self, url: str | None = None, channels=None):
+        import os
+
         group, port, rbuf = parse_url(url)
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -72,6 +75,10 @@ class BatchReceiver:
         mreq = struct.pack("=4s4s", socket.inet_aton(group), socket.inet_aton("0.0.0.0"))
         s.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
         s.setblocking(False)
+        self.filtered = False
+        if channels is not None and os.environ.get("ATLAS_LCM_FILTER", "1") != "0":
+            lcm_util.attach_channel_filter(s, channels)
+            self.filtered = True
         self.sock = s
         self._cmsg_len = socket.CMSG_SPACE(_TIMESPEC.size) + socket.CMSG_SPACE(_U32.size)
         self._partial: dict[tuple, list] = {}  # (sender, seqno) -> [channel, buffer, fragments left]
@@ -143,6 +150,52 @@ class BatchReceiver:
 
     def close(self) -> None:
         self.sock.close()
+
+
+class BatchedLcm:
+    """The subscribe / handle_timeout / publish face of an lcm.LCM for a node whose inputs may wait a
+    few milliseconds (the planner): messages are read from a BatchReceiver, filtered to the subscribed
+    channels, every `batch_ms`, instead of one wake-up per datagram. Publishing goes through `lc`.
+
+    handle_timeout(ms) sleeps min(batch_ms, ms), then calls the handlers of everything queued, in
+    arrival order, and returns how many it handled. Subscriptions are fixed at the first call."""
+
+    def __init__(self, lc, url: str | None, batch_ms: float = 2.0):
+        self.lc, self.url, self.batch_s = lc, url, batch_ms * 1e-3
+        self._handlers: dict[str, list] = {}
+        self.rx: BatchReceiver | None = None
+        self.last_arrival_s = 0.0  # kernel arrival time of the message being handled
+
+    def subscribe(self, channel: str, handler) -> None:
+        if self.rx is not None:
+            raise RuntimeError("BatchedLcm: subscribe before the first handle_timeout")
+        if re.escape(channel) != channel:
+            raise ValueError(f"BatchedLcm: exact channel names only, not {channel!r}")
+        self._handlers.setdefault(channel, []).append(handler)
+
+    def publish(self, channel: str, data: bytes) -> None:
+        self.lc.publish(channel, data)
+
+    def handle_timeout(self, timeout_ms: float) -> int:
+        import time
+
+        if self.rx is None:
+            self.rx = BatchReceiver(self.url, channels=list(self._handlers))
+        time.sleep(min(self.batch_s, max(timeout_ms, 0) * 1e-3))
+        n = 0
+        for t, channel, data in self.rx.drain():
+            handlers = self._handlers.get(channel)
+            if handlers is None:
+                continue  # fragments pass the kernel filter; their channel is known only here
+            self.last_arrival_s = t
+            for h in handlers:
+                h(channel, data)
+            n += 1
+        return n
+
+    def close(self) -> None:
+        if self.rx is not None:
+            self.rx.close()
 
 
 def _arrival(anc, counters: dict) -> float:

@@ -293,9 +293,7 @@ def receive_only(lc, url: str | None, channels, log_: logging.Logger | None = No
     for udpm URLs, on Linux, with exactly one receive socket on the port in this process (otherwise
     another LCM instance would lose its channels); ATLAS_LCM_FILTER=0 turns it off. Returns whether
     the filter is in place; says why not in the log."""
-    import ctypes
     import socket
-    import struct
 
     log_ = log_ or log
     url = resolve_url(url)
@@ -310,23 +308,32 @@ def receive_only(lc, url: str | None, channels, log_: logging.Logger | None = No
     if len(fds) != 1:
         log_.warning("channel filter not attached: %d receive sockets on the port", len(fds))
         return False
-    prog = channel_filter_program(channels)
-    arr = (ctypes.c_uint64 * len(prog))()
-    for i, (code, jt, jf, k) in enumerate(prog):
-        arr[i] = struct.unpack("=Q", struct.pack("=HBBI", code, jt, jf, k))[0]
     sock = socket.socket(fileno=fds[0])
     try:
-        # struct sock_fprog {unsigned short len; struct sock_filter *filter;}, native layout
-        fprog = struct.pack("HP", len(prog), ctypes.addressof(arr))
-        sock.setsockopt(socket.SOL_SOCKET, _SO_ATTACH_FILTER, fprog)
+        attach_channel_filter(sock, channels)
     except OSError as e:
         log_.warning("channel filter not attached: %s", e)
         return False
     finally:
         sock.detach()
-    _FILTERS.append(arr)  # the kernel copies the program; kept anyway for the process's life
     log_.info("receiving only %s (kernel channel filter)", ", ".join(sorted(channels)))
     return True
+
+
+def attach_channel_filter(sock, channels) -> None:
+    """Attach channel_filter_program(channels) to a socket object (raises OSError if refused)."""
+    import ctypes
+    import socket
+    import struct
+
+    prog = channel_filter_program(channels)
+    arr = (ctypes.c_uint64 * len(prog))()
+    for i, (code, jt, jf, k) in enumerate(prog):
+        arr[i] = struct.unpack("=Q", struct.pack("=HBBI", code, jt, jf, k))[0]
+    # struct sock_fprog {unsigned short len; struct sock_filter *filter;}, native layout
+    fprog = struct.pack("HP", len(prog), ctypes.addressof(arr))
+    sock.setsockopt(socket.SOL_SOCKET, _SO_ATTACH_FILTER, fprog)
+    _FILTERS.append(arr)  # the kernel copies the program; kept anyway for the process's life
 
 
 _FILTERS: list = []

@@ -645,9 +645,12 @@ def main(argv=None) -> int:
     ap.add_argument("--checkpoint", default=os.environ.get("ATLAS_PLANNER_CHECKPOINT"), metavar="PATH",
                     help="keep the walk's progress here; started again, resume from it (default "
                          "$ATLAS_PLANNER_CHECKPOINT)")
+    ap.add_argument("--batch-ms", type=float, default=2.0,
+                    help="udpm: read the inputs every this many ms (one wake-up per batch instead of one "
+                         "per message; 0: per message)")
     ap.add_argument("--log-level", default="INFO")
     args = ap.parse_args(argv)
-    from services.common.lcm_util import make_lcm, setup_logging
+    from services.common.lcm_util import make_lcm, resolve_url, setup_logging
 
     setup_logging("planner", args.log_level)
     kw = {}
@@ -666,14 +669,23 @@ def main(argv=None) -> int:
         kw["swing_clearance_m"] = args.swing_clearance
     if args.swing_height_profile is not None:
         kw["swing_height_profile"] = args.swing_height_profile
+    lc = make_lcm(args.lcm_url)
+    batched = args.batch_ms > 0 and resolve_url(args.lcm_url).startswith("udpm://")
+    if batched:  # the 1 kHz state and controller status: 2000 wake-ups a second otherwise
+        from services.common.lcm_rx import BatchedLcm
+
+        lc = BatchedLcm(lc, args.lcm_url, args.batch_ms)
     node = PlannerNode(
-        make_lcm(args.lcm_url),
+        lc,
         Planner(with_overrides(PlannerConfig(**kw), parse_overrides(args.set))),
         NodeOptions(args.state, args.lockstep, args.touchdown_source, args.checkpoint),
     )
     state_ch = lcm_util.GROUND_TRUTH if args.state == "ground_truth" else lcm_util.STATE
     channels = [state_ch, lcm_util.FOOTSTEP_PLAN, lcm_util.CONTROLLER_STATUS]
-    lcm_util.receive_only(node.lc, args.lcm_url, channels, log)
+    if batched:
+        log.info("inputs %s read every %g ms (kernel channel filter)", ", ".join(channels), args.batch_ms)
+    else:
+        lcm_util.receive_only(node.lc, args.lcm_url, channels, log)
     log.info(
         "planner up: state %s, %s, touchdowns %s, m %.1f kg, COM height %.3f m",
         args.state,

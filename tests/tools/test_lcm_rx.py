@@ -102,3 +102,26 @@ def test_logger_writes_a_log_lcm_reads_back(tmp_path):
     assert [(e.channel, e.data) for e in events] == msgs
     assert [e.eventnum for e in events] == list(range(len(msgs)))
     assert all(t0 * 1e6 - 1 <= e.timestamp <= time.time() * 1e6 for e in events)
+
+
+def test_batched_lcm_hands_the_subscribed_channels_to_their_handlers():
+    from services.common.lcm_rx import BatchedLcm
+
+    url = lcm_util.unique_test_url()
+    lc = lcm.LCM(url)
+    b = BatchedLcm(lc, url, batch_ms=1.0)
+    got = []
+    b.subscribe("A", lambda c, d: got.append((c, d)))
+    b.subscribe("BIG", lambda c, d: got.append((c, len(d))))
+    b.handle_timeout(0)  # the socket exists from the first call
+    for ch, d in [("A", b"1"), ("OTHER", b"x"), ("BIG", os.urandom(100_000)), ("A", b"2")]:
+        lc.publish(ch, d)
+    t_end = time.monotonic() + 5
+    while len(got) < 3 and time.monotonic() < t_end:
+        b.handle_timeout(5)
+    assert got == [("A", b"1"), ("BIG", 100_000), ("A", b"2")]
+    with pytest.raises(RuntimeError):
+        b.subscribe("LATE", lambda c, d: None)
+    with pytest.raises(ValueError):
+        BatchedLcm(lc, url).subscribe("A.*", lambda c, d: None)
+    b.close()
