@@ -34,6 +34,7 @@ _SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux: datagrams the full r
 _U32 = struct.Struct("@I")
 _MAX_DATAGRAM = 65536
 _MAX_PARTIAL = 16  # fragmented messages being reassembled at once; older ones are dropped
+OPEN_FDS: set[int] = set()  # this process's BatchReceiver sockets (lcm_util.receive_only skips them)
 
 
 def parse_url(url: str | None) -> tuple[str, int, int]:
@@ -80,6 +81,7 @@ class BatchReceiver:
             lcm_util.attach_channel_filter(s, channels)
             self.filtered = True
         self.sock = s
+        OPEN_FDS.add(s.fileno())
         self._cmsg_len = socket.CMSG_SPACE(_TIMESPEC.size) + socket.CMSG_SPACE(_U32.size)
         self._partial: dict[tuple, list] = {}  # (sender, seqno) -> [channel, buffer, fragments left]
         self.counters = {"datagrams": 0, "messages": 0, "malformed": 0, "fragments_dropped": 0,
@@ -149,6 +151,7 @@ class BatchReceiver:
         return part[0], bytes(part[1])
 
     def close(self) -> None:
+        OPEN_FDS.discard(self.sock.fileno())
         self.sock.close()
 
 

@@ -290,9 +290,9 @@ def _udp_sockets_on_port(port: int) -> list[int]:
 
 def receive_only(lc, url: str | None, channels, log_: logging.Logger | None = None) -> bool:
     """Attach the channel filter to the receive socket of `lc` (call after its subscriptions). Only
-    for udpm URLs, on Linux, with exactly one receive socket on the port in this process (otherwise
-    another LCM instance would lose its channels); ATLAS_LCM_FILTER=0 turns it off. Returns whether
-    the filter is in place; says why not in the log."""
+    for udpm URLs, on Linux, with exactly one LCM receive socket on the port in this process
+    (otherwise another LCM instance would lose its channels; lcm_rx's own sockets do not count);
+    ATLAS_LCM_FILTER=0 turns it off. Returns whether the filter is in place; says why not in the log."""
     import socket
 
     log_ = log_ or log
@@ -304,7 +304,9 @@ def receive_only(lc, url: str | None, channels, log_: logging.Logger | None = No
     if m is None:
         log_.info("channel filter off (%s is not a udpm URL)", url)
         return False
-    fds = _udp_sockets_on_port(int(m.group(1)))
+    from services.common.lcm_rx import OPEN_FDS
+
+    fds = [fd for fd in _udp_sockets_on_port(int(m.group(1))) if fd not in OPEN_FDS]
     if len(fds) != 1:
         log_.warning("channel filter not attached: %d receive sockets on the port", len(fds))
         return False

@@ -174,7 +174,7 @@ class ControllerNode:
 
     def __init__(self, lc, controller: Controller, state_source: str, mode: str, target: BalanceTarget,
                  state_channel: str | None = None, lockstep_plan: bool = False, plan_wait_s: float = 2.0,
-                 newest_only: bool = False, watchdog=None):
+                 newest_only: bool = False, watchdog=None, sensors_rx=None):
         from atlas_lcm import footstep_plan_t, ground_truth_t, robot_state_t, walking_plan_t
 
         self.lc = lc
@@ -214,13 +214,26 @@ class ControllerNode:
         # link faults (services/controller/watchdog.py): the sensors' tick as the clock
         self.watchdog = watchdog
         self._last_cmd: Command | None = None
-        if watchdog is not None:
+        # udpm: the sensors come on a socket of their own (lcm_rx.BatchReceiver), read when a state comes
+        # and when the loop idles, never a wake-up of their own (1000 a second otherwise)
+        self.sensors_rx = sensors_rx if watchdog is not None else None
+        if watchdog is not None and sensors_rx is None:
             lc.subscribe(lcm_util.SENSORS, self.on_sensors)
 
-    def on_sensors(self, channel, data):
-        tick = self.watchdog.on_sensors(data, time.monotonic())
+    def on_sensors(self, channel, data, now: float | None = None):
+        tick = self.watchdog.on_sensors(data, time.monotonic() if now is None else now)
         if tick is not None:
             self._answer_without_state(tick)
+
+    def drain_sensors(self) -> None:
+        """The sensors queued on their own socket, with their kernel arrival times (monotonic clock)."""
+        if self.sensors_rx is None:
+            return
+        offset = None
+        for t, channel, data in self.sensors_rx.drain():
+            if offset is None:
+                offset = time.time() - time.monotonic()
+            self.on_sensors(channel, data, t - offset)
 
     def _answer_without_state(self, tick: int) -> None:
         tau, kp, kd, q_d, v_d, source = self.watchdog.fallback(tick, self._last_cmd)
@@ -300,6 +313,7 @@ class ControllerNode:
 
     def on_state(self, channel, data):
         if self.watchdog is not None:
+            self.drain_sensors()  # the sensors of this tick came before its state
             try:  # a state is never ahead of the sensors: a corrupt tick field does not count
                 tick = watchdog_mod.message_tick(data)
             except struct.error:
@@ -433,20 +447,25 @@ def main(argv=None) -> int:
     watchdog = None
     if args.state_timeout_s > 0:
         watchdog = watchdog_mod.LinkWatchdog(args.state_timeout_s, args.realtime)
+    sensors_rx = None
+    if watchdog is not None and lcm_util.resolve_url(args.lcm_url).startswith("udpm://"):
+        from services.common.lcm_rx import BatchReceiver
+
+        sensors_rx = BatchReceiver(args.lcm_url, channels=[lcm_util.SENSORS])
     node = ControllerNode(lc, ctrl, args.state, args.mode, balance_target(args),
                           lockstep_plan=args.lockstep_plan, plan_wait_s=args.plan_wait_s,
-                          newest_only=args.realtime, watchdog=watchdog)
+                          newest_only=args.realtime, watchdog=watchdog, sensors_rx=sensors_rx)
     log.info("QP controller (%s, %s form) on %s, state from %s, mode %s", cfg.solver.name, cfg.solver.form,
              lcm_util.resolve_url(args.lcm_url), node.state_channel, args.mode)
     channels = [node.state_channel] + ([lcm_util.WALKING_PLAN] if args.mode == "walk" else [])
     channels += [lcm_util.FOOTSTEP_PLAN] if node.lockstep_plan else []
-    channels += [lcm_util.SENSORS] if watchdog is not None else []
     lcm_util.receive_only(lc, args.lcm_url, channels, log)
     lcm_util.realtime_process_setup(log)
 
     def idle():
         node.poll()
         node.flush()
+        node.drain_sensors()
         node.poll_watchdog()
 
     # a lost state is answered within LOST_GRACE_S: the loop then wakes every ms, else every 10 ms
