@@ -242,6 +242,7 @@ class SimNode:
         self.message = ""
         self._last_status_rejects = 0
         self._compute_us = 0.0
+        self.compute = LatencyHistogram()  # the sim's own work per tick: step, ground truth, publish
         self._fd = lc.fileno()
         self._sub = lc.subscribe(self.options.command_channel, self.inbox.on_message)
 
@@ -281,6 +282,9 @@ class SimNode:
         lat = self.inbox.latency
         c.update(cmd_latency_p50_us=lat.percentile_us(50), cmd_latency_p99_us=lat.percentile_us(99),
                  cmd_latency_max_us=int(round(lat.max_s * 1e6)), commands_timed=lat.n)
+        cp = self.compute
+        c.update(tick_compute_p50_us=cp.percentile_us(50), tick_compute_p99_us=cp.percentile_us(99),
+                 tick_compute_max_us=int(round(cp.max_s * 1e6)))
         return c
 
     def publish_tick(self, gt: GroundTruth | None = None) -> None:
@@ -350,7 +354,9 @@ class SimNode:
                 self.note(f"fall detected at t = {sim.t:.3f} s")
                 log.warning("fall detected at t = %.3f s", sim.t)
             self.publish_tick(gt)
-            self._compute_us = (time.perf_counter() - t_start) * 1e6
+            dt = time.perf_counter() - t_start
+            self._compute_us = dt * 1e6
+            self.compute.add(dt)
             if sim.tick % opts.status_period_ticks == 0:
                 self.publish_status()
             if opts.render_every > 0 and sim.tick % opts.render_every == 0:

@@ -38,6 +38,8 @@ def run() -> dict:
         "replan_ms": ms(t.get("replan_ms")),
         "cmd_latency_us": {"p50": sim.get("cmd_latency_p50_us"), "p99": sim.get("cmd_latency_p99_us"),
                            "max": sim.get("cmd_latency_max_us")} if sim.get("commands_timed") else None,
+        "sim_tick_compute_us": {k: sim.get(f"tick_compute_{k}_us") for k in ("p50", "p99", "max")}
+        if sim.get("tick_compute_p50_us") else None,
         "cpu_s_per_wall_s": r.get("cpu_share_late"),
         "run_folder": str(r.get("lcm_log", "")).rsplit("/", 1)[0],
     }

@@ -254,6 +254,9 @@ def summary(r: dict) -> str:
     if sim.get("commands_timed"):
         lines.append(f"  state->command latency (sim clock) us p50 {sim.get('cmd_latency_p50_us')} "
                      f"p99 {sim.get('cmd_latency_p99_us')} max {sim.get('cmd_latency_max_us')}")
+    if sim.get("tick_compute_p50_us"):
+        lines.append(f"  sim's own work per tick (step, ground truth, publish) us p50 "
+                     f"{sim['tick_compute_p50_us']} p99 {sim.get('tick_compute_p99_us')}")
     if r.get("cpu_share_late"):
         lines.append("  CPU s per wall s, second half of the run: " + ", ".join(
             f"{k} {v:.2f}" for k, v in r["cpu_share_late"].items()))
