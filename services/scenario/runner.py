@@ -50,13 +50,23 @@ SCHED_PLAN = {
 }
 
 
+def _cpu_overrides() -> dict:
+    """$ATLAS_SCHED_CPUS, e.g. "estimator=1,logger=0,planner=none": CPU placements other than
+    SCHED_PLAN's, for timing experiments."""
+    out = {}
+    for item in filter(None, os.environ.get("ATLAS_SCHED_CPUS", "").split(",")):
+        name, _, cpu = item.partition("=")
+        out[name.strip()] = None if cpu.strip() in ("", "none") else int(cpu)
+    return out
+
+
 def apply_sched(name: str, pid: int, enabled: bool = True, pin: bool = True) -> str:
     """Place process `pid` as SCHED_PLAN says (its CPU only with `pin`); returns the log line (what
     was set, or why not)."""
     if not enabled or name not in SCHED_PLAN:
         return f"sched: {name} left as started"
     cpu, prio, nice, batch = SCHED_PLAN[name]
-    cpu = cpu if pin else None
+    cpu = _cpu_overrides().get(name, cpu) if pin else None
     done, failed = [], []
     ncpu = len(os.sched_getaffinity(0))
     if cpu is not None and ncpu >= 2:

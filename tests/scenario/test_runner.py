@@ -33,6 +33,26 @@ def test_apply_sched_places_a_process_or_says_why_not():
         p.wait()
 
 
+def test_cpu_placement_can_be_overridden_for_experiments(monkeypatch):
+    import os
+    import subprocess
+    import sys
+
+    from services.scenario.runner import apply_sched
+
+    if len(os.sched_getaffinity(0)) < 2:
+        return
+    monkeypatch.setenv("ATLAS_SCHED_CPUS", "estimator=1, planner=0,sim=none")
+    p = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(5)"])
+    try:
+        assert "cpu 1" in apply_sched("estimator", p.pid) and os.sched_getaffinity(p.pid) == {1}
+        assert "cpu 0" in apply_sched("planner", p.pid) and os.sched_getaffinity(p.pid) == {0}
+        assert "cpu" not in apply_sched("sim", p.pid)
+    finally:
+        p.kill()
+        p.wait()
+
+
 def test_a_service_that_ends_during_the_run_is_reported(tmp_path):
     """A service killed (SIGTERM) before the sim finished used to read like the normal stop."""
     from services.common import lcm_util
