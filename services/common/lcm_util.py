@@ -11,6 +11,7 @@ import logging
 import os
 import random
 import re
+import time
 from collections import Counter
 
 import numpy as np
@@ -174,7 +175,8 @@ def setup_logging(name: str, level: str = "INFO") -> logging.Logger:
     return logging.getLogger(name)
 
 
-def spin(lc, timeout_ms=100, on_idle=None, max_interrupts: int = 10, drain: bool = False) -> None:
+def spin(lc, timeout_ms=100, on_idle=None, max_interrupts: int = 10, drain: bool = False,
+         busy_poll_s: float = 0.0) -> None:
     """Handle messages until SIGTERM or Ctrl-C: the main loop of a service node.
 
     A signal interrupting the wait makes lcm's handle_timeout raise OSError (EINTR); that is not an
@@ -182,7 +184,9 @@ def spin(lc, timeout_ms=100, on_idle=None, max_interrupts: int = 10, drain: bool
     on_idle() runs after every wait (e.g. a bounded-wait check). With `drain`, every message already
     queued is handled before on_idle() runs, so a node that keeps only its newest input (and answers
     it in on_idle) skips what went stale in the queue. timeout_ms: [ms], or a function returning it
-    (read before every wait)."""
+    (read before every wait). busy_poll_s > 0: after each wake-up, poll for the next message for up
+    to this long before blocking, so that the CPU does not go idle between two 1 kHz inputs (on a
+    virtual machine a halted virtual CPU can take milliseconds to wake up for the next datagram)."""
     import select
     import signal
 
@@ -194,6 +198,10 @@ def spin(lc, timeout_ms=100, on_idle=None, max_interrupts: int = 10, drain: bool
         while running[0]:
             try:
                 wait = timeout_ms() if callable(timeout_ms) else timeout_ms
+                if busy_poll_s > 0.0:
+                    t_poll_end = time.perf_counter() + busy_poll_s
+                    while not select.select([fd], [], [], 0.0)[0] and time.perf_counter() < t_poll_end:
+                        pass
                 if lc.handle_timeout(wait) > 0 and drain:
                     while select.select([fd], [], [], 0.0)[0]:
                         lc.handle()

@@ -411,6 +411,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "without a state for this long (wall clock, lockstep) or 5 ticks (real time) is "
                          "answered with the held command, then joint damping; an unanswered command is "
                          "sent again after this long (lockstep)")
+    ap.add_argument("--busy-poll-us", type=float, default=0.0,
+                    help="after each wake-up, poll for the next state this long before blocking: keeps "
+                         "the CPU from going idle between states (a halted virtual CPU wakes slowly)")
     ap.add_argument("--log-level", default="INFO")
     return ap
 
@@ -470,7 +473,7 @@ def main(argv=None) -> int:
 
     # a lost state is answered within LOST_GRACE_S: the loop then wakes every ms, else every 10 ms
     timeout_ms = (lambda: 1 if watchdog.lost else 10) if watchdog is not None else 10
-    lcm_util.spin(lc, timeout_ms, on_idle=idle, drain=args.realtime)
+    lcm_util.spin(lc, timeout_ms, on_idle=idle, drain=args.realtime, busy_poll_s=args.busy_poll_us * 1e-6)
     log.info("answered %d states (%d repeated ones again), %d fallbacks, %d rejected, %d stale skipped",
              node.ticks, node.repeated_states, ctrl.fallback_count, ctrl.rejected_count, node.stale_skipped)
     if node.plan_waits:
