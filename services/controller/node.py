@@ -37,6 +37,7 @@ from services.controller.core import Command, Controller, Status
 from services.controller.references import BalanceTarget
 
 log = logging.getLogger("controller")
+SENSOR_DRAIN_S = 0.002  # the watchdog's sensors socket is read at least this often when idle [s]
 PLAN_STATE_SLACK_US = 50_000  # a replan from a state this much older than the awaited tick still counts
 
 
@@ -217,6 +218,7 @@ class ControllerNode:
         # udpm: the sensors come on a socket of their own (lcm_rx.BatchReceiver), read when a state comes
         # and when the loop idles, never a wake-up of their own (1000 a second otherwise)
         self.sensors_rx = sensors_rx if watchdog is not None else None
+        self._sensors_drained = 0.0
         if watchdog is not None and sensors_rx is None:
             lc.subscribe(lcm_util.SENSORS, self.on_sensors)
 
@@ -225,15 +227,31 @@ class ControllerNode:
         if tick is not None:
             self._answer_without_state(tick)
 
-    def drain_sensors(self) -> None:
-        """The sensors queued on their own socket, with their kernel arrival times (monotonic clock)."""
-        if self.sensors_rx is None:
+    def drain_sensors(self, until_tick: int | None = None) -> None:
+        """The sensors queued on their own socket, with their kernel arrival times (monotonic clock):
+        all of them, or (until_tick) one at a time until the newest is at least that tick -- one
+        receive call per state in the steady state (a system call costs 6-15 us on this machine)."""
+        rx = self.sensors_rx
+        if rx is None:
             return
-        offset = None
-        for t, channel, data in self.sensors_rx.drain():
-            if offset is None:
-                offset = time.time() - time.monotonic()
-            self.on_sensors(channel, data, t - offset)
+        offset = time.time() - time.monotonic()
+        if until_tick is None:
+            for t, channel, data in rx.drain():
+                self.on_sensors(channel, data, t - offset)
+            self._sensors_drained = time.monotonic()
+            return
+        while self.watchdog.sensor_tick < until_tick:
+            got = next(rx.drain(1), None)
+            if got is None:
+                return
+            self.on_sensors(got[1], got[2], got[0] - offset)
+
+    def idle_drain_sensors(self) -> None:
+        """From the loop's idle check: every SENSOR_DRAIN_S of wall time, or every time once the
+        state is lost (the watchdog then answers the sensors itself)."""
+        if self.sensors_rx is not None and (self.watchdog.lost
+                                            or time.monotonic() - self._sensors_drained > SENSOR_DRAIN_S):
+            self.drain_sensors()
 
     def _answer_without_state(self, tick: int) -> None:
         tau, kp, kd, q_d, v_d, source = self.watchdog.fallback(tick, self._last_cmd)
@@ -313,11 +331,11 @@ class ControllerNode:
 
     def on_state(self, channel, data):
         if self.watchdog is not None:
-            self.drain_sensors()  # the sensors of this tick came before its state
             try:  # a state is never ahead of the sensors: a corrupt tick field does not count
                 tick = watchdog_mod.message_tick(data)
             except struct.error:
                 tick = -1
+            self.drain_sensors(until_tick=tick)  # the sensors of this tick came before its state
             if 0 <= tick <= max(self.watchdog.sensor_tick, 0):
                 self.watchdog.on_state(tick)
         if self.awaited_utime is not None:
@@ -468,7 +486,7 @@ def main(argv=None) -> int:
     def idle():
         node.poll()
         node.flush()
-        node.drain_sensors()
+        node.idle_drain_sensors()
         node.poll_watchdog()
 
     # a lost state is answered within LOST_GRACE_S: the loop then wakes every ms, else every 10 ms
