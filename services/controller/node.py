@@ -37,7 +37,7 @@ from services.controller.core import Command, Controller, Status
 from services.controller.references import BalanceTarget
 
 log = logging.getLogger("controller")
-SENSOR_DRAIN_S = 0.002  # the watchdog's sensors socket is read at least this often when idle [s]
+SENSOR_DRAIN_S = 0.001  # no state for this long: the idle check reads the watchdog's sensors [s]
 PLAN_STATE_SLACK_US = 50_000  # a replan from a state this much older than the awaited tick still counts
 
 
@@ -219,6 +219,7 @@ class ControllerNode:
         # and when the loop idles, never a wake-up of their own (1000 a second otherwise)
         self.sensors_rx = sensors_rx if watchdog is not None else None
         self._sensors_drained = 0.0
+        self._last_state_wall = 0.0
         if watchdog is not None and sensors_rx is None:
             lc.subscribe(lcm_util.SENSORS, self.on_sensors)
 
@@ -247,10 +248,14 @@ class ControllerNode:
             self.on_sensors(got[1], got[2], got[0] - offset)
 
     def idle_drain_sensors(self) -> None:
-        """From the loop's idle check: every SENSOR_DRAIN_S of wall time, or every time once the
-        state is lost (the watchdog then answers the sensors itself)."""
-        if self.sensors_rx is not None and (self.watchdog.lost
-                                            or time.monotonic() - self._sensors_drained > SENSOR_DRAIN_S):
+        """From the loop's idle check: all queued sensors once no state has come for SENSOR_DRAIN_S
+        (an outage: the watchdog must see the sensors run ahead), always once the state is lost (the
+        watchdog then answers them itself), else every 0.1 s. While states come, on_state reads them."""
+        if self.sensors_rx is None:
+            return
+        now = time.monotonic()
+        if (self.watchdog.lost or now - self._last_state_wall > SENSOR_DRAIN_S
+                or now - self._sensors_drained > 0.1):
             self.drain_sensors()
 
     def _answer_without_state(self, tick: int) -> None:
@@ -336,6 +341,7 @@ class ControllerNode:
             except struct.error:
                 tick = -1
             self.drain_sensors(until_tick=tick)  # the sensors of this tick came before its state
+            self._last_state_wall = time.monotonic()
             if 0 <= tick <= max(self.watchdog.sensor_tick, 0):
                 self.watchdog.on_state(tick)
         if self.awaited_utime is not None:
@@ -489,8 +495,10 @@ def main(argv=None) -> int:
         node.idle_drain_sensors()
         node.poll_watchdog()
 
-    # a lost state is answered within LOST_GRACE_S: the loop then wakes every ms, else every 10 ms
-    timeout_ms = (lambda: 1 if watchdog.lost else 10) if watchdog is not None else 10
+    # a lost state is answered within LOST_GRACE_S: the loop then wakes every ms, else every 10 ms; in
+    # real time every ms while no state comes, so that an outage is seen within 5 ms (+1)
+    idle_ms = 1 if args.realtime else 10
+    timeout_ms = (lambda: 1 if watchdog.lost else idle_ms) if watchdog is not None else 10
     lcm_util.spin(lc, timeout_ms, on_idle=idle, drain=args.realtime, busy_poll_s=args.busy_poll_us * 1e-6)
     log.info("answered %d states (%d repeated ones again), %d fallbacks, %d rejected, %d stale skipped",
              node.ticks, node.repeated_states, ctrl.fallback_count, ctrl.rejected_count, node.stale_skipped)
