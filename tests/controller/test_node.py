@@ -182,3 +182,59 @@ def test_an_identical_state_is_answered_again_without_a_second_step(robot):
     while lc.handle_timeout(0) > 0:
         pass
     assert node.ticks == 2 and joint_command_t.decode(cmds[-1]).sensor_tick == 1
+
+
+def test_node_reads_the_watchdog_sensors_per_state_and_sees_a_realtime_outage(robot):
+    """The controller node's own sensors socket (udpm): each state reads the sensors up to its tick
+    (one receive each), and once no state comes the idle check reads them all, so a real-time outage
+    is seen after 5 ticks and answered by the watchdog."""
+    import struct
+    import time
+
+    import lcm
+    from atlas_lcm import joint_command_t
+
+    from services.common import lcm_util
+    from services.controller import watchdog as wd
+    from services.controller.node import ControllerNode, balance_target, build_parser
+
+    class FakeRx:  # BatchReceiver's drain(limit) over a list
+        def __init__(self):
+            self.queue, self.reads = [], 0
+
+        def drain(self, limit=100_000):
+            while self.queue and limit > 0:
+                self.reads += 1
+                limit -= 1
+                yield self.queue.pop(0)
+
+    sensors = lambda k: (time.time(), lcm_util.SENSORS, b"F" * 8 + struct.pack(">qq", k * 1000, k))  # noqa: E731
+    lc = lcm.LCM("memq://")
+    args = build_parser().parse_args(["--mode", "balance", "--realtime"])
+    rx = FakeRx()
+    node = ControllerNode(lc, make_controller(robot), "ground_truth", "balance", balance_target(args),
+                          newest_only=True, watchdog=wd.LinkWatchdog(0.25, realtime=True), sensors_rx=rx)
+    cmds = []
+    lc.subscribe(lcm_util.COMMAND, lambda c, d: cmds.append(joint_command_t.decode(d)))
+    from atlas_lcm import ground_truth_t
+
+    for k in range(3):
+        rx.queue.append(sensors(k))
+        st = nominal_state(robot, tick=k)
+        gt = ground_truth_t()
+        gt.utime, gt.tick, gt.state = st.utime, st.tick, lcm_util.state_to_msg(st)
+        node.on_state(lcm_util.GROUND_TRUTH, gt.encode())
+        node.flush()
+        node.idle_drain_sensors()  # a state just came: nothing more is read
+        while lc.handle_timeout(0) > 0:  # memq delivers the command to the test's subscriber
+            pass
+    assert rx.reads == 3 and node.watchdog.state_tick == 2 and len(cmds) == 3
+    for k in range(3, 9):  # the estimator is gone: sensors only
+        rx.queue.append(sensors(k))
+    time.sleep(0.002)
+    node.idle_drain_sensors()
+    while lc.handle_timeout(0) > 0:
+        pass
+    assert node.watchdog.lost and node.watchdog.counters["state_lost_events"] == 1
+    answered = [c.sensor_tick for c in cmds[3:]]
+    assert answered and answered[-1] == 8 and all(c.source.startswith("controller-") for c in cmds[3:])
