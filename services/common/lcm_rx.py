@@ -77,6 +77,7 @@ class BatchReceiver:
         s.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
         s.setblocking(False)
         self.filtered = False
+        self.channels = frozenset(channels) if channels is not None else None
         if channels is not None and os.environ.get("ATLAS_LCM_FILTER", "1") != "0":
             lcm_util.attach_channel_filter(s, channels)
             self.filtered = True
@@ -84,8 +85,9 @@ class BatchReceiver:
         OPEN_FDS.add(s.fileno())
         self._cmsg_len = socket.CMSG_SPACE(_TIMESPEC.size) + socket.CMSG_SPACE(_U32.size)
         self._partial: dict[tuple, list] = {}  # (sender, seqno) -> [channel, buffer, fragments left]
+        # kernel_drops: datagrams lost to a full receive buffer
         self.counters = {"datagrams": 0, "messages": 0, "malformed": 0, "fragments_dropped": 0,
-                         "kernel_drops": 0}  # kernel_drops: lost to a full receive buffer
+                         "other_channels": 0, "kernel_drops": 0}
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -98,9 +100,12 @@ class BatchReceiver:
         return bool(r)
 
     def drain(self, limit: int = 100_000) -> Iterator[tuple[float, str, bytes]]:
-        """Every message queued now (at most `limit` datagrams), in arrival order."""
-        recvmsg, cl = self.sock.recvmsg, self._cmsg_len
-        for _ in range(limit):
+        """Every message queued now (at most `limit` of them), in arrival order; with `channels`,
+        only theirs (the kernel filter lets fragments of every channel through: they are dropped
+        here once reassembled, counted as other_channels)."""
+        recvmsg, cl, wanted = self.sock.recvmsg, self._cmsg_len, self.channels
+        n = 0
+        while n < limit:
             try:
                 data, anc, _flags, addr = recvmsg(_MAX_DATAGRAM, cl)
             except BlockingIOError:
@@ -108,9 +113,14 @@ class BatchReceiver:
             self.counters["datagrams"] += 1
             t = _arrival(anc, self.counters)
             msg = self._parse(data, addr)
-            if msg is not None:
-                self.counters["messages"] += 1
-                yield t, msg[0], msg[1]
+            if msg is None:
+                continue
+            if wanted is not None and msg[0] not in wanted:
+                self.counters["other_channels"] += 1
+                continue
+            self.counters["messages"] += 1
+            n += 1
+            yield t, msg[0], msg[1]
 
     def _parse(self, data: bytes, addr) -> tuple[str, bytes] | None:
         if len(data) < 8:

@@ -224,6 +224,9 @@ class ControllerNode:
             lc.subscribe(lcm_util.SENSORS, self.on_sensors)
 
     def on_sensors(self, channel, data, now: float | None = None):
+        if data[:8] != _fingerprint("sensors_t"):
+            self.rejects.reject("bad_sensors", f"{channel}: not a sensors_t ({len(data)} bytes)")
+            return
         tick = self.watchdog.on_sensors(data, time.monotonic() if now is None else now)
         if tick is not None:
             self._answer_without_state(tick)
@@ -260,7 +263,11 @@ class ControllerNode:
 
     def _answer_without_state(self, tick: int) -> None:
         tau, kp, kd, q_d, v_d, source = self.watchdog.fallback(tick, self._last_cmd)
-        data = lcm_util.joint_command_msg(tick * 1000, tick, tau, kp, kd, q_d, v_d, source).encode()
+        try:
+            data = lcm_util.joint_command_msg(tick * 1000, tick, tau, kp, kd, q_d, v_d, source).encode()
+        except (struct.error, ValueError, OverflowError) as e:  # a corrupt sensors tick: never crash
+            self.rejects.reject("bad_sensors", f"tick {tick}: {e}")
+            return
         self.lc.publish(lcm_util.COMMAND, data)
         self.watchdog.on_command(tick, data, time.monotonic())
 

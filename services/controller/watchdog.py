@@ -25,6 +25,7 @@ MAX_RESENDS = 20  # copies of one command at most (the sim has stopped, or is go
 # lockstep, once the state is lost: a sensor tick is answered by the watchdog when no state came this
 # long after it (a state that does come wins, so a returning estimator is not raced) [s of wall clock]
 LOST_GRACE_S = 0.002
+MAX_TICK_JUMP = 100_000  # a sensors tick this far past the newest one (100 s) is corrupt, not news
 
 
 def damping_gains() -> np.ndarray:
@@ -53,7 +54,8 @@ class LinkWatchdog:
         self.answered_wall = 0.0
         self.last_command: bytes | None = None
         self.resends = 0
-        self.counters = {"state_lost_events": 0, "hold_ticks": 0, "damping_ticks": 0, "commands_resent": 0}
+        self.counters = {"state_lost_events": 0, "hold_ticks": 0, "damping_ticks": 0, "commands_resent": 0,
+                         "sensors_rejected": 0}
         self._kd = damping_gains()
 
     # ---- inputs
@@ -65,6 +67,9 @@ class LinkWatchdog:
             return None
         if tick <= self.sensor_tick:
             return None  # tick 0 republished at start-up, or a copy
+        if tick - max(self.sensor_tick, 0) > MAX_TICK_JUMP:
+            self.counters["sensors_rejected"] += 1  # a corrupt tick would stop the clock for good
+            return None
         self.sensor_tick, self.sensor_wall = tick, now
         if self.state_tick < 0:
             return None

@@ -208,7 +208,10 @@ def test_node_reads_the_watchdog_sensors_per_state_and_sees_a_realtime_outage(ro
                 limit -= 1
                 yield self.queue.pop(0)
 
-    sensors = lambda k: (time.time(), lcm_util.SENSORS, b"F" * 8 + struct.pack(">qq", k * 1000, k))  # noqa: E731
+    from atlas_lcm import sensors_t
+
+    fp = sensors_t._get_packed_fingerprint()
+    sensors = lambda k: (time.time(), lcm_util.SENSORS, fp + struct.pack(">qq", k * 1000, k))  # noqa: E731
     lc = lcm.LCM("memq://")
     args = build_parser().parse_args(["--mode", "balance", "--realtime"])
     rx = FakeRx()
@@ -238,3 +241,6 @@ def test_node_reads_the_watchdog_sensors_per_state_and_sees_a_realtime_outage(ro
     assert node.watchdog.lost and node.watchdog.counters["state_lost_events"] == 1
     answered = [c.sensor_tick for c in cmds[3:]]
     assert answered and answered[-1] == 8 and all(c.source.startswith("controller-") for c in cmds[3:])
+    rx.queue.append((time.time(), lcm_util.SENSORS, b"X" * 24))  # not a sensors_t: rejected, no answer
+    node.idle_drain_sensors()
+    assert node.rejects.counts["bad_sensors"] == 1 and node.watchdog.sensor_tick == 8

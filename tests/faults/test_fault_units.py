@@ -200,3 +200,17 @@ def test_receiver_counters_take_the_services_exit_counters(tmp_path):
     report = {"sim_summary": {"rejected_nonfinite": 2, "ticks": 1000}}
     out = faults.receiver_counters(SimpleNamespace(planner_status=[]), report, tmp_path)
     assert out == {"sim.rejected_nonfinite": 2, "controller.hold_ticks": 4, "estimator.imu_frozen": 195}
+
+
+def test_watchdog_ignores_a_corrupt_sensors_tick():
+    """A tick far past the newest one is corruption: it must neither be answered nor stop the clock."""
+    from services.controller import watchdog as wd
+
+    w = wd.LinkWatchdog(0.1, realtime=True)
+    sensors = lambda k: b"F" * 8 + struct.pack(">qq", k * 1000, k)  # noqa: E731
+    w.on_sensors(sensors(10), 0.0)
+    w.on_state(10)
+    assert w.on_sensors(struct.pack(">q", 0) + struct.pack(">qq", 0, 4617332780240470016), 0.1) is None
+    assert w.counters["sensors_rejected"] == 1 and w.sensor_tick == 10
+    w.on_sensors(sensors(11), 0.2)
+    assert w.sensor_tick == 11

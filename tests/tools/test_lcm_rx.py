@@ -125,3 +125,20 @@ def test_batched_lcm_hands_the_subscribed_channels_to_their_handlers():
     with pytest.raises(ValueError):
         BatchedLcm(lc, url).subscribe("A.*", lambda c, d: None)
     b.close()
+
+
+def test_a_channel_set_keeps_fragments_of_other_channels_out():
+    """The kernel filter passes every fragment (only fragment 0 names its channel): a big message
+    on another channel is reassembled and then dropped, and drain(limit) counts wanted messages."""
+    url = lcm_util.unique_test_url()
+    rx = BatchReceiver(url, channels=["WANTED"])
+    lc = lcm.LCM(url)
+    lc.publish("OTHER_BIG", os.urandom(150_000))
+    lc.publish("WANTED", b"w1")
+    lc.publish("WANTED", b"w2")
+    time.sleep(0.05)
+    first = list(rx.drain(1))
+    assert [(c, d) for _, c, d in first] == [("WANTED", b"w1")]
+    assert [(c, d) for _, c, d in rx.drain()] == [("WANTED", b"w2")]
+    assert rx.counters["other_channels"] == 1
+    rx.close()
