@@ -125,6 +125,62 @@ def curved(
     return steps
 
 
+def backward(n_steps: int, step_length: float, step_width: float = 0.22, start_x: float = 0.0,
+             first_foot: int = 1) -> list[Footstep]:
+    """A straight walk backwards along -x, facing +x: the mirror of `straight` (a first step of half
+    the step length, full steps, and a last step that squares the feet up)."""
+    if step_length <= 0:
+        raise FootstepError(f"step length {step_length} must be > 0 (the walk goes backwards)")
+    fwd = straight(n_steps, step_length, step_width, start_x=0.0, first_foot=first_foot)
+    return [Footstep(s.foot, start_x - s.x, s.y, s.z, s.yaw) for s in fwd]
+
+
+def sideways(n_steps: int, step: float, step_width: float = 0.22, start_x: float = 0.0,
+             direction: int = 1) -> list[Footstep]:
+    """Side steps, facing +x: the leading foot (left for direction +1, to +y; right for -1) steps
+    `step` [m] out, widening the stance to step_width + step, and the other foot follows it `step`
+    back to step_width; the feet alternate and never cross. An odd last footstep is a close, so the
+    walk ends with the feet side by side (n_steps rounds up to even)."""
+    if n_steps < 1:
+        raise FootstepError("need at least one step")
+    if step <= 0 or step_width <= 0:
+        raise FootstepError(f"side step {step} and width {step_width} must be > 0")
+    if direction not in (1, -1):
+        raise FootstepError(f"direction {direction} must be +1 (left) or -1 (right)")
+    lead = 0 if direction > 0 else 1
+    y = {0: 0.5 * step_width, 1: -0.5 * step_width}
+    steps = []
+    for k in range(n_steps + (n_steps % 2)):
+        foot = lead if k % 2 == 0 else 1 - lead
+        y[foot] += direction * step
+        steps.append(Footstep(foot, start_x, y[foot], 0.0, 0.0))
+    return steps
+
+
+def turn_in_place(n_steps: int, yaw_per_step: float, step_width: float = 0.22, start_x: float = 0.0,
+                  first_foot: int | None = None) -> list[Footstep]:
+    """Turning on the spot about the point between the feet: each footstep lands `step_width`/2 to
+    its side of that point, yawed `yaw_per_step` [rad] further than the footstep before (the inner
+    foot of the turn first: left for a left turn); the last footstep brings the feet parallel."""
+    if n_steps < 1:
+        raise FootstepError("need at least one step")
+    if yaw_per_step == 0:
+        raise FootstepError("turning in place needs a non-zero yaw per step")
+    foot = first_foot if first_foot is not None else (0 if yaw_per_step > 0 else 1)
+    steps = []
+    heading = 0.0
+    for k in range(n_steps):
+        last = k == n_steps - 1 and n_steps > 1
+        if not last:
+            heading += yaw_per_step
+        side = 1.0 if foot == 0 else -1.0
+        x = start_x - side * 0.5 * step_width * math.sin(heading)
+        y = side * 0.5 * step_width * math.cos(heading)
+        steps.append(Footstep(foot, x, y, 0.0, heading))
+        foot = 1 - foot
+    return steps
+
+
 def to_lcm(steps: list[Footstep], utime: int, plan_id: int, period_s: float, double_support_s: float,
            torso_pitch: float = 0.0, heel_toe: bool = False):  # fmt: skip
     from atlas_lcm import footstep_plan_t, footstep_t

@@ -15,6 +15,32 @@ FALLBACK_FOOT_LENGTH_M = 0.26
 FALLBACK_FOOT_WIDTH_M = 0.13
 
 
+# Fallback inward / outward hip-yaw limits if services.common.atlas_model is not importable [rad]
+# (Atlas's l_leg_hpz range; the right leg mirrors it).
+FALLBACK_HIP_YAW_IN_RAD = 0.174358
+FALLBACK_HIP_YAW_OUT_RAD = 0.786794
+
+
+def _feet_relative_yaw_range() -> tuple[float, float]:
+    """(min, max) of left-minus-right sole yaw [rad] the two hip-yaw joints allow together.
+
+    The hip yaw (hpz) is the first joint of each leg and the only one about the pelvis's vertical;
+    the roll and pitch joints after it leave a flat sole's yaw relative to the pelvis equal to the
+    hip yaw. Both soles flat in a double support then need one pelvis yaw psi with
+    y_left - psi in [lo_L, hi_L] and y_right - psi in [lo_R, hi_R], which exists only when
+    lo_L - hi_R <= y_left - y_right <= hi_L - lo_R (toe-in limited by the two inward limits,
+    2 x 0.174 rad; toe-out by the two outward ones, 2 x 0.787 rad)."""
+    try:
+        from services.common.atlas_model import JOINT_BY_NAME
+
+        lo_l, hi_l = JOINT_BY_NAME["l_leg_hpz"].lower, JOINT_BY_NAME["l_leg_hpz"].upper
+        lo_r, hi_r = JOINT_BY_NAME["r_leg_hpz"].lower, JOINT_BY_NAME["r_leg_hpz"].upper
+    except Exception:  # pragma: no cover - only while the model module is missing
+        lo_l, hi_l = -FALLBACK_HIP_YAW_IN_RAD, FALLBACK_HIP_YAW_OUT_RAD
+        lo_r, hi_r = -FALLBACK_HIP_YAW_OUT_RAD, FALLBACK_HIP_YAW_IN_RAD
+    return float(lo_l - hi_r), float(hi_l - lo_r)
+
+
 def _foot_sole() -> tuple[float, float]:
     try:
         from services.common.atlas_model import FOOT_SOLE
@@ -78,9 +104,22 @@ class FootstepLimits:
 
     Reach: horizontal distance from the landing foothold to the stance foot (the other foot) it
     steps from; the paper's longest step was 0.8 m, so 0.9 m leaves margin. Height: vertical
-    change from the stance sole to the landing sole (the paper climbed 0.2 m stairs)."""
+    change from the stance sole to the landing sole (the paper climbed 0.2 m stairs).
+
+    Relative yaw: the landing sole's yaw minus the stance sole's (left minus right) must lie in the
+    range the two hip-yaw joints reach together (`_feet_relative_yaw_range`: toe-in up to 0.349 rad,
+    toe-out up to 1.574 rad); beyond it the feet cannot both lie flat at their footholds.
+
+    Speed: a footstep whose swing foot travels d [m] in a step period T moves the point between the
+    feet, and with it the COM, d / 2 in T. A walking model is an inverted pendulum of length h over
+    its stance foot (the COM height, `com_height_m`): on its arc the COM needs the centripetal
+    acceleration v^2 / h, which gravity alone supplies (the stance foot cannot pull), so walking needs
+    the Froude number v^2 / (g h) <= 1, v <= sqrt(g h) (2.77 m/s at 0.78 m; people change to running
+    near 0.5). `max_froude` is that bound on the mean COM speed of each footstep."""
 
     max_step_reach_m: float = 0.9
+    feet_relative_yaw_range_rad: tuple[float, float] = field(default_factory=_feet_relative_yaw_range)
+    max_froude: float = 1.0
     max_step_height_m: float = 0.3
     min_lateral_separation_m: float = 0.0  # landing foot must be on its own side of the stance foot
     min_step_period_s: float = 0.3

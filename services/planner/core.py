@@ -135,15 +135,27 @@ class PlanResult:
 # validation
 # --------------------------------------------------------------------------------------------------
 
-def validate_footsteps(fplan: FootstepPlan, next_step: int, feet: np.ndarray, config: PlannerConfig) -> None:
+def validate_footsteps(fplan: FootstepPlan, next_step: int, feet: np.ndarray, config: PlannerConfig,
+                       feet_yaw=None) -> None:
     """Raise FootstepError with a reason unless steps[next_step:] can be walked from feet (2, 3).
 
     Checks: timing (finite, min_step_period <= T <= max_step_period, min_double_support <= Tds < T),
     every number finite, foot 0 or 1, feet alternate (two steps in a row by one foot are "out of
     order"), reach (horizontal distance from the landing foothold to the stance foot it steps from
-    <= max_step_reach_m), height change <= max_step_height_m, and no crossing (the landing foot lies
-    on its own side of the stance foot, in the stance foot's heading frame)."""
+    <= max_step_reach_m), height change <= max_step_height_m, no crossing (the landing foot lies
+    on its own side of the stance foot, in the stance foot's heading frame), the feet's relative
+    yaw within the hip-yaw joints' range, and the footstep's mean COM speed within the walking
+    (Froude) bound (FootstepLimits). The stance sole's yaw for the relative-yaw check is that of
+    the plan's own earlier footstep of that foot, else feet_yaw (2,) [rad] when given, else the
+    check skips that footstep."""
     lim = config.limits
+    yaw_lo, yaw_hi = lim.feet_relative_yaw_range_rad
+    v_max = math.sqrt(lim.max_froude * GRAVITY_MPS2 * config.com_height_m)
+    placed_yaw = [None if feet_yaw is None else float(feet_yaw[0]),
+                  None if feet_yaw is None else float(feet_yaw[1])]
+    for s in fplan.steps[:next_step]:
+        if s.foot in (0, 1) and math.isfinite(s.yaw):
+            placed_yaw[s.foot] = float(s.yaw)
     T, Tds = fplan.step_period_s, fplan.double_support_s
     if not (math.isfinite(T) and math.isfinite(Tds) and math.isfinite(fplan.torso_pitch)):
         raise FootstepError(f"non-finite timing: step period {T} s, double support {Tds} s")
@@ -181,8 +193,24 @@ def validate_footsteps(fplan: FootstepPlan, next_step: int, feet: np.ndarray, co
         if side * lateral < lim.min_lateral_separation_m:
             raise FootstepError(f"footstep {i}: foot {s.foot} crosses the stance foot"
                                 f" (lateral offset {lateral:+.3f} m)")
+        if placed_yaw[stance] is not None:
+            rel = s.yaw - placed_yaw[stance]
+            rel = math.atan2(math.sin(rel), math.cos(rel))
+            left_minus_right = rel if s.foot == 0 else -rel
+            if not yaw_lo <= left_minus_right <= yaw_hi:
+                kind = "toe-in" if left_minus_right < 0 else "toe-out"
+                limit = -yaw_lo if left_minus_right < 0 else yaw_hi
+                raise FootstepError(f"footstep {i}: feet yawed {abs(rel):.3f} rad apart ({kind}), beyond"
+                                    f" the {limit:.3f} rad the hip yaw joints reach")
+        travel = float(np.hypot(*(s.p - pos[s.foot])[:2]))
+        v = travel / (2.0 * T)
+        if v > v_max:
+            raise FootstepError(f"footstep {i}: too fast, mean COM speed {v:.2f} m/s (swing foot"
+                                f" {travel:.2f} m in {T:.2f} s) beyond the walking limit"
+                                f" sqrt({lim.max_froude:g} g h) = {v_max:.2f} m/s")
         pos[s.foot] = s.p
         yaw_of[s.foot] = s.yaw
+        placed_yaw[s.foot] = s.yaw
         prev_foot = s.foot
 
 
@@ -599,7 +627,9 @@ class Planner:
         try:
             if not np.all(np.isfinite(X0)) or X0.shape != (6,):
                 raise FootstepError(f"COM state {X0} is not a finite 6-vector")
-            validate_footsteps(fplan, next_step, np.asarray(state.p_world_foot, dtype=float), cfg)
+            quats = np.asarray(state.quat_world_foot, dtype=float).reshape(2, 4)
+            feet_yaw = [yaw_of_quat(q) for q in quats] if np.all(np.isfinite(quats)) else None
+            validate_footsteps(fplan, next_step, np.asarray(state.p_world_foot, dtype=float), cfg, feet_yaw)
             if not np.all(np.isfinite(state.quat_world_foot)):
                 raise FootstepError("current foot orientations are not finite")
         except FootstepError as e:

@@ -32,6 +32,11 @@ def common_parser(prog: str) -> argparse.ArgumentParser:
     ap.add_argument("--step-length", type=float, default=None, help="[m]")
     ap.add_argument("--step-width", type=float, default=None, help="lateral foot spacing [m]")
     ap.add_argument("--period", type=float, default=None, help="step period [s]")
+    ap.add_argument("--walk", choices=["forward", "backward", "sideways", "turn-in-place"], default=None,
+                    help="flat footstep pattern (default forward): backward (facing +x), sideways (to +y; "
+                         "--step-length is the side step), turn-in-place (--yaw-per-step)")
+    ap.add_argument("--yaw-per-step", type=float, default=None,
+                    help="[rad] heading change per footstep: a curved walk, or with --walk turn-in-place")
     ap.add_argument("--terrain", default=None, help="flat | slope | stairs | rough")
     ap.add_argument("--slope", type=float, default=None, help="[rad]")
     ap.add_argument("--stair-height", type=float, default=None, help="[m]")

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from services.common import atlas_model, lcm_util
 from services.common.terrain import make_terrain
 from services.footsteps import astar
-from services.footsteps.core import FootstepError, curved, straight, to_lcm
+from services.footsteps.core import FootstepError, backward, curved, sideways, straight, to_lcm, turn_in_place
 from services.scenario.runner import ProcSpec
 
 WALK_START_S = 0.5  # sim time the footstep plan starts [s]: the controller settles first
@@ -94,7 +94,8 @@ def _start_feet() -> tuple[tuple[float, float], tuple[float, float]]:
 
 def _check_with_planner(msg, left, right) -> None:
     """Refuse up front, with the planner's reason, a footstep plan the planner would refuse (its
-    default limits: reach, height change, crossing, timing), instead of a run that stands still."""
+    default limits: reach, height change, crossing, the hip yaw range, the walking speed limit, timing;
+    the nominal stance's soles have yaw 0), instead of a run that stands still."""
     import numpy as np
 
     from services.planner.config import PlannerConfig
@@ -103,7 +104,7 @@ def _check_with_planner(msg, left, right) -> None:
 
     feet = np.array([[left[0], left[1], 0.0], [right[0], right[1], 0.0]])
     try:
-        validate_footsteps(FootstepPlan.from_lcm(msg), 0, feet, PlannerConfig())
+        validate_footsteps(FootstepPlan.from_lcm(msg), 0, feet, PlannerConfig(), feet_yaw=(0.0, 0.0))
     except PlannerRefusal as e:
         raise ScenarioError(f"the planner refuses this footstep plan: {e}") from e
 
@@ -200,9 +201,20 @@ def _walk(description: str, d: WalkDefaults):
         period = args.period or d.period
         left, right = _start_feet()
         if terrain_name == "flat":
+            pattern = getattr(args, "walk", None) or "forward"
+            yaw = getattr(args, "yaw_per_step", None)
+            yaw = d.yaw_per_step if yaw is None else yaw
             try:
-                if d.yaw_per_step:
-                    steps = curved(n, L, d.yaw_per_step, W, start_x=left[0])
+                if pattern == "backward":
+                    steps = backward(n, L, W, start_x=left[0])
+                elif pattern == "sideways":  # --step-length is the side step
+                    steps = sideways(n, L, W, start_x=left[0])
+                elif pattern == "turn-in-place":
+                    if not yaw:
+                        raise FootstepError("--walk turn-in-place needs --yaw-per-step RAD")
+                    steps = turn_in_place(n, yaw, W, start_x=left[0])
+                elif yaw:
+                    steps = curved(n, L, yaw, W, start_x=left[0])
                 else:
                     first = None if d.first_step is None else min(d.first_step, L)
                     steps = straight(n, L, W, start_x=left[0], final_advance=min(d.final_advance, L),

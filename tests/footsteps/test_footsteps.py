@@ -88,3 +88,36 @@ def test_astar_refuses_unreachable_goal():
             terrain, (0.075, 0.11), (0.075, -0.11), goal_x=6.0, cfg=AStarConfig(max_expansions=20000)
         )
     assert math.isfinite(terrain.height_at(2.0, 0.0))
+
+
+def test_backward_mirrors_the_straight_walk():
+    from services.footsteps.core import backward
+
+    fwd, back = straight(6, 0.3, 0.22, start_x=0.1), backward(6, 0.3, 0.22, start_x=0.1)
+    assert [s.foot for s in back] == [s.foot for s in fwd]
+    assert [round(0.1 - s.x, 12) for s in back] == [round(s.x - 0.1, 12) for s in fwd]
+    assert all(s.yaw == 0.0 for s in back)  # facing +x, walking backwards
+    with pytest.raises(FootstepError):
+        backward(6, -0.3)
+
+
+def test_sideways_opens_and_closes_without_crossing():
+    from services.footsteps.core import sideways
+
+    st = sideways(4, 0.2, 0.22)
+    assert [s.foot for s in st] == [0, 1, 0, 1]  # the leading (left) foot first
+    assert [round(s.y, 12) for s in st] == [0.31, 0.09, 0.51, 0.29]
+    assert len(sideways(3, 0.2, 0.22)) == 4  # ends with a close: feet side by side
+    right = sideways(2, 0.2, 0.22, direction=-1)
+    assert [s.foot for s in right] == [1, 0] and right[0].y == pytest.approx(-0.31)
+
+
+def test_turn_in_place_turns_about_the_point_between_the_feet():
+    from services.footsteps.core import turn_in_place
+
+    st = turn_in_place(5, 0.3, 0.22, start_x=0.1)
+    assert st[0].foot == 0  # the inner foot of a left turn first
+    assert [round(s.yaw, 12) for s in st] == [0.3, 0.6, 0.9, 1.2, 1.2]  # the last one squares up
+    for s in st:
+        assert math.hypot(s.x - 0.1, s.y) == pytest.approx(0.11)
+    assert turn_in_place(2, -0.3)[0].foot == 1

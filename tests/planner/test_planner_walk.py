@@ -295,3 +295,39 @@ def test_chord_swing_stays_above_the_ramp_and_ends_below_the_foothold(angle, ram
         end = plan.swing_reference(land.t_end_s - 1e-12)
         assert end.p[2] == pytest.approx(step.p[2] - cfg.swing_land_depth_m, abs=1e-9)
         np.testing.assert_allclose(end.v, 0.0, atol=1e-6)
+
+
+def test_feet_yawed_beyond_the_hip_yaw_range_are_refused():
+    """Toe-in is limited by the two hip-yaw joints' inward limits (2 x 0.174 rad), toe-out by the
+    outward ones; within the range the same footsteps are accepted."""
+    cfg = PlannerConfig()
+    lo, hi = cfg.limits.feet_relative_yaw_range_rad
+    assert lo == pytest.approx(-0.348716) and hi == pytest.approx(1.573588)
+    _, state = straight_walk(2, 0.3)
+    for yaw, ok in ((0.3, True), (-0.3, True), (-0.4, False), (0.4, True)):
+        # the left foot lands with `yaw` relative to the right (stance) foot: negative is toe-in
+        fplan = FootstepPlan((Footstep(0, (0.3, 0.125, 0.0), yaw), Footstep(1, (0.3, -0.125, 0.0), yaw)),
+                             0.8, 0.15, plan_id=2)
+        plan = Planner().plan(fplan, 0, state).plan
+        if ok:
+            assert plan.status == 0, (yaw, plan.status_reason)
+        else:
+            assert plan.status == 1 and "toe-in" in plan.status_reason and "hip yaw" in plan.status_reason
+
+
+def test_a_footstep_faster_than_walking_allows_is_refused():
+    """The Froude bound v <= sqrt(g h) (2.77 m/s at the 0.78 m COM height): a swing foot that travels
+    1.7 m in a 0.3 s step (0.85 m steps) moves the COM 2.83 m/s; 0.8 m steps (1.6 m, 2.67 m/s) pass."""
+    from services.footsteps.core import straight
+    from services.planner.core import FootstepError, validate_footsteps
+
+    cfg = PlannerConfig()
+    feet = np.array([[0.0, 0.11, 0.0], [0.0, -0.11, 0.0]])
+
+    def plan(length):
+        return FootstepPlan(tuple(Footstep(s.foot, (s.x, s.y, 0.0), 0.0) for s in straight(4, length, 0.22)),
+                            0.3, 0.05)
+
+    validate_footsteps(plan(0.8), 0, feet, cfg)
+    with pytest.raises(FootstepError, match="footstep 2: too fast, mean COM speed 2.83 m/s"):
+        validate_footsteps(plan(0.85), 0, feet, cfg)
