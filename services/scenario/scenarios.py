@@ -109,10 +109,13 @@ def _check_with_planner(msg, left, right) -> None:
         raise ScenarioError(f"the planner refuses this footstep plan: {e}") from e
 
 
-def footstep_publisher(msg, repeat_s: float = 20.0):
+def footstep_publisher(msg, repeat_s: float = 600.0):
     """on_started hook: publish the FOOTSTEP_PLAN every 0.2 s of wall time until the planner has
     acknowledged it (PLANNER_STATUS footstep_plans >= 1) or repeat_s passes. The planner ignores
-    repeats of a plan_id; the controller (lockstep) answers no state before it has one."""
+    repeats of a plan_id; the controller (lockstep) answers no state before it has one.
+    repeat_s is long: on a loaded machine (2026-12-17, load 8 on 2 cores) the planner took more than
+    20 s of wall time to come up, and a 20 s window ended before it listened: the walk never started
+    (0/12 footsteps, no fall)."""
     import threading
     import time
 
