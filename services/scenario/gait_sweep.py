@@ -96,14 +96,20 @@ def refusal(argv: list[str]) -> str | None:
 
 
 def classify(r: dict) -> tuple[str, str | None]:
-    """(result, reason) of one report; see the module docstring."""
-    if r.get("plans_refused"):
-        p = r["plans_refused"][0]
-        return "refused", f"the planner refused footstep plan {p.get('plan_id')}: {p.get('reason')}"
+    """(result, reason) of one walked cell's report; see the module docstring. A refusal in the run
+    (the planner replans from the measured feet, and a foot that landed off its foothold can leave
+    the next one out of reach) is a walk that did not complete, not a cell refused up front."""
+    refused = r.get("plans_refused") or []
+    why = None
+    if refused:
+        p = refused[0]
+        why = f"the planner refused footstep plan {p.get('plan_id')} mid-walk: {p.get('reason')}"
     if r.get("fell"):
-        return "fell", None
+        return "fell", why
     if r.get("fell") is None:
         return "error", r.get("error") or "no fall result in the report"
+    if why:
+        return "incomplete", why
     early = r.get("services_exited_early") or {}
     if early:
         return "incomplete", "services ended early: " + ", ".join(sorted(early))
@@ -136,9 +142,14 @@ def run_cell(cell: Cell, steps: int, seed: int, timeout_s: float | None = None) 
             return base | {"result": "error", "reason": " | ".join(tail) or f"exit {rc}", "exit_code": rc,
                            "sweep_wall_s": round(wall, 1)}  # fmt: skip
         r = json.loads(out.read_text())
+    return base | from_report(r, rc, wall)
+
+
+def from_report(r: dict, rc: int | None = None, wall: float | None = None) -> dict:
+    """The sweep's fields of one walked cell from its report."""
     result, why = classify(r)
     g = r.get("gait_quality") or {}
-    return base | {
+    return {
         "result": result, "reason": why, "refused_up_front": False, "exit_code": rc,
         "fell": r.get("fell"), "steps_completed": r.get("steps_completed"),
         "steps_planned": r.get("steps_planned"), "sim_time_s": r.get("sim_time_s"),
@@ -148,7 +159,7 @@ def run_cell(cell: Cell, steps: int, seed: int, timeout_s: float | None = None) 
         "yaw_drift_max_deg": g.get("yaw_drift_max_deg"),
         "touchdown_peak_max_bw": g.get("touchdown_peak_max_bw"),
         "run_dir": str(Path(r["lcm_log"]).parent) if r.get("lcm_log") else None,
-        "sweep_wall_s": round(wall, 1),
+        "sweep_wall_s": None if wall is None else round(wall, 1),
     }  # fmt: skip
 
 
@@ -254,6 +265,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=REPO / "runs" / "gait_sweep.json",
                     help="JSON (beside it: .md table, .png map)")
     ap.add_argument("--timeout", type=float, default=None, help="wall-clock limit per cell [s]")
+    ap.add_argument("--reuse", type=Path, default=None,
+                    help="an earlier sweep's JSON: its cells (other than --only's) are taken from their run "
+                         "folders' report.json again instead of walked again")
     args = ap.parse_args(argv)
     todo = cells()
     if args.only:
@@ -261,11 +275,28 @@ def main(argv=None) -> int:
         unknown = sorted(set(names) - {c.name for c in todo})
         if unknown:
             ap.error(f"unknown cells {', '.join(unknown)}; known: {', '.join(c.name for c in todo)}")
-        todo = [c for c in todo if c.name in names]
+        if args.reuse is None:
+            todo = [c for c in todo if c.name in names]
+    else:
+        names = []
+    earlier = {}
+    if args.reuse is not None:
+        old = json.loads(args.reuse.read_text())
+        if old.get("steps") != args.steps or old.get("seed") != args.seed:
+            ap.error(f"--reuse {args.reuse}: {old.get('steps')} footsteps, seed {old.get('seed')}; "
+                     f"this sweep {args.steps}, seed {args.seed}")
+        earlier = {c["cell"]: c for c in old["cells"] if c["cell"] not in names}
     t0 = time.monotonic()
 
     def one(cell):
-        r = run_cell(cell, args.steps, args.seed, args.timeout)
+        e = earlier.get(cell.name)
+        if e is not None and e.get("run_dir") and (Path(e["run_dir"]) / "report.json").exists():
+            keep = {k: e[k] for k in ("cell", "kind", "label", "length_m", "period_s", "argv")}
+            r = keep | {"refused_up_front": False, "exit_code": e.get("exit_code")} | from_report(
+                json.loads((Path(e["run_dir"]) / "report.json").read_text()), e.get("exit_code"),
+                e.get("sweep_wall_s"))
+        else:
+            r = run_cell(cell, args.steps, args.seed, args.timeout)
         steps = "" if r.get("steps_planned") is None else f" {r['steps_completed']}/{r['steps_planned']}"
         why = f" ({r['reason']})" if r.get("reason") else ""
         print(f"gait sweep: {cell.name}: {r['result']}{steps}{why}", file=sys.stderr, flush=True)

@@ -24,8 +24,12 @@ def test_the_grid_and_the_extra_cells():
     ({"fell": True, "steps_planned": 12, "steps_completed": 12}, "fell"),
     ({"fell": False, "steps_planned": 12, "steps_completed": 12,
       "services_exited_early": {"planner": {}}}, "incomplete"),
-    ({"fell": False, "steps_planned": 12, "steps_completed": 0,
-      "plans_refused": [{"plan_id": 1, "reason": "footstep 0: too long"}]}, "refused"),
+    # a refusal in the run (replanned from feet that landed off their footholds) is a walk that did
+    # not complete; only a refusal up front counts apart
+    ({"fell": False, "steps_planned": 12, "steps_completed": 4,
+      "plans_refused": [{"plan_id": 1, "reason": "footstep 7: too long"}]}, "incomplete"),
+    ({"fell": True, "steps_planned": 12, "steps_completed": 4,
+      "plans_refused": [{"plan_id": 1, "reason": "footstep 7: too long"}]}, "fell"),
     ({"fell": None, "error": "boom"}, "error"),
 ])  # fmt: skip
 def test_a_cell_completes_only_by_the_reports_definitions(report, result):
