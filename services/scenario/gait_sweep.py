@@ -17,8 +17,8 @@ A cell's result, from its report (docs/CONTRACTS.md):
 * `refused`: the planner refuses the footsteps, with its reason: up front, before any process
   starts (the scenario command checks the footsteps with the planner's own validation, and the
   sweep does the same without starting a stack), or in the run (`plans_refused`);
-* `incomplete`: no fall, but not every footstep completed (or a service ended early);
-* `error`: the run gave no report.
+* `incomplete`: no fall, but not every footstep completed;
+* `error`: the run gave no report, or a service ended early (the stack broke; walk the cell again).
 
 The pass rate is completed / (cells - refused). Writes runs/gait_sweep.json, runs/gait_sweep.md
 (the table, also printed) and runs/gait_sweep.png (the pass/fail map).
@@ -111,10 +111,8 @@ def classify(r: dict) -> tuple[str, str | None]:
     if why:
         return "incomplete", why
     early = r.get("services_exited_early") or {}
-    if early:
-        return "incomplete", "services ended early: " + ", ".join(sorted(early))
-    if r.get("stopped_by"):
-        return "incomplete", f"stopped by {r['stopped_by']}"
+    if early or r.get("stopped_by"):  # the stack broke: the run says nothing about the gait
+        return "error", r.get("stopped_by") or ("services ended early: " + ", ".join(sorted(early)))
     planned, done = r.get("steps_planned"), r.get("steps_completed")
     if planned and done == planned:
         return "completed", None

@@ -23,7 +23,7 @@ def test_the_grid_and_the_extra_cells():
     ({"fell": False, "steps_planned": 12, "steps_completed": 11}, "incomplete"),
     ({"fell": True, "steps_planned": 12, "steps_completed": 12}, "fell"),
     ({"fell": False, "steps_planned": 12, "steps_completed": 12,
-      "services_exited_early": {"planner": {}}}, "incomplete"),
+      "services_exited_early": {"planner": {}}}, "error"),
     # a refusal in the run (replanned from feet that landed off their footholds) is a walk that did
     # not complete; only a refusal up front counts apart
     ({"fell": False, "steps_planned": 12, "steps_completed": 4,
