@@ -146,11 +146,12 @@ class SolverConfig:
     max_iter: int = 20000  # iterative solvers' iteration limit
     warm_start: bool = True
     check_residual: float = 1e-6  # equations-of-motion residual (relative) above which -> fallback
-    # Reduced form only: build the QP with the compiled kernel (kernels.build_reduced), and try the
-    # equality-only KKT solve first: the back-end above then solves only the ticks where an
-    # inequality binds (about 1 in 10 on a flat walk); the same optimum to 2e-10 N m.
+    # Reduced form only: build the QP with the compiled kernel (kernels.build_reduced); optionally
+    # try the equality-only KKT solve first (the back-end above then solves only the ticks where an
+    # inequality binds, about 1 in 10 on a flat walk). Off by default: the same optimum to 2e-10 N m,
+    # but rough seed 1 fell at its 41st-42nd of 45 footsteps with it, twice (docs/experiments.md).
     compiled: bool = True
-    equality_fast_path: bool = True
+    equality_fast_path: bool = False
     equality_fast_path_tol: float = 1e-9  # relative inequality slack accepted from the KKT solution
 
 

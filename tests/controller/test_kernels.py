@@ -76,7 +76,7 @@ def test_split_reduced_matches_split_and_eom_residual(robot):
 
 
 def test_controller_with_the_equality_fast_path_gives_the_reference_torques(robot):
-    """solver.equality_fast_path (on by default): a controller that tries the equality-only KKT solve
+    """solver.equality_fast_path (off by default): a controller that tries the equality-only KKT solve
     first gives the torques of the plain reference (numpy assembly, daqp on every tick) over perturbed
     standing states, and does solve some ticks that way."""
     from .conftest import make_controller, nominal_state
