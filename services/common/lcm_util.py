@@ -35,6 +35,8 @@ SIM_STATUS = "SIM_STATUS"
 ESTIMATOR_STATUS = "ESTIMATOR_STATUS"
 PLANNER_STATUS = "PLANNER_STATUS"
 TIMING_REPORT = "TIMING_REPORT"
+# the scenario runner's record of every command line it started (services/scenario/run_config.py)
+RUN_CONFIG = "RUN_CONFIG"
 
 log = logging.getLogger("lcm_util")
 

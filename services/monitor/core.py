@@ -228,7 +228,8 @@ class _Peekers:
     replan_solve_ms: FieldPeeker
 
 
-IGNORED_CHANNELS = frozenset({"LCM_SELF_TEST"})  # LCM's own udpm self-test, not project traffic
+# LCM's own udpm self-test and the runner's one record of its command lines: not project traffic
+IGNORED_CHANNELS = frozenset({"LCM_SELF_TEST", lcm_util.RUN_CONFIG})
 
 
 class Monitor:

@@ -174,7 +174,7 @@ def run_one(name: str, args) -> dict:
     res = run_stack(
         procs, run_dir, url, sc.duration_s, timeout, on_started=sc.on_started, progress=not args.quiet,
         sched=args.sched == "on" and args.realtime, pin=args.realtime, faults=faults, extra_env=extra_env,
-        pause_for_restart=not args.realtime, launch_prefix=prefixes,
+        pause_for_restart=not args.realtime, launch_prefix=prefixes, wait_ready=True,
     )
     data = report_mod.read_log(res.lcm_log)
     plots = []

@@ -116,6 +116,8 @@ class RunResult:
     exited_early_sim_s: dict[str, float] = field(default_factory=dict)  # sim time each ended at [s]
     exited_early_reason: dict[str, str] = field(default_factory=dict)  # the line of its log saying why
     error: str | None = None  # why the run was stopped (a service ended abnormally); None: it was not
+    # wait_ready: seconds each service took to log its ready line (None: it did not, within the wait)
+    ready_s: dict[str, float | None] = field(default_factory=dict)
 
 
 def new_run_dir(name: str, base: Path | None = None) -> Path:
@@ -185,6 +187,7 @@ def run_stack(
     extra_env: dict | None = None,
     pause_for_restart: bool = False,
     launch_prefix: dict | None = None,
+    wait_ready: bool = False,
 ) -> RunResult:
     """Run the processes; `on_started(url)` is called once all are launched (e.g. to publish a
     FOOTSTEP_PLAN). Returns when the sim process exits (or timeout_s of wall time passes).
@@ -196,7 +199,13 @@ def run_stack(
     link faults), never for the logger. pause_for_restart (lockstep): the sim is stopped (SIGSTOP) while
     a restarted service boots, so its outage lasts the fault's DOWN_S of sim time, not its start-up.
     launch_prefix: {service: argv} put before that service's command (another host's network
-    namespace, for instance)."""
+    namespace, for instance). wait_ready: the sim is started only once every service of READY_LINES
+    has logged its line (subscribed), so no service misses the start of the run's traffic (the sim's
+    first tick, the first FOOTSTEP_PLAN) and a replay of the log gives it exactly what it saw.
+
+    Every process's exact command line and the behaviour-changing environment are recorded before
+    anything starts: <run_dir>/services.json and one RUN_CONFIG message, the log's first
+    (services/scenario/run_config.py)."""
     lcm_log = run_dir / "lcm.log"
     env = dict(os.environ, LCM_DEFAULT_URL=url, PYTHONUNBUFFERED="1")
     service_env = dict(env, **(extra_env or {}))
@@ -226,17 +235,33 @@ def run_stack(
     sim_name = None
     specs = {spec.name: spec for spec in procs}
 
+    def command(spec: ProcSpec) -> tuple[list[str], list[str]]:
+        return (launch_prefix or {}).get(spec.name, []), [sys.executable, "-m", *spec.argv, "--lcm-url", url]
+
     def start(spec: ProcSpec, mode: str = "w") -> subprocess.Popen:
         out = open(run_dir / f"{spec.name}.log", mode)
-        prefix = (launch_prefix or {}).get(spec.name, [])
-        argv = [*prefix, sys.executable, "-m", *spec.argv, "--lcm-url", url]
-        return subprocess.Popen(argv, env=service_env, cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
+        prefix, argv = command(spec)
+        return subprocess.Popen([*prefix, *argv], env=service_env, cwd=REPO, stdout=out,
+                                stderr=subprocess.STDOUT)
+
+    from services.scenario import run_config
+
+    cfg = run_config.build([(p.name, command(p)[1], command(p)[0], p.is_sim) for p in procs], url,
+                           service_env, REPO)
+    run_config.write(run_dir, cfg)
+    run_config.publish(url, cfg)  # the logger is receiving: the log's first message
 
     pending = sorted((f for f in faults or () if f.is_process), key=lambda f: f.t_s)
     restarts: list[tuple[float, str, str]] = []  # (sim time, service, spec) of the starts still due
     killed: set[str] = set()  # services down by a fault: their exit is not "early"
     try:
         for spec in sorted(procs, key=lambda s: s.is_sim):  # services first, the sim last
+            if spec.is_sim and wait_ready:
+                result.ready_s = _wait_all_ready(running, run_dir)
+                if progress or None in result.ready_s.values():
+                    late = [n for n, t in result.ready_s.items() if t is None]
+                    print(f"  services ready in {max([0.0, *filter(None, result.ready_s.values())]):.1f} s"
+                          + (f"; NOT confirmed: {', '.join(late)}" if late else ""), file=sys.stderr)
             running[spec.name] = start(spec)
             sched_lines.append(apply_sched(spec.name, running[spec.name].pid, sched, pin))
             if spec.is_sim:
@@ -358,7 +383,7 @@ def _cpu_seconds(pid: int) -> float | None:
 
 # a line each service logs once it has subscribed to its inputs (the runner's restart waits for it)
 READY_LINES = {"estimator": "estimating from", "planner": "planner up", "controller": "QP controller",
-               "monitor": ""}
+               "stand_pd": "holding the nominal posture", "monitor": ""}
 
 
 def _wait_ready(name: str, log_path: Path, skip: int, proc: subprocess.Popen, timeout_s: float = 60.0):
@@ -375,6 +400,29 @@ def _wait_ready(name: str, log_path: Path, skip: int, proc: subprocess.Popen, ti
             except OSError:
                 pass
         time.sleep(0.05)
+
+
+def _wait_all_ready(running: dict, run_dir: Path, timeout_s: float = 120.0) -> dict[str, float | None]:
+    """Wait until every started service with a READY_LINES marker has logged it (or exited, or
+    timeout_s passed); {name: seconds it took, None if not seen}."""
+    t0 = time.monotonic()
+    waiting = {n for n in running if READY_LINES.get(n)}
+    out: dict[str, float | None] = {n: None for n in waiting}
+    while waiting and time.monotonic() - t0 < timeout_s:
+        for name in list(waiting):
+            try:
+                seen = READY_LINES[name].encode() in (run_dir / f"{name}.log").read_bytes()
+            except OSError:
+                seen = False
+            if seen:
+                out[name] = round(time.monotonic() - t0, 2)
+                waiting.discard(name)
+            elif running[name].poll() is not None:
+                waiting.discard(name)  # ended: the run's loop reports it
+        time.sleep(0.05)
+    if any(v is not None for v in out.values()):
+        time.sleep(0.2)  # their receive filters and set-up after the line, as _wait_ready
+    return out
 
 
 def _reason(path: Path) -> str:

@@ -37,7 +37,8 @@ def sim_log(tmp_path_factory) -> Path:
         ProcSpec("monitor", ["services.monitor", "--out", str(d / "timing.json"), "--period-s", "0.5"]),
         ProcSpec("sim", ["sim", "--duration", str(SIM_SECONDS)], is_sim=True),
     ]
-    res = run_stack(procs, d, lcm_util.unique_test_url(), SIM_SECONDS, timeout_s=60, progress=False)
+    res = run_stack(procs, d, lcm_util.unique_test_url(), SIM_SECONDS, timeout_s=60, progress=False,
+                    wait_ready=True)
     assert res.sim_exit_ok, f"sim failed: see {d}/sim.log:\n" + (d / "sim.log").read_text()[-2000:]
     assert res.lcm_log.exists() and res.lcm_log.stat().st_size > 0
     return res.lcm_log
