@@ -613,8 +613,9 @@ def parse_overrides(items) -> dict:
     return out
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description="DDP COM planner service (paper Section II)")
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m services.planner",
+                                 description="DDP COM planner service (paper Section II)")
     ap.add_argument("--lcm-url", default=None)
     ap.add_argument("--state", choices=("ground_truth", "estimated"), default="ground_truth")
     ap.add_argument("--lockstep", action="store_true", help="solve synchronously (deterministic)")
@@ -649,7 +650,11 @@ def main(argv=None) -> int:
                     help="udpm: read the inputs every this many ms (one wake-up per batch instead of one "
                          "per message; 0: per message)")
     ap.add_argument("--log-level", default="INFO")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
     from services.common.lcm_util import make_lcm, resolve_url, setup_logging
 
     setup_logging("planner", args.log_level)

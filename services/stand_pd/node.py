@@ -15,11 +15,15 @@ def command_msg(cmd: JointCommand, utime: int, tick: int, source: str):
     )
 
 
-def main(argv=None) -> None:
+def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m services.stand_pd", description=__doc__)
     ap.add_argument("--lcm-url", default=None)
     ap.add_argument("--state", choices=["ground_truth", "estimated"], default="ground_truth")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv=None) -> None:
+    args = build_parser().parse_args(argv)
     log = lcm_util.setup_logging("stand_pd")
     from atlas_lcm import ground_truth_t, robot_state_t
 
