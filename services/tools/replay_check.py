@@ -215,6 +215,22 @@ class _ServiceProc:
                 self.proc.wait()
 
 
+def send_order(events: list, res: CheckResult | None = None) -> list:
+    """The events in the order they were sent. The stack's logger stamps every event with the kernel's
+    receive timestamp of its datagram, which on this host's loopback is taken when the sender hands
+    it over (before it is queued for delivery), so a message a service sent in answer to another
+    always carries the later stamp. The order the logger read them in can differ: delivery to its
+    socket lags now and then (measured: one tick of a 6.5 s walk had its ATLAS_STATE logged before the
+    ATLAS_SENSORS it answers), and replayed in that order the service would see an output's cause
+    after the output. Equal stamps keep the logged order."""
+    out = sorted(events, key=lambda e: e.timestamp_us)  # stable
+    moved = sum(1 for a, b in zip(events, out, strict=True) if a is not b)
+    if moved and res is not None:
+        res.notes.append(f"{moved} events replayed in send order (their stamps), not in the order the "
+                         "logger read them")
+    return out
+
+
 def run_check(log_path: str | Path, spec: registry.ServiceSpec, url: str | None = None,
               max_inputs: int | None = None, timeout_s: float = 2.0, first_timeout_s: float = 20.0,
               extra_args: list[str] | None = None, progress: bool = False, env: dict | None = None,
@@ -229,7 +245,7 @@ def run_check(log_path: str | Path, spec: registry.ServiceSpec, url: str | None 
 
     # steps[i] = (input event, [((channel, utime), bytes) of the outputs logged before the next input])
     steps: list[tuple] = []
-    for ev in read_events(log_path):
+    for ev in send_order([e for e in read_events(log_path) if e.channel in ins or e.channel in outs], res):
         if ev.channel in ins:
             steps.append((ev, []))
         elif ev.channel in outs:
