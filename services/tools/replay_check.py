@@ -231,6 +231,26 @@ def send_order(events: list, res: CheckResult | None = None) -> list:
     return out
 
 
+def _utime_or_none(data: bytes) -> int | None:
+    try:
+        return peek_utime(data)
+    except ValueError:
+        return None
+
+
+def _note_unmatched_outputs(steps: list, answered: set, res: CheckResult) -> None:
+    """Outputs with a utime no logged input on an answered channel carries: the input went past the
+    logger (a datagram it lost), or the service answered a tick by itself (the controller's watchdog)."""
+    if not answered:
+        return
+    have = {_utime_or_none(ev.data) for ev, _ in steps if ev.channel in answered}
+    lone = sorted({key[1] for _, outs_i in steps for key, _ in outs_i} - have)
+    if lone:
+        res.notes.append(f"outputs at {len(lone)} utimes (first {lone[0]}) answer no logged input on "
+                         f"{', '.join(sorted(answered))}: the logger lost that input, or the service "
+                         "answered without one (the controller's watchdog)")
+
+
 def run_check(log_path: str | Path, spec: registry.ServiceSpec, url: str | None = None,
               max_inputs: int | None = None, timeout_s: float = 2.0, first_timeout_s: float = 20.0,
               extra_args: list[str] | None = None, progress: bool = False, env: dict | None = None,
@@ -275,6 +295,7 @@ def run_check(log_path: str | Path, spec: registry.ServiceSpec, url: str | None 
         else:
             kept.append((ev, outs_i))
     steps = kept[:max_inputs] if max_inputs is not None else kept
+    _note_unmatched_outputs(steps, answered, res)
     expected: dict[tuple[str, int], list[bytes]] = defaultdict(list)
     for _, outs_i in steps:
         for key, data in outs_i:
