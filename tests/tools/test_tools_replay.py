@@ -134,3 +134,9 @@ def test_replay_check_stand_pd_on_a_recorded_sim_log(sim_log):
     # every logged input is replayed, except a tick-0 republished while the sim waited for stand_pd
     assert res.inputs_published + res.inputs_skipped_republished == n_gt
     assert res.identical == res.expected >= n_gt - 1 - res.inputs_skipped_republished
+    # and with the command line the run recorded (its RUN_CONFIG message)
+    from services.tools.replay_check import check_recorded
+
+    rec = check_recorded(sim_log, "stand_pd")
+    assert rec.ok and rec.identical == res.identical, rec.to_dict()
+    assert rec.notes[0] == "command line from RUN_CONFIG in the log"
