@@ -358,11 +358,11 @@ def run_check(log_path: str | Path, spec: registry.ServiceSpec, url: str | None 
             if j >= len(got):
                 res.missing.append({"channel": key[0], "utime": key[1]})
                 continue
-            b = got[j]
-            if masked_bytes(a, fields, types) == masked_bytes(b, fields, types):
+            ma, mb = masked_bytes(a, fields, types), masked_bytes(got[j], fields, types)
+            if ma == mb:
                 res.identical += 1
             else:
-                diffs = field_diffs(a, b, types)
+                diffs = field_diffs(ma, mb, types)  # the compared fields only
                 res.mismatched.append({"channel": key[0], "utime": key[1], "fields": diffs})
         for _ in got[len(logged):]:
             res.extra.append({"channel": key[0], "utime": key[1]})
