@@ -3,11 +3,11 @@
     python -m services.tools.logger --lcm-url URL [--batch-ms 5] [--flush-interval-ms 200] OUT.log
 
 It writes the format lcm-logger writes (lcm-logplayer, lcm.EventLog and services.tools.lcmlog read
-it), every event stamped with the kernel's arrival time of its datagram. lcm-logger wakes once per
-datagram (about 5000 a second in a walk, 20-40 us of CPU each on this machine); this one wakes every
---batch-ms and reads what is queued (services.common.lcm_rx), so it costs the 1 kHz services a
-fraction of the CPU. Needs a udpm URL. SIGINT or SIGTERM: drain what has arrived, flush, close, and
-print the counts on stderr (the log is never lost on a stop).
+it), every event stamped with the kernel's time of its datagram, each batch in stamp order.
+lcm-logger wakes once per datagram (about 5000 a second in a walk, 20-40 us of CPU each on this
+machine); this one wakes every --batch-ms and reads what is queued (services.common.lcm_rx), so it
+costs the 1 kHz services a fraction of the CPU. Needs a udpm URL. SIGINT or SIGTERM: drain what
+has arrived, flush, close, and print the counts on stderr (the log is never lost on a stop).
 """
 
 from __future__ import annotations
@@ -46,6 +46,10 @@ class LogWriter:
         self.f.close()
 
 
+def _stamp(event) -> float:
+    return event[0]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m services.tools.logger", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -73,13 +77,15 @@ def main(argv=None) -> int:
     try:
         while running[0]:
             time.sleep(batch_s)
-            for t, channel, data in rx.drain():
+            # in send order: the kernel stamps a datagram when it is sent, but a sender's delivery to
+            # the sockets can be interleaved with another's (a state read before its sensors)
+            for t, channel, data in sorted(rx.drain(), key=_stamp):
                 out.write(t, channel, data)
             now = time.monotonic()
             if now >= next_flush:
                 out.flush()
                 next_flush = now + flush_s
-        for t, channel, data in rx.drain():  # what arrived before the signal
+        for t, channel, data in sorted(rx.drain(), key=_stamp):  # what arrived before the signal
             out.write(t, channel, data)
     finally:
         out.close()
