@@ -12,12 +12,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from services.scenario.runner import REPO
+from services.scenario.runner import REPO, run_scenario_command
 
 
 @dataclass(frozen=True)
@@ -65,17 +64,13 @@ CI_CASES = (
 
 def run_case(case: Case, out_dir: Path, timeout_s: float = 1800.0) -> dict:
     """Run one case as the scenario command does; its report (or the error it ended with)."""
-    out = out_dir / f"{case.name}.json"
-    argv = [sys.executable, "-m", "services.scenario", case.scenario, "--quiet", "--out", str(out),
-            *case.args]
+    args = [case.scenario, *case.args]
     for f in case.faults:
-        argv += ["--fault", f]
-    proc = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=timeout_s)
-    if not out.exists():
-        last = (proc.stderr.strip().splitlines() or ["no report"])[-1]
-        return {"error": last, "exit_code": proc.returncode}
-    r = json.loads(out.read_text())
-    r["exit_code"] = proc.returncode
+        args += ["--fault", f]
+    r, rc, tail = run_scenario_command(args, out_dir / f"{case.name}.json", timeout_s)
+    if r is None:
+        return {"error": (tail or ["no report"])[-1], "exit_code": rc}
+    r["exit_code"] = rc
     return r
 
 

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import tempfile
 import time
@@ -38,7 +37,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from services.scenario.runner import REPO
+from services.scenario.runner import REPO, run_scenario_command
 
 LENGTHS_M = (0.2, 0.35, 0.5, 0.7, 0.8)
 PERIODS_S = (0.6, 0.7, 0.8, 1.0)
@@ -127,19 +126,12 @@ def run_cell(cell: Cell, steps: int, seed: int, timeout_s: float | None = None) 
     if reason is not None:
         return base | {"result": "refused", "reason": reason, "refused_up_front": True}
     with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "report.json"
-        cmd = [sys.executable, "-m", "services.scenario", *argv, "--out", str(out), "--quiet"]
         t0 = time.monotonic()
-        try:
-            p = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=timeout_s)
-            rc, tail = p.returncode, (p.stderr or p.stdout).strip().splitlines()[-3:]
-        except subprocess.TimeoutExpired:
-            rc, tail = None, [f"no result within {timeout_s} s"]
+        r, rc, tail = run_scenario_command(argv, Path(tmp) / "report.json", timeout_s)
         wall = time.monotonic() - t0
-        if not out.exists():
+        if r is None:
             return base | {"result": "error", "reason": " | ".join(tail) or f"exit {rc}", "exit_code": rc,
                            "sweep_wall_s": round(wall, 1)}  # fmt: skip
-        r = json.loads(out.read_text())
     return base | from_report(r, rc, wall)
 
 

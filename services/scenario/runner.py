@@ -7,6 +7,7 @@ Each run gets its own folder (runs/<time>_<name>/) with lcm.log, one <service>.l
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import signal
@@ -118,6 +119,21 @@ class RunResult:
     error: str | None = None  # why the run was stopped (a service ended abnormally); None: it was not
     # wait_ready: seconds each service took to log its ready line (None: it did not, within the wait)
     ready_s: dict[str, float | None] = field(default_factory=dict)
+
+
+def run_scenario_command(args, out: Path,
+                         timeout_s: float | None = None) -> tuple[dict | None, int | None, list[str]]:
+    """`python -m services.scenario ARGS --quiet --out OUT` in a child process, as a user runs it:
+    (its report, or None when it wrote none; its exit code, None on a timeout; the last lines of its
+    output, for the reason of a missing report)."""
+    cmd = [sys.executable, "-m", "services.scenario", *args, "--quiet", "--out", str(out)]
+    try:
+        p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=timeout_s)
+        rc, tail = p.returncode, (p.stderr or p.stdout).strip().splitlines()[-3:]
+    except subprocess.TimeoutExpired:
+        rc, tail = None, [f"no result within {timeout_s} s"]
+    report = json.loads(Path(out).read_text()) if Path(out).exists() else None
+    return report, rc, tail
 
 
 def new_run_dir(name: str, base: Path | None = None) -> Path:
