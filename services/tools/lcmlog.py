@@ -92,11 +92,34 @@ def read_events(path: str | Path, strict: bool = True) -> Iterator[Event]:
             n += 1
 
 
+class LogWriter:
+    """Appends events to an LCM log file, event numbers from 0 in the order written."""
+
+    def __init__(self, path: str | Path):
+        self.f = open(path, "wb")  # noqa: SIM115 - closed by close()
+        self.n = 0
+        self.bytes = 0
+
+    def write(self, timestamp_us: int, channel: str, data: bytes) -> None:
+        ch = channel.encode("utf-8")
+        self.f.write(_HEADER.pack(SYNC, self.n, int(timestamp_us), len(ch), len(data)))
+        self.f.write(ch)
+        self.f.write(data)
+        self.n += 1
+        self.bytes += len(data)
+
+    def flush(self) -> None:
+        self.f.flush()
+
+    def close(self) -> None:
+        self.f.close()
+
+
 def write_events(path: str | Path, events) -> None:
     """Write (timestamp_us, channel, data) tuples as an LCM log (for tests and log filters)."""
-    with open(path, "wb") as f:
-        for i, (ts, channel, data) in enumerate(events):
-            ch = channel.encode("utf-8")
-            f.write(_HEADER.pack(SYNC, i, int(ts), len(ch), len(data)))
-            f.write(ch)
-            f.write(data)
+    w = LogWriter(path)
+    try:
+        for ts, channel, data in events:
+            w.write(ts, channel, data)
+    finally:
+        w.close()

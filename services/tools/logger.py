@@ -20,30 +20,7 @@ from pathlib import Path
 
 from services.common import lcm_util
 from services.common.lcm_rx import BatchReceiver
-from services.tools.lcmlog import _HEADER, SYNC
-
-
-class LogWriter:
-    """Appends events to an LCM log file (event numbers from 0, in arrival order)."""
-
-    def __init__(self, path: str | Path):
-        self.f = open(path, "wb")  # noqa: SIM115 - closed by close()
-        self.n = 0
-        self.bytes = 0
-
-    def write(self, t_s: float, channel: str, data: bytes) -> None:
-        ch = channel.encode("utf-8")
-        self.f.write(_HEADER.pack(SYNC, self.n, int(round(t_s * 1e6)), len(ch), len(data)))
-        self.f.write(ch)
-        self.f.write(data)
-        self.n += 1
-        self.bytes += len(data)
-
-    def flush(self) -> None:
-        self.f.flush()
-
-    def close(self) -> None:
-        self.f.close()
+from services.tools.lcmlog import LogWriter
 
 
 def _stamp(event) -> float:
@@ -80,13 +57,13 @@ def main(argv=None) -> int:
             # in send order: the kernel stamps a datagram when it is sent, but a sender's delivery to
             # the sockets can be interleaved with another's (a state read before its sensors)
             for t, channel, data in sorted(rx.drain(), key=_stamp):
-                out.write(t, channel, data)
+                out.write(round(t * 1e6), channel, data)
             now = time.monotonic()
             if now >= next_flush:
                 out.flush()
                 next_flush = now + flush_s
         for t, channel, data in sorted(rx.drain(), key=_stamp):  # what arrived before the signal
-            out.write(t, channel, data)
+            out.write(round(t * 1e6), channel, data)
     finally:
         out.close()
         rx.close()
