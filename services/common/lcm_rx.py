@@ -17,9 +17,12 @@ counted, never raised.
 
 from __future__ import annotations
 
+import os
 import re
+import select
 import socket
 import struct
+import time
 from collections.abc import Iterator
 
 from services.common import lcm_util
@@ -59,8 +62,6 @@ class BatchReceiver:
     every other channel's datagrams (lcm_util's channel filter; ATLAS_LCM_FILTER=0 turns it off)."""
 
     def __init__(self, url: str | None = None, channels=None):
-        import os
-
         group, port, rbuf = parse_url(url)
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -94,8 +95,6 @@ class BatchReceiver:
 
     def wait(self, timeout_s: float) -> bool:
         """Block until a datagram is queued or timeout_s passes; True if one is queued."""
-        import select
-
         r, _, _ = select.select([self.sock], [], [], timeout_s)
         return bool(r)
 
@@ -190,8 +189,6 @@ class BatchedLcm:
         self.lc.publish(channel, data)
 
     def handle_timeout(self, timeout_ms: float) -> int:
-        import time
-
         if self.rx is None:
             self.rx = BatchReceiver(self.url, channels=list(self._handlers))
         time.sleep(min(self.batch_s, max(timeout_ms, 0) * 1e-3))
@@ -223,7 +220,5 @@ def _arrival(anc, counters: dict) -> float:
         elif kind == _SO_RXQ_OVFL and len(payload) >= _U32.size:
             counters["kernel_drops"] = _U32.unpack_from(payload)[0]  # cumulative since the socket opened
     if t is None:
-        import time
-
         t = time.time()  # no kernel stamp (not expected on Linux): the drain time
     return t
