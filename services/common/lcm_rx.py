@@ -193,12 +193,9 @@ class BatchedLcm:
             self.rx = BatchReceiver(self.url, channels=list(self._handlers))
         time.sleep(min(self.batch_s, max(timeout_ms, 0) * 1e-3))
         n = 0
-        for t, channel, data in self.rx.drain():
-            handlers = self._handlers.get(channel)
-            if handlers is None:
-                continue  # fragments pass the kernel filter; their channel is known only here
+        for t, channel, data in self.rx.drain():  # only the subscribed channels (BatchReceiver)
             self.last_arrival_s = t
-            for h in handlers:
+            for h in self._handlers[channel]:
                 h(channel, data)
             n += 1
         return n
