@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -55,9 +54,6 @@ def _controller(args, source: str, *extra: str) -> ProcSpec:
     argv = ["services.controller", "--state", source, "--state-timeout-s", str(STATE_TIMEOUT_S), *extra]
     if args.realtime:
         argv.append("--realtime")
-        busy = os.environ.get("ATLAS_CONTROLLER_BUSY_POLL_US")  # timing experiments
-        if busy:
-            argv += ["--busy-poll-us", busy]
     if args.solver:
         argv += ["--solver", args.solver]
     for item in getattr(args, "controller_set", None) or ():
