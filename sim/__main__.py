@@ -60,6 +60,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--render-dir", default="runs/frames")
     ap.add_argument("--summary-out", default=None, help="write the final counters here as JSON")
     ap.add_argument("--solver-iterations", type=int, default=50, help="PyBullet LCP iterations per step")
+    ap.add_argument("--joint-friction-model", choices=("regularized", "motor"),
+                    default=SimConfig.joint_friction_model,
+                    help="dry joint friction: an explicit regularized Coulomb torque (default) or "
+                         "PyBullet's velocity motors (implicit, ~2.4x the step's cost)")
     ap.add_argument("--solver-residual", type=float, default=SimConfig.solver_residual,
                     help="the LCP stops before its iterations once every constraint's velocity error "
                          "is below this [m/s]")
@@ -123,6 +127,7 @@ def main(argv=None) -> int:
         pushes=pushes,
         solver_iterations=args.solver_iterations,
         solver_residual=args.solver_residual,
+        joint_friction_model=args.joint_friction_model,
         model_error=None if args.model_error is None else am.ModelError(args.model_error),
     )
     options = NodeOptions(

@@ -9,11 +9,14 @@ One tick = one 1 ms `stepSimulation`. Per tick the sim
 
 The plant (documented choices; the controller does not know them exactly):
   * Torque control of all 30 joints: the default velocity motors are switched off
-    (VELOCITY_CONTROL, force 0) and then re-used as *dry joint friction*: a velocity motor with
-    target velocity 0 and maximum force `joint_friction_Nm` resists motion up to that torque,
-    which is PyBullet's implicit (stable at 1 ms) Coulomb friction. `--joint-friction 0` gives
-    the literal force-0 motors. Defaults: legs and back 1.0 N m, arms 0.3 N m, neck and the
-    locked wry2 0.1 N m.
+    (VELOCITY_CONTROL, force 0). *Dry joint friction* `joint_friction_Nm` (legs and back 1.0 N m,
+    arms 0.3, neck and the locked wry2 0.1) is, by default (`joint_friction_model="regularized"`),
+    an explicit torque added to the motor's: tau_f = -Fc clip(v k / Fc, -1, 1), a Coulomb friction
+    whose linear band around v = 0 has slope k = Fc / `friction_band_radps`, lowered per joint so
+    that k plus the joint damping stays within explicit-Euler stability at 1 ms (see
+    `_friction_slopes`); the hands' wry2, too light for that, keep the motor friction below.
+    `"motor"` uses PyBullet's velocity motor with target 0 and maximum force Fc on every joint
+    (implicit, with true stiction, but 30 more LCP rows: ~2.4x the step's cost).
   * Viscous joint damping from the model (atlas_model.JOINTS[*].damping: 0.1 or 0.2 N m s/rad),
     times `joint_damping_scale`; PyBullet's default link linear/angular damping (0.04) is set to 0.
   * Inertias from the URDF (URDF_USE_INERTIA_FROM_FILE). PyBullet's base pose is the pelvis's
@@ -61,6 +64,7 @@ from services.common.terrain import Terrain, make_terrain
 from services.common.walking_plan import quat_mul, quat_to_matrix_tuple
 
 FALL_PELVIS_HEIGHT_M = 0.55  # docs/CONTRACTS.md: fell if the pelvis is this close to the ground [m]
+MAX_FRICTION_BAND_RADPS = 1.0  # wider than this, a joint keeps PyBullet's implicit motor friction
 FOOT_CONTACT_MIN_N = 1.0  # a foot is "in contact" above this total normal force [N]
 _F64 = np.float64  # np.array(list_of_floats, _F64) skips the type discovery: 2x cheaper
 _NO_PUSH = np.zeros(3)  # push_force() without scripted pushes (never written to)
@@ -147,6 +151,8 @@ class SimConfig:
     hold_s: float = FALLBACK_HOLD_S
     damping_gain_s: float = FALLBACK_DAMPING_GAIN_S  # fallback damping kd = this x effort limit [s]
     joint_friction_Nm: dict = field(default_factory=_default_friction)
+    joint_friction_model: str = "regularized"  # or "motor" (see the module docstring)
+    friction_band_radps: float = 0.01  # regularized friction: |v| below which it is linear [rad/s]
     joint_damping_scale: float = 1.0  # x atlas_model joint damping [-]
     foot_friction: float = 1.0
     terrain_friction: float = 1.0
@@ -266,6 +272,10 @@ class AtlasSim:
         c = self.config
         if abs(c.dt_s - 0.001) > 1e-12:
             raise SimError(f"dt {c.dt_s} s: the contract is a 1 ms tick")
+        if c.joint_friction_model not in ("regularized", "motor"):
+            raise SimError(f"joint_friction_model {c.joint_friction_model!r}: 'regularized' or 'motor'")
+        if c.friction_band_radps <= 0:
+            raise SimError(f"friction_band_radps {c.friction_band_radps} must be > 0")
         self.terrain = terrain or make_terrain(c.terrain, **c.terrain_opts)
         self.client = pb.connect(pb.GUI if c.gui else pb.DIRECT)
         if self.client < 0:
@@ -366,15 +376,24 @@ class AtlasSim:
         pb.setJointMotorControlArray(
             self.robot, self.joint_ids, pb.VELOCITY_CONTROL, forces=[0.0] * NUM_JOINTS, physicsClientId=cid
         )
-        # ... then re-used as dry friction (target velocity 0, max force = friction torque).
         friction = [float(c.joint_friction_Nm.get(n, 0.0)) for n in am.JOINT_NAMES]
-        if any(f > 0 for f in friction):
+        self._friction_Nm = np.array(friction)
+        # ... and re-used as dry friction (target velocity 0, max force = friction torque) on every
+        # joint ("motor"), or on the joints too light for an explicit friction band ("regularized").
+        motor = np.ones(NUM_JOINTS, bool)
+        self._friction_slope = None
+        if c.joint_friction_model == "regularized":
+            self._friction_slope = self._friction_slopes()
+            motor = self._friction_slope == 0.0
+        self.friction_motor_joints = [n for n, m in zip(am.JOINT_NAMES, motor, strict=True) if m]
+        ids = [j for j, m in zip(self.joint_ids, motor, strict=True) if m]
+        if ids and any(f > 0 for f in friction):
             pb.setJointMotorControlArray(
                 self.robot,
-                self.joint_ids,
+                ids,
                 pb.VELOCITY_CONTROL,
-                targetVelocities=[0.0] * NUM_JOINTS,
-                forces=friction,
+                targetVelocities=[0.0] * len(ids),
+                forces=[f for f, m in zip(friction, motor, strict=True) if m],
                 physicsClientId=cid,
             )
 
@@ -482,14 +501,53 @@ class AtlasSim:
                 f += push.force_world_N
         return f
 
+    def _friction_slopes(self) -> np.ndarray:
+        """(30,) slopes k_j [N m s/rad] of the regularized friction's linear band.
+
+        Explicit friction is stable and does not chatter while every mode of one explicit step
+        decays monotonically. With W = the joints' block of M^-1 (floating base free, PyBullet's
+        mass matrix at the nominal stance; contact only makes the robot heavier):
+          per joint, k_j = min(Fc_j / band, 0.5 / (dt W_jj) - d_j), at least 0 (d_j the damping);
+          then all k scaled by one factor so that the coupled modes (e.g. back yaw with both hip
+          rolls) keep the largest eigenvalue of dt K^1/2 W K^1/2 <= 0.5.
+        Light distal joints get a wider band; a joint whose band would exceed
+        MAX_FRICTION_BAND_RADPS (the hands' wry2) keeps the implicit motor friction."""
+        c, cid = self.config, self.client
+        q0 = am.nominal_configuration()
+        dof_index = {}  # pybullet joint index -> column of its DoF in the mass matrix (after 6 base)
+        for i in range(pb.getNumJoints(self.robot, physicsClientId=cid)):
+            if pb.getJointInfo(self.robot, i, physicsClientId=cid)[2] != pb.JOINT_FIXED:
+                dof_index[i] = len(dof_index)
+        q_dofs = [0.0] * len(dof_index)
+        for k, j in enumerate(self.joint_ids):
+            q_dofs[dof_index[j]] = float(q0[7 + k])
+        M = np.array(pb.calculateMassMatrix(self.robot, q_dofs, physicsClientId=cid))
+        cols = [6 + dof_index[j] for j in self.joint_ids]
+        W = np.linalg.inv(M)[np.ix_(cols, cols)]
+        damping = np.array([am.JOINT_BY_NAME[n].damping * c.joint_damping_scale for n in am.JOINT_NAMES])
+        budget = 0.5 / (c.dt_s * np.diag(W)) - damping
+        k = np.maximum(0.0, np.minimum(self._friction_Nm / c.friction_band_radps, budget))
+        k[k * MAX_FRICTION_BAND_RADPS < self._friction_Nm] = 0.0  # left to the motor friction
+        sk = np.sqrt(k)
+        lam = float(np.linalg.eigvalsh(c.dt_s * (sk[:, None] * W * sk[None, :])).max())
+        return k * min(1.0, 0.5 / lam) if lam > 0 else k
+
+    def friction_torque(self, v: np.ndarray) -> np.ndarray:
+        """(30,) regularized dry friction at joint velocities v [N m]: -Fc clip(v k / Fc, -1, 1)."""
+        f = self._friction_Nm
+        return -np.minimum(np.maximum(self._friction_slope * v, -f), f)
+
     def step(self) -> None:
         """Advance one tick (1 ms) with the command set by set_command (consumed)."""
         cid = self.client
         self._tau = self._torques()
         self._tau_list = self._tau.tolist()
         self._command = None
+        # The motor torque (what the joint torque sensors measure) plus the joint's own friction.
+        applied = self._tau_list if self._friction_slope is None else (
+            self._tau + self.friction_torque(self._v)).tolist()
         pb.setJointMotorControlArray(
-            self.robot, self.joint_ids, pb.TORQUE_CONTROL, forces=self._tau_list, physicsClientId=cid
+            self.robot, self.joint_ids, pb.TORQUE_CONTROL, forces=applied, physicsClientId=cid
         )
         f = self._push
         if f is not _NO_PUSH and f.any():

@@ -34,7 +34,8 @@ def _stand():
     legs = np.array([("_leg_" in n or n.startswith("back")) for n in am.JOINT_NAMES])
     kp = np.where(legs, 2000.0, 300.0)
     z = np.zeros(am.NUM_JOINTS)
-    return JointCommand(z.copy(), kp, 0.05 * kp, am.nominal_configuration()[7:].copy(), z.copy())
+    kd = np.where(legs, 100.0, 1.0)  # explicit kd: light arm joints need kd dt / I < 1
+    return JointCommand(z.copy(), kp, kd, am.nominal_configuration()[7:].copy(), z.copy())
 
 
 class _TimedTick:

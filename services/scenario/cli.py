@@ -55,6 +55,8 @@ def common_parser(prog: str) -> argparse.ArgumentParser:
                     help="the simulator's PyBullet solver iterations (its default: 50)")
     ap.add_argument("--solver-residual", type=float, default=None,
                     help="the simulator's LCP early-exit velocity error [m/s] (its default: 1e-7)")
+    ap.add_argument("--joint-friction-model", choices=("regularized", "motor"), default=None,
+                    help="the simulator's dry joint friction (its default: regularized)")
     ap.add_argument("--model-error", type=int, default=None, metavar="SEED",
                     help="the simulated robot differs from the model the services use (seeded masses "
                          "+-10 %%, COMs up to 1 cm, a 10 kg torso payload 5 cm off-centre)")
@@ -154,6 +156,8 @@ def run_one(name: str, args) -> dict:
         sim_argv += ["--solver-iterations", str(args.solver_iterations)]
     if args.solver_residual is not None:
         sim_argv += ["--solver-residual", repr(args.solver_residual)]
+    if args.joint_friction_model is not None:
+        sim_argv += ["--joint-friction-model", args.joint_friction_model]
     if args.model_error is not None:
         sim_argv += ["--model-error", str(args.model_error)]
     if args.realtime:

@@ -13,8 +13,11 @@ from services.common import lcm_util
 
 Q_NOMINAL = am.nominal_configuration()[7:]
 _LEGS_BACK = np.array([("_leg_" in n or n.startswith("back")) for n in am.JOINT_NAMES])
-KP = np.where(_LEGS_BACK, 2000.0, 300.0)  # [N m / rad]
-KD = 0.05 * KP  # [N m s / rad]
+_HANDS = np.array(["wry2" in n for n in am.JOINT_NAMES])
+# The sim applies kp and kd explicitly, so the light joints stay inside explicit stability at 1 ms
+# (kd dt / I < 1, kp dt^2 / I < 1): effective inertia ~3e-3 kg m^2 at the wrists, 1e-4 at the hands.
+KP = np.where(_LEGS_BACK, 2000.0, np.where(_HANDS, 5.0, 300.0))  # [N m / rad]
+KD = np.where(_LEGS_BACK, 100.0, np.where(_HANDS, 0.05, 1.0))  # [N m s / rad]
 
 
 def stand_command(tick: int, q_joints: np.ndarray, v_joints: np.ndarray) -> joint_command_t:

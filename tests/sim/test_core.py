@@ -267,3 +267,27 @@ def test_model_error_changes_the_simulated_robot_only():
         assert not any(g.fell for g in gts)
     finally:
         sim.close()
+
+
+def test_regularized_joint_friction_is_coulomb_outside_its_band_and_stable(quiet_sim):
+    """tau_f = -Fc clip(k v / Fc): +-Fc beyond the band, linear inside it; the slopes keep one
+    explicit step of every coupled mode monotone (eigenvalue <= 0.5); the hands keep motors."""
+    sim = quiet_sim
+    fc, k = sim._friction_Nm, sim._friction_slope
+    assert sim.friction_motor_joints == ["l_arm_wry2", "r_arm_wry2"]
+    assert np.all(k[[am.JOINT_NAMES.index(n) for n in sim.friction_motor_joints]] == 0.0)
+    regular = k > 0
+    band = fc[regular] / k[regular]
+    assert np.all(band >= sim.config.friction_band_radps - 1e-12) and np.all(band <= 1.0)
+    v = np.where(regular, 2.0 * fc / np.where(regular, k, 1.0), 0.0)  # twice the band
+    np.testing.assert_allclose(sim.friction_torque(v)[regular], -fc[regular])
+    np.testing.assert_allclose(sim.friction_torque(-0.5 * v)[regular], fc[regular])  # on the band's edge
+    np.testing.assert_allclose(sim.friction_torque(0.25 * v)[regular], -0.5 * fc[regular])
+    assert np.all(sim.friction_torque(np.zeros(am.NUM_JOINTS)) == 0.0)
+    motor = AtlasSim(SimConfig(noise=NoiseConfig.off(), joint_friction_model="motor"))
+    try:
+        assert motor._friction_slope is None and len(motor.friction_motor_joints) == am.NUM_JOINTS
+    finally:
+        motor.close()
+    with pytest.raises(Exception, match="joint_friction_model"):
+        AtlasSim(SimConfig(joint_friction_model="viscous"))
