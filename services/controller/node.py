@@ -394,10 +394,16 @@ class ControllerNode:
         status.stale_state_count = self.stale_skipped
         cmd_bytes = encode_command(cmd)
         status.tick_us = (time.perf_counter() - t0) * 1e6  # decode + step + encode
-        # Status first (CONTRACTS: the planner replans from the touchdown it reports), then the command.
-        status_bytes = encode_status(status)
-        self.lc.publish(lcm_util.CONTROLLER_STATUS, status_bytes)
-        self.lc.publish(lcm_util.COMMAND, cmd_bytes)
+        # Lockstep: status first (CONTRACTS: the planner replans from the touchdown it reports before
+        # the sim steps on). Real time (newest_only): the command first, the sim is waiting for it.
+        if not self.newest_only:
+            status_bytes = encode_status(status)
+            self.lc.publish(lcm_util.CONTROLLER_STATUS, status_bytes)
+            self.lc.publish(lcm_util.COMMAND, cmd_bytes)
+        else:
+            self.lc.publish(lcm_util.COMMAND, cmd_bytes)
+            status_bytes = encode_status(status)
+            self.lc.publish(lcm_util.CONTROLLER_STATUS, status_bytes)
         self._last_answer = (bytes(data), status_bytes, cmd_bytes)
         self.ticks += 1
         self.ctrl_tick, self._last_cmd = st.tick, cmd
