@@ -378,6 +378,7 @@ class AtlasSim:
         )
         friction = [float(c.joint_friction_Nm.get(n, 0.0)) for n in am.JOINT_NAMES]
         self._friction_Nm = np.array(friction)
+        self._W = self._joint_mobility()
         # ... and re-used as dry friction (target velocity 0, max force = friction torque) on every
         # joint ("motor"), or on the joints too light for an explicit friction band ("regularized").
         motor = np.ones(NUM_JOINTS, bool)
@@ -501,18 +502,11 @@ class AtlasSim:
                 f += push.force_world_N
         return f
 
-    def _friction_slopes(self) -> np.ndarray:
-        """(30,) slopes k_j [N m s/rad] of the regularized friction's linear band.
-
-        Explicit friction is stable and does not chatter while every mode of one explicit step
-        decays monotonically. With W = the joints' block of M^-1 (floating base free, PyBullet's
-        mass matrix at the nominal stance; contact only makes the robot heavier):
-          per joint, k_j = min(Fc_j / band, 0.5 / (dt W_jj) - d_j), at least 0 (d_j the damping);
-          then all k scaled by one factor so that the coupled modes (e.g. back yaw with both hip
-          rolls) keep the largest eigenvalue of dt K^1/2 W K^1/2 <= 0.5.
-        Light distal joints get a wider band; a joint whose band would exceed
-        MAX_FRICTION_BAND_RADPS (the hands' wry2) keeps the implicit motor friction."""
-        c, cid = self.config, self.client
+    def _joint_mobility(self) -> np.ndarray:
+        """W (30, 30): the joints' block of M^-1 (floating base free; PyBullet's mass matrix at the
+        nominal stance), the joint accelerations per unit joint torque. Contact only makes the
+        robot heavier, so W bounds what one explicit step of a joint torque can do."""
+        cid = self.client
         q0 = am.nominal_configuration()
         dof_index = {}  # pybullet joint index -> column of its DoF in the mass matrix (after 6 base)
         for i in range(pb.getNumJoints(self.robot, physicsClientId=cid)):
@@ -523,7 +517,27 @@ class AtlasSim:
             q_dofs[dof_index[j]] = float(q0[7 + k])
         M = np.array(pb.calculateMassMatrix(self.robot, q_dofs, physicsClientId=cid))
         cols = [6 + dof_index[j] for j in self.joint_ids]
-        W = np.linalg.inv(M)[np.ix_(cols, cols)]
+        return np.linalg.inv(M)[np.ix_(cols, cols)]
+
+    def explicit_gain_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """(kp_max, kd_max), (30,) each [N m/rad], [N m s/rad]: joint PD gains the sim can apply
+        explicitly at 1 ms with one step of each joint alone monotone (kd dt W_jj <= 0.5) and its
+        stiffness well inside symplectic Euler's limit (kp dt^2 W_jj <= 0.5). Commands above them
+        oscillate or diverge (the light wrists and hands first)."""
+        dt, w = self.config.dt_s, np.diag(self._W)
+        return 0.5 / (dt * dt * w), 0.5 / (dt * w)
+
+    def _friction_slopes(self) -> np.ndarray:
+        """(30,) slopes k_j [N m s/rad] of the regularized friction's linear band.
+
+        Explicit friction is stable and does not chatter while every mode of one explicit step
+        decays monotonically. With W = `_joint_mobility()`:
+          per joint, k_j = min(Fc_j / band, 0.5 / (dt W_jj) - d_j), at least 0 (d_j the damping);
+          then all k scaled by one factor so that the coupled modes (e.g. back yaw with both hip
+          rolls) keep the largest eigenvalue of dt K^1/2 W K^1/2 <= 0.5.
+        Light distal joints get a wider band; a joint whose band would exceed
+        MAX_FRICTION_BAND_RADPS (the hands' wry2) keeps the implicit motor friction."""
+        c, W = self.config, self._W
         damping = np.array([am.JOINT_BY_NAME[n].damping * c.joint_damping_scale for n in am.JOINT_NAMES])
         budget = 0.5 / (c.dt_s * np.diag(W)) - damping
         k = np.maximum(0.0, np.minimum(self._friction_Nm / c.friction_band_radps, budget))

@@ -46,7 +46,7 @@ def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain
              progress=False, stop_on_fall=True, com_height_m=None, planner_config=None,
              cop_offset_x_m=None, record=None, torso_pitch=0.0, state_source="ground_truth",
              swing_height_profile=None, estimator_overrides=None,
-             command_delay_ticks=0) -> WalkResult:  # fmt: skip
+             command_delay_ticks=0, joint_friction_model="regularized") -> WalkResult:  # fmt: skip
     """record: optional callable record(sensors, ground_truth) called once per tick with the sim's
     sensor sample (noise as configured) and ground truth of that tick, before the step (the
     estimator tests record walking logs with it).
@@ -57,7 +57,8 @@ def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain
     then also holds the estimator's position / velocity errors (est_pos_err, est_vel_err).
 
     command_delay_ticks: the step of tick k applies the command computed from tick k - d (the sim's
-    real-time pacing, sim --realtime-delay-ticks), reproduced deterministically here."""
+    real-time pacing, sim --realtime-delay-ticks), reproduced deterministically here.
+    joint_friction_model: the sim's (SimConfig.joint_friction_model)."""
     from services.controller.core import Controller
     from services.planner.config import PlannerConfig
     from services.planner.core import ComFeetState, FootstepPlan, Planner
@@ -66,7 +67,8 @@ def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain
 
     cfg = SimConfig(terrain=terrain, terrain_opts=terrain_opts or {}, seed=seed,
                     noise=NoiseConfig() if noise else NoiseConfig.off(),
-                    pushes=tuple(Push.parse(p) if isinstance(p, str) else p for p in pushes))  # fmt: skip
+                    pushes=tuple(Push.parse(p) if isinstance(p, str) else p for p in pushes),
+                    joint_friction_model=joint_friction_model)  # fmt: skip
     sim = AtlasSim(cfg)
     sim.reset()
     ctrl = Controller(controller_config) if controller_config is not None else Controller()

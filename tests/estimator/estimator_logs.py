@@ -78,8 +78,11 @@ def record(sc: Scenario) -> dict[str, np.ndarray]:
     sim = AtlasSim(SimConfig(seed=sc.seed, pushes=pushes))
     q_nom = am.joint_vector(am.nominal_standing_q())
     is_leg = np.array(["_leg_" in n for n in am.JOINT_NAMES])
-    kp = np.where(is_leg, KP_LEG, KP_UPPER)
-    kd = np.where(is_leg, KD_LEG, KD_UPPER)
+    # The upper body's gains within what the sim applies stably (the light wrists and hands); the
+    # legs stand, and contact makes them far heavier than the free-floating bound assumes.
+    kp_max, kd_max = sim.explicit_gain_limits()
+    kp = np.where(is_leg, KP_LEG, np.minimum(KP_UPPER, kp_max))
+    kd = np.where(is_leg, KD_LEG, np.minimum(KD_UPPER, kd_max))
     n = int(round(sc.duration_s / 0.001)) + 1
     out = {k: [] for k in ("utime", "tick", "q", "v", "tau", "quat", "gyro", "accel", "wrench",
                            "gt_q", "gt_v", "gt_contact", "gt_wrench", "gt_fell")}
