@@ -5,9 +5,13 @@
   * swing foot: the quintic sample (p, v, a) and the slerped orientation, tracked by PD in the core;
   * upper-torso orientation: the plan's slerp (IV-C);
   * contact schedule, desired CoP per foot (`cop_foot_at`), heel-strike and toe-off cues.
+
+StandFallback: the controller's own stop when the planner is dead (docs/FAULTS.md).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -19,7 +23,15 @@ from services.common.walking_plan import (
     slerp_motion_floats,
     support_height_of,
 )
-from services.controller.references import SwingSample, TickReference, weight_share
+from services.controller.references import (
+    BalanceTarget,
+    SwingSample,
+    TickReference,
+    standing_target,
+    weight_share,
+)
+
+REALTIME_LIFTOFF_MARGIN_S = 0.002  # real time: stand when the plan in force lifts a foot this soon [s]
 
 
 class PlanReference:
@@ -197,3 +209,70 @@ class PlanReference:
             liftoff_in_s=self.next_liftoff[k] - tp, replan_index=int(plan.replan_index),
             w_torso=np.asarray(w_t, dtype=float), wd_torso=np.asarray(wd_t, dtype=float))
 
+
+
+class StandFallback:
+    """The planner-dead rule of docs/FAULTS.md: the controller stops walking by itself.
+
+    The planner answers every touchdown with a WALKING_PLAN computed from that tick. When none
+    answers it -- in lockstep, the node's bounded plan wait at the touchdown tick times out; in real time,
+    none has come by the next lift-off of the plan in force -- the planner is taken for dead: the
+    controller is then in the double support after the step it was in, and stands: a standing
+    BalanceTarget (references.standing_target) that brings the COM to rest over the feet. A plan
+    computed from a state at or after the stop resumes the walk (a restarted planner); an older one (an
+    answer to a touchdown before the stop) is ignored.
+    """
+
+    def __init__(self, sole_length: float, sole_width: float):
+        self.sole = (sole_length, sole_width)
+        self.target: BalanceTarget | None = None  # the standing reference in force, None while walking
+        self.stop_utime: int | None = None
+        self.awaited_utime: int | None = None  # real time: the touchdown whose plan has not come yet
+        self.counters = {"planner_dead": 0, "stand_refused": 0, "stale_plans_ignored": 0}
+        self.last_reason = ""
+
+    def stop(self, utime: int, kin, last_reference, why: str) -> bool:
+        """The planner is dead (why): stand from the COM state in kin (the tick of utime). False when the
+        standing reference is refused (the plan in force then stays; the next touchdown tries again)."""
+        self.awaited_utime = None
+        self.counters["planner_dead"] += 1
+        pitch = 0.0
+        if last_reference is not None:  # keep the plan's torso pitch (no jump of the torso task)
+            R = last_reference.R_torso
+            pitch = math.asin(max(-1.0, min(1.0, -float(R[2, 0]))))
+        target, reason = standing_target(utime * 1e-6, kin.p_W_com, kin.v_W_com, kin.p_W_foot, kin.R_W_foot,
+                                         *self.sole, torso_pitch=pitch)
+        self.last_reason = f"{why}: " + (reason if target is not None else f"standing refused, {reason}")
+        if target is None:
+            self.counters["stand_refused"] += 1
+            return False
+        self.target, self.stop_utime = target, utime
+        return True
+
+    def accepts(self, plan: WalkingPlan) -> bool:
+        """A plan that came while standing: computed at or after the stop resumes the walk."""
+        if self.target is None:
+            return True
+        if plan.utime < self.stop_utime:
+            self.counters["stale_plans_ignored"] += 1
+            return False
+        self.target = self.stop_utime = None
+        return True
+
+    def realtime_check(self, utime: int, touchdown: bool, walking: bool, last_reference) -> str:
+        """Real time, once per answered tick: a reason when the planner is dead, else ''."""
+        if self.target is not None or not walking:
+            return ""
+        if touchdown:
+            self.awaited_utime = utime
+            return ""
+        if self.awaited_utime is None or last_reference is None:
+            return ""
+        if float(np.min(last_reference.liftoff_in_s)) <= REALTIME_LIFTOFF_MARGIN_S:
+            return f"no WALKING_PLAN for the touchdown at utime {self.awaited_utime} by the next lift-off"
+        return ""
+
+    def answered(self, plan: WalkingPlan, slack_us: int) -> None:
+        """Real time: a plan from the awaited touchdown's state (or newer) answers it."""
+        if self.awaited_utime is not None and plan.utime >= self.awaited_utime - slack_us:
+            self.awaited_utime = None

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
+from services.common.constants import GRAVITY_MPS2
 from services.common.status import MODE_BALANCE
 from services.controller.tasks import linear_pd
 
@@ -88,6 +89,128 @@ def _smooth_d(x: float) -> tuple[float, float, float]:
     return _smooth(x), 30.0 * x * x * (1.0 - x) ** 2, 60.0 * x * (1.0 - x) * (1.0 - 2.0 * x)
 
 
+def _rest_basis(x: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """The initial-velocity and initial-acceleration terms of a minimum-jerk stop, with their first two
+    derivatives: H(x) = x - 6x^3 + 8x^4 - 3x^5 (H'(0) = 1) and G(x) = x^2/2 - 3x^3/2 + 3x^4/2 - x^5/2
+    (G''(0) = 1); every other value and derivative at 0 and 1 is zero (quintic Hermite basis)."""
+    if x >= 1.0:
+        return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    x = max(x, 0.0)
+    x2 = x * x
+    h = (x - 6.0 * x2 * x + 8.0 * x2 * x2 - 3.0 * x2 * x2 * x,
+         1.0 - 18.0 * x2 + 32.0 * x2 * x - 15.0 * x2 * x2, -36.0 * x + 96.0 * x2 - 60.0 * x2 * x)
+    g = (0.5 * x2 - 1.5 * x2 * x + 1.5 * x2 * x2 - 0.5 * x2 * x2 * x,
+         x - 4.5 * x2 + 6.0 * x2 * x - 2.5 * x2 * x2, 1.0 - 9.0 * x + 18.0 * x2 - 10.0 * x2 * x)
+    return h, g
+
+
+@dataclass(frozen=True)
+class ComRest:
+    """The COM brought from (p0, v0, a0) at t0 to rest at p1 in duration_s: the minimum-jerk quintic
+    p(s) = p0 + (p1 - p0) S(s/T) + v0 T H(s/T) + a0 T^2 G(s/T), S the smoothstep (_rest_basis)."""
+
+    t0_s: float  # absolute time of p0, v0, a0 [s]
+    p0: tuple[float, float, float]  # [m]
+    v0: tuple[float, float, float]  # [m/s]
+    a0: tuple[float, float, float]  # [m/s^2]
+    p1: tuple[float, float, float]  # [m]
+    duration_s: float  # [s]
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(p, v, a) at absolute time t [m, m/s, m/s^2]; p1 at rest from t0 + T on."""
+        T = self.duration_s
+        x = (t - self.t0_s) / T
+        s, ds, dds = _smooth_d(x)
+        (h, dh, ddh), (g, dg, ddg) = _rest_basis(x)
+        p0, v0, a0 = np.asarray(self.p0), np.asarray(self.v0), np.asarray(self.a0)
+        d = np.subtract(self.p1, self.p0)
+        return (p0 + s * d + T * h * v0 + T * T * g * a0, ds / T * d + dh * v0 + T * dg * a0,
+                dds / (T * T) * d + ddh / T * v0 + ddg * a0)
+
+
+def support_polygon(p_feet: np.ndarray, R_feet: np.ndarray, sole_length: float,
+                    sole_width: float) -> np.ndarray:
+    """(k, 2) counter-clockwise convex hull of the two soles' corners, projected on the ground."""
+    half_l, half_w = 0.5 * sole_length, 0.5 * sole_width
+    corners = [np.array([sx * half_l, sy * half_w, 0.0]) for sx in (-1, 1) for sy in (-1, 1)]
+    pts = sorted({(float(c[0]), float(c[1])) for f in range(2)
+                  for c in (p_feet[f] + R_feet[f] @ k for k in corners)})
+
+    def half(points):  # Andrew's monotone chain
+        out: list = []
+        for q in points:
+            while len(out) >= 2 and ((out[-1][0] - out[-2][0]) * (q[1] - out[-2][1])
+                                     - (out[-1][1] - out[-2][1]) * (q[0] - out[-2][0])) <= 0.0:
+                out.pop()
+            out.append(q)
+        return out[:-1]
+
+    return np.array(half(pts) + half(pts[::-1]))
+
+
+def polygon_margin(poly: np.ndarray, pt) -> float:
+    """Signed distance [m] from a point to the edges of a counter-clockwise convex polygon: > 0 inside."""
+    d = math.inf
+    for i in range(len(poly)):
+        a, b = poly[i], poly[(i + 1) % len(poly)]
+        e = b - a
+        d = min(d, (e[0] * (pt[1] - a[1]) - e[1] * (pt[0] - a[0])) / math.hypot(e[0], e[1]))
+    return d
+
+
+STAND_DURATIONS_S = (1.0, 1.25, 1.5)  # candidate durations of the stop [s]
+STAND_REST_SHARES = (1.0, 0.75, 0.5, 0.25, 0.0)  # rest point: this share of the way capture point -> midpoint
+STAND_COP_MARGIN_M = 0.01  # the stop's CoP path stays this far inside the support polygon [m]
+
+
+def standing_target(t: float, p_com: np.ndarray, v_com: np.ndarray, p_feet: np.ndarray, R_feet: np.ndarray,
+                    sole_length: float, sole_width: float, torso_pitch: float = 0.0,
+                    durations=STAND_DURATIONS_S) -> tuple[BalanceTarget | None, str]:
+    """A standing BalanceTarget that brings the COM from its state at t to rest over the support
+    polygon at its current height (ComRest), or None and the reason it is refused.
+
+    LIPM (omega = sqrt(g / (z - pz)), pz the feet's mean height): the capture point xi = x + v / omega
+    must lie in the support polygon of both soles, else no CoP in it stops the COM: refused. The stop
+    starts with the CoP at xi (a0 = -omega v, the LIPM deceleration that ends at rest over xi) and ends
+    at rest over the feet's midpoint, or, when that CoP path leaves the polygon, over the nearest point
+    on the way from xi to it that keeps it inside (STAND_REST_SHARES); the CoP is that of the paper's
+    point mass (Section II), p = x - (z - pz) a_xy / (a_z + g), checked every 10 ms, and of the
+    candidate durations the one with the largest margin is taken."""
+    poly = support_polygon(p_feet, R_feet, sole_length, sole_width)
+    pz = 0.5 * float(p_feet[0][2] + p_feet[1][2])
+    height = float(p_com[2]) - pz
+    if height <= 0.1:
+        return None, f"COM {height:.3f} m above the feet"
+    omega = math.sqrt(GRAVITY_MPS2 / height)
+    xi = p_com[:2] + v_com[:2] / omega
+    m = polygon_margin(poly, xi)
+    if m < 0.0:
+        return None, (f"capture point ({xi[0]:.3f}, {xi[1]:.3f}) m is {-m:.3f} m outside the support "
+                      "polygon")
+    mid = 0.5 * (p_feet[0][:2] + p_feet[1][:2])
+    a0 = (float(-omega * v_com[0]), float(-omega * v_com[1]), 0.0)
+    best_margin = -math.inf
+    for share in STAND_REST_SHARES:
+        rest_xy = xi + share * (mid - xi)
+        p1 = (float(rest_xy[0]), float(rest_xy[1]), float(p_com[2]))
+        best, best_margin = None, -math.inf
+        for T in durations:
+            rest = ComRest(float(t), tuple(map(float, p_com)), tuple(map(float, v_com)), a0, p1, float(T))
+            worst = math.inf
+            for k in range(int(round(T / 0.01)) + 1):
+                p, _v, a = rest.at(t + 0.01 * k)
+                worst = min(worst, polygon_margin(poly, p[:2] - (p[2] - pz) * a[:2] / (a[2] + GRAVITY_MPS2)))
+            if worst > best_margin:
+                best, best_margin = rest, worst
+        if best is not None and best_margin >= STAND_COP_MARGIN_M:
+            return BalanceTarget(rest=best, torso_pitch=torso_pitch), (
+                f"COM to rest at ({p1[0]:.3f}, {p1[1]:.3f}) m, {share:.0%} of the way from the capture point "
+                f"to the feet's midpoint, in {best.duration_s:.2f} s (capture point {m:.3f} m, CoP path "
+                f"{best_margin:.3f} m inside the support polygon)")
+    return None, (f"the stop's CoP path leaves the support polygon (margin {best_margin:.3f} m with the "
+                  "rest over the capture point)")
+
+
 @dataclass(frozen=True)
 class BalanceTarget:
     """Balance without a planner: a COM reference (position, velocity, acceleration) over the feet.
@@ -95,7 +218,8 @@ class BalanceTarget:
     Stand (defaults), a lateral / vertical sine sway about the start COM, or a weight shift onto one
     foot followed by lifting the other foot by lift_height_m; with a finite hold_s the foot is then
     lowered (its swing progress runs 0 -> 1, so the contact logic sees an ordinary touchdown) and the
-    weight shifted back. Times are relative to the first tick the target is used at.
+    weight shifted back. Times are relative to the first tick the target is used at. With `rest` (a
+    stop when the planner is dead: standing_target) the COM follows that trajectory instead.
     """
 
     com_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # target COM - start COM [m]
@@ -110,6 +234,7 @@ class BalanceTarget:
     ramp_s: float = 1.0  # sway amplitude ramps in over this [s]
     stance_inset_m: float = 0.02  # COM target for one-foot stance: inboard of the sole centre by this [m]
     torso_pitch: float = 0.0  # desired upper-torso pitch [rad]
+    rest: ComRest | None = None  # a stop from walking: the COM reference (standing_target)
 
 
 class BalanceReference:
@@ -139,6 +264,8 @@ class BalanceReference:
     def com_reference(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(p*, v*, a*) of the COM at time t [m, m/s, m/s^2]."""
         tg = self.target
+        if tg.rest is not None:
+            return tg.rest.at(t)
         s = t - self.t0
         p = self.com0.copy()
         v = np.zeros(3)

@@ -214,3 +214,108 @@ def test_watchdog_ignores_a_corrupt_sensors_tick():
     assert w.counters["sensors_rejected"] == 1 and w.sensor_tick == 10
     w.on_sensors(sensors(11), 0.2)
     assert w.sensor_tick == 11
+
+
+# ---- the controller's stop when the planner is dead (services/controller/references.py standing_target,
+# plan_reference.StandFallback; docs/FAULTS.md)
+_SOLE = (0.327, 0.234)  # Atlas sole length, width [m] (atlas_model.FOOT_SOLE)
+_FEET = np.array([[0.0, 0.12, 0.0], [0.0, -0.12, 0.0]])
+_R = np.array([np.eye(3), np.eye(3)])
+
+
+def test_standing_target_from_rest_at_the_feet_midpoint_stays_put():
+    from services.controller.references import BalanceReference, standing_target
+
+    p0 = np.array([0.0, 0.0, 0.85])
+    target, why = standing_target(2.0, p0, np.zeros(3), _FEET, _R, *_SOLE)
+    assert target is not None, why
+    assert target.rest.p1 == pytest.approx(tuple(p0))
+    ref = BalanceReference(target, 2.001, p0, _FEET, _R)
+    for t in (2.0, 2.3, 2.9, 10.0):
+        p, v, a = ref.com_reference(t)
+        assert np.allclose(p, p0, atol=1e-12) and not v.any() and not a.any()
+
+
+def _check_stop(rest, p0, v0, poly):
+    """The stop starts from the measured state with the CoP at the capture point, ends at rest, and its
+    point-mass CoP (Section II) stays inside the support polygon; v and a are p's derivatives."""
+    from services.common.constants import GRAVITY_MPS2
+    from services.controller.references import polygon_margin
+
+    omega = np.sqrt(GRAVITY_MPS2 / p0[2])
+    p, v, a = rest.at(rest.t0_s)
+    assert np.allclose(p, p0) and np.allclose(v, v0) and np.allclose(a, [*(-omega * v0[:2]), 0.0])
+    p, v, a = rest.at(rest.t0_s + rest.duration_s)
+    assert np.allclose(p, rest.p1) and np.allclose(v, 0.0) and np.allclose(a, 0.0) and p[2] == p0[2]
+    for k in range(1, int(rest.duration_s / 1e-3)):
+        t = rest.t0_s + k * 1e-3
+        p, v, a = rest.at(t)
+        pp, vp, _ = rest.at(t + 1e-6)
+        assert np.allclose((pp - p) / 1e-6, v, atol=1e-4) and np.allclose((vp - v) / 1e-6, a, atol=1e-3)
+        assert polygon_margin(poly, p[:2] - p[2] * a[:2] / (a[2] + GRAVITY_MPS2)) > 0.0
+
+
+def test_standing_target_brings_a_moving_com_to_rest_over_the_support_polygon():
+    from services.controller.references import polygon_margin, standing_target, support_polygon
+
+    poly = support_polygon(_FEET, _R, *_SOLE)
+    assert polygon_margin(poly, (0.0, 0.0)) == pytest.approx(0.5 * _SOLE[0])  # the toe edge is nearest
+    # behind the feet, moving forward (a touchdown): to rest over the feet's midpoint
+    p0, v0 = np.array([-0.1, 0.0, 0.86]), np.array([0.5, 0.0, 0.0])
+    target, why = standing_target(1.0, p0, v0, _FEET, _R, *_SOLE)
+    assert target is not None and "100% of the way" in why, why
+    assert target.rest.p1 == pytest.approx((0.0, 0.0, 0.86)) and 1.0 <= target.rest.duration_s <= 1.5
+    _check_stop(target.rest, p0, v0, poly)
+    # the capture point (0.149, -0.006) m, 1.5 cm inside the toe edge: going back to the midpoint would
+    # need a CoP beyond the toes; it rests over the capture point instead
+    p0, v0 = np.array([0.06, -0.03, 0.86]), np.array([0.3, 0.08, 0.0])
+    target, why = standing_target(1.0, p0, v0, _FEET, _R, *_SOLE)
+    assert target is not None and "0% of the way" in why, why
+    assert target.rest.p1 == pytest.approx((0.149, -0.006, 0.86), abs=1e-3)
+    _check_stop(target.rest, p0, v0, poly)
+
+
+def test_standing_target_is_refused_when_the_capture_point_is_outside_the_support_polygon():
+    from services.controller.references import standing_target
+
+    # omega = sqrt(9.81 / 0.85) = 3.40 1/s: 1.5 m/s puts the capture point 0.44 m ahead, the toes at 0.16 m
+    target, why = standing_target(0.0, np.array([0.0, 0.0, 0.85]), np.array([1.5, 0.0, 0.0]), _FEET, _R,
+                                  *_SOLE)
+    assert target is None
+    assert "capture point (0.442, 0.000) m is 0.278 m outside the support polygon" in why
+
+
+class _Kin:
+    def __init__(self, p_com, v_com):
+        self.p_W_com, self.v_W_com, self.p_W_foot, self.R_W_foot = p_com, v_com, _FEET, _R
+
+
+def test_stand_fallback_stands_then_only_a_plan_from_after_the_stop_resumes_the_walk():
+    from types import SimpleNamespace
+
+    from services.controller.plan_reference import StandFallback
+
+    sf = StandFallback(*_SOLE)
+    assert not sf.stop(5_000_000, _Kin(np.array([0.0, 0.0, 0.85]), np.array([1.5, 0, 0])), None, "test")
+    assert sf.target is None and sf.counters["stand_refused"] == 1 and "capture point" in sf.last_reason
+    assert sf.stop(5_000_000, _Kin(np.array([0.0, 0.0, 0.85]), np.array([0.1, 0, 0])), None, "test")
+    assert sf.target is not None and sf.counters["planner_dead"] == 2
+    assert not sf.accepts(SimpleNamespace(utime=4_999_000))  # answers a touchdown before the stop
+    assert sf.target is not None and sf.counters["stale_plans_ignored"] == 1
+    assert sf.accepts(SimpleNamespace(utime=7_000_000))  # a restarted planner, from standing
+    assert sf.target is None
+
+
+def test_stand_fallback_in_real_time_is_due_at_the_next_liftoff_without_an_answer():
+    from types import SimpleNamespace
+
+    from services.controller.plan_reference import StandFallback
+
+    sf = StandFallback(*_SOLE)
+    ref = lambda s: SimpleNamespace(liftoff_in_s=np.array([s, np.inf]))  # noqa: E731
+    assert sf.realtime_check(1_000_000, True, True, ref(0.15)) == ""  # touchdown: the plan may come
+    assert sf.realtime_check(1_050_000, False, True, ref(0.10)) == ""
+    sf.answered(SimpleNamespace(utime=1_001_000), 50_000)  # the answer came
+    assert sf.realtime_check(1_148_000, False, True, ref(0.002)) == ""
+    sf.realtime_check(2_000_000, True, True, ref(0.15))  # the next touchdown gets no answer
+    assert "by the next lift-off" in sf.realtime_check(2_148_000, False, True, ref(0.002))
