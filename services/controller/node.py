@@ -16,7 +16,9 @@ or validate is answered with the held last safe command and an error status.
 ATLAS_COMMAND, and after answering the walk's start tick (the first state at or after
 FOOTSTEP_PLAN.utime) and every touchdown tick, the next state is held (not answered) until the
 WALKING_PLAN computed from that tick (plan.utime == that state's utime) arrives, at most
---plan-wait-s of wall time (then it goes on with the plan it has; counted as plan_wait_timeout).
+--plan-wait-s of wall time (counted as plan_wait_timeout). A touchdown's wait that times out means the
+planner is dead: the controller stands (plan_reference.StandFallback, docs/FAULTS.md); in real time,
+when no plan answers a touchdown by the next lift-off of the plan in force.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from services.common.status import PLAN_OK, QP_BAD_STATE
 from services.controller import watchdog as watchdog_mod
 from services.controller.config import load_config
 from services.controller.core import Command, Controller, Status
+from services.controller.plan_reference import StandFallback
 from services.controller.references import BalanceTarget
 
 log = logging.getLogger("controller")
@@ -207,6 +210,9 @@ class ControllerNode:
         self.walk_started = False
         self.plan_waits = 0
         self.plan_wait_timeouts = 0
+        self.awaiting_touchdown = False  # the wait is for a touchdown's plan (not the walk's start)
+        self.stand = StandFallback(controller.robot.sole_length, controller.robot.sole_width)
+        self.ctrl_utime = 0  # utime of the last state stepped
         self._fp = footstep_plan_t
         if mode == "walk":
             lc.subscribe(lcm_util.WALKING_PLAN, self.on_plan)
@@ -293,10 +299,11 @@ class ControllerNode:
             self.walk_start_utime = int(msg.utime)
             self.walk_started = False
 
-    def _await_plan(self, utime: int) -> None:
+    def _await_plan(self, utime: int, touchdown: bool = False) -> None:
         if self.plan is not None and self.plan.utime == utime:
             return  # already here
         self.awaited_utime = utime
+        self.awaiting_touchdown = touchdown
         self.wait_started = time.monotonic()
         self.plan_waits += 1
 
@@ -311,9 +318,19 @@ class ControllerNode:
         """Main-loop check of the bounded plan wait (wall clock)."""
         if self.awaited_utime is not None and time.monotonic() - self.wait_started > self.plan_wait_s:
             self.plan_wait_timeouts += 1
-            log.warning("no WALKING_PLAN for utime %d within %.1f s: going on with the current plan",
-                        self.awaited_utime, self.plan_wait_s)
+            if self.awaiting_touchdown:  # the held states wait, so kin is still the touchdown tick's
+                self._planner_dead(f"no WALKING_PLAN for the touchdown at utime {self.awaited_utime} "
+                                   f"within {self.plan_wait_s:.1f} s")
+            else:
+                log.warning("no WALKING_PLAN for utime %d within %.1f s: going on with the current plan",
+                            self.awaited_utime, self.plan_wait_s)
             self._release()
+
+    def _planner_dead(self, why: str) -> None:
+        if self.stand.stop(self.ctrl_utime, self.ctrl.kin, self.ctrl.last_reference, why):
+            log.warning("planner dead (%s): standing", self.stand.last_reason)
+        else:
+            log.warning("planner dead (%s): going on with the current plan", self.stand.last_reason)
 
     def on_plan(self, channel, data):
         from services.common.walking_plan import WalkingPlan
@@ -330,6 +347,11 @@ class ControllerNode:
             log.warning("walking plan %d refused (%s): keeping the previous plan", plan.replan_index,
                         plan.status_reason)
             return
+        if not self.stand.accepts(plan):
+            log.warning("walking plan %d from utime %d: older than the stop at %d, ignored",
+                        plan.replan_index, plan.utime, self.stand.stop_utime)
+            return
+        self.stand.answered(plan, PLAN_STATE_SLACK_US)
         self.plan = plan
         # The plan computed from the awaited tick releases the wait. If the planner missed that
         # tick's state (a dropped datagram) it plans from its newest older state: accept that too
@@ -388,6 +410,8 @@ class ControllerNode:
         if st.source and st.source != self.state_source:
             self.rejects.reject("wrong_source", f"state source {st.source!r} on {channel}")
         reference = self.plan if (self.mode == "walk" and self.plan is not None) else self.target
+        if self.stand.target is not None:
+            reference = self.stand.target
         cmd, status = self.ctrl.step(st, reference)
         if status.qp_status == QP_BAD_STATE:
             self.rejects.reject("bad_state", status.qp_status_text)
@@ -401,6 +425,8 @@ class ControllerNode:
         self._last_answer = (bytes(data), status_bytes, cmd_bytes)
         self.ticks += 1
         self.ctrl_tick, self._last_cmd = st.tick, cmd
+        if status.qp_status != QP_BAD_STATE:
+            self.ctrl_utime = st.utime
         if self.watchdog is not None:
             self.watchdog.on_command(st.tick, cmd_bytes, time.monotonic())
         if self.lockstep_plan and status.qp_status != QP_BAD_STATE:
@@ -408,8 +434,13 @@ class ControllerNode:
                     and st.utime >= self.walk_start_utime):
                 self.walk_started = True
                 self._await_plan(st.utime)
-            elif status.touchdown_foot >= 0 and self.plan is not None:
-                self._await_plan(st.utime)
+            elif status.touchdown_foot >= 0 and self.plan is not None and self.stand.target is None:
+                self._await_plan(st.utime, touchdown=True)
+        elif self.mode == "walk" and status.qp_status != QP_BAD_STATE:
+            why = self.stand.realtime_check(st.utime, status.touchdown_foot >= 0, self.plan is not None,
+                                            self.ctrl.last_reference)
+            if why:
+                self._planner_dead(why)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -528,6 +559,7 @@ def write_counters(node: ControllerNode, ctrl: Controller) -> None:
         return
     c = {"states_answered": node.ticks, "fallbacks": ctrl.fallback_count,
          "rejected_states": ctrl.rejected_count, "plan_wait_timeouts": node.plan_wait_timeouts,
+         **node.stand.counters,
          **{f"rejected_{k}": v for k, v in node.rejects.counts.items()}}
     if node.watchdog is not None:
         c.update(node.watchdog.counters)
