@@ -37,3 +37,20 @@ def test_planner_restarted_mid_walk_the_walk_resumes(tmp_path):
     assert r["rejected"].get("planner.resumed_from_checkpoint") == 1
     assert r["steps_planned"] == 5 and r["steps_completed"] == 5
     assert not r["plans_refused"] and not r["services_exited_early"]
+
+
+@pytest.mark.slow
+def test_planner_killed_mid_swing_the_step_completes_and_the_robot_stands(tmp_path):
+    """Killed in the middle of footstep 1's swing: that step lands, the rest of the plan's 3-footstep
+    horizon (footsteps 2 and 3) is not walked, and the COM comes to rest over the feet (ground truth)."""
+    r = fault_suite.run_case(_case("ci_planner_killed"), tmp_path)
+    assert r.get("fell") is False, r.get("error")
+    assert [e["action"] for e in r["fault_events"]] == ["kill"]
+    so = r["stop_outcome"]
+    assert so["touchdowns_before_kill"] == 1 and so["touchdowns_after_kill"] == 1, so
+    assert r["steps_planned"] == 4 and r["steps_completed"] == 2
+    c = r["rejected"]
+    assert c.get("controller.planner_dead") == 1 and not c.get("controller.stand_refused")
+    assert so["rest_after_last_touchdown_s"] is not None and so["rest_after_last_touchdown_s"] < 2.5, so
+    assert so["final_com_speed_mps"] < fault_suite.REST_SPEED_MPS
+    assert so["com_margin_m"] > 0.03 and so["capture_point_margin_m"] > 0.03, so
