@@ -210,7 +210,6 @@ class PlanReference:
             w_torso=np.asarray(w_t, dtype=float), wd_torso=np.asarray(wd_t, dtype=float))
 
 
-
 class StandFallback:
     """The planner-dead rule of docs/FAULTS.md: the controller stops walking by itself.
 
