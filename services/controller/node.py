@@ -16,9 +16,10 @@ or validate is answered with the held last safe command and an error status.
 ATLAS_COMMAND, and after answering the walk's start tick (the first state at or after
 FOOTSTEP_PLAN.utime) and every touchdown tick, the next state is held (not answered) until the
 WALKING_PLAN computed from that tick (plan.utime == that state's utime) arrives, at most
---plan-wait-s of wall time (counted as plan_wait_timeout). A touchdown's wait that times out means the
-planner is dead: the controller stands (plan_reference.StandFallback, docs/FAULTS.md); in real time,
-when no plan answers a touchdown by the next lift-off of the plan in force.
+--plan-wait-s of wall time (counted as plan_wait_timeout). A touchdown's wait that times out with no
+WALKING_PLAN at all means the planner is dead: the controller stands (plan_reference.StandFallback,
+docs/FAULTS.md); in real time, no WALKING_PLAN after a touchdown by the next lift-off of the plan in
+force. A wait that saw only a rejected plan goes on with the plan in force.
 """
 
 from __future__ import annotations
@@ -211,6 +212,7 @@ class ControllerNode:
         self.plan_waits = 0
         self.plan_wait_timeouts = 0
         self.awaiting_touchdown = False  # the wait is for a touchdown's plan (not the walk's start)
+        self.plans_heard_at_wait = 0
         self.stand = StandFallback(controller.robot.sole_length, controller.robot.sole_width)
         self.ctrl_utime = 0  # utime of the last state stepped
         self._fp = footstep_plan_t
@@ -304,6 +306,7 @@ class ControllerNode:
             return  # already here
         self.awaited_utime = utime
         self.awaiting_touchdown = touchdown
+        self.plans_heard_at_wait = self.stand.plans_heard
         self.wait_started = time.monotonic()
         self.plan_waits += 1
 
@@ -318,7 +321,8 @@ class ControllerNode:
         """Main-loop check of the bounded plan wait (wall clock)."""
         if self.awaited_utime is not None and time.monotonic() - self.wait_started > self.plan_wait_s:
             self.plan_wait_timeouts += 1
-            if self.awaiting_touchdown:  # the held states wait, so kin is still the touchdown tick's
+            if self.awaiting_touchdown and self.stand.plans_heard == self.plans_heard_at_wait:
+                # no WALKING_PLAN at all: dead (the held states wait, so kin is the touchdown tick's)
                 self._planner_dead(f"no WALKING_PLAN for the touchdown at utime {self.awaited_utime} "
                                    f"within {self.plan_wait_s:.1f} s")
             else:
@@ -335,6 +339,7 @@ class ControllerNode:
     def on_plan(self, channel, data):
         from services.common.walking_plan import WalkingPlan
 
+        self.stand.heard()
         try:
             plan = WalkingPlan.from_lcm(self._wp.decode(data))
         except Exception as e:  # noqa: BLE001 - a bad plan must not stop the 1 kHz loop
@@ -351,7 +356,6 @@ class ControllerNode:
             log.warning("walking plan %d from utime %d: older than the stop at %d, ignored",
                         plan.replan_index, plan.utime, self.stand.stop_utime)
             return
-        self.stand.answered(plan, PLAN_STATE_SLACK_US)
         self.plan = plan
         # The plan computed from the awaited tick releases the wait. If the planner missed that
         # tick's state (a dropped datagram) it plans from its newest older state: accept that too

@@ -213,10 +213,12 @@ class PlanReference:
 class StandFallback:
     """The planner-dead rule of docs/FAULTS.md: the controller stops walking by itself.
 
-    The planner answers every touchdown with a WALKING_PLAN computed from that tick. When none
-    answers it -- in lockstep, the node's bounded plan wait at the touchdown tick times out; in real time,
-    none has come by the next lift-off of the plan in force -- the planner is taken for dead: the
-    controller is then in the double support after the step it was in, and stands: a standing
+    The planner answers every touchdown with a WALKING_PLAN computed from that tick. When no
+    WALKING_PLAN at all comes after a touchdown -- in lockstep, until the node's bounded plan wait at the
+    touchdown tick times out; in real time, until the next lift-off of the plan in force -- the planner
+    is taken for dead (a plan that came but was rejected, corrupt or refused, says it lives: the plan
+    in force then goes on, as before). The controller is then in the double support after the step it
+    was in, and stands: a standing
     BalanceTarget (references.standing_target) that brings the COM to rest over the feet. A plan
     computed from a state at or after the stop resumes the walk (a restarted planner); an older one (an
     answer to a touchdown before the stop) is ignored.
@@ -227,6 +229,7 @@ class StandFallback:
         self.target: BalanceTarget | None = None  # the standing reference in force, None while walking
         self.stop_utime: int | None = None
         self.awaited_utime: int | None = None  # real time: the touchdown whose plan has not come yet
+        self.plans_heard = 0  # WALKING_PLAN messages received, good or not (the planner's signs of life)
         self.counters = {"planner_dead": 0, "stand_refused": 0, "stale_plans_ignored": 0}
         self.last_reason = ""
 
@@ -271,7 +274,7 @@ class StandFallback:
             return f"no WALKING_PLAN for the touchdown at utime {self.awaited_utime} by the next lift-off"
         return ""
 
-    def answered(self, plan: WalkingPlan, slack_us: int) -> None:
-        """Real time: a plan from the awaited touchdown's state (or newer) answers it."""
-        if self.awaited_utime is not None and plan.utime >= self.awaited_utime - slack_us:
-            self.awaited_utime = None
+    def heard(self) -> None:
+        """A WALKING_PLAN message came (before it is decoded or checked): the planner lives."""
+        self.plans_heard += 1
+        self.awaited_utime = None

@@ -306,7 +306,7 @@ def test_stand_fallback_stands_then_only_a_plan_from_after_the_stop_resumes_the_
     assert sf.target is None
 
 
-def test_stand_fallback_in_real_time_is_due_at_the_next_liftoff_without_an_answer():
+def test_stand_fallback_in_real_time_is_due_at_the_next_liftoff_without_a_plan():
     from types import SimpleNamespace
 
     from services.controller.plan_reference import StandFallback
@@ -315,7 +315,83 @@ def test_stand_fallback_in_real_time_is_due_at_the_next_liftoff_without_an_answe
     ref = lambda s: SimpleNamespace(liftoff_in_s=np.array([s, np.inf]))  # noqa: E731
     assert sf.realtime_check(1_000_000, True, True, ref(0.15)) == ""  # touchdown: the plan may come
     assert sf.realtime_check(1_050_000, False, True, ref(0.10)) == ""
-    sf.answered(SimpleNamespace(utime=1_001_000), 50_000)  # the answer came
+    sf.heard()  # a plan came (an answer, or a corrupt one: the planner lives)
     assert sf.realtime_check(1_148_000, False, True, ref(0.002)) == ""
     sf.realtime_check(2_000_000, True, True, ref(0.15))  # the next touchdown gets no answer
     assert "by the next lift-off" in sf.realtime_check(2_148_000, False, True, ref(0.002))
+
+
+def test_controller_node_stands_when_no_plan_at_all_answers_a_touchdown(monkeypatch):
+    """Lockstep: a touchdown's wait that runs out with no WALKING_PLAN at all stands the robot (the next
+    state is answered in balance mode); one that saw a corrupt plan goes on with the plan in force; while
+    standing a plan from before the stop is ignored and one from after it resumes the walk."""
+    import time
+
+    import lcm
+    from atlas_lcm import controller_status_t, ground_truth_t
+
+    from services.common import atlas_model as am
+    from services.common import lcm_util
+    from services.common.constants import GRAVITY_MPS2
+    from services.common.state import RobotState
+    from services.common.status import MODE_BALANCE, MODE_WALK
+    from services.common.walking_plan import WalkingPhase, WalkingPlan
+    from services.controller.config import load_config
+    from services.controller.core import Controller
+    from services.controller.node import ControllerNode
+    from services.controller.references import BalanceTarget
+
+    c = Controller(load_config())
+    lc = lcm.LCM("memq://")
+    node = ControllerNode(lc, c, "ground_truth", "walk", BalanceTarget(), lockstep_plan=True,
+                          plan_wait_s=0.02)
+    modes = []
+    lc.subscribe(lcm_util.CONTROLLER_STATUS, lambda ch, d: modes.append(controller_status_t.decode(d).mode))
+    w = c.robot.mass * GRAVITY_MPS2
+
+    def answer(tick):
+        st = RobotState(utime=tick * 1000, tick=tick, q=am.nominal_configuration().copy(), v=np.zeros(36),
+                        contact=np.array([True, True]), force_z=np.array([0.5 * w, 0.5 * w]))
+        gt = ground_truth_t()
+        gt.utime, gt.tick, gt.state = st.utime, st.tick, lcm_util.state_to_msg(st)
+        lc.publish(lcm_util.GROUND_TRUTH, gt.encode())
+        drain()
+
+    def drain():  # memq: the handlers' own messages are queued too
+        while lc.handle_timeout(5) > 0:
+            pass
+
+    def plan(utime):
+        n, feet = 50, c.kin.p_W_foot.copy()
+        com = np.concatenate([c.kin.p_W_com, np.zeros(3)])
+        return WalkingPlan(utime=utime, t0_utime=utime, dt=0.01, mass_kg=c.robot.mass,
+                           com_state=np.tile(com, (n, 1)), com_gain=np.zeros((n, 3, 6)),
+                           com_control=np.tile([com[0], com[1], c.robot.mass * GRAVITY_MPS2], (n, 1)),
+                           phases=[WalkingPhase(0.0, 1.0, 0, -1, 0, feet, p_world_foot_end=feet)])
+
+    answer(0)
+    lc.publish(lcm_util.WALKING_PLAN, plan(0).encode())
+    drain()
+    answer(1)
+    assert node.plan is not None and modes[-1] == MODE_WALK
+    node._await_plan(1000, touchdown=True)  # as at a touchdown tick
+    lc.publish(lcm_util.WALKING_PLAN, b"\xff" * 64)  # corrupt: the planner lives
+    drain()
+    time.sleep(0.03)
+    node.poll()
+    assert node.plan_wait_timeouts == 1 and node.stand.target is None
+    node._await_plan(1000, touchdown=True)
+    time.sleep(0.03)
+    node.poll()  # nothing at all: dead
+    assert node.plan_wait_timeouts == 2 and node.stand.target is not None
+    assert node.stand.counters["planner_dead"] == 1 and node.stand.stop_utime == 1000
+    answer(2)
+    assert modes[-1] == MODE_BALANCE
+    lc.publish(lcm_util.WALKING_PLAN, plan(900).encode())  # a late answer from before the stop
+    drain()
+    answer(3)
+    assert modes[-1] == MODE_BALANCE and node.stand.counters["stale_plans_ignored"] == 1
+    lc.publish(lcm_util.WALKING_PLAN, plan(3000).encode())  # a restarted planner's, from standing
+    drain()
+    answer(4)
+    assert modes[-1] == MODE_WALK and node.stand.target is None
