@@ -214,3 +214,184 @@ def test_watchdog_ignores_a_corrupt_sensors_tick():
     assert w.counters["sensors_rejected"] == 1 and w.sensor_tick == 10
     w.on_sensors(sensors(11), 0.2)
     assert w.sensor_tick == 11
+
+
+# ---- the controller's stop when the planner is dead (services/controller/references.py standing_target,
+# plan_reference.StandFallback; docs/FAULTS.md)
+_SOLE = (0.327, 0.234)  # Atlas sole length, width [m] (atlas_model.FOOT_SOLE)
+_FEET = np.array([[0.0, 0.12, 0.0], [0.0, -0.12, 0.0]])
+_R = np.array([np.eye(3), np.eye(3)])
+
+
+def test_standing_target_from_rest_at_the_feet_midpoint_stays_put():
+    from services.controller.references import BalanceReference, standing_target
+
+    p0 = np.array([0.0, 0.0, 0.85])
+    target, why = standing_target(2.0, p0, np.zeros(3), _FEET, _R, *_SOLE)
+    assert target is not None, why
+    assert target.rest.p1 == pytest.approx(tuple(p0))
+    ref = BalanceReference(target, 2.001, p0, _FEET, _R)
+    for t in (2.0, 2.3, 2.9, 10.0):
+        p, v, a = ref.com_reference(t)
+        assert np.allclose(p, p0, atol=1e-12) and not v.any() and not a.any()
+
+
+def _check_stop(rest, p0, v0, poly):
+    """The stop starts from the measured state with the CoP at the capture point, ends at rest, and its
+    point-mass CoP (Section II) stays inside the support polygon; v and a are p's derivatives."""
+    from services.common.constants import GRAVITY_MPS2
+    from services.controller.references import polygon_margin
+
+    omega = np.sqrt(GRAVITY_MPS2 / p0[2])
+    p, v, a = rest.at(rest.t0_s)
+    assert np.allclose(p, p0) and np.allclose(v, v0) and np.allclose(a, [*(-omega * v0[:2]), 0.0])
+    p, v, a = rest.at(rest.t0_s + rest.duration_s)
+    assert np.allclose(p, rest.p1) and np.allclose(v, 0.0) and np.allclose(a, 0.0) and p[2] == p0[2]
+    for k in range(1, int(rest.duration_s / 1e-3)):
+        t = rest.t0_s + k * 1e-3
+        p, v, a = rest.at(t)
+        pp, vp, _ = rest.at(t + 1e-6)
+        assert np.allclose((pp - p) / 1e-6, v, atol=1e-4) and np.allclose((vp - v) / 1e-6, a, atol=1e-3)
+        assert polygon_margin(poly, p[:2] - p[2] * a[:2] / (a[2] + GRAVITY_MPS2)) > 0.0
+
+
+def test_standing_target_brings_a_moving_com_to_rest_over_the_support_polygon():
+    from services.controller.references import polygon_margin, standing_target, support_polygon
+
+    poly = support_polygon(_FEET, _R, *_SOLE)
+    assert polygon_margin(poly, (0.0, 0.0)) == pytest.approx(0.5 * _SOLE[0])  # the toe edge is nearest
+    # behind the feet, moving forward (a touchdown): to rest over the feet's midpoint
+    p0, v0 = np.array([-0.1, 0.0, 0.86]), np.array([0.5, 0.0, 0.0])
+    target, why = standing_target(1.0, p0, v0, _FEET, _R, *_SOLE)
+    assert target is not None and "100% of the way" in why, why
+    assert target.rest.p1 == pytest.approx((0.0, 0.0, 0.86)) and 1.0 <= target.rest.duration_s <= 1.5
+    _check_stop(target.rest, p0, v0, poly)
+    # the capture point (0.149, -0.006) m, 1.5 cm inside the toe edge: going back to the midpoint would
+    # need a CoP beyond the toes; it rests over the capture point instead
+    p0, v0 = np.array([0.06, -0.03, 0.86]), np.array([0.3, 0.08, 0.0])
+    target, why = standing_target(1.0, p0, v0, _FEET, _R, *_SOLE)
+    assert target is not None and "0% of the way" in why, why
+    assert target.rest.p1 == pytest.approx((0.149, -0.006, 0.86), abs=1e-3)
+    _check_stop(target.rest, p0, v0, poly)
+
+
+def test_standing_target_is_refused_when_the_capture_point_is_outside_the_support_polygon():
+    from services.controller.references import standing_target
+
+    # omega = sqrt(9.81 / 0.85) = 3.40 1/s: 1.5 m/s puts the capture point 0.44 m ahead, the toes at 0.16 m
+    target, why = standing_target(0.0, np.array([0.0, 0.0, 0.85]), np.array([1.5, 0.0, 0.0]), _FEET, _R,
+                                  *_SOLE)
+    assert target is None
+    assert "capture point (0.442, 0.000) m is 0.278 m outside the support polygon" in why
+
+
+class _Kin:
+    def __init__(self, p_com, v_com):
+        self.p_W_com, self.v_W_com, self.p_W_foot, self.R_W_foot = p_com, v_com, _FEET, _R
+
+
+def test_stand_fallback_stands_then_only_a_plan_from_after_the_stop_resumes_the_walk():
+    from types import SimpleNamespace
+
+    from services.controller.plan_reference import StandFallback
+
+    sf = StandFallback(*_SOLE)
+    assert not sf.stop(5_000_000, _Kin(np.array([0.0, 0.0, 0.85]), np.array([1.5, 0, 0])), None, "test")
+    assert sf.target is None and sf.counters["stand_refused"] == 1 and "capture point" in sf.last_reason
+    assert sf.stop(5_000_000, _Kin(np.array([0.0, 0.0, 0.85]), np.array([0.1, 0, 0])), None, "test")
+    assert sf.target is not None and sf.counters["planner_dead"] == 2
+    assert not sf.accepts(SimpleNamespace(utime=4_999_000))  # answers a touchdown before the stop
+    assert sf.target is not None and sf.counters["stale_plans_ignored"] == 1
+    assert sf.accepts(SimpleNamespace(utime=7_000_000))  # a restarted planner, from standing
+    assert sf.target is None
+
+
+def test_stand_fallback_in_real_time_is_due_at_the_next_liftoff_without_a_plan():
+    from types import SimpleNamespace
+
+    from services.controller.plan_reference import StandFallback
+
+    sf = StandFallback(*_SOLE)
+    ref = lambda s: SimpleNamespace(liftoff_in_s=np.array([s, np.inf]))  # noqa: E731
+    assert sf.realtime_check(1_000_000, True, True, ref(0.15)) == ""  # touchdown: the plan may come
+    assert sf.realtime_check(1_050_000, False, True, ref(0.10)) == ""
+    sf.heard()  # a plan came (an answer, or a corrupt one: the planner lives)
+    assert sf.realtime_check(1_148_000, False, True, ref(0.002)) == ""
+    sf.realtime_check(2_000_000, True, True, ref(0.15))  # the next touchdown gets no answer
+    assert "by the next lift-off" in sf.realtime_check(2_148_000, False, True, ref(0.002))
+
+
+def test_controller_node_stands_when_no_plan_at_all_answers_a_touchdown(monkeypatch):
+    """Lockstep: a touchdown's wait that runs out with no WALKING_PLAN at all stands the robot (the next
+    state is answered in balance mode); one that saw a corrupt plan goes on with the plan in force; while
+    standing a plan from before the stop is ignored and one from after it resumes the walk."""
+    import time
+
+    import lcm
+    from atlas_lcm import controller_status_t, ground_truth_t
+
+    from services.common import atlas_model as am
+    from services.common import lcm_util
+    from services.common.constants import GRAVITY_MPS2
+    from services.common.state import RobotState
+    from services.common.status import MODE_BALANCE, MODE_WALK
+    from services.common.walking_plan import WalkingPhase, WalkingPlan
+    from services.controller.config import load_config
+    from services.controller.core import Controller
+    from services.controller.node import ControllerNode
+    from services.controller.references import BalanceTarget
+
+    c = Controller(load_config())
+    lc = lcm.LCM("memq://")
+    node = ControllerNode(lc, c, "ground_truth", "walk", BalanceTarget(), lockstep_plan=True,
+                          plan_wait_s=0.02)
+    modes = []
+    lc.subscribe(lcm_util.CONTROLLER_STATUS, lambda ch, d: modes.append(controller_status_t.decode(d).mode))
+    w = c.robot.mass * GRAVITY_MPS2
+
+    def answer(tick):
+        st = RobotState(utime=tick * 1000, tick=tick, q=am.nominal_configuration().copy(), v=np.zeros(36),
+                        contact=np.array([True, True]), force_z=np.array([0.5 * w, 0.5 * w]))
+        gt = ground_truth_t()
+        gt.utime, gt.tick, gt.state = st.utime, st.tick, lcm_util.state_to_msg(st)
+        lc.publish(lcm_util.GROUND_TRUTH, gt.encode())
+        drain()
+
+    def drain():  # memq: the handlers' own messages are queued too
+        while lc.handle_timeout(5) > 0:
+            pass
+
+    def plan(utime):
+        n, feet = 50, c.kin.p_W_foot.copy()
+        com = np.concatenate([c.kin.p_W_com, np.zeros(3)])
+        return WalkingPlan(utime=utime, t0_utime=utime, dt=0.01, mass_kg=c.robot.mass,
+                           com_state=np.tile(com, (n, 1)), com_gain=np.zeros((n, 3, 6)),
+                           com_control=np.tile([com[0], com[1], c.robot.mass * GRAVITY_MPS2], (n, 1)),
+                           phases=[WalkingPhase(0.0, 1.0, 0, -1, 0, feet, p_world_foot_end=feet)])
+
+    answer(0)
+    lc.publish(lcm_util.WALKING_PLAN, plan(0).encode())
+    drain()
+    answer(1)
+    assert node.plan is not None and modes[-1] == MODE_WALK
+    node._await_plan(1000, touchdown=True)  # as at a touchdown tick
+    lc.publish(lcm_util.WALKING_PLAN, b"\xff" * 64)  # corrupt: the planner lives
+    drain()
+    time.sleep(0.03)
+    node.poll()
+    assert node.plan_wait_timeouts == 1 and node.stand.target is None
+    node._await_plan(1000, touchdown=True)
+    time.sleep(0.03)
+    node.poll()  # nothing at all: dead
+    assert node.plan_wait_timeouts == 2 and node.stand.target is not None
+    assert node.stand.counters["planner_dead"] == 1 and node.stand.stop_utime == 1000
+    answer(2)
+    assert modes[-1] == MODE_BALANCE
+    lc.publish(lcm_util.WALKING_PLAN, plan(900).encode())  # a late answer from before the stop
+    drain()
+    answer(3)
+    assert modes[-1] == MODE_BALANCE and node.stand.counters["stale_plans_ignored"] == 1
+    lc.publish(lcm_util.WALKING_PLAN, plan(3000).encode())  # a restarted planner's, from standing
+    drain()
+    answer(4)
+    assert modes[-1] == MODE_WALK and node.stand.target is None
