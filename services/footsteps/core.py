@@ -159,25 +159,29 @@ def sideways(n_steps: int, step: float, step_width: float = 0.22, start_x: float
 
 def turn_in_place(n_steps: int, yaw_per_step: float, step_width: float = 0.22, start_x: float = 0.0,
                   first_foot: int | None = None) -> list[Footstep]:
-    """Turning on the spot about the point between the feet: each footstep lands `step_width`/2 to
-    its side of that point, yawed `yaw_per_step` [rad] further than the footstep before (the inner
-    foot of the turn first: left for a left turn); the last footstep brings the feet parallel."""
+    """Turning on the spot about the point between the feet, open then close: the inner foot of the
+    turn (left for a left turn) opens 2 `yaw_per_step` [rad], toes out, and the outer foot closes
+    parallel to it, so the heading (the feet's mean yaw) turns `yaw_per_step` a footstep and the
+    feet never toe in (Atlas's hip yaws reach 0.35 rad toed in together, 1.57 rad toed out). Each
+    footstep lands `step_width`/2 to its side of the turn's centre, square to its own yaw. The walk
+    ends with the feet parallel (n_steps rounds up to even)."""
     if n_steps < 1:
         raise FootstepError("need at least one step")
     if yaw_per_step == 0:
         raise FootstepError("turning in place needs a non-zero yaw per step")
-    foot = first_foot if first_foot is not None else (0 if yaw_per_step > 0 else 1)
+    if abs(yaw_per_step) > 0.5:
+        raise FootstepError(f"yaw change {yaw_per_step} rad per step is beyond the 0.5 rad this walk allows")
+    inner = first_foot if first_foot is not None else (0 if yaw_per_step > 0 else 1)
     steps = []
-    heading = 0.0
-    for k in range(n_steps):
-        last = k == n_steps - 1 and n_steps > 1
-        if not last:
-            heading += yaw_per_step
+    yaw = 0.0
+    for k in range(n_steps + (n_steps % 2)):
+        foot = inner if k % 2 == 0 else 1 - inner
+        if k % 2 == 0:
+            yaw += 2.0 * yaw_per_step  # open; the close that follows lands at the same yaw
         side = 1.0 if foot == 0 else -1.0
-        x = start_x - side * 0.5 * step_width * math.sin(heading)
-        y = side * 0.5 * step_width * math.cos(heading)
-        steps.append(Footstep(foot, x, y, 0.0, heading))
-        foot = 1 - foot
+        x = start_x - side * 0.5 * step_width * math.sin(yaw)
+        y = side * 0.5 * step_width * math.cos(yaw)
+        steps.append(Footstep(foot, x, y, 0.0, yaw))
     return steps
 
 

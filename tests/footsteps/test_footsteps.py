@@ -116,8 +116,23 @@ def test_turn_in_place_turns_about_the_point_between_the_feet():
     from services.footsteps.core import turn_in_place
 
     st = turn_in_place(5, 0.3, 0.22, start_x=0.1)
-    assert st[0].foot == 0  # the inner foot of a left turn first
-    assert [round(s.yaw, 12) for s in st] == [0.3, 0.6, 0.9, 1.2, 1.2]  # the last one squares up
+    assert [s.foot for s in st] == [0, 1, 0, 1, 0, 1]  # the inner foot of a left turn opens first
+    assert [round(s.yaw, 12) for s in st] == [0.6, 0.6, 1.2, 1.2, 1.8, 1.8]  # open, close parallel
     for s in st:
         assert math.hypot(s.x - 0.1, s.y) == pytest.approx(0.11)
     assert turn_in_place(2, -0.3)[0].foot == 1
+    with pytest.raises(FootstepError, match="0.5 rad"):
+        turn_in_place(4, 0.6)
+
+
+def test_turn_in_place_at_0_4_rad_a_step_is_within_the_hip_yaw_range():
+    """The planner's footstep check accepts the open-close turn: toe-out 0.8 rad, never toe-in."""
+    from services.footsteps.core import turn_in_place
+    from services.planner.config import PlannerConfig
+    from services.planner.core import Footstep, FootstepPlan, validate_footsteps
+
+    st = turn_in_place(12, 0.4, 0.22)
+    assert max(abs(a.yaw - b.yaw) for a, b in zip(st, st[1:], strict=False)) == pytest.approx(0.8)
+    plan = FootstepPlan(tuple(Footstep(s.foot, (s.x, s.y, 0.0), s.yaw) for s in st), 0.8, 0.15)
+    feet = np.array([[0.0, 0.11, 0.0], [0.0, -0.11, 0.0]])
+    validate_footsteps(plan, 0, feet, PlannerConfig(), feet_yaw=np.zeros(2))
