@@ -42,25 +42,24 @@ def test_the_pass_rate_leaves_refused_cells_out():
     assert s["walked"] == 20 and s["pass_rate"] == pytest.approx(0.95) and s["target_met"]
 
 
-def test_a_cell_beyond_the_hip_yaw_range_is_refused_up_front_with_its_reason():
-    cell = next(c for c in gs.cells() if c.name == "turn0.40")
+def test_a_cell_beyond_the_robot_s_reach_is_refused_up_front_with_its_reason():
+    cell = gs.Cell("L1.60_T0.80", "grid", ("--step-length", "1.6", "--period", "0.8"), 1.6, 0.8)
     r = gs.run_cell(cell, gs.CI_STEPS, seed=1)
     assert r["result"] == "refused" and r["refused_up_front"]
-    assert "the planner refuses this footstep plan" in r["reason"] and "hip yaw" in r["reason"]
+    assert "the planner refuses this footstep plan" in r["reason"] and "too long" in r["reason"]
 
 
 @pytest.mark.slow
 def test_ci_slice_walks_its_cells_to_the_last_footstep(tmp_path):
-    """Two walked cells of the sweep, 4 footsteps each, two stacks at once (as `make gait-sweep`)."""
+    """Three cells of the sweep, 4 footsteps each, two stacks at once (as `make gait-sweep`)."""
     todo = [c for c in gs.cells() if c.name in gs.CI_CELLS]
     with ThreadPoolExecutor(max_workers=2) as pool:
         results = list(pool.map(lambda c: gs.run_cell(c, gs.CI_STEPS, seed=1, timeout_s=600), todo))
     by = {r["cell"]: r for r in results}
-    for name in ("L0.35_T0.80", "side0.20"):
+    for name in ("L0.35_T0.80", "side0.20", "turn0.40"):
         r = by[name]
         assert r["result"] == "completed", json.dumps(r, indent=1)
         assert r["steps_completed"] == r["steps_planned"] == gs.CI_STEPS
-    assert by["turn0.40"]["result"] == "refused"
     png = gs.write_png(results, tmp_path / "map.png")
     assert png.stat().st_size > 1000
-    assert "2 of 2 cells walked completed" in gs.table(results)
+    assert "3 of 3 cells walked completed" in gs.table(results)
