@@ -21,7 +21,7 @@ from services.common.state import RobotState
 from services.common.status import QP_OK
 from services.controller.config import load_config
 from services.controller.core import Controller
-from services.controller.qp import available_solvers
+from services.controller.qp import SOLVERS, available_solvers
 from services.controller.references import BalanceTarget
 
 STATES = Path("build/bench/controller_states.npz")
@@ -90,7 +90,7 @@ def run() -> dict:
     out: dict = {"states": len(states), "budget_us": BUDGET_US, "configs": {}}
     ref_taus = None
     for form in ("reduced", "full"):
-        for solver in ("daqp", "quadprog", "osqp", "proxsuite"):
+        for solver in SOLVERS:  # daqp first: the reference
             if solver not in available_solvers():
                 continue
             rows, taus, fails = replay(states, solver, form)

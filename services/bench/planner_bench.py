@@ -35,10 +35,10 @@ def config_of(name: str) -> PlannerConfig:
     """The planner configuration a footstep set is walked with (the scenarios' long-step options
     for long_steps and fast)."""
     if name in ("long_steps", "fast"):
-        from services.common.overrides import with_overrides
+        from services.common.overrides import merge
         from services.scenario.scenarios import LONG_STEP_PLANNER
 
-        return with_overrides(PlannerConfig(), LONG_STEP_PLANNER)
+        return merge(PlannerConfig(), LONG_STEP_PLANNER)
     return PlannerConfig()
 
 

@@ -22,9 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-
-class ConfigError(ValueError):
-    """A configuration file or override that does not fit ControllerConfig."""
+from services.common.overrides import ConfigError, merge
+from services.controller.qp import SOLVERS
 
 
 @dataclass(frozen=True)
@@ -139,7 +138,7 @@ class ContactConfig:
 class SolverConfig:
     """Solver settings (kept apart from task weights)."""
 
-    name: str = "daqp"  # daqp | quadprog | osqp | proxsuite
+    name: str = "daqp"  # a key of services.controller.qp.SOLVERS
     form: str = "reduced"  # reduced (tau eliminated) | full ([qdd, tau, F])
     eps_abs: float = 1e-9  # OSQP / proxsuite absolute tolerance
     eps_rel: float = 1e-9  # OSQP / proxsuite relative tolerance
@@ -166,7 +165,7 @@ class ControllerConfig:
 
     def replace(self, **sections: dict[str, Any]) -> ControllerConfig:
         """A copy with some fields of some sections replaced: cfg.replace(solver={"name": "osqp"})."""
-        return _merge(self, sections)
+        return merge(self, sections)
 
     def validate(self) -> ControllerConfig:
         for sec in (self.weights, self.gains, self.contact, self.solver):
@@ -174,8 +173,8 @@ class ControllerConfig:
                 val = getattr(sec, f.name)
                 if isinstance(val, float) and not val >= 0.0:
                     raise ConfigError(f"{type(sec).__name__}.{f.name} = {val}: must be a finite number >= 0")
-        if self.solver.name not in ("daqp", "quadprog", "osqp", "proxsuite"):
-            raise ConfigError(f"solver.name = {self.solver.name!r}: expected daqp|quadprog|osqp|proxsuite")
+        if self.solver.name not in SOLVERS:
+            raise ConfigError(f"solver.name = {self.solver.name!r}: expected one of {', '.join(SOLVERS)}")
         if self.solver.form not in ("reduced", "full"):
             raise ConfigError(f"solver.form = {self.solver.form!r}: expected reduced|full")
         if not 0.0 < self.dt <= 0.01:
@@ -183,43 +182,6 @@ class ControllerConfig:
         if not 0.0 <= self.gains.joint_limit_margin < 0.5:
             raise ConfigError("gains.joint_limit_margin must be in [0, 0.5)")
         return self
-
-
-def _coerce(cls_field: dataclasses.Field, value: Any, where: str) -> Any:
-    t = cls_field.type if isinstance(cls_field.type, str) else cls_field.type.__name__
-    if t == "float":
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
-        return float(value)
-    if t == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: expected an integer, got {value!r}")
-        return value
-    if t == "bool":
-        if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true/false, got {value!r}")
-        return value
-    if t == "str":
-        if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string, got {value!r}")
-        return value
-    raise ConfigError(f"{where}: cannot set a field of type {t}")
-
-
-def _merge(obj: Any, overrides: dict[str, Any], where: str = "config") -> Any:
-    if not isinstance(overrides, dict):
-        raise ConfigError(f"{where}: expected an object, got {overrides!r}")
-    fields = {f.name: f for f in dataclasses.fields(obj)}
-    changes = {}
-    for key, value in overrides.items():
-        if key not in fields:
-            raise ConfigError(f"{where}.{key}: unknown key (known: {', '.join(fields)})")
-        current = getattr(obj, key)
-        if dataclasses.is_dataclass(current):
-            changes[key] = _merge(current, value, f"{where}.{key}")
-        else:
-            changes[key] = _coerce(fields[key], value, f"{where}.{key}")
-    return dataclasses.replace(obj, **changes)
 
 
 def load_config(path: str | Path | None = None, **sections: dict[str, Any]) -> ControllerConfig:
@@ -230,7 +192,10 @@ def load_config(path: str | Path | None = None, **sections: dict[str, Any]) -> C
             data = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as e:
             raise ConfigError(f"controller config {path}: {e}") from e
-        cfg = _merge(cfg, data, str(path))
+        try:
+            cfg = merge(cfg, data)
+        except ConfigError as e:
+            raise ConfigError(f"controller config {path}: {e}") from None
     if sections:
-        cfg = _merge(cfg, sections)
+        cfg = merge(cfg, sections)
     return cfg.validate()

@@ -29,11 +29,13 @@ import time
 import numpy as np
 
 from services.common import lcm_util
+from services.common.overrides import ConfigError, deep_update, parse_sets
 from services.common.state import RobotState
 from services.common.status import PLAN_OK, QP_BAD_STATE
 from services.controller import watchdog as watchdog_mod
-from services.controller.config import load_config
+from services.controller.config import ControllerConfig, load_config
 from services.controller.core import Command, Controller, Status
+from services.controller.qp import SOLVERS
 from services.controller.references import BalanceTarget
 
 log = logging.getLogger("controller")
@@ -418,7 +420,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--lcm-url", default=None)
     ap.add_argument("--state", choices=["ground_truth", "estimated"], default="ground_truth")
     ap.add_argument("--config", default=None, help="JSON overrides of ControllerConfig")
-    ap.add_argument("--solver", default=None, choices=["daqp", "quadprog", "osqp", "proxsuite"])
+    ap.add_argument("--solver", default=None, choices=list(SOLVERS),
+                    help="QP back-end (the same as --set solver.name=NAME)")
     ap.add_argument("--form", default=None, choices=["reduced", "full"])
     ap.add_argument("--mode", choices=["balance", "walk"], default="walk")
     ap.add_argument("--sway-lateral-m", type=float, default=0.0, help="lateral sine amplitude [m]")
@@ -434,7 +437,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="wait for the plan computed from the start / touchdown tick before going on")
     ap.add_argument("--plan-wait-s", type=float, default=2.0, help="bound of that wait (wall clock) [s]")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                    help="override a ControllerConfig field, e.g. --set contact.toe_off_free_pitch=true")
+                    help="override a ControllerConfig field, VALUE as JSON, e.g. --set "
+                         "contact.toe_off_free_pitch=true (repeatable; services/common/overrides.py)")
     ap.add_argument("--realtime", action="store_true",
                     help="answer only the newest queued state (older ones are skipped and counted)")
     ap.add_argument("--state-timeout-s", type=float, default=0.0,
@@ -449,33 +453,24 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def parse_overrides(items) -> dict:
-    """SECTION.FIELD=VALUE strings -> nested overrides for load_config (VALUE is JSON or a string;
-    load_config checks names and types)."""
-    import json
-
-    out: dict = {}
-    for item in items:
-        key, sep, raw = item.partition("=")
-        section, dot, name = key.partition(".")
-        if not sep or not dot:
-            raise SystemExit(f"controller --set {item!r}: expected SECTION.FIELD=VALUE")
-        try:
-            value = json.loads(raw)
-        except json.JSONDecodeError:
-            value = raw
-        out.setdefault(section, {})[name] = value
-    return out
+def config_from_args(ap: argparse.ArgumentParser, args: argparse.Namespace) -> ControllerConfig:
+    """ControllerConfig: Table I defaults, then --config, then the --set items, then --solver /
+    --form (a bad name or value: ap.error naming it)."""
+    try:
+        sections = parse_sets(args.set)
+        solver = {k: v for k, v in (("name", args.solver), ("form", args.form)) if v is not None}
+        if solver:
+            sections = deep_update(sections, {"solver": solver})
+        return load_config(args.config, **sections)
+    except ConfigError as e:
+        ap.error(str(e))
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    ap = build_parser()
+    args = ap.parse_args(argv)
     lcm_util.setup_logging("controller", args.log_level)
-    solver = {k: v for k, v in (("name", args.solver), ("form", args.form)) if v is not None}
-    sections = parse_overrides(args.set)
-    if solver:
-        sections.setdefault("solver", {}).update(solver)
-    cfg = load_config(args.config, **sections)
+    cfg = config_from_args(ap, args)
     ctrl = Controller(cfg)
     lc = lcm_util.make_lcm(args.lcm_url)
     watchdog = None

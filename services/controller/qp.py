@@ -269,13 +269,14 @@ class ProxsuiteSolver(QpSolver):
                         int(self._qp.results.info.iter))
 
 
-SOLVERS = {"daqp": DaqpSolver, "quadprog": QuadprogSolver, "osqp": OsqpSolver, "proxsuite": ProxsuiteSolver}
-_MODULES = {"daqp": "daqp", "quadprog": "quadprog", "osqp": "osqp", "proxsuite": "proxsuite"}
+# The solver registry: every list of QP solver names (config check, command-line choices, bench)
+# comes from here. Each back-end's Python package has the solver's name.
+SOLVERS = {c.name: c for c in (DaqpSolver, QuadprogSolver, OsqpSolver, ProxsuiteSolver)}
 
 
 def available_solvers() -> list[str]:
     """Names of the back-ends whose Python package is importable."""
-    return [n for n, mod in _MODULES.items() if importlib.util.find_spec(mod) is not None]
+    return [n for n in SOLVERS if importlib.util.find_spec(n) is not None]
 
 
 def make_solver(name: str, eps_abs: float = 1e-9, eps_rel: float = 1e-9, max_iter: int = 20000,

@@ -76,7 +76,7 @@ import pinocchio as pin
 
 from services.common import atlas_model as am
 from services.common.constants import GRAVITY_MPS2
-from services.common.overrides import with_overrides
+from services.common.overrides import merge
 from services.common.pin_model import load_model, sole_frame_ids
 from services.common.state import NQ, NUM_JOINTS, NV, RobotState
 from services.common.status import SERVICE_DEGRADED, SERVICE_ERROR, SERVICE_OK
@@ -150,8 +150,8 @@ class EstimatorConfig:
 def estimator_config(**overrides) -> EstimatorConfig:
     """EstimatorConfig from keyword overrides, where the sub-configs (attitude, base, contact) may be
     given as dicts of their fields: estimator_config(anchor_at_cop=True, base={"sigma_p": 0.001}).
-    Unknown fields raise TypeError naming them."""
-    return with_overrides(EstimatorConfig(), overrides)
+    Unknown fields and wrong types raise ConfigError naming them (services.common.overrides.merge)."""
+    return merge(EstimatorConfig(), overrides)
 
 
 @dataclass

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from services.common import lcm_util
+from services.common.overrides import merge, parse_sets
 from services.common.state import NQ, NV, RobotState
 from services.common.status import SERVICE_DEGRADED, SERVICE_OK
 from services.estimator.core import Estimator, EstimatorConfig, SensorSample
@@ -198,11 +199,16 @@ def make_parser() -> argparse.ArgumentParser:
                     help="publish ESTIMATOR_STATUS on the first and then every N-th tick, and on every tick "
                     "that is not ok (default 10: encoding the status costs ~60 us, a third of a tick's "
                     "estimator time; its compute_us is then a 1-in-N sample)")
+    ap.add_argument("--set", action="append", default=[], metavar="[SECTION.]FIELD=VALUE",
+                    help="override an EstimatorConfig field, VALUE as JSON, e.g. --set anchor_at_cop=true or "
+                         "--set base.sigma_p=0.001 (repeatable, applied after the options above; "
+                         "services/common/overrides.py)")
     return ap
 
 
 def config_from_args(ap: argparse.ArgumentParser, args: argparse.Namespace) -> EstimatorConfig:
-    """The EstimatorConfig the command-line options ask for (bad values: ap.error)."""
+    """The EstimatorConfig the command-line options ask for: the flags above, then the --set
+    items (bad names or values: ap.error)."""
     config = EstimatorConfig(initial_x=args.initial_x, initial_y=args.initial_y)
     if args.anchor_at_cop:
         config = replace(config, anchor_at_cop=True)
@@ -212,7 +218,10 @@ def config_from_args(ap: argparse.ArgumentParser, args: argparse.Namespace) -> E
         config = replace(config, base=replace(config.base, sigma_p=args.kin_position_std))
     if args.joint_velocity_cutoff_hz is not None:
         config = replace(config, joint_velocity_cutoff_hz=args.joint_velocity_cutoff_hz)
-    return config
+    try:
+        return merge(config, parse_sets(args.set))
+    except ValueError as e:  # ConfigError, or EstimatorConfig's own checks
+        ap.error(str(e))
 
 
 def main(argv=None) -> int:

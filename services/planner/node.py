@@ -3,7 +3,11 @@
     python -m services.planner [--lcm-url URL] [--state ground_truth|estimated] [--lockstep]
                                [--touchdown-source auto|controller|schedule] [--mass KG]
                                [--com-height M] [--swing-clearance M]
-                               [--swing-height-profile apex|chord]
+                               [--swing-height-profile apex|chord] [--set [SECTION.]FIELD=VALUE ...]
+
+* Config: PlannerConfig with the model's total mass; --mass, --com-height, --swing-clearance and
+  --swing-height-profile set mass_kg, com_height_m, swing_clearance_m and swing_height_profile;
+  `--set` any field (services/common/overrides.py), applied last.
 
 * State: `--state ground_truth` reads ATLAS_GROUND_TRUTH (p_world_com, v_world_com, p_world_foot,
   quat_world_foot); `--state estimated` reads ATLAS_STATE and computes the COM and sole poses with
@@ -36,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.common import lcm_util
-from services.common.overrides import with_overrides
+from services.common.overrides import merge, parse_sets
 from services.common.status import (
     PLAN_INVALID_FOOTSTEPS,
     PLAN_OK,
@@ -579,40 +583,6 @@ def nominal_com_height() -> float:
     return float(st.X[2] - st.p_world_foot[:, 2].mean())
 
 
-def parse_overrides(items) -> dict:
-    """FIELD=VALUE strings -> {field: value} for PlannerConfig's fields, or SECTION.FIELD=VALUE ->
-    {section: {field: value}} for its nested weights / solver / limits; VALUE is JSON (5, 0.8,
-    true, null) or else a plain string. Unknown fields raise SystemExit. Apply with
-    `services.common.overrides.with_overrides`."""
-    import dataclasses
-    import json
-
-    top = {f.name: f for f in dataclasses.fields(PlannerConfig)}
-    nested = {"weights", "solver", "limits"}
-    out: dict = {}
-    for item in items:
-        key, sep, raw = item.partition("=")
-        section, dot, field_name = key.partition(".")
-        if dot and section in nested:
-            sub = {f.name for f in dataclasses.fields(type(getattr(PlannerConfig(), section)))}
-            ok = field_name in sub
-        else:
-            ok = not dot and key in top and key not in nested
-        if not sep or not ok:
-            raise SystemExit(f"planner --set {item!r}: expected FIELD=VALUE (FIELD one of "
-                             f"{sorted(set(top) - nested)}) or SECTION.FIELD=VALUE (SECTION one of "
-                             f"{sorted(nested)})")
-        try:
-            value = json.loads(raw)
-        except json.JSONDecodeError:
-            value = raw
-        if dot:
-            out.setdefault(section, {})[field_name] = value
-        else:
-            out[key] = value
-    return out
-
-
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m services.planner",
                                  description="DDP COM planner service (paper Section II)")
@@ -640,8 +610,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="swing-foot height: apex above the higher foothold, or along the chord between the"
         " footholds plus a bump (ramps) (default: PlannerConfig.swing_height_profile)",
     )
-    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                    help="override a PlannerConfig field, e.g. --set horizon_steps=5 (repeatable)")
+    ap.add_argument("--set", action="append", default=[], metavar="[SECTION.]FIELD=VALUE",
+                    help="override a PlannerConfig field, VALUE as JSON, e.g. --set horizon_steps=5 or "
+                         "--set weights.r_cop=2000 (repeatable, applied after the options above; "
+                         "services/common/overrides.py)")
     ap.add_argument("--duration", type=float, default=None, help="stop after this wall time [s]")
     ap.add_argument("--checkpoint", default=os.environ.get("ATLAS_PLANNER_CHECKPOINT"), metavar="PATH",
                     help="keep the walk's progress here; started again, resume from it (default "
@@ -653,27 +625,33 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    from services.common.lcm_util import make_lcm, resolve_url, setup_logging
-
-    setup_logging("planner", args.log_level)
-    kw = {}
-    if args.mass is not None:
-        kw["mass_kg"] = args.mass
-    else:
+def config_from_args(ap: argparse.ArgumentParser, args: argparse.Namespace) -> PlannerConfig:
+    """PlannerConfig: the model's total mass, then --mass / --com-height / --swing-clearance /
+    --swing-height-profile (aliases of mass_kg, com_height_m, swing_clearance_m,
+    swing_height_profile), then the --set items (a bad name or value: ap.error naming it)."""
+    aliases = {"mass_kg": args.mass, "com_height_m": args.com_height,
+               "swing_clearance_m": args.swing_clearance, "swing_height_profile": args.swing_height_profile}
+    kw = {k: v for k, v in aliases.items() if v is not None}
+    if args.mass is None:
         try:
             from services.common.atlas_model import total_mass
 
             kw["mass_kg"] = total_mass()
         except Exception:
             pass
-    if args.com_height is not None:
-        kw["com_height_m"] = args.com_height
-    if args.swing_clearance is not None:
-        kw["swing_clearance_m"] = args.swing_clearance
-    if args.swing_height_profile is not None:
-        kw["swing_height_profile"] = args.swing_height_profile
+    try:
+        return merge(PlannerConfig(**kw), parse_sets(args.set))
+    except ValueError as e:  # ConfigError, or PlannerConfig's own checks
+        ap.error(str(e))
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    from services.common.lcm_util import make_lcm, resolve_url, setup_logging
+
+    setup_logging("planner", args.log_level)
+    config = config_from_args(ap, args)
     lc = make_lcm(args.lcm_url)
     batched = args.batch_ms > 0 and resolve_url(args.lcm_url).startswith("udpm://")
     if batched:  # the 1 kHz state and controller status: 2000 wake-ups a second otherwise
@@ -682,7 +660,7 @@ def main(argv=None) -> int:
         lc = BatchedLcm(lc, args.lcm_url, args.batch_ms)
     node = PlannerNode(
         lc,
-        Planner(with_overrides(PlannerConfig(**kw), parse_overrides(args.set))),
+        Planner(config),
         NodeOptions(args.state, args.lockstep, args.touchdown_source, args.checkpoint),
     )
     state_ch = lcm_util.GROUND_TRUTH if args.state == "ground_truth" else lcm_util.STATE

@@ -195,21 +195,19 @@ def plot(res: WalkResult, path: str) -> None:
 
 def _overrides(args, extra: dict) -> dict:
     """Apply --controller-set / --planner-set on top of the configs chosen so far, parsed as the
-    controller and planner services parse their --set options."""
+    services parse their --set options (services/common/overrides.py)."""
 
-    from services.common.overrides import with_overrides
-    from services.controller.config import ControllerConfig, _merge
-    from services.controller.node import parse_overrides as controller_overrides
+    from services.common.overrides import merge, parse_sets
+    from services.controller.config import ControllerConfig
     from services.planner.config import PlannerConfig
-    from services.planner.node import parse_overrides as planner_overrides
 
     out = {}
     if args.controller_set:
         base = extra.get("controller_config") or ControllerConfig()
-        out["controller_config"] = _merge(base, controller_overrides(args.controller_set)).validate()
+        out["controller_config"] = merge(base, parse_sets(args.controller_set, "--controller-set")).validate()
     if args.planner_set:
         pc = extra.get("planner_config") or PlannerConfig(mass_kg=atlas_model.total_mass())
-        out["planner_config"] = with_overrides(pc, planner_overrides(args.planner_set))
+        out["planner_config"] = merge(pc, parse_sets(args.planner_set, "--planner-set"))
     return out
 
 
@@ -253,9 +251,9 @@ def main(argv=None) -> int:
                          " scenarios (scenarios.LONG_STEP_*); implies --heel-toe")
     ap.add_argument("--controller-set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                     help="controller config override (value as JSON), e.g. weights.w_joint_limit=0.3")
-    ap.add_argument("--estimator-set", action="append", default=[], metavar="FIELD=VALUE",
+    ap.add_argument("--estimator-set", action="append", default=[], metavar="[SECTION.]FIELD=VALUE",
                     help="estimator config override (value as JSON), e.g. anchor_at_cop=true")
-    ap.add_argument("--planner-set", action="append", default=[], metavar="FIELD=VALUE",
+    ap.add_argument("--planner-set", action="append", default=[], metavar="[SECTION.]FIELD=VALUE",
                     help="planner config override (value as JSON), e.g. swing_clearance_m=0.12")
     args = ap.parse_args(argv)
     import pinocchio as pin
@@ -296,11 +294,10 @@ def main(argv=None) -> int:
     if args.controller_set or args.planner_set:
         extra.update(_overrides(args, extra))
     if args.estimator_set:
-        import json
+        from services.common.overrides import deep_update, parse_sets
 
-        extra["estimator_overrides"] = {**extra.get("estimator_overrides", {}),
-                                        **{k: json.loads(v) for k, _, v in
-                                           (item.partition("=") for item in args.estimator_set)}}
+        extra["estimator_overrides"] = deep_update(extra.get("estimator_overrides", {}),
+                                                   parse_sets(args.estimator_set, "--estimator-set"))
     if args.double_support is None:
         args.double_support = 0.15
     res = run_walk(steps, args.period, args.double_support, args.heel_toe, args.terrain, opts, args.duration,

@@ -6,6 +6,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from services.common import atlas_model, lcm_util
+from services.common.overrides import deep_update, parse_sets, set_args
 from services.common.terrain import make_terrain
 from services.footsteps import astar
 from services.footsteps.core import FootstepError, backward, curved, sideways, straight, to_lcm, turn_in_place
@@ -36,32 +37,73 @@ def _stand_pd(args) -> Scenario:
         description="joint-PD stand on ground truth: the sim + stand_pd plumbing check",
         duration_s=args.duration or 5.0,
         terrain=args.terrain or "flat",
-        services=[ProcSpec("stand_pd", ["services.stand_pd", "--state", "ground_truth"])],
+        services=[service("stand_pd", {"state": "ground_truth"})],
     )
 
 
-def _state_services(args, estimator_args: tuple = ()) -> tuple[str, list[ProcSpec]]:
+def service(name: str, options: dict | None = None, config: dict | None = None) -> ProcSpec:
+    """The one place a scenario's service options and config overrides become its command line:
+    options {"state": "estimated", "lockstep": True} -> --state estimated --lockstep (True: the bare
+    flag, False / None: left out); config {"contact": {"mu": 0.5}} -> --set contact.mu=0.5
+    (services.common.overrides)."""
+    argv = [f"services.{name}"]
+    for key, value in (options or {}).items():
+        flag = "--" + key.replace("_", "-")
+        if value is True:
+            argv.append(flag)
+        elif value is not None and value is not False:
+            argv += [flag, str(value)]
+    return ProcSpec(name, argv + set_args(config or {}))
+
+
+def _checked_config(args, name: str, base: dict) -> dict:
+    """`base` (the scenario's overrides of service `name`'s config) with the command line's
+    --NAME-set items on top, checked against the config class now: a bad field stops the command
+    before any process starts."""
+    option = f"--{name}-set"
+    try:
+        config = deep_update(base, parse_sets(getattr(args, f"{name}_set", None) or (), option))
+        if config and name == "controller":
+            from services.controller.config import load_config
+
+            load_config(**config)
+        elif config and name == "planner":
+            from services.common.overrides import merge
+            from services.planner.config import PlannerConfig
+
+            merge(PlannerConfig(), config)
+        elif config and name == "estimator":
+            from services.estimator.core import estimator_config
+
+            estimator_config(**config)
+    except ValueError as e:
+        raise ScenarioError(f"{name} config: {e}") from None
+    return config
+
+
+def _state_services(args, estimator: dict | None = None) -> tuple[str, list[ProcSpec]]:
     """The state source of the controller/planner and the estimator process it needs."""
     source = args.state or "estimated"
-    extra = [ProcSpec("estimator", ["services.estimator", *estimator_args])] if source == "estimated" else []
-    return source, extra
+    if source != "estimated":
+        return source, []
+    return source, [service("estimator", config=_checked_config(args, "estimator", estimator or {}))]
 
 
 STATE_TIMEOUT_S = 0.25  # the controller's link watchdog (docs/FAULTS.md) [s of wall clock, lockstep]
 
 
-def _controller(args, source: str, *extra: str) -> ProcSpec:
-    argv = ["services.controller", "--state", source, "--state-timeout-s", str(STATE_TIMEOUT_S), *extra]
-    if args.realtime:
-        argv.append("--realtime")
+def _controller(args, source: str, options: dict, config: dict | None = None) -> ProcSpec:
+    """The controller with the scenario's options and config; the command line's --controller-set
+    and --solver on top (they win)."""
+    config = _checked_config(args, "controller", config or {})
     if args.solver:
-        argv += ["--solver", args.solver]
-    for item in getattr(args, "controller_set", None) or ():
-        argv += ["--set", item]  # after the scenario's own --set: the command line wins
-    return ProcSpec("controller", argv)
+        config = deep_update(config, {"solver": {"name": args.solver}})
+    return service("controller", {"state": source, "state_timeout_s": STATE_TIMEOUT_S, **options,
+                                  "realtime": bool(args.realtime)}, config)
 
 
-def _balance(description: str, default_duration: float, *controller_args: str):
+def _balance(description: str, default_duration: float, **options):
+    """A QP balance scenario; `options`: the controller's balance-target options (sway_hz=0.5, ...)."""
     def build(args) -> Scenario:
         source, est = _state_services(args)
         return Scenario(
@@ -69,7 +111,7 @@ def _balance(description: str, default_duration: float, *controller_args: str):
             duration_s=args.duration or default_duration,
             terrain=args.terrain or "flat",
             state_source=source,
-            services=est + [_controller(args, source, "--mode", "balance", *controller_args)],
+            services=est + [_controller(args, source, {"mode": "balance", **options})],
         )
 
     return build
@@ -163,9 +205,9 @@ class WalkDefaults:
     final_advance: float = 0.0  # flat straight walks: the last footstep this far ahead of the other [m]
     first_step: float | None = None  # flat straight walks: the first footstep's advance (None: half a step)
     astar: dict = field(default_factory=dict)  # AStarConfig overrides
-    planner_args: tuple = ()  # extra planner options
-    controller_args: tuple = ()  # extra controller options
-    estimator_args: tuple = ()  # extra estimator options (with --state estimated)
+    planner: dict = field(default_factory=dict)  # PlannerConfig overrides
+    controller: dict = field(default_factory=dict)  # ControllerConfig overrides
+    estimator: dict = field(default_factory=dict)  # EstimatorConfig overrides (with --state estimated)
 
 
 def _terrain_opts(args, name: str, d: WalkDefaults | None = None) -> dict:
@@ -191,7 +233,7 @@ def _terrain_sim_args(name: str, opts: dict) -> list[str]:
 
 def _walk(description: str, d: WalkDefaults):
     def build(args) -> Scenario:
-        source, est = _state_services(args, d.estimator_args)
+        source, est = _state_services(args, d.estimator)
         terrain_name = args.terrain or d.terrain
         opts = _terrain_opts(args, terrain_name, d)
         n = args.steps or d.steps
@@ -240,18 +282,18 @@ def _walk(description: str, d: WalkDefaults):
             sim_args += ["--push", f"{t_push:.3f}:0,{fy},0:{dur}"]
         # lockstep: the planner solves in its handler and the controller waits for each replan
         # (deterministic); realtime: the planner's worker thread, the controller uses the newest plan
-        lock = [] if args.realtime else ["--lockstep"]
-        lock_plan = [] if args.realtime else ["--lockstep-plan"]
-        planner = ProcSpec("planner", ["services.planner", "--state", source, *lock,
-                                       "--touchdown-source", "controller", *d.planner_args])  # fmt: skip
+        lockstep = not args.realtime
+        planner = service("planner", {"state": source, "lockstep": lockstep,
+                                      "touchdown_source": "controller"},
+                          _checked_config(args, "planner", d.planner))
         return Scenario(
             description=f"{description}: {len(steps)} footsteps, period {period} s",
             duration_s=duration,
             terrain=terrain_name,
             state_source=source,
             sim_args=sim_args,
-            services=est + [planner, _controller(args, source, "--mode", "walk", *lock_plan,
-                                                 *d.controller_args)],
+            services=est + [planner, _controller(args, source, {"mode": "walk", "lockstep_plan": lockstep},
+                                                 d.controller)],
             on_started=footstep_publisher(msg),
         )
 
@@ -329,8 +371,7 @@ def _default_goal(name: str, opts: dict) -> float:
 # the legs' kinematics halved the offline drift (-6 -> -3 mm over 12 footsteps); its closed-loop
 # batch (2 of 10) ran with the CoP anchor off by mistake (inproc's --estimator-set then replaced
 # the long-step estimator options; it now adds to them), so it is not measured.
-STAIRS_PLANNER_ARGS = ("--swing-clearance", "0.07", "--set", "swing_apex_fraction=0.35",
-                       "--set", "swing_descent_fraction=0.6")
+STAIRS_PLANNER = {"swing_clearance_m": 0.07, "swing_apex_fraction": 0.35, "swing_descent_fraction": 0.6}
 LONG_STEP_PLANNER = {"com_height_m": 0.82, "com_height_double_support_m": 0.74, "horizon_steps": 5,
                      "swing_apex_fraction": 0.5, "swing_descent_fraction": 0.8, "swing_clearance_m": 0.15,
                      "heel_strike_pitch_rad": 0.2, "heel_toe_cop_reference": True,
@@ -342,14 +383,12 @@ LONG_STEP_CONTROLLER = {"contact": {"toe_off_free_pitch": True, "toe_support_len
                                   "kd_angular_momentum": 0.5},
                         "weights": {"w_joint_limit": 0.1}}
 LONG_STEP_DOUBLE_SUPPORT_S = 0.10
-# EstimatorConfig overrides (the in-process harness) and the estimator node's flags for them
+# EstimatorConfig overrides
 # The kinematic position measurement at 1 mm std, not 5 mm: the filter's position lagged the anchored
 # kinematics through the stride's bounce and each new anchor inherited the lag, so the height estimate
 # drifted down ~0.5 mm a footstep (offline replay of a 12-footstep fast walk: -6.1 -> -1.6 mm; in
 # process, 20 footsteps at 0.8 m x 0.7 s on estimated state: 6 -> 10 of 10 seeds complete)
 LONG_STEP_ESTIMATOR = {"anchor_at_cop": True, "base": {"sigma_p": 0.001}}
-LONG_STEP_ESTIMATOR_ARGS = (("--anchor-at-cop",) if LONG_STEP_ESTIMATOR["anchor_at_cop"] else ()) + (
-    "--kin-position-std", str(LONG_STEP_ESTIMATOR["base"]["sigma_p"]))
 LONG_STEP_FINAL_ADVANCE_M = 0.3
 # fast: the first footstep a full 0.8 m ahead too (every step of the walk is 0.8 m). The report's
 # average speed is the pelvis's displacement over the time from the first lift-off to the last
@@ -362,47 +401,25 @@ FAST_FIRST_STEP_M = 0.8
 FAST_STEPS = 16
 
 
-def _set_args(overrides: dict, prefix: str = "") -> tuple:
-    """{"a": 1, "s": {"b": true}} -> ("--set", "a=1", "--set", "s.b=true") (values as JSON)."""
-    import json
-
-    out = []
-    for k, v in overrides.items():
-        if isinstance(v, dict):
-            out += _set_args(v, f"{prefix}{k}.")
-        else:
-            out += ["--set", f"{prefix}{k}={json.dumps(v)}"]
-    return tuple(out)
-
-
 SCENARIOS: dict[str, Callable] = {
     "run-sim": None,  # set below: the default walk of `make run-sim`
     "stand_pd": _stand_pd,
     "stand": _balance("QP balance standing still (add --push T:FX,FY,FZ:DUR to disturb it)", 10.0),
-    "sway": _balance(
-        "QP balance: COM follows a 5 cm lateral and a 3 cm vertical sine at 0.5 Hz",
-        8.0,
-        "--sway-lateral-m",
-        "0.05",
-        "--sway-vertical-m",
-        "0.03",
-        "--sway-hz",
-        "0.5",
-    ),  # fmt: skip
+    "sway": _balance("QP balance: COM follows a 5 cm lateral and a 3 cm vertical sine at 0.5 Hz", 8.0,
+                     sway_lateral_m=0.05, sway_vertical_m=0.03, sway_hz=0.5),
     "flat": _walk("flat ground, 0.45 m steps", WalkDefaults()),
     "long_steps": _walk(
         "flat ground, 0.8 m steps with heel-strike and toe push-off",
         WalkDefaults(step_length=0.8, heel_toe=True, double_support=LONG_STEP_DOUBLE_SUPPORT_S,
-                     planner_args=_set_args(LONG_STEP_PLANNER),
-                     controller_args=_set_args(LONG_STEP_CONTROLLER),
-                     estimator_args=LONG_STEP_ESTIMATOR_ARGS, final_advance=LONG_STEP_FINAL_ADVANCE_M),
+                     planner=LONG_STEP_PLANNER, controller=LONG_STEP_CONTROLLER,
+                     estimator=LONG_STEP_ESTIMATOR, final_advance=LONG_STEP_FINAL_ADVANCE_M),
     ),
     "fast": _walk(
         "flat ground, 0.8 m steps at 0.7 s (1.14 m/s)",
         WalkDefaults(steps=FAST_STEPS, step_length=0.8, period=0.7, heel_toe=True,
-                     double_support=LONG_STEP_DOUBLE_SUPPORT_S, planner_args=_set_args(LONG_STEP_PLANNER),
-                     controller_args=_set_args(LONG_STEP_CONTROLLER),
-                     estimator_args=LONG_STEP_ESTIMATOR_ARGS, final_advance=LONG_STEP_FINAL_ADVANCE_M,
+                     double_support=LONG_STEP_DOUBLE_SUPPORT_S, planner=LONG_STEP_PLANNER,
+                     controller=LONG_STEP_CONTROLLER, estimator=LONG_STEP_ESTIMATOR,
+                     final_advance=LONG_STEP_FINAL_ADVANCE_M,
                      first_step=FAST_FIRST_STEP_M),
     ),
     "turn": _walk(
@@ -421,7 +438,7 @@ SCENARIOS: dict[str, Callable] = {
         WalkDefaults(
             terrain="slope",
             astar={"reach": 0.30},
-            planner_args=("--swing-height-profile", "chord", "--com-height", "0.72"),
+            planner={"swing_height_profile": "chord", "com_height_m": 0.72},
         ),
     ),
     # stairs: one foot per tread, so each swing rises 0.4 m; with the default 0.10 m apex above the
@@ -433,7 +450,7 @@ SCENARIOS: dict[str, Callable] = {
     # controller modelled the joint damping; measured in-process, seeds 1-3, both state sources, 7/7.
     "stairs": _walk(
         "climbing 0.2 m risers 0.4 m apart (A* footsteps)",
-        WalkDefaults(terrain="stairs", square_up=False, planner_args=STAIRS_PLANNER_ARGS),
+        WalkDefaults(terrain="stairs", square_up=False, planner=STAIRS_PLANNER),
     ),
     # rough: footholds clear of block edges (a long, flat patch: sole + 10 cm, 6 mm residual) and a
     # higher swing (0.15 m) so the heel clears higher blocks behind a lower target; measured in the
@@ -444,23 +461,18 @@ SCENARIOS: dict[str, Callable] = {
         WalkDefaults(
             terrain="rough",
             astar={"max_residual": 0.006, "sole_length": atlas_model.FOOT_SOLE.length + 0.10},
-            planner_args=("--swing-clearance", "0.15"),
+            planner={"swing_clearance_m": 0.15},
         ),
     ),
     "ci_walk": _walk(
         "CI-sized walk: flat steps, then up two 0.2 m risers one foot per tread (A* footsteps)",
         WalkDefaults(terrain="stairs", stair_count=2, goal_x=1.6, square_up=False,
-                     planner_args=STAIRS_PLANNER_ARGS),
+                     planner=STAIRS_PLANNER),
     ),
     "push": _walk("flat walk pushed sideways mid-stride", WalkDefaults(push_mid_stride=(4, 120.0, 0.1))),
     "one_foot": _balance(
-        "QP balance: shift the weight onto the left foot, lift the right 5 cm, hold 3 s, put it down",
-        9.0,
-        "--one-foot",
-        "left",
-        "--lift-height-m",
-        "0.05",
-    ),  # fmt: skip
+        "QP balance: shift the weight onto the left foot, lift the right 5 cm, hold 3 s, put it down", 9.0,
+        one_foot="left", lift_height_m=0.05),
 }
 
 SCENARIOS["run-sim"] = SCENARIOS["flat"]

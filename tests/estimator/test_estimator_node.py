@@ -159,22 +159,28 @@ def test_closed_loop_over_lcm_sim_estimator_stand_pd():
     assert gq[-1, 2] > 0.8  # still standing on the estimated state
 
 
-def test_long_step_estimator_flags_give_the_in_process_config():
-    """The estimator node's flags for the long-step scenarios (scenarios.LONG_STEP_ESTIMATOR_ARGS)
-    build the same EstimatorConfig as the in-process harness's dict (LONG_STEP_ESTIMATOR), so the
-    stack and the in-process batch measure the same estimator; a bad --kin-position-std is refused."""
+def test_long_step_estimator_options_give_the_in_process_config():
+    """The estimator node's --set items for the long-step scenarios (the registry's
+    LONG_STEP_ESTIMATOR dict as the scenario passes it) build the same EstimatorConfig as the
+    in-process harness, so the stack and the in-process batch measure the same estimator; the flag
+    aliases give it too; a bad --kin-position-std or an unknown field is refused."""
+    from services.common.overrides import ConfigError, set_args
     from services.estimator.core import estimator_config
     from services.estimator.node import config_from_args, make_parser
     from services.scenario import scenarios as sc
 
     ap = make_parser()
-    got = config_from_args(ap, ap.parse_args(list(sc.LONG_STEP_ESTIMATOR_ARGS)))
+    got = config_from_args(ap, ap.parse_args(set_args(sc.LONG_STEP_ESTIMATOR)))
     want = estimator_config(**sc.LONG_STEP_ESTIMATOR)
     assert got == want
     assert got.anchor_at_cop and got.base.sigma_p == 0.001
+    flags = ["--anchor-at-cop", "--kin-position-std", "0.001"]
+    assert config_from_args(ap, ap.parse_args(flags)) == want
     with pytest.raises(SystemExit):
         config_from_args(ap, ap.parse_args(["--kin-position-std", "0"]))
-    with pytest.raises(TypeError, match="sigma_q"):
+    with pytest.raises(SystemExit):
+        config_from_args(ap, ap.parse_args(["--set", "base.sigma_q=1"]))
+    with pytest.raises(ConfigError, match="sigma_q"):
         estimator_config(base={"sigma_q": 1.0})
 
 

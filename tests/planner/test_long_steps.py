@@ -1,18 +1,16 @@
 """The long-step options of the planner (II-E heel-strike / toe push-off, Section VI's COM arc) and the
---set overrides of the planner and controller nodes that the long_steps / fast scenarios use."""
+--set overrides (services/common/overrides.py) that the long_steps / fast scenarios use."""
 
 import numpy as np
 import pytest
 
 from services.common.constants import GRAVITY_MPS2
-from services.common.overrides import with_overrides
+from services.common.overrides import ConfigError, merge, parse_sets, set_args
 from services.common.status import SUPPORT_DOUBLE
-from services.controller.config import ConfigError, load_config
-from services.controller.node import parse_overrides as controller_overrides
+from services.controller.config import load_config
 from services.planner.config import CostWeights, PlannerConfig
 from services.planner.core import Planner
 from services.planner.demo import straight_walk
-from services.planner.node import parse_overrides as planner_overrides
 from services.scenario import scenarios
 
 
@@ -79,29 +77,30 @@ def test_invalid_swing_fractions_are_refused():
 
 
 def test_set_overrides():
-    got = planner_overrides(["horizon_steps=5", "heel_toe_cop_reference=true", "foot_pitch_source=terrain"])
+    got = parse_sets(["horizon_steps=5", "heel_toe_cop_reference=true", "foot_pitch_source=terrain"])
     assert got == {"horizon_steps": 5, "heel_toe_cop_reference": True, "foot_pitch_source": "terrain"}
-    with pytest.raises(SystemExit):
-        planner_overrides(["no_such_field=1"])
+    with pytest.raises(ConfigError, match="no_such_field.*known: mass_kg"):
+        merge(PlannerConfig(), parse_sets(["no_such_field=1"]))
     # nested sections: SECTION.FIELD=VALUE, applied over a config's own section values
-    got = planner_overrides(["weights.r_cop=2000", "solver.max_iterations=7", "com_height_m=0.8"])
+    got = parse_sets(["weights.r_cop=2000", "solver.max_iterations=7", "com_height_m=0.8"])
     assert got == {"weights": {"r_cop": 2000}, "solver": {"max_iterations": 7}, "com_height_m": 0.8}
     base = PlannerConfig(weights=CostWeights(q_z=5.0))
-    cfg = with_overrides(base, got)
+    cfg = merge(base, got)
     got = (cfg.weights.r_cop, cfg.weights.q_z, cfg.solver.max_iterations, cfg.com_height_m)
     assert got == (2000, 5.0, 7, 0.8)
-    for bad in (["weights.nope=1"], ["nope.r_cop=1"], ["weights=1"]):
-        with pytest.raises(SystemExit):
-            planner_overrides(bad)
-    cfg = load_config(**controller_overrides(["contact.toe_off_free_pitch=true",
-                                              "contact.toe_support_length_m=0.03"]))
+    assert isinstance(cfg.weights.r_cop, float)  # typed: an integer given for a float field
+    for bad in (["weights.nope=1"], ["nope.r_cop=1"], ["weights=1"], ["horizon_steps=1.5"]):
+        with pytest.raises(ConfigError):
+            merge(PlannerConfig(), parse_sets(bad))
+    cfg = load_config(**parse_sets(["contact.toe_off_free_pitch=true", "contact.toe_support_length_m=0.03"]))
     assert cfg.contact.toe_off_free_pitch and cfg.contact.toe_support_length_m == 0.03
     with pytest.raises(ConfigError):
-        load_config(**controller_overrides(["contact.nope=1"]))
+        load_config(**parse_sets(["contact.nope=1"]))
 
 
 def test_long_step_scenario_options_are_valid():
     PlannerConfig(**scenarios.LONG_STEP_PLANNER)
     load_config(**scenarios.LONG_STEP_CONTROLLER)
-    args = scenarios._set_args(scenarios.LONG_STEP_CONTROLLER)
-    assert args[:2] == ("--set", "contact.toe_off_free_pitch=true")
+    args = set_args(scenarios.LONG_STEP_CONTROLLER)
+    assert args[:2] == ["--set", "contact.toe_off_free_pitch=true"]
+    assert parse_sets(args[1::2]) == scenarios.LONG_STEP_CONTROLLER

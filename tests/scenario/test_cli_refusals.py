@@ -15,6 +15,10 @@ from services.scenario import cli
     (["flat", "--lan"], "--lan: packets would leave this host; set ATLAS_LCM_LAN=1"),
     (["flat", "--launch-prefix", "controller"], "expected SERVICE=COMMAND"),
     (["flat", "--launch-prefix", "viewer=ip netns exec b"], "this scenario runs no 'viewer'"),
+    (["flat", "--planner-set", "swing_clearance=0.1"], "swing_clearance: unknown field of PlannerConfig"),
+    (["flat", "--controller-set", "contact.mu=fast"], "contact.mu: expected a number, got 'fast'"),
+    (["long_steps", "--estimator-set", "base.nope=1"], "base.nope: unknown field of BaseKFConfig"),
+    (["stand", "--controller-set", "solver.name=cplex"], "solver.name = 'cplex': expected one of daqp"),
 ])
 def test_refused_up_front_with_the_reason(argv, reason, capsys, monkeypatch):
     monkeypatch.delenv("ATLAS_LCM_LAN", raising=False)
