@@ -91,3 +91,13 @@ def frame_id(name: str) -> int:
 def sole_frame_ids() -> tuple[int, int]:
     """(left, right) frame indices of l_sole, r_sole."""
     return frame_id(SOLE_FRAMES[0]), frame_id(SOLE_FRAMES[1])
+
+
+def nominal_sole_xy() -> tuple[tuple[float, float], tuple[float, float]]:
+    """(x, y) of the left and right sole centres in the nominal stance (nominal_configuration()):
+    where every walk's footsteps start."""
+    model = load_model()
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, am.nominal_configuration())
+    left, right = (tuple(data.oMf[f].translation[:2]) for f in sole_frame_ids())
+    return left, right

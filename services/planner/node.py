@@ -43,7 +43,6 @@ from services.common import lcm_util
 from services.common.overrides import merge, parse_sets
 from services.common.status import (
     PLAN_INVALID_FOOTSTEPS,
-    PLAN_OK,
     SERVICE_DEGRADED,
     SERVICE_ERROR,
     SERVICE_OK,
@@ -53,6 +52,7 @@ from services.common.walking_plan import WalkingPlan
 from services.monitor.core import FieldPeeker, peek_utime
 from services.planner.config import PlannerConfig
 from services.planner.core import ComFeetState, FootstepError, FootstepPlan, Planner, validate_footsteps
+from services.planner.session import PlanRequest, WalkSession
 
 log = logging.getLogger("planner")
 
@@ -113,24 +113,15 @@ class NodeOptions:
     checkpoint: str | None = None  # progress file: a restarted planner resumes the walk from it
 
 
-@dataclass
-class _Request:
-    fplan: FootstepPlan
-    next_step: int
-    state: ComFeetState
-    from_standing: bool
-    previous: WalkingPlan | None
-    replan_index: int
-
-
 class PlannerNode:
-    """The LCM shell around `Planner`: decode, call, encode."""
+    """The LCM shell around `Planner` and its `WalkSession` (the walk protocol): decode, call, encode."""
 
     def __init__(
         self, lc, planner: Planner | None = None, options: NodeOptions | None = None, state_adapter=None
     ):
         self.lc = lc
         self.planner = planner or Planner()
+        self.session = WalkSession(self.planner)
         self.opt = options or NodeOptions()
         if self.opt.state_source not in ("ground_truth", "estimated"):
             raise ValueError(f"--state {self.opt.state_source!r}: expected ground_truth or estimated")
@@ -146,12 +137,6 @@ class PlannerNode:
 
         self._peek_td_count = FieldPeeker(controller_status_t, "touchdown_count")
         self._peek_td_foot = FieldPeeker(controller_status_t, "touchdown_foot")
-        self.fplan: FootstepPlan | None = None  # footsteps being walked
-        self.pending: FootstepPlan | None = None  # a new plan waiting for a state / the next touchdown
-        self.next_step = 0  # index of the next footstep to take
-        self.last_good: WalkingPlan | None = None
-        self.last_plan_id: int | None = None
-        self.replan_index = 0
         self.controller_seen_utime: int | None = None
         self.controller_touchdowns: int | None = None  # CONTROLLER_STATUS.touchdown_count last seen
         self.last_status_utime = -(10**18)
@@ -184,7 +169,7 @@ class PlannerNode:
         self.controller_support: int | None = None
         self._lock = threading.Lock()
         self._results: queue.Queue[WalkingPlan] = queue.Queue()
-        self._slot: _Request | None = None
+        self._slot: PlanRequest | None = None
         self._wake = threading.Condition(self._lock)
         self._stop = False
         self._worker: threading.Thread | None = None
@@ -257,12 +242,8 @@ class PlannerNode:
         self.counters["states"] += 1
         if self._resume is not None:
             self._try_resume(utime)
-        if (
-            self.pending is not None
-            and utime >= self.pending.utime
-            and (self.last_good is None or self.last_good.is_finished(self.last_good.rel_time(utime)))
-        ):
-            self._start_plan(self.pending, from_standing=True)
+        if self.session.start_due(utime):
+            self._request(self.session.start(self.session.pending, self.state))
         elif self._use_schedule_touchdowns():
             self._schedule_touchdown(utime)
         if utime - self.last_status_utime >= STATUS_PERIOD_US:
@@ -280,42 +261,32 @@ class PlannerNode:
             self._refuse(None, f"FOOTSTEP_PLAN does not decode: {e}")
             return
         self._fplan_bytes[fplan.plan_id] = bytes(data)
-        if self.last_plan_id is not None and fplan.plan_id < self.last_plan_id:
-            self._refuse(fplan, f"out of order: plan_id {fplan.plan_id} < last accepted {self.last_plan_id}")
+        session = self.session
+        last_id = session.last_plan_id
+        if last_id is not None and fplan.plan_id < last_id:
+            self._refuse(fplan, f"out of order: plan_id {fplan.plan_id} < last accepted {last_id}")
             return
-        if self.last_plan_id is not None and fplan.plan_id == self.last_plan_id:
+        if last_id is not None and fplan.plan_id == last_id:
             log.info("FOOTSTEP_PLAN %d repeated: ignored", fplan.plan_id)
             return
-        walking = (
-            self.last_good is not None
-            and self.state is not None
-            and not self.last_good.is_finished(self.last_good.rel_time(self.state.utime))
-        )
-        if self.state is None or fplan.utime > self.state.utime:
+        state = self.state
+        if state is None or fplan.utime > state.utime:
             # planned at the first state at or after the plan's utime (its start time): in lockstep
             # the controller waits at that tick for this plan, so the answer is deterministic
-            self.pending = fplan
+            session.pending = fplan
             return
-        if walking:
+        if session.walking(state.utime):
             # applied at the next touchdown; checked now against the feet as they will be then
             try:
-                validate_footsteps(fplan, 0, self._feet_after_current_step(), self.planner.config)
+                feet = session.feet_after_current_step(state.utime)
+                validate_footsteps(fplan, 0, feet, self.planner.config)
             except FootstepError as e:
                 self._refuse(fplan, str(e))
                 return
-            self.last_plan_id = fplan.plan_id
-            self.pending = fplan
+            session.last_plan_id = fplan.plan_id
+            session.pending = fplan
             return
-        self._start_plan(fplan, from_standing=True)
-
-    def _feet_after_current_step(self) -> np.ndarray:
-        """Sole positions at the next double support of the plan in force (2, 3) [m]."""
-        plan = self.last_good
-        i = plan.phase_index(plan.rel_time(self.state.utime))
-        for ph in plan.phases[i:]:
-            if ph.swing_foot < 0:
-                return ph.p_world_foot_end
-        return plan.phases[-1].p_world_foot_end
+        self._request(session.start(fplan, state))
 
     def _on_controller_status(self, channel, data):
         try:  # three fields of a 1 kHz message: read in place, no full decode
@@ -345,24 +316,25 @@ class PlannerNode:
             return
         if foot >= 0:
             self._touchdown(int(foot))
-        elif last is not None and count == last + 1 and self.fplan is not None \
-                and self.next_step < len(self.fplan.steps):
+        elif last is not None and count == last + 1 and self.session.fplan is not None \
+                and self.session.next_step < len(self.session.fplan.steps):
             # The status of the touchdown tick itself was lost (a dropped datagram): the count says a
             # foot landed; it is the one the footsteps expect. Without this the lockstep controller
             # waits out its plan timeout and the run is no longer reproducible.
             self.counters["touchdowns_recovered"] += 1
             log.warning("touchdown %d seen only in touchdown_count: status message lost", count)
-            self._touchdown(self.fplan.steps[self.next_step].foot)
+            self._touchdown(self.session.fplan.steps[self.session.next_step].foot)
 
     # ---------------------------------------------------------------- checkpoint (restart)
     def _save_checkpoint(self) -> None:
         """The walk's progress (footsteps, the next one, the controller's touchdown count then, and when
         the plan in force ends) into the checkpoint file, so that a restarted planner can resume."""
-        if not self.opt.checkpoint or self.fplan is None or self.fplan.plan_id not in self._fplan_bytes:
+        s = self.session
+        if not self.opt.checkpoint or s.fplan is None or s.fplan.plan_id not in self._fplan_bytes:
             return
-        plan = self.last_good
+        plan = s.last_good
         end = None if plan is None or not plan.phases else plan.t0_utime + int(plan.phases[-1].t_end_s * 1e6)
-        save_checkpoint(self.opt.checkpoint, self._fplan_bytes[self.fplan.plan_id], self.next_step,
+        save_checkpoint(self.opt.checkpoint, self._fplan_bytes[s.fplan.plan_id], s.next_step,
                         self.controller_touchdowns or 0, end)
 
     def _try_resume(self, utime: int) -> None:
@@ -385,8 +357,7 @@ class PlannerNode:
         self.counters["resumed_from_checkpoint"] += 1
         log.info("resuming footstep plan %d from footstep %d of %d", fplan.plan_id, n, len(fplan.steps))
         self._fplan_bytes[fplan.plan_id] = r["bytes"]
-        self.last_plan_id = fplan.plan_id
-        self._request(_Request(fplan, n, state, True, None, self._next_index()))
+        self._request(self.session.resume(fplan, n, state))
 
     # ---------------------------------------------------------------- walking logic
     def _use_schedule_touchdowns(self) -> bool:
@@ -402,52 +373,31 @@ class PlannerNode:
 
     def _schedule_touchdown(self, utime: int) -> None:
         """Without a controller, the plan's schedule says when the swing foot lands."""
-        plan = self.last_good
-        if plan is None or self.fplan is None or self.next_step >= len(self.fplan.steps):
+        s = self.session
+        plan = s.last_good
+        if plan is None or s.fplan is None or s.next_step >= len(s.fplan.steps):
             return
-        ends = [p.t_end_s for p in plan.phases if p.swing_foot >= 0 and p.step_index == self.next_step]
+        ends = [p.t_end_s for p in plan.phases if p.swing_foot >= 0 and p.step_index == s.next_step]
         if ends and plan.rel_time(utime) >= max(ends) - 1e-9:
-            self._touchdown(self.fplan.steps[self.next_step].foot)
+            self._touchdown(s.fplan.steps[s.next_step].foot)
 
     def _touchdown(self, foot: int) -> None:
-        if self.fplan is None or self.state is None:
+        if self.session.fplan is None or self.state is None:
             return
-        if self.next_step >= len(self.fplan.steps) or self.fplan.steps[self.next_step].foot != foot:
+        taken, req = self.session.touchdown(foot, self.state)
+        if not taken:
             self.counters["touchdowns_ignored"] += 1
             return
         self.counters["touchdowns"] += 1
-        self.next_step += 1
         self._save_checkpoint()
-        if self.pending is not None:
-            fplan, self.pending = self.pending, None
-            self._start_plan(fplan, from_standing=False)
-            return
-        self._request(
-            _Request(self.fplan, self.next_step, self.state, False, self.last_good, self._next_index())
-        )
-
-    def _start_plan(self, fplan: FootstepPlan, from_standing: bool) -> None:
-        """Adopt a new footstep plan (if valid: validation happens in the solve, and a refused plan
-        leaves the previous footsteps in force)."""
-        self.pending = None
-        self.last_plan_id = fplan.plan_id
-        self._request(_Request(fplan, 0, self.state, from_standing, self.last_good, self._next_index()))
-
-    def _next_index(self) -> int:
-        self.replan_index += 1
-        return self.replan_index
+        if req is not None:
+            self._request(req)
 
     # ---------------------------------------------------------------- solving
-    def _solve(self, req: _Request) -> WalkingPlan:
-        res = self.planner.plan(
-            req.fplan, req.next_step, req.state, req.from_standing, req.previous, req.replan_index
-        )
-        res.plan._request = req  # carried to the publisher (not serialised)
-        return res.plan
-
-    def _request(self, req: _Request) -> None:
+    def _request(self, req: PlanRequest) -> None:
+        """Solve `req`: in the handler (lockstep) or on the worker thread (the newest request wins)."""
         if self.opt.lockstep:
-            self._accept(self._solve(req))
+            self._accept(self.session.solve(req))
             return
         with self._wake:
             if self._slot is not None:
@@ -464,7 +414,7 @@ class PlannerNode:
                     return
                 req, self._slot = self._slot, None
             try:
-                plan = self._solve(req)
+                plan = self.session.solve(req)
             except Exception as e:  # never let the worker die
                 log.exception("planner crashed")
                 plan = self.planner.refuse(
@@ -483,13 +433,7 @@ class PlannerNode:
             self._accept(plan)
 
     def _accept(self, plan: WalkingPlan) -> None:
-        req = getattr(plan, "_request", None)
-        if plan.status == PLAN_OK:
-            if req is not None:
-                if req.fplan is not self.fplan:
-                    self.fplan = req.fplan
-                    self.next_step = req.next_step
-            self.last_good = plan
+        if self.session.accept(plan):
             self.status_message = plan.status_reason
             self._save_checkpoint()
         else:
@@ -502,7 +446,7 @@ class PlannerNode:
 
     def _refuse(self, fplan: FootstepPlan | None, reason: str) -> None:
         utime = self._raw_utime if self._raw_utime is not None else 0
-        plan = self.planner.refuse(fplan, utime, reason, PLAN_INVALID_FOOTSTEPS, self._next_index())
+        plan = self.planner.refuse(fplan, utime, reason, PLAN_INVALID_FOOTSTEPS, self.session.next_index())
         self._accept(plan)
 
     # ---------------------------------------------------------------- publishing
@@ -515,7 +459,7 @@ class PlannerNode:
         from services.common.lcm_util import status_msg
 
         level = SERVICE_OK if not self.status_message else (
-            SERVICE_DEGRADED if self.last_good is not None else SERVICE_ERROR)
+            SERVICE_DEGRADED if self.session.last_good is not None else SERVICE_ERROR)
         if self.counters["plans_refused"] == 0 and self.counters["solver_failures"] == 0:
             level = SERVICE_OK
         msg = status_msg(

@@ -1,8 +1,10 @@
 """In-process lockstep walk: AtlasSim + QP controller core + DDP planner core in ONE process.
 
 A development and test harness (no LCM): the same cores as the services, called in the order the
-lockstep protocol of docs/CONTRACTS.md gives them, so a walk can be debugged, profiled and plotted
-quickly. The scenario command runs the real multi-process stack; this is its fast twin.
+lockstep protocol of docs/CONTRACTS.md gives them (the planner's WalkSession, as in the planner
+node), so a walk can be debugged, profiled and plotted quickly. The scenario command runs the real
+multi-process stack; this is its fast twin. `run_walk` takes an `InprocWalk`; the configs are
+overrides as the scenario registry holds them, `--planner-set` etc. on the command line.
 
     python -m services.scenario.inproc --steps 4 --step-length 0.4 [--terrain stairs] [--png out.png]
 """
@@ -16,8 +18,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.common import atlas_model
+from services.common.overrides import ConfigError, deep_update, parse_sets
 from services.common.state import RobotState
-from services.common.status import PLAN_OK, QP_OK
+from services.common.status import QP_OK
 
 
 @dataclass
@@ -41,63 +44,79 @@ class WalkResult:
     est_vel_err: list = field(default_factory=list)  # estimated - true pelvis velocity (v[:3]) [m/s]
 
 
-def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain="flat", terrain_opts=None,
-             duration_s=None, start_s=0.5, seed=0, noise=False, pushes=(), controller_config=None,
-             progress=False, stop_on_fall=True, com_height_m=None, planner_config=None,
-             cop_offset_x_m=None, record=None, torso_pitch=0.0, state_source="ground_truth",
-             swing_height_profile=None, estimator_overrides=None,
-             command_delay_ticks=0) -> WalkResult:  # fmt: skip
-    """record: optional callable record(sensors, ground_truth) called once per tick with the sim's
+@dataclass
+class InprocWalk:
+    """One in-process walk: footsteps and their timing, the world, and the configs as overrides in
+    the form the scenario registry holds them (services/scenario/scenarios.py)."""
+
+    steps: list  # footsteps (services.footsteps.core.Footstep)
+    period_s: float = 0.8
+    double_support_s: float = 0.15
+    heel_toe: bool = False
+    torso_pitch: float = 0.0  # [rad], forward positive
+    terrain: str = "flat"
+    terrain_opts: dict = field(default_factory=dict)
+    duration_s: float | None = None  # None: the walk plus 2.8 s
+    start_s: float = 0.5  # the footstep plan's start time (FOOTSTEP_PLAN.utime) [s]
+    seed: int = 0
+    noise: bool = False
+    pushes: tuple = ()  # sim.core.Push or its "T:FX,FY,FZ:DURATION" text
+    # "estimated": the estimator core runs on each tick's sensor sample (the sensor channel only, as
+    # the service does) and the controller and planner get its state, the planner's COM and soles by
+    # pinocchio as in the planner node; the result then also holds the estimator's errors
+    state_source: str = "ground_truth"
+    # the step of tick k applies the command computed from tick k - d (the sim's real-time pacing,
+    # sim --realtime-delay-ticks), reproduced deterministically here
+    command_delay_ticks: int = 0
+    stop_on_fall: bool = True
+    planner: dict = field(default_factory=dict)  # PlannerConfig overrides (over the model's total mass)
+    controller: dict = field(default_factory=dict)  # ControllerConfig overrides
+    estimator: dict = field(default_factory=dict)  # EstimatorConfig overrides
+
+
+def run_walk(walk: InprocWalk, record=None, progress: bool = False) -> WalkResult:
+    """Walk `walk` in lockstep: the planner's WalkSession (services/planner/session.py) plans at the
+    start and replans at the touchdowns the controller reports, in the tick they happen.
+
+    record: optional callable record(sensors, ground_truth) called once per tick with the sim's
     sensor sample (noise as configured) and ground truth of that tick, before the step (the
-    estimator tests record walking logs with it).
-
-    state_source "estimated": the estimator core runs on each tick's sensor sample (the sensor
-    channel only, as the service does) and the controller and planner get its state instead of
-    ground truth, the planner's COM and soles by pinocchio as in the planner node; the result
-    then also holds the estimator's position / velocity errors (est_pos_err, est_vel_err).
-
-    command_delay_ticks: the step of tick k applies the command computed from tick k - d (the sim's
-    real-time pacing, sim --realtime-delay-ticks), reproduced deterministically here."""
+    estimator tests record walking logs with it)."""
+    from services.common.overrides import merge
+    from services.controller.config import load_config
     from services.controller.core import Controller
     from services.planner.config import PlannerConfig
     from services.planner.core import ComFeetState, FootstepPlan, Planner
     from services.planner.core import Footstep as PFootstep
+    from services.planner.session import WalkSession
     from sim.core import AtlasSim, JointCommand, NoiseConfig, Push, SimConfig
 
-    cfg = SimConfig(terrain=terrain, terrain_opts=terrain_opts or {}, seed=seed,
-                    noise=NoiseConfig() if noise else NoiseConfig.off(),
-                    pushes=tuple(Push.parse(p) if isinstance(p, str) else p for p in pushes))  # fmt: skip
+    pushes = tuple(Push.parse(p) if isinstance(p, str) else p for p in walk.pushes)
+    cfg = SimConfig(terrain=walk.terrain, terrain_opts=walk.terrain_opts or {}, seed=walk.seed,
+                    noise=NoiseConfig() if walk.noise else NoiseConfig.off(), pushes=pushes)
     sim = AtlasSim(cfg)
     sim.reset()
-    ctrl = Controller(controller_config) if controller_config is not None else Controller()
-    kw = {"mass_kg": atlas_model.total_mass()}
-    if com_height_m is not None:
-        kw["com_height_m"] = com_height_m
-    if cop_offset_x_m is not None:
-        kw["cop_offset_x_m"] = cop_offset_x_m
-    if swing_height_profile is not None:
-        kw["swing_height_profile"] = swing_height_profile
-    planner = Planner(planner_config or PlannerConfig(**kw))
+    ctrl = Controller(load_config(**walk.controller))
+    planner = Planner(merge(PlannerConfig(mass_kg=atlas_model.total_mass()), walk.planner))
+    steps = walk.steps
     fplan = FootstepPlan(
         tuple(PFootstep(s.foot, (s.x, s.y, s.z), s.yaw, s.pitch, s.roll) for s in steps),
-        period_s, double_support_s, torso_pitch, heel_toe, 1, int(start_s * 1e6),
+        walk.period_s, walk.double_support_s, walk.torso_pitch, walk.heel_toe, 1, int(walk.start_s * 1e6),
     )  # fmt: skip
-    duration_s = duration_s or (start_s + 0.8 + len(steps) * period_s + 2.0)
+    duration_s = walk.duration_s or (walk.start_s + 0.8 + len(steps) * walk.period_s + 2.0)
     res = WalkResult()
-    if state_source not in ("ground_truth", "estimated"):
-        raise ValueError(f"state_source {state_source!r}: expected ground_truth or estimated")
+    if walk.state_source not in ("ground_truth", "estimated"):
+        raise ValueError(f"state_source {walk.state_source!r}: expected ground_truth or estimated")
     est = adapter = None
-    if state_source == "estimated":
+    if walk.state_source == "estimated":
         from services.estimator.core import Estimator, estimator_config
         from services.planner.node import PinocchioStateAdapter
 
         gt0 = sim.ground_truth()
         est = Estimator(estimator_config(initial_x=float(gt0.q[0]), initial_y=float(gt0.q[1]),
-                                         **(estimator_overrides or {})))
+                                         **walk.estimator))
         adapter = PinocchioStateAdapter()
-    plan = None
-    next_step = 0
-    replan = 0
+    session = WalkSession(planner, replan_after_last_step=False)
+    session.pending = fplan
     t_wall = time.monotonic()
     n_ticks = int(round(duration_s / cfg.dt_s))
     delayed: list = []  # commands not yet applied (command_delay_ticks)
@@ -117,29 +136,22 @@ def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain
             cfs = adapter(st)
             res.est_pos_err.append(np.asarray(st.q[:3]) - gt.q[:3])
             res.est_vel_err.append(np.asarray(st.v[:3]) - gt.v[:3])
-        if plan is None and gt.utime >= fplan.utime:
-            replan += 1
-            r = planner.plan(fplan, 0, cfs, True, None, replan)
-            if r.plan.status != PLAN_OK:
-                raise RuntimeError(f"planner refused the footsteps: {r.plan.status_reason}")
-            plan = r.plan
+        if session.start_due(gt.utime):
+            plan = session.solve(session.start(session.pending, cfs))
+            if not session.accept(plan):
+                raise RuntimeError(f"planner refused the footsteps: {plan.status_reason}")
             res.plans += 1
-        cmd, status = ctrl.step(st, plan if plan is not None else None)
+        cmd, status = ctrl.step(st, session.last_good)
         if status.qp_status != QP_OK:
             res.qp_failures += 1
-        if status.touchdown_foot >= 0 and plan is not None:
+        if status.touchdown_foot >= 0 and session.last_good is not None:
             res.touchdowns.append((gt.t if hasattr(gt, "t") else gt.utime * 1e-6, status.touchdown_foot,
                                    gt.p_world_foot[status.touchdown_foot].copy()))  # fmt: skip
-            if next_step < len(fplan.steps) and fplan.steps[next_step].foot == status.touchdown_foot:
-                next_step += 1
-                if next_step < len(fplan.steps):
-                    replan += 1
-                    r = planner.plan(fplan, next_step, cfs, False, plan, replan)
-                    if r.plan.status == PLAN_OK:
-                        plan = r.plan
-                        res.plans += 1
+            _, req = session.touchdown(status.touchdown_foot, cfs)
+            if req is not None and session.accept(session.solve(req)):
+                res.plans += 1
         delayed.append(JointCommand(cmd.tau, cmd.kp, cmd.kd, cmd.q_d, cmd.v_d, sensor_tick=gt.tick))
-        sim.set_command(delayed.pop(0) if len(delayed) > command_delay_ticks else delayed[0])
+        sim.set_command(delayed.pop(0) if len(delayed) > walk.command_delay_ticks else delayed[0])
         sim.step()
         res.t.append(gt.utime * 1e-6)
         res.com.append(gt.p_world_com.copy())
@@ -151,7 +163,7 @@ def run_walk(steps, period_s=0.8, double_support_s=0.15, heel_toe=False, terrain
         res.contact.append(gt.foot_contact.copy())
         if gt.fell and not res.fell:
             res.fell, res.fell_t = True, gt.utime * 1e-6
-            if stop_on_fall:
+            if walk.stop_on_fall:
                 break
         if progress and k % 1000 == 0:
             print(
@@ -193,24 +205,6 @@ def plot(res: WalkResult, path: str) -> None:
     plt.close(fig)
 
 
-def _overrides(args, extra: dict) -> dict:
-    """Apply --controller-set / --planner-set on top of the configs chosen so far, parsed as the
-    services parse their --set options (services/common/overrides.py)."""
-
-    from services.common.overrides import merge, parse_sets
-    from services.controller.config import ControllerConfig
-    from services.planner.config import PlannerConfig
-
-    out = {}
-    if args.controller_set:
-        base = extra.get("controller_config") or ControllerConfig()
-        out["controller_config"] = merge(base, parse_sets(args.controller_set, "--controller-set")).validate()
-    if args.planner_set:
-        pc = extra.get("planner_config") or PlannerConfig(mass_kg=atlas_model.total_mass())
-        out["planner_config"] = merge(pc, parse_sets(args.planner_set, "--planner-set"))
-    return out
-
-
 def main(argv=None) -> int:
     from services.common.terrain import make_terrain
     from services.footsteps import astar
@@ -250,20 +244,15 @@ def main(argv=None) -> int:
                     help="the planner / controller options and double support of the long_steps and fast"
                          " scenarios (scenarios.LONG_STEP_*); implies --heel-toe")
     ap.add_argument("--controller-set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                    help="controller config override (value as JSON), e.g. weights.w_joint_limit=0.3")
+                    help="ControllerConfig override (value as JSON), e.g. weights.w_joint_limit=0.3")
     ap.add_argument("--estimator-set", action="append", default=[], metavar="[SECTION.]FIELD=VALUE",
-                    help="estimator config override (value as JSON), e.g. anchor_at_cop=true")
+                    help="EstimatorConfig override (value as JSON), e.g. anchor_at_cop=true")
     ap.add_argument("--planner-set", action="append", default=[], metavar="[SECTION.]FIELD=VALUE",
-                    help="planner config override (value as JSON), e.g. swing_clearance_m=0.12")
+                    help="PlannerConfig override (value as JSON), e.g. swing_clearance_m=0.12")
     args = ap.parse_args(argv)
-    import pinocchio as pin
+    from services.common.pin_model import nominal_sole_xy
 
-    from services.common import pin_model
-
-    model = pin_model.load_model()
-    data = model.createData()
-    pin.framesForwardKinematics(model, data, atlas_model.nominal_configuration())
-    left, right = (tuple(data.oMf[f].translation[:2]) for f in pin_model.sole_frame_ids())
+    left, right = nominal_sole_xy()
     opts = {}
     if args.terrain == "flat" and args.yaw_per_step:
         steps = curved(args.steps, args.step_length, args.yaw_per_step, args.step_width, start_x=left[0])
@@ -279,33 +268,33 @@ def main(argv=None) -> int:
             make_terrain(args.terrain, **opts), left, right, goal_x=args.goal_x or 2.8, cfg=cfg
         )
         steps = steps[: args.steps]
-    extra = {}
+    # configs: the long-step scenarios' overrides, then the planner options above, then --*-set
+    configs = {"planner": {}, "controller": {}, "estimator": {}}
     if args.long_step_options:
-        from services.controller.config import load_config
-        from services.planner.config import PlannerConfig
         from services.scenario import scenarios as sc
 
-        extra = {"planner_config": PlannerConfig(mass_kg=atlas_model.total_mass(), **sc.LONG_STEP_PLANNER),
-                 "controller_config": load_config(**sc.LONG_STEP_CONTROLLER),
-                 "estimator_overrides": dict(sc.LONG_STEP_ESTIMATOR)}
+        configs = {"planner": sc.LONG_STEP_PLANNER, "controller": sc.LONG_STEP_CONTROLLER,
+                   "estimator": sc.LONG_STEP_ESTIMATOR}
         if args.double_support is None:
             args.double_support = sc.LONG_STEP_DOUBLE_SUPPORT_S
         args.heel_toe = True
-    if args.controller_set or args.planner_set:
-        extra.update(_overrides(args, extra))
-    if args.estimator_set:
-        from services.common.overrides import deep_update, parse_sets
-
-        extra["estimator_overrides"] = deep_update(extra.get("estimator_overrides", {}),
-                                                   parse_sets(args.estimator_set, "--estimator-set"))
-    if args.double_support is None:
-        args.double_support = 0.15
-    res = run_walk(steps, args.period, args.double_support, args.heel_toe, args.terrain, opts, args.duration,
-                   pushes=args.push, progress=True, com_height_m=args.com_height,
-                   cop_offset_x_m=args.cop_offset, torso_pitch=args.torso_pitch, state_source=args.state,
-                   noise=args.noise, seed=args.seed, swing_height_profile=args.swing_height_profile,
-                   command_delay_ticks=args.command_delay_ticks,
-                   **extra)  # fmt: skip
+    aliases = {"com_height_m": args.com_height, "cop_offset_x_m": args.cop_offset,
+               "swing_height_profile": args.swing_height_profile}
+    configs["planner"] = deep_update(configs["planner"], {k: v for k, v in aliases.items() if v is not None})
+    try:
+        for name in configs:
+            option = f"--{name}-set"
+            configs[name] = deep_update(configs[name], parse_sets(getattr(args, f"{name}_set"), option))
+    except ConfigError as e:
+        ap.error(str(e))
+    walk = InprocWalk(steps, args.period, 0.15 if args.double_support is None else args.double_support,
+                      args.heel_toe, args.torso_pitch, args.terrain, opts, args.duration, seed=args.seed,
+                      noise=args.noise, pushes=tuple(args.push), state_source=args.state,
+                      command_delay_ticks=args.command_delay_ticks, **configs)
+    try:
+        res = run_walk(walk, progress=True)
+    except ConfigError as e:  # a field name or value the configs do not have
+        ap.error(str(e))
     print(
         f"fell={res.fell} at {res.fell_t}  touchdowns={len(res.touchdowns)}/{len(steps)}  plans={res.plans}  "
         f"fallbacks={res.fallbacks}  qp_failures={res.qp_failures}  wall {res.wall_s:.1f} s"

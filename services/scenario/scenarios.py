@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 from services.common import atlas_model, lcm_util
 from services.common.overrides import deep_update, parse_sets, set_args
+from services.common.pin_model import nominal_sole_xy
 from services.common.terrain import make_terrain
 from services.footsteps import astar
 from services.footsteps.core import FootstepError, backward, curved, sideways, straight, to_lcm, turn_in_place
@@ -115,19 +116,6 @@ def _balance(description: str, default_duration: float, **options):
         )
 
     return build
-
-
-def _start_feet() -> tuple[tuple[float, float], tuple[float, float]]:
-    """(x, y) of the left and right sole centres in the nominal stance."""
-    import pinocchio as pin
-
-    from services.common import pin_model
-
-    model = pin_model.load_model()
-    data = model.createData()
-    pin.framesForwardKinematics(model, data, atlas_model.nominal_configuration())
-    out = [tuple(data.oMf[f].translation[:2]) for f in pin_model.sole_frame_ids()]
-    return out[0], out[1]
 
 
 def _check_with_planner(msg, left, right) -> None:
@@ -240,7 +228,7 @@ def _walk(description: str, d: WalkDefaults):
         L = args.step_length or d.step_length
         W = args.step_width or d.step_width
         period = args.period or d.period
-        left, right = _start_feet()
+        left, right = nominal_sole_xy()
         if terrain_name == "flat":
             pattern = getattr(args, "walk", None) or "forward"
             yaw = getattr(args, "yaw_per_step", None)

@@ -113,16 +113,11 @@ def record_walk(steps: int = 10, step_length_m: float = 0.45, seed: int = 1) -> 
     """A straight walk on flat ground (the flat scenario's footsteps: `steps` x `step_length_m`, 0.22 m
     wide, 0.8 s period) by the in-process lockstep harness services.scenario.inproc.run_walk, the
     controller on ground truth, sensor noise ON; the sensor sample and ground truth of every tick."""
-    import pinocchio as pin
-
-    from services.common import pin_model
+    from services.common.pin_model import nominal_sole_xy
     from services.footsteps.core import straight
-    from services.scenario.inproc import run_walk
+    from services.scenario.inproc import InprocWalk, run_walk
 
-    model = pin_model.load_model()
-    data = model.createData()
-    pin.framesForwardKinematics(model, data, am.nominal_configuration())
-    left_x = float(data.oMf[pin_model.sole_frame_ids()[0]].translation[0])
+    left_x = float(nominal_sole_xy()[0][0])
     out = {k: [] for k in LOG_KEYS}
 
     def rec(s, g):
@@ -133,8 +128,8 @@ def record_walk(steps: int = 10, step_length_m: float = 0.45, seed: int = 1) -> 
                          ("gt_wrench", g.wrench_world_foot), ("gt_fell", g.fell)):
             out[key].append(np.array(val, copy=True) if isinstance(val, np.ndarray) else val)
 
-    res = run_walk(straight(steps, step_length_m, 0.22, start_x=left_x), noise=True, seed=seed, record=rec,
-                   stop_on_fall=True)
+    res = run_walk(InprocWalk(straight(steps, step_length_m, 0.22, start_x=left_x), noise=True, seed=seed,
+                              stop_on_fall=True), record=rec)
     if res.fell:
         raise RuntimeError(f"the in-process walk fell at t = {res.fell_t} s: no walking log")
     return {k: np.asarray(v) for k, v in out.items()}

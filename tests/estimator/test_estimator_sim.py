@@ -234,21 +234,16 @@ def test_rolling_feet_are_anchored_at_their_centre_of_pressure():
     The walk keeps the heel-strike support for 0.1 s (the long steps use 0.05 s since 2026-12-15):
     the landing foot then rolls flat, back onto its heel and flat again, a stance foot that rolls
     while loaded (with 0.05 s the feet roll little while loaded and both anchors give ~1 mm)."""
-    from services.common import atlas_model
-    from services.controller.config import load_config
     from services.footsteps.core import straight
-    from services.planner.config import PlannerConfig
     from services.scenario import scenarios as sc
-    from services.scenario.inproc import run_walk
+    from services.scenario.inproc import InprocWalk, run_walk
 
     rec = []
-    planner = PlannerConfig(mass_kg=atlas_model.total_mass(), **sc.LONG_STEP_PLANNER)
     contact = {**sc.LONG_STEP_CONTROLLER["contact"], "heel_to_mid_s": 0.1}
     rolling = {**sc.LONG_STEP_CONTROLLER, "contact": contact}
-    controller = load_config(**rolling)
-    res = run_walk(straight(6, 0.8, 0.22, start_x=0.076), 0.8, sc.LONG_STEP_DOUBLE_SUPPORT_S, True,
-                   noise=True, seed=1, planner_config=planner, controller_config=controller,
-                   record=lambda s, g: rec.append((s, g.q.copy())))  # fmt: skip
+    walk = InprocWalk(straight(6, 0.8, 0.22, start_x=0.076), 0.8, sc.LONG_STEP_DOUBLE_SUPPORT_S, True,
+                      noise=True, seed=1, planner=sc.LONG_STEP_PLANNER, controller=rolling)
+    res = run_walk(walk, record=lambda s, g: rec.append((s, g.q.copy())))
     assert not res.fell and len(res.touchdowns) >= 6
     rmse = {}
     for cop in (False, True):

@@ -110,7 +110,7 @@ def test_bad_footsteps_are_refused_and_the_last_good_plan_stays():
     fplan, _ = straight_walk(4, 0.3)
     bus.send("ATLAS_GROUND_TRUTH", gt_msg(0))
     bus.send("FOOTSTEP_PLAN", fplan.to_lcm())
-    good = bus.node.last_good
+    good = bus.node.session.last_good
     assert good is not None and good.status == 0
     bad_steps = list(fplan.steps)
     bad_steps[1] = Footstep(1, (2.0, -W, 0.0), 0.0)
@@ -120,7 +120,7 @@ def test_bad_footsteps_are_refused_and_the_last_good_plan_stays():
     assert len(bus.plans) == n + 1
     refused = WalkingPlan.from_lcm(bus.plans[-1])
     assert refused.status == 1 and "too long" in refused.status_reason and refused.plan_id == bad.plan_id
-    assert bus.node.last_good is good and bus.node.fplan is not bad
+    assert bus.node.session.last_good is good and bus.node.session.fplan is not bad
     assert bus.status[-1].status != 0 and "too long" in bus.status[-1].message
     # NaN and out-of-order plan ids too; the node keeps running
     nan_steps = list(fplan.steps)
@@ -130,7 +130,7 @@ def test_bad_footsteps_are_refused_and_the_last_good_plan_stays():
     bus.send("FOOTSTEP_PLAN", FootstepPlan(fplan.steps, 0.8, 0.15, plan_id=0).to_lcm())
     last = WalkingPlan.from_lcm(bus.plans[-1])
     assert last.status == 1 and "out of order" in last.status_reason
-    assert bus.node.last_good is good
+    assert bus.node.session.last_good is good
     bus.node.close()
 
 

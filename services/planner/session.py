@@ -1,0 +1,128 @@
+"""The walk session: when a walk is planned and replanned (docs/CONTRACTS.md, "Walking in lockstep").
+
+The protocol, shared by the planner node (services/planner/node.py) and the in-process harness
+(services/scenario/inproc.py):
+
+* A footstep plan waits (`pending`) until its start: FOOTSTEP_PLAN.utime is the walk's start time,
+  and the first plan is computed from the first state at or after it, from standing (the long
+  weight-shift double support), once no earlier plan is still being walked (`start_due`).
+* Every touchdown of the foot the footsteps expect next (the controller's CONTROLLER_STATUS
+  touchdown_foot, or the plan's schedule without a controller) advances `next_step` and is replanned
+  from the state of that tick: the footsteps from `next_step` on, warm-started from the plan in
+  force. A touchdown of the other foot, or after the last footstep, is ignored. A footstep plan that
+  arrived while walking starts at the next touchdown instead.
+* In lockstep the controller waits at the start tick and after each touchdown for the plan computed
+  from that tick, so every plan depends only on the states, never on the machine's speed.
+* A plan is adopted only when it solved (status PLAN_OK); a refused one leaves the footsteps and the
+  plan in force unchanged.
+
+The session only keeps this bookkeeping: its callers turn states and touchdowns into `PlanRequest`s
+through it, solve them (`solve`, in the caller's thread or a worker) and hand the plans back
+(`accept`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.common.status import PLAN_OK
+from services.common.walking_plan import WalkingPlan
+from services.planner.core import ComFeetState, FootstepPlan, Planner
+
+
+@dataclass
+class PlanRequest:
+    """The arguments of one Planner.plan call."""
+
+    fplan: FootstepPlan
+    next_step: int
+    state: ComFeetState
+    from_standing: bool
+    previous: WalkingPlan | None
+    replan_index: int
+
+
+class WalkSession:
+    """The walk in progress: its footsteps, the next one to take, the plan in force.
+
+    replan_after_last_step: also replan at the last footstep's touchdown (the planner node: the
+    lockstep controller waits for a plan after every touchdown); False keeps the plan in force for
+    the final double support (the in-process harness, which does not wait)."""
+
+    def __init__(self, planner: Planner, replan_after_last_step: bool = True):
+        self.planner = planner
+        self.replan_after_last_step = replan_after_last_step
+        self.fplan: FootstepPlan | None = None  # footsteps being walked
+        self.pending: FootstepPlan | None = None  # a plan waiting for its start / the next touchdown
+        self.next_step = 0  # index of the next footstep to take
+        self.last_good: WalkingPlan | None = None  # the plan in force
+        self.last_plan_id: int | None = None  # the newest footstep plan adopted or queued
+        self.replan_index = 0
+
+    def next_index(self) -> int:
+        """The replan index of the next plan (or refusal) computed."""
+        self.replan_index += 1
+        return self.replan_index
+
+    def walking(self, utime: int) -> bool:
+        """A plan is in force and not yet finished at `utime`."""
+        plan = self.last_good
+        return plan is not None and not plan.is_finished(plan.rel_time(utime))
+
+    def start_due(self, utime: int) -> bool:
+        """The pending footstep plan starts at this state (its start time reached, no walk going on)."""
+        return self.pending is not None and utime >= self.pending.utime and not self.walking(utime)
+
+    def start(self, fplan: FootstepPlan, state: ComFeetState, from_standing: bool = True) -> PlanRequest:
+        """Adopt `fplan` (it becomes the walk once its first plan solves) and plan it from `state`."""
+        self.pending = None
+        self.last_plan_id = fplan.plan_id
+        return PlanRequest(fplan, 0, state, from_standing, self.last_good, self.next_index())
+
+    def resume(self, fplan: FootstepPlan, next_step: int, state: ComFeetState) -> PlanRequest:
+        """Plan `fplan` from footstep `next_step`, from standing (a restarted planner's checkpoint)."""
+        self.last_plan_id = fplan.plan_id
+        return PlanRequest(fplan, next_step, state, True, None, self.next_index())
+
+    def touchdown(self, foot: int, state: ComFeetState) -> tuple[bool, PlanRequest | None]:
+        """A touchdown of `foot` at `state`: (whether it was the expected footstep's, the replan it
+        asks for or None)."""
+        fplan = self.fplan
+        if fplan is None or self.next_step >= len(fplan.steps) or fplan.steps[self.next_step].foot != foot:
+            return False, None
+        self.next_step += 1
+        if self.pending is not None:
+            return True, self.start(self.pending, state, from_standing=False)
+        if not self.replan_after_last_step and self.next_step >= len(fplan.steps):
+            return True, None
+        return True, PlanRequest(fplan, self.next_step, state, False, self.last_good, self.next_index())
+
+    def feet_after_current_step(self, utime: int) -> np.ndarray:
+        """Sole positions at the next double support of the plan in force (2, 3) [m]."""
+        plan = self.last_good
+        i = plan.phase_index(plan.rel_time(utime))
+        for ph in plan.phases[i:]:
+            if ph.swing_foot < 0:
+                return ph.p_world_foot_end
+        return plan.phases[-1].p_world_foot_end
+
+    def solve(self, req: PlanRequest) -> WalkingPlan:
+        """The plan `req` asks for (the request rides along on it, not serialised); touches no session
+        state, so it may run on a worker thread."""
+        plan = self.planner.plan(req.fplan, req.next_step, req.state, req.from_standing, req.previous,
+                                 req.replan_index).plan
+        plan._request = req
+        return plan
+
+    def accept(self, plan: WalkingPlan) -> bool:
+        """Adopt a solved plan (and its footsteps, if new); False for a refused one (nothing changes)."""
+        if plan.status != PLAN_OK:
+            return False
+        req = getattr(plan, "_request", None)
+        if req is not None and req.fplan is not self.fplan:
+            self.fplan = req.fplan
+            self.next_step = req.next_step
+        self.last_good = plan
+        return True
