@@ -40,6 +40,8 @@ def test_merge_checks_names_and_types():
         merge(ControllerConfig(), {"contact": {"nope": 1}})
     with pytest.raises(ConfigError, match="contact is a section: set its fields"):
         merge(ControllerConfig(), {"contact": 1})
+    contact = dataclasses.replace(ControllerConfig().contact, mu=0.5)
+    assert merge(ControllerConfig(), {"contact": contact}).contact is contact  # a whole section
     with pytest.raises(ConfigError, match="solver.max_iter: expected an integer"):
         merge(ControllerConfig(), {"solver": {"max_iter": 1.5}})
     with pytest.raises(ConfigError, match="expected true/false"):

@@ -71,10 +71,11 @@ def deep_update(base: Mapping, overrides: Mapping) -> dict:
 
 
 def merge(config: C, overrides: Mapping, where: str = "") -> C:
-    """`config` with the fields in `overrides` replaced ({field: value}, a dict for a nested config
-    section). Each value is checked against the field's annotation (an int is taken for a float, a
-    list for a tuple); an unknown field or a wrong type raises ConfigError naming the field and, for
-    an unknown one, the known ones. The dataclass's own checks (__post_init__) run as usual."""
+    """`config` with the fields in `overrides` replaced ({field: value}; a nested config section as a
+    dict of its fields, or as an instance of its dataclass). Each value is checked against the
+    field's annotation (an int is taken for a float, a list for a tuple); an unknown field or a
+    wrong type raises ConfigError naming the field and, for an unknown one, the known ones. The
+    dataclass's own checks (__post_init__) run as usual."""
     if not isinstance(overrides, Mapping):
         raise ConfigError(f"{where or type(config).__name__}: expected an object of fields, "
                           f"got {overrides!r}")
@@ -88,6 +89,9 @@ def merge(config: C, overrides: Mapping, where: str = "") -> C:
                               f"(known: {', '.join(fields)})")
         current = getattr(config, key)
         if dataclasses.is_dataclass(current):
+            if isinstance(value, type(current)):  # a whole section given as its dataclass
+                changes[key] = value
+                continue
             if not isinstance(value, Mapping):
                 raise ConfigError(f"{name} is a section: set its fields "
                                   f"({', '.join(f.name for f in dataclasses.fields(current))})")
