@@ -3,7 +3,11 @@
     python -m services.planner [--lcm-url URL] [--state ground_truth|estimated] [--lockstep]
                                [--touchdown-source auto|controller|schedule] [--mass KG]
                                [--com-height M] [--swing-clearance M]
-                               [--swing-height-profile apex|chord]
+                               [--swing-height-profile apex|chord] [--set [SECTION.]FIELD=VALUE ...]
+
+* Config: PlannerConfig with the model's total mass; --mass, --com-height, --swing-clearance and
+  --swing-height-profile set mass_kg, com_height_m, swing_clearance_m and swing_height_profile;
+  `--set` any field (services/common/overrides.py), applied last.
 
 * State: `--state ground_truth` reads ATLAS_GROUND_TRUTH (p_world_com, v_world_com, p_world_foot,
   quat_world_foot); `--state estimated` reads ATLAS_STATE and computes the COM and sole poses with
@@ -36,10 +40,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.common import lcm_util
-from services.common.overrides import with_overrides
+from services.common.overrides import merge, parse_sets
 from services.common.status import (
     PLAN_INVALID_FOOTSTEPS,
-    PLAN_OK,
     SERVICE_DEGRADED,
     SERVICE_ERROR,
     SERVICE_OK,
@@ -49,6 +52,7 @@ from services.common.walking_plan import WalkingPlan
 from services.monitor.core import FieldPeeker, peek_utime
 from services.planner.config import PlannerConfig
 from services.planner.core import ComFeetState, FootstepError, FootstepPlan, Planner, validate_footsteps
+from services.planner.session import PlanRequest, WalkSession
 
 log = logging.getLogger("planner")
 
@@ -109,24 +113,15 @@ class NodeOptions:
     checkpoint: str | None = None  # progress file: a restarted planner resumes the walk from it
 
 
-@dataclass
-class _Request:
-    fplan: FootstepPlan
-    next_step: int
-    state: ComFeetState
-    from_standing: bool
-    previous: WalkingPlan | None
-    replan_index: int
-
-
 class PlannerNode:
-    """The LCM shell around `Planner`: decode, call, encode."""
+    """The LCM shell around `Planner` and its `WalkSession` (the walk protocol): decode, call, encode."""
 
     def __init__(
         self, lc, planner: Planner | None = None, options: NodeOptions | None = None, state_adapter=None
     ):
         self.lc = lc
         self.planner = planner or Planner()
+        self.session = WalkSession(self.planner)
         self.opt = options or NodeOptions()
         if self.opt.state_source not in ("ground_truth", "estimated"):
             raise ValueError(f"--state {self.opt.state_source!r}: expected ground_truth or estimated")
@@ -142,12 +137,6 @@ class PlannerNode:
 
         self._peek_td_count = FieldPeeker(controller_status_t, "touchdown_count")
         self._peek_td_foot = FieldPeeker(controller_status_t, "touchdown_foot")
-        self.fplan: FootstepPlan | None = None  # footsteps being walked
-        self.pending: FootstepPlan | None = None  # a new plan waiting for a state / the next touchdown
-        self.next_step = 0  # index of the next footstep to take
-        self.last_good: WalkingPlan | None = None
-        self.last_plan_id: int | None = None
-        self.replan_index = 0
         self.controller_seen_utime: int | None = None
         self.controller_touchdowns: int | None = None  # CONTROLLER_STATUS.touchdown_count last seen
         self.last_status_utime = -(10**18)
@@ -180,7 +169,7 @@ class PlannerNode:
         self.controller_support: int | None = None
         self._lock = threading.Lock()
         self._results: queue.Queue[WalkingPlan] = queue.Queue()
-        self._slot: _Request | None = None
+        self._slot: PlanRequest | None = None
         self._wake = threading.Condition(self._lock)
         self._stop = False
         self._worker: threading.Thread | None = None
@@ -253,12 +242,8 @@ class PlannerNode:
         self.counters["states"] += 1
         if self._resume is not None:
             self._try_resume(utime)
-        if (
-            self.pending is not None
-            and utime >= self.pending.utime
-            and (self.last_good is None or self.last_good.is_finished(self.last_good.rel_time(utime)))
-        ):
-            self._start_plan(self.pending, from_standing=True)
+        if self.session.start_due(utime):
+            self._request(self.session.start(self.session.pending, self.state))
         elif self._use_schedule_touchdowns():
             self._schedule_touchdown(utime)
         if utime - self.last_status_utime >= STATUS_PERIOD_US:
@@ -276,42 +261,32 @@ class PlannerNode:
             self._refuse(None, f"FOOTSTEP_PLAN does not decode: {e}")
             return
         self._fplan_bytes[fplan.plan_id] = bytes(data)
-        if self.last_plan_id is not None and fplan.plan_id < self.last_plan_id:
-            self._refuse(fplan, f"out of order: plan_id {fplan.plan_id} < last accepted {self.last_plan_id}")
+        session = self.session
+        last_id = session.last_plan_id
+        if last_id is not None and fplan.plan_id < last_id:
+            self._refuse(fplan, f"out of order: plan_id {fplan.plan_id} < last accepted {last_id}")
             return
-        if self.last_plan_id is not None and fplan.plan_id == self.last_plan_id:
+        if last_id is not None and fplan.plan_id == last_id:
             log.info("FOOTSTEP_PLAN %d repeated: ignored", fplan.plan_id)
             return
-        walking = (
-            self.last_good is not None
-            and self.state is not None
-            and not self.last_good.is_finished(self.last_good.rel_time(self.state.utime))
-        )
-        if self.state is None or fplan.utime > self.state.utime:
+        state = self.state
+        if state is None or fplan.utime > state.utime:
             # planned at the first state at or after the plan's utime (its start time): in lockstep
             # the controller waits at that tick for this plan, so the answer is deterministic
-            self.pending = fplan
+            session.pending = fplan
             return
-        if walking:
+        if session.walking(state.utime):
             # applied at the next touchdown; checked now against the feet as they will be then
             try:
-                validate_footsteps(fplan, 0, self._feet_after_current_step(), self.planner.config)
+                feet = session.feet_after_current_step(state.utime)
+                validate_footsteps(fplan, 0, feet, self.planner.config)
             except FootstepError as e:
                 self._refuse(fplan, str(e))
                 return
-            self.last_plan_id = fplan.plan_id
-            self.pending = fplan
+            session.last_plan_id = fplan.plan_id
+            session.pending = fplan
             return
-        self._start_plan(fplan, from_standing=True)
-
-    def _feet_after_current_step(self) -> np.ndarray:
-        """Sole positions at the next double support of the plan in force (2, 3) [m]."""
-        plan = self.last_good
-        i = plan.phase_index(plan.rel_time(self.state.utime))
-        for ph in plan.phases[i:]:
-            if ph.swing_foot < 0:
-                return ph.p_world_foot_end
-        return plan.phases[-1].p_world_foot_end
+        self._request(session.start(fplan, state))
 
     def _on_controller_status(self, channel, data):
         try:  # three fields of a 1 kHz message: read in place, no full decode
@@ -341,24 +316,25 @@ class PlannerNode:
             return
         if foot >= 0:
             self._touchdown(int(foot))
-        elif last is not None and count == last + 1 and self.fplan is not None \
-                and self.next_step < len(self.fplan.steps):
+        elif last is not None and count == last + 1 and self.session.fplan is not None \
+                and self.session.next_step < len(self.session.fplan.steps):
             # The status of the touchdown tick itself was lost (a dropped datagram): the count says a
             # foot landed; it is the one the footsteps expect. Without this the lockstep controller
             # waits out its plan timeout and the run is no longer reproducible.
             self.counters["touchdowns_recovered"] += 1
             log.warning("touchdown %d seen only in touchdown_count: status message lost", count)
-            self._touchdown(self.fplan.steps[self.next_step].foot)
+            self._touchdown(self.session.fplan.steps[self.session.next_step].foot)
 
     # ---------------------------------------------------------------- checkpoint (restart)
     def _save_checkpoint(self) -> None:
         """The walk's progress (footsteps, the next one, the controller's touchdown count then, and when
         the plan in force ends) into the checkpoint file, so that a restarted planner can resume."""
-        if not self.opt.checkpoint or self.fplan is None or self.fplan.plan_id not in self._fplan_bytes:
+        s = self.session
+        if not self.opt.checkpoint or s.fplan is None or s.fplan.plan_id not in self._fplan_bytes:
             return
-        plan = self.last_good
+        plan = s.last_good
         end = None if plan is None or not plan.phases else plan.t0_utime + int(plan.phases[-1].t_end_s * 1e6)
-        save_checkpoint(self.opt.checkpoint, self._fplan_bytes[self.fplan.plan_id], self.next_step,
+        save_checkpoint(self.opt.checkpoint, self._fplan_bytes[s.fplan.plan_id], s.next_step,
                         self.controller_touchdowns or 0, end)
 
     def _try_resume(self, utime: int) -> None:
@@ -381,8 +357,7 @@ class PlannerNode:
         self.counters["resumed_from_checkpoint"] += 1
         log.info("resuming footstep plan %d from footstep %d of %d", fplan.plan_id, n, len(fplan.steps))
         self._fplan_bytes[fplan.plan_id] = r["bytes"]
-        self.last_plan_id = fplan.plan_id
-        self._request(_Request(fplan, n, state, True, None, self._next_index()))
+        self._request(self.session.resume(fplan, n, state))
 
     # ---------------------------------------------------------------- walking logic
     def _use_schedule_touchdowns(self) -> bool:
@@ -398,52 +373,31 @@ class PlannerNode:
 
     def _schedule_touchdown(self, utime: int) -> None:
         """Without a controller, the plan's schedule says when the swing foot lands."""
-        plan = self.last_good
-        if plan is None or self.fplan is None or self.next_step >= len(self.fplan.steps):
+        s = self.session
+        plan = s.last_good
+        if plan is None or s.fplan is None or s.next_step >= len(s.fplan.steps):
             return
-        ends = [p.t_end_s for p in plan.phases if p.swing_foot >= 0 and p.step_index == self.next_step]
+        ends = [p.t_end_s for p in plan.phases if p.swing_foot >= 0 and p.step_index == s.next_step]
         if ends and plan.rel_time(utime) >= max(ends) - 1e-9:
-            self._touchdown(self.fplan.steps[self.next_step].foot)
+            self._touchdown(s.fplan.steps[s.next_step].foot)
 
     def _touchdown(self, foot: int) -> None:
-        if self.fplan is None or self.state is None:
+        if self.session.fplan is None or self.state is None:
             return
-        if self.next_step >= len(self.fplan.steps) or self.fplan.steps[self.next_step].foot != foot:
+        taken, req = self.session.touchdown(foot, self.state)
+        if not taken:
             self.counters["touchdowns_ignored"] += 1
             return
         self.counters["touchdowns"] += 1
-        self.next_step += 1
         self._save_checkpoint()
-        if self.pending is not None:
-            fplan, self.pending = self.pending, None
-            self._start_plan(fplan, from_standing=False)
-            return
-        self._request(
-            _Request(self.fplan, self.next_step, self.state, False, self.last_good, self._next_index())
-        )
-
-    def _start_plan(self, fplan: FootstepPlan, from_standing: bool) -> None:
-        """Adopt a new footstep plan (if valid: validation happens in the solve, and a refused plan
-        leaves the previous footsteps in force)."""
-        self.pending = None
-        self.last_plan_id = fplan.plan_id
-        self._request(_Request(fplan, 0, self.state, from_standing, self.last_good, self._next_index()))
-
-    def _next_index(self) -> int:
-        self.replan_index += 1
-        return self.replan_index
+        if req is not None:
+            self._request(req)
 
     # ---------------------------------------------------------------- solving
-    def _solve(self, req: _Request) -> WalkingPlan:
-        res = self.planner.plan(
-            req.fplan, req.next_step, req.state, req.from_standing, req.previous, req.replan_index
-        )
-        res.plan._request = req  # carried to the publisher (not serialised)
-        return res.plan
-
-    def _request(self, req: _Request) -> None:
+    def _request(self, req: PlanRequest) -> None:
+        """Solve `req`: in the handler (lockstep) or on the worker thread (the newest request wins)."""
         if self.opt.lockstep:
-            self._accept(self._solve(req))
+            self._accept(self.session.solve(req))
             return
         with self._wake:
             if self._slot is not None:
@@ -460,7 +414,7 @@ class PlannerNode:
                     return
                 req, self._slot = self._slot, None
             try:
-                plan = self._solve(req)
+                plan = self.session.solve(req)
             except Exception as e:  # never let the worker die
                 log.exception("planner crashed")
                 plan = self.planner.refuse(
@@ -479,13 +433,7 @@ class PlannerNode:
             self._accept(plan)
 
     def _accept(self, plan: WalkingPlan) -> None:
-        req = getattr(plan, "_request", None)
-        if plan.status == PLAN_OK:
-            if req is not None:
-                if req.fplan is not self.fplan:
-                    self.fplan = req.fplan
-                    self.next_step = req.next_step
-            self.last_good = plan
+        if self.session.accept(plan):
             self.status_message = plan.status_reason
             self._save_checkpoint()
         else:
@@ -498,7 +446,7 @@ class PlannerNode:
 
     def _refuse(self, fplan: FootstepPlan | None, reason: str) -> None:
         utime = self._raw_utime if self._raw_utime is not None else 0
-        plan = self.planner.refuse(fplan, utime, reason, PLAN_INVALID_FOOTSTEPS, self._next_index())
+        plan = self.planner.refuse(fplan, utime, reason, PLAN_INVALID_FOOTSTEPS, self.session.next_index())
         self._accept(plan)
 
     # ---------------------------------------------------------------- publishing
@@ -511,7 +459,7 @@ class PlannerNode:
         from services.common.lcm_util import status_msg
 
         level = SERVICE_OK if not self.status_message else (
-            SERVICE_DEGRADED if self.last_good is not None else SERVICE_ERROR)
+            SERVICE_DEGRADED if self.session.last_good is not None else SERVICE_ERROR)
         if self.counters["plans_refused"] == 0 and self.counters["solver_failures"] == 0:
             level = SERVICE_OK
         msg = status_msg(
@@ -579,40 +527,6 @@ def nominal_com_height() -> float:
     return float(st.X[2] - st.p_world_foot[:, 2].mean())
 
 
-def parse_overrides(items) -> dict:
-    """FIELD=VALUE strings -> {field: value} for PlannerConfig's fields, or SECTION.FIELD=VALUE ->
-    {section: {field: value}} for its nested weights / solver / limits; VALUE is JSON (5, 0.8,
-    true, null) or else a plain string. Unknown fields raise SystemExit. Apply with
-    `services.common.overrides.with_overrides`."""
-    import dataclasses
-    import json
-
-    top = {f.name: f for f in dataclasses.fields(PlannerConfig)}
-    nested = {"weights", "solver", "limits"}
-    out: dict = {}
-    for item in items:
-        key, sep, raw = item.partition("=")
-        section, dot, field_name = key.partition(".")
-        if dot and section in nested:
-            sub = {f.name for f in dataclasses.fields(type(getattr(PlannerConfig(), section)))}
-            ok = field_name in sub
-        else:
-            ok = not dot and key in top and key not in nested
-        if not sep or not ok:
-            raise SystemExit(f"planner --set {item!r}: expected FIELD=VALUE (FIELD one of "
-                             f"{sorted(set(top) - nested)}) or SECTION.FIELD=VALUE (SECTION one of "
-                             f"{sorted(nested)})")
-        try:
-            value = json.loads(raw)
-        except json.JSONDecodeError:
-            value = raw
-        if dot:
-            out.setdefault(section, {})[field_name] = value
-        else:
-            out[key] = value
-    return out
-
-
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m services.planner",
                                  description="DDP COM planner service (paper Section II)")
@@ -640,8 +554,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="swing-foot height: apex above the higher foothold, or along the chord between the"
         " footholds plus a bump (ramps) (default: PlannerConfig.swing_height_profile)",
     )
-    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                    help="override a PlannerConfig field, e.g. --set horizon_steps=5 (repeatable)")
+    ap.add_argument("--set", action="append", default=[], metavar="[SECTION.]FIELD=VALUE",
+                    help="override a PlannerConfig field, VALUE as JSON, e.g. --set horizon_steps=5 or "
+                         "--set weights.r_cop=2000 (repeatable, applied after the options above; "
+                         "services/common/overrides.py)")
     ap.add_argument("--duration", type=float, default=None, help="stop after this wall time [s]")
     ap.add_argument("--checkpoint", default=os.environ.get("ATLAS_PLANNER_CHECKPOINT"), metavar="PATH",
                     help="keep the walk's progress here; started again, resume from it (default "
@@ -653,27 +569,33 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    from services.common.lcm_util import make_lcm, resolve_url, setup_logging
-
-    setup_logging("planner", args.log_level)
-    kw = {}
-    if args.mass is not None:
-        kw["mass_kg"] = args.mass
-    else:
+def config_from_args(ap: argparse.ArgumentParser, args: argparse.Namespace) -> PlannerConfig:
+    """PlannerConfig: the model's total mass, then --mass / --com-height / --swing-clearance /
+    --swing-height-profile (aliases of mass_kg, com_height_m, swing_clearance_m,
+    swing_height_profile), then the --set items (a bad name or value: ap.error naming it)."""
+    aliases = {"mass_kg": args.mass, "com_height_m": args.com_height,
+               "swing_clearance_m": args.swing_clearance, "swing_height_profile": args.swing_height_profile}
+    kw = {k: v for k, v in aliases.items() if v is not None}
+    if args.mass is None:
         try:
             from services.common.atlas_model import total_mass
 
             kw["mass_kg"] = total_mass()
         except Exception:
             pass
-    if args.com_height is not None:
-        kw["com_height_m"] = args.com_height
-    if args.swing_clearance is not None:
-        kw["swing_clearance_m"] = args.swing_clearance
-    if args.swing_height_profile is not None:
-        kw["swing_height_profile"] = args.swing_height_profile
+    try:
+        return merge(PlannerConfig(**kw), parse_sets(args.set))
+    except ValueError as e:  # ConfigError, or PlannerConfig's own checks
+        ap.error(str(e))
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    from services.common.lcm_util import make_lcm, resolve_url, setup_logging
+
+    setup_logging("planner", args.log_level)
+    config = config_from_args(ap, args)
     lc = make_lcm(args.lcm_url)
     batched = args.batch_ms > 0 and resolve_url(args.lcm_url).startswith("udpm://")
     if batched:  # the 1 kHz state and controller status: 2000 wake-ups a second otherwise
@@ -682,7 +604,7 @@ def main(argv=None) -> int:
         lc = BatchedLcm(lc, args.lcm_url, args.batch_ms)
     node = PlannerNode(
         lc,
-        Planner(with_overrides(PlannerConfig(**kw), parse_overrides(args.set))),
+        Planner(config),
         NodeOptions(args.state, args.lockstep, args.touchdown_source, args.checkpoint),
     )
     state_ch = lcm_util.GROUND_TRUTH if args.state == "ground_truth" else lcm_util.STATE
