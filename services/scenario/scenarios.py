@@ -298,67 +298,10 @@ def _default_goal(name: str, opts: dict) -> float:
     return 12.5  # rough: across the 12 m field
 
 
-# Long, fast steps with heel-strike and toe push-off (paper II-E, V-A), measured in the in-process walk
-# (0.8 m x 0.8 s from three start offsets: 10/10 footholds twice, a fall after 9 once; defaults: 1
-# foothold, then a fall; the walk is sensitive: mm changes of the start change the outcome).
-# Planner / controller overrides, not defaults: the flat and stair walks are tuned without them.
-#   * COM height 0.74 m in the double supports (low hips: the swing leg reaches 0.8 m) rising to
-#     0.86 m (now 0.82 m, below) at mid-stance (the stance ankle stays off its dorsiflexion limit);
-#   * swing: up over the first half, held at a 0.15 m apex until 80 %, then down: the foot stays high
-#     while the hips catch up, instead of a stretched leg bringing it down early and short;
-#   * a 5-step DDP horizon: with 3 steps the window's end (coming to rest) slows the COM of the
-#     third step, which then lands short;
-#   * the DDP's CoP reference follows the heel -> middle -> toe cues the controller is given;
-#   * toe push-off with the pitch row dropped (the paper's "more elegant approach") and the CoP held
-#     within 3 cm of the toe edge, so the foot actually rotates about its toe;
-#   * a 0.2 rad heel strike (0.25: the heel bounced off and the foot slapped flat ~6 cm forward of
-#     its foothold; 0.15: the swing leg falls short again), and a 0.10 s double support;
-#   * a 1.5 s final double support: stopping from ~1 m/s in 1.0 s ran the COM past the feet.
-# Second round (2026-12-15), measured in process on estimated state with sensor noise, seeds 1-10
-# (footsteps before a fall, mean of 10): 5.0 with the options above, 7.9 with these added:
-#   * heel-strike support (heel point held, pitch free, CoP on a 4 cm heel strip while the foot rolls
-#     flat; the foot was flung ~7 cm forward at each landing) with the estimator anchored at the CoP;
-#   * the lift-off blend (0.35 s) and the swing orientation ramp (first half of the swing): the
-#     trailing ankle on its plantar-flexion limit no longer drags the COM up;
-#   * joint-limit push-back weight 0.1 (0.03-0.06 and 0.2-1.0 measured worse), stance-foot damping
-#     30/s (10 and 60 worse), the COM arc's peak at 0.82 m (0.86, 0.79 worse);
-#   * a last footstep 0.3 m ahead of the other (a capture step) instead of squaring up: the COM ran
-#     past the toes during the square-up swing (no fall in 2/8 seeds -> 4/8).
-# Measured and not kept: a pelvis tilt task, a knee-flexion target through the push-off, a quicker
-# swing lift (apex at 35 %), a 0.10 m clearance, a lower friction coefficient, a longer Fz ramp.
-# Third round (2026-12-15, same batch, `python -m services.scenario.sweep`): 8.1 mean / 4 of 10
-# walks completed -> 9.8 / 9 of 10 (seeds 11-20: 9.7 / 9; the 0.7 s period of `fast`: 9.8 / 8):
-#   * the knee push-back from 0.3 rad instead of the 0 rad stop (gains.knee_soft_limit_rad): the
-#     stance knee snapped straight late in single support, the COM vaulted 5 cm over its plan and
-#     the singular leg then lost the foot (0.4 rad: 9.1 / 9);
-#   * centroidal angular momentum damping 0.5/s instead of 2/s: the QP may use the upper body to
-#     decelerate the COM when the stance CoP is already at the toe (alone: 8.1 -> 8.7).
-# Measured and not kept (worse or no better): a CoP support-region penalty in the DDP (1e5-1e6:
-# 4.7-5.8), clipping the policy's CoP to the stance sole before the COM acceleration (2.8: the QP
-# needs the upper body's authority), the heel-strike spline ending 2 cm below the ground (4.5:
-# early, short landings), no heel strike on the short first / last steps (3.2 / 7.9), shorter tail
-# steps to stop (0.6, 0.4: 8.2), a full-length last step (the staggered feet's diagonal support
-# edge: falls sideways), a 1 s stop double support before a square-up (8.5), a 0.15 s double
-# support (7.9), a 0.01 s Fz ramp (7.5), w_comTau 0.003 (7.0), w_utorso_wd 0.5 (8.4).
-# Fourth round (2026-12-15, same batch on 16-footstep walks at 0.8 m x 0.7 s, `fast`): 0 of 10 walks
-# completed -> 15 of 16 (seeds 1-16; 0.8 s period, 10 footsteps: 9 -> 10 of 10; 16 footsteps 6 of 6;
-# ground truth 6 of 6):
-#   * the heel-strike support for 0.05 s after the touchdown instead of 0.1 s (contact.heel_to_mid_s):
-#     the foot rolled flat about 40 ms after the heel touched, and the heel strip's CoP with the
-#     pitch free kept for the rest of the 0.1 s rocked it back onto its heel (sole centre up 3 cm)
-#     and slapped it down again (35 kN in the sim); on that edge contact the stance foot spun about
-#     its vertical axis (up to 0.7 rad) and slid 8 cm sideways, the walk fell a few steps later.
-# Measured and not kept: ending the heel-strike support when the sole is measured within 0.05 rad of
-# its planned flat orientation (13 of 16, and 14 of 16 with a 0.06 s cap: no better than the time).
-# 20-footstep walks (6 of 10 complete; the falls: the swing foot hovers ~1 cm up at its planned
-# touchdown, as the height estimate drifts down ~0.5 mm a footstep, lands late, and the trailing
-# foot alone rolls onto its toe and spins): the estimator's kinematic position std at 1 mm (below,
-# LONG_STEP_ESTIMATOR) -> 10 of 10. Measured and not kept: swing descent from 70 % or 85 % of the
-# single support (2 / 0 of 10), late-reach velocity 0.3 m/s (6), no toe-off cue while the other
-# foot is not in contact (6; 6 with both). New anchors taken from the other anchored foot through
-# the legs' kinematics halved the offline drift (-6 -> -3 mm over 12 footsteps); its closed-loop
-# batch (2 of 10) ran with the CoP anchor off by mistake (inproc's --estimator-set then replaced
-# the long-step estimator options; it now adds to them), so it is not measured.
+# Long, fast steps with heel-strike and toe push-off (paper II-E, V-A): planner / controller /
+# estimator overrides, not defaults (the flat and stair walks do without them; issue 16 asks for one
+# configuration). What each option does and the rounds that chose them: docs/experiments.md,
+# "The long-step options".
 STAIRS_PLANNER = {"swing_clearance_m": 0.07, "swing_apex_fraction": 0.35, "swing_descent_fraction": 0.6}
 LONG_STEP_PLANNER = {"com_height_m": 0.82, "com_height_double_support_m": 0.74, "horizon_steps": 5,
                      "swing_apex_fraction": 0.5, "swing_descent_fraction": 0.8, "swing_clearance_m": 0.15,
@@ -371,21 +314,13 @@ LONG_STEP_CONTROLLER = {"contact": {"toe_off_free_pitch": True, "toe_support_len
                                   "kd_angular_momentum": 0.5},
                         "weights": {"w_joint_limit": 0.1}}
 LONG_STEP_DOUBLE_SUPPORT_S = 0.10
-# EstimatorConfig overrides
-# The kinematic position measurement at 1 mm std, not 5 mm: the filter's position lagged the anchored
-# kinematics through the stride's bounce and each new anchor inherited the lag, so the height estimate
-# drifted down ~0.5 mm a footstep (offline replay of a 12-footstep fast walk: -6.1 -> -1.6 mm; in
-# process, 20 footsteps at 0.8 m x 0.7 s on estimated state: 6 -> 10 of 10 seeds complete)
+# EstimatorConfig overrides: anchored at the CoP, kinematic position std 1 mm (not 5): the height
+# estimate no longer drifts down with each new anchor
 LONG_STEP_ESTIMATOR = {"anchor_at_cop": True, "base": {"sigma_p": 0.001}}
 LONG_STEP_FINAL_ADVANCE_M = 0.3
-# fast: the first footstep a full 0.8 m ahead too (every step of the walk is 0.8 m). The report's
-# average speed is the pelvis's displacement over the time from the first lift-off to the last
-# touchdown, so a half first step and the capture step cost 10 footsteps at 0.8 m / 0.7 s about
-# 0.1 m/s of the 1.14 m/s (measured in the batch: 10 of 10 walks complete with it, as with the half step)
+# fast: the first footstep a full 0.8 m ahead too, and 16 footsteps, so that the start and the stop
+# weigh less in the average speed
 FAST_FIRST_STEP_M = 0.8
-# fast: 16 footsteps, so that the start and the stop weigh less in the average (stack, 2026-12-15:
-# 16/16 at 1.111 m/s estimated, 1.130 m/s ground truth; 10 footsteps: 1.07 / 1.10). The walk is not
-# indefinitely robust: 20 footsteps on estimated state fell after 16 (README status)
 FAST_STEPS = 16
 
 
