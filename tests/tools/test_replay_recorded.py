@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from services.common import lcm_util
+from services.monitor.core import peek_utime
 from services.scenario import run_config
 from services.tools import lcmlog, registry
 from services.tools.lcmlog import Event, read_events
@@ -132,14 +133,21 @@ def test_replay_check_reproduces_each_service_of_a_walk_bit_for_bit(walk_log, na
 @pytest.mark.slow
 def test_a_changed_command_line_does_not_reproduce(walk_log, tmp_path, capsys):
     """The same log with the controller's --lockstep-plan taken out of its record: replay-check
-    starts it so, and the commands differ from the walk's start on."""
+    starts it so, and the commands differ from the walk's start on. Without the option the
+    controller answers the state after the start tick with or without the plan, whichever came
+    first; the start's plan is therefore moved after that state (where a planner slower than the
+    sim + estimator puts it; the log's own order depends on the machine's load)."""
     cfg = json.loads((walk_log.parent / "services.json").read_text())
     for s in cfg["services"]:
         if s["name"] == "controller":
             s["argv"].remove("--lockstep-plan")
+    events = [[e.timestamp_us, e.channel, run_config.to_lcm(cfg) if e.channel == lcm_util.RUN_CONFIG
+               else e.data] for e in read_events(walk_log)]  # fmt: skip
+    plan = next(e for e in events if e[1] == lcm_util.WALKING_PLAN)
+    after = next(e for e in events if e[1] == lcm_util.STATE and peek_utime(e[2]) > peek_utime(plan[2]))
+    plan[0] = max(plan[0], after[0] + 1)
     log = tmp_path / "lcm.log"
-    lcmlog.write_events(log, [(e.timestamp_us, e.channel, run_config.to_lcm(cfg) if e.channel ==
-                               lcm_util.RUN_CONFIG else e.data) for e in read_events(walk_log)])
+    lcmlog.write_events(log, sorted(events, key=lambda e: e[0]))
     assert main([str(log), "--service", "controller", "--max-inputs", "1200", "--timeout-s", "0.5"]) == 1
     out = capsys.readouterr().out
     assert "--lockstep-plan" not in out and "MISMATCH ATLAS_COMMAND utime 50" in out
