@@ -47,6 +47,18 @@ def parse_sets(items: Iterable[str], option: str = "--set") -> dict:
     return out
 
 
+def add_service_set_arguments(ap) -> None:
+    """--controller-set, --planner-set, --estimator-set (repeatable, VALUE as JSON) on an argparse
+    parser of a command that starts the services (the scenario command, the in-process harness)."""
+    for service, cls, meta, example in (
+        ("controller", "ControllerConfig", "SECTION.FIELD=VALUE", "solver.equality_fast_path=true"),
+        ("planner", "PlannerConfig", "[SECTION.]FIELD=VALUE", "swing_clearance_m=0.12"),
+        ("estimator", "EstimatorConfig", "[SECTION.]FIELD=VALUE", "anchor_at_cop=true"),
+    ):
+        ap.add_argument(f"--{service}-set", action="append", default=[], metavar=meta,
+                        help=f"{cls} override on top of the scenario's (VALUE as JSON), e.g. {example}")
+
+
 def set_args(overrides: Mapping, option: str = "--set", prefix: str = "") -> list[str]:
     """{"a": 1, "s": {"b": True}} -> ["--set", "a=1", "--set", "s.b=true"] (values as JSON): the
     inverse of `parse_sets`."""

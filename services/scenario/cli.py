@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from services.common import lcm_util
+from services.common.overrides import add_service_set_arguments
 from services.controller.qp import SOLVERS
 from services.scenario import report as report_mod
 from services.scenario.runner import ProcSpec, new_run_dir, run_stack
@@ -77,13 +78,7 @@ def common_parser(prog: str) -> argparse.ArgumentParser:
     ap.add_argument("--render-every", type=int, default=0, help="write a PNG every N ticks")
     ap.add_argument("--solver", default=None, choices=list(SOLVERS),
                     help="controller QP solver (the same as --controller-set solver.name=NAME)")
-    ap.add_argument("--controller-set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                    help="ControllerConfig override on top of the scenario's, e.g. "
-                         "solver.equality_fast_path=true (repeatable; services/common/overrides.py)")
-    ap.add_argument("--planner-set", action="append", default=[], metavar="[SECTION.]FIELD=VALUE",
-                    help="PlannerConfig override on top of the scenario's, e.g. swing_clearance_m=0.12")
-    ap.add_argument("--estimator-set", action="append", default=[], metavar="[SECTION.]FIELD=VALUE",
-                    help="EstimatorConfig override on top of the scenario's, e.g. anchor_at_cop=true")
+    add_service_set_arguments(ap)
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument("--timeout", type=float, default=None, help="wall-clock limit [s]")
     return ap

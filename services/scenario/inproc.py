@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.common import atlas_model
-from services.common.overrides import ConfigError, deep_update, parse_sets
+from services.common.overrides import ConfigError, add_service_set_arguments, deep_update, parse_sets
 from services.common.state import RobotState
 from services.common.status import QP_OK
 
@@ -245,12 +245,7 @@ def main(argv=None) -> int:
     ap.add_argument("--long-step-options", action="store_true",
                     help="the planner / controller options and double support of the long_steps and fast"
                          " scenarios (scenarios.LONG_STEP_*); implies --heel-toe")
-    ap.add_argument("--controller-set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                    help="ControllerConfig override (value as JSON), e.g. weights.w_joint_limit=0.3")
-    ap.add_argument("--estimator-set", action="append", default=[], metavar="[SECTION.]FIELD=VALUE",
-                    help="EstimatorConfig override (value as JSON), e.g. anchor_at_cop=true")
-    ap.add_argument("--planner-set", action="append", default=[], metavar="[SECTION.]FIELD=VALUE",
-                    help="PlannerConfig override (value as JSON), e.g. swing_clearance_m=0.12")
+    add_service_set_arguments(ap)
     args = ap.parse_args(argv)
     from services.common.pin_model import nominal_sole_xy
 
