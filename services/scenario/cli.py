@@ -53,6 +53,9 @@ def common_parser(prog: str) -> argparse.ArgumentParser:
     ap.add_argument("--state", choices=["estimated", "ground_truth"], default=None,
                     help="state the controller and planner use (default estimated: the estimator service)")
     ap.add_argument("--realtime", action="store_true")
+    ap.add_argument("--busy-poll-us", type=float, default=None,
+                    help="real time: the controller polls for its next state this long after each wake-up "
+                         "before blocking (controller --busy-poll-us)")
     ap.add_argument("--solver-iterations", type=int, default=None,
                     help="the simulator's PyBullet solver iterations (its default: 50)")
     ap.add_argument("--solver-residual", type=float, default=None,

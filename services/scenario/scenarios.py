@@ -99,8 +99,9 @@ def _controller(args, source: str, options: dict, config: dict | None = None) ->
     config = _checked_config(args, "controller", config or {})
     if args.solver:
         config = deep_update(config, {"solver": {"name": args.solver}})
+    busy = getattr(args, "busy_poll_us", None) if args.realtime else None
     return service("controller", {"state": source, "state_timeout_s": STATE_TIMEOUT_S, **options,
-                                  "realtime": bool(args.realtime)}, config)
+                                  "realtime": bool(args.realtime), "busy_poll_us": busy}, config)
 
 
 def _balance(description: str, default_duration: float, **options):
