@@ -152,6 +152,9 @@ class SolverConfig:
     compiled: bool = True
     equality_fast_path: bool = False
     equality_fast_path_tol: float = 1e-9  # relative inequality slack accepted from the KKT solution
+    # After a tick where an inequality bound, the next ticks go straight to the back-end (ticks that
+    # need it come in runs of ~150 on a walk); the KKT solve is tried again every this many ticks.
+    equality_fast_path_retry_ticks: int = 16
 
 
 @dataclass(frozen=True)
@@ -177,6 +180,9 @@ class ControllerConfig:
             raise ConfigError(f"solver.name = {self.solver.name!r}: expected one of {', '.join(SOLVERS)}")
         if self.solver.form not in ("reduced", "full"):
             raise ConfigError(f"solver.form = {self.solver.form!r}: expected reduced|full")
+        if self.solver.equality_fast_path_retry_ticks < 1:
+            raise ConfigError(f"solver.equality_fast_path_retry_ticks = "
+                              f"{self.solver.equality_fast_path_retry_ticks}: expected >= 1")
         if not 0.0 < self.dt <= 0.01:
             raise ConfigError(f"dt = {self.dt}: expected (0, 0.01] s")
         if not 0.0 <= self.gains.joint_limit_margin < 0.5:

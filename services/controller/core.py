@@ -131,6 +131,7 @@ class Controller:
         self._compiled_form = CompiledReducedForm()
         self._x_kkt: dict[int, np.ndarray] = {}
         self.kkt_ticks = 0  # ticks solved by the equality-only KKT fast path (no inequality active)
+        self._kkt_wait = 0  # ticks left before the fast path is tried again after a miss
         if self.cfg.solver.compiled:
             kernels.warm_up()
         self.use_plain_formulation = False  # tests, bench: IdProblem.build (plain numpy) for the QP
@@ -251,7 +252,9 @@ class Controller:
         t_asm = time.perf_counter()
         st.assembly_us = (t_asm - t_model) * 1e6
         res = None
-        if compiled and self.cfg.solver.equality_fast_path:
+        if compiled and self.cfg.solver.equality_fast_path and self._kkt_wait > 0:
+            self._kkt_wait -= 1
+        elif compiled and self.cfg.solver.equality_fast_path:
             x = self._x_kkt.get(qp.n)
             if x is None:
                 x = self._x_kkt[qp.n] = np.zeros(qp.n)
@@ -263,6 +266,8 @@ class Controller:
             if flag == 1:
                 res = QpResult(x.copy(), 0, "solved (no inequality active)")
                 self.kkt_ticks += 1
+            else:
+                self._kkt_wait = self.cfg.solver.equality_fast_path_retry_ticks - 1
         if res is None:
             try:
                 res = self.solver.solve(qp)

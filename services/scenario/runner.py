@@ -61,6 +61,18 @@ def _cpu_overrides() -> dict:
     return out
 
 
+def _policy_overrides() -> dict:
+    """$ATLAS_SCHED_POLICY, e.g. "planner=idle,logger=batch": the off-chain processes' policy
+    (batch | idle | other) other than SCHED_PLAN's, for timing experiments."""
+    out = {}
+    for item in filter(None, os.environ.get("ATLAS_SCHED_POLICY", "").split(",")):
+        name, _, policy = item.partition("=")
+        if policy.strip() not in ("batch", "idle", "other"):
+            raise ValueError(f"ATLAS_SCHED_POLICY: {item!r}: expected NAME=batch|idle|other")
+        out[name.strip()] = policy.strip()
+    return out
+
+
 def apply_sched(name: str, pid: int, enabled: bool = True, pin: bool = True) -> str:
     """Place process `pid` as SCHED_PLAN says (its CPU only with `pin`); returns the log line (what
     was set, or why not)."""
@@ -82,13 +94,17 @@ def apply_sched(name: str, pid: int, enabled: bool = True, pin: bool = True) -> 
             done.append(f"SCHED_FIFO {prio}")
         except OSError as e:
             failed.append(f"SCHED_FIFO {prio}: {e.strerror} (needs root or CAP_SYS_NICE)")
-    elif batch:
+    override = _policy_overrides().get(name)
+    policy = (override or ("batch" if batch else "other")) if prio <= 0 else "fifo"
+    if policy in ("batch", "idle") or override == "other":
+        label, which = {"batch": ("SCHED_BATCH", os.SCHED_BATCH), "idle": ("SCHED_IDLE", os.SCHED_IDLE),
+                        "other": ("SCHED_OTHER", os.SCHED_OTHER)}[policy]
         try:
-            os.sched_setscheduler(pid, os.SCHED_BATCH, os.sched_param(0))
-            done.append("SCHED_BATCH")
+            os.sched_setscheduler(pid, which, os.sched_param(0))
+            done.append(label)
         except OSError as e:
-            failed.append(f"SCHED_BATCH: {e.strerror}")
-    if nice:
+            failed.append(f"{label}: {e.strerror}")
+    if nice and policy != "idle":  # SCHED_IDLE has no nice level
         try:
             os.setpriority(os.PRIO_PROCESS, pid, nice)
             done.append(f"nice {nice}")

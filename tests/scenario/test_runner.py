@@ -53,6 +53,30 @@ def test_cpu_placement_can_be_overridden_for_experiments(monkeypatch):
         p.wait()
 
 
+def test_off_chain_policy_can_be_overridden_for_experiments(monkeypatch):
+    import os
+    import subprocess
+    import sys
+
+    import pytest
+
+    from services.scenario.runner import apply_sched
+
+    monkeypatch.setenv("ATLAS_SCHED_POLICY", "planner=idle,monitor=other")
+    p = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(5)"])
+    try:
+        line = apply_sched("planner", p.pid)
+        assert "SCHED_IDLE" in line and "nice" not in line and os.sched_getscheduler(p.pid) == os.SCHED_IDLE
+        line = apply_sched("monitor", p.pid)
+        assert line == "sched: monitor SCHED_OTHER, nice 5" and os.sched_getscheduler(p.pid) == os.SCHED_OTHER
+        monkeypatch.setenv("ATLAS_SCHED_POLICY", "planner=fifo")
+        with pytest.raises(ValueError, match="planner=fifo"):
+            apply_sched("planner", p.pid)
+    finally:
+        p.kill()
+        p.wait()
+
+
 def test_a_service_that_ends_during_the_run_is_reported(tmp_path):
     """A service killed (SIGTERM) before the sim finished used to read like the normal stop."""
     from services.common import lcm_util
