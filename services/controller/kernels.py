@@ -16,12 +16,19 @@
 * `split_reduced`: the torques of a reduced-form solution and the equations-of-motion residual.
 * `centroidal_torque_rows`: assembly.CentroidalTorque's rows (tasks.skew_times's products in its
   order, bit for bit).
+* `plan_sample`: PlanReference.evaluate's numbers of one tick (the COM policy u = u0 - K (X - Xp)
+  through the point-mass dynamics, the torso and swing-foot slerps with minimum-jerk timing, the
+  swing quintic, the CoP cue), the operations of its scalar Python form (walking_plan's
+  slerp_motion_floats, min_jerk, quat_to_matrix_tuple) in their order; its plain reference is
+  PlanReference.evaluate_reference.
 * `posture_targets`: assembly.JointSpace's posture target qdd_j* = kp (q_nom - q) - kd v and the
   test whether a joint is within the push-back margin of a limit, in one pass (the same operations
   per element as its numpy form, so the same numbers bit for bit).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numba import njit
@@ -256,6 +263,140 @@ def posture_targets(q, v, q_nom, kp, kd, q_lo, q_range, margin, qs):
     return near
 
 
+# PlanReference's per-phase constants (one float64 row per phase) and plan_sample's output layout.
+PC_T0, PC_T1, PC_SWING, PC_TORSO, PC_FOOT, PC_COEFFS, PC_COP0, PC_COP1, PC_WINDOW, PC_SIZE = (
+    0, 1, 2, 3, 11, 19, 37, 41, 45, 47)
+OUT_COMDD, OUT_PCOM, OUT_RT, OUT_WT, OUT_WDT = 0, 3, 6, 15, 18
+OUT_P, OUT_V, OUT_A, OUT_RF, OUT_WF, OUT_WDF = 21, 24, 27, 30, 39, 42
+OUT_COP, OUT_PROGRESS, OUT_SIZE = 45, 49, 50
+
+
+@njit(cache=True)
+def _slerp_motion(qa, qb, t, t0, t1, out, iq, iw, iwd, two):
+    """walking_plan.slerp_motion_floats(qa, qb, t, t0, t1): the rotation matrix of q into
+    out[iq:iq + 9] (walking_plan.quat_to_matrix_tuple, row-major), w and wd into out[iw:], out[iwd:].
+    two = 2.0, at run time: min_jerk's (1 - tau) ** 2 is CPython's pow(); a constant exponent would let
+    LLVM turn it into a product, which rounds differently in about 1 case in 1000."""
+    ax, ay, az, aw = qa[0], qa[1], qa[2], qa[3]
+    bx, by, bz, bw = qb[0], qb[1], qb[2], qb[3]
+    T = t1 - t0
+    tau = (t - t0) / T if T > 0 else 1.0
+    if tau <= 0.0:
+        s = ds = dds = 0.0
+    elif tau >= 1.0:
+        s, ds, dds = 1.0, 0.0, 0.0
+    else:
+        t2 = tau * tau
+        s = t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2)
+        ds = 30.0 * t2 * math.pow(1.0 - tau, two)
+        dds = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau)
+    d = ax * bx + ay * by + az * bz + aw * bw
+    if d < 0.0:
+        bx, by, bz, bw, d = -bx, -by, -bz, -bw, -d
+    rx = -bw * ax + bx * aw - by * az + bz * ay
+    ry = -bw * ay + bx * az + by * aw - bz * ax
+    rz = -bw * az - bx * ay + by * ax + bz * aw
+    rw = bw * aw + bx * ax + by * ay + bz * az
+    sin_half = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if d > 0.9999995 or sin_half < 1e-12:
+        q0, q1, q2, q3 = ax + s * (bx - ax), ay + s * (by - ay), az + s * (bz - az), aw + s * (bw - aw)
+        nq = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+        x, y, z, w = q0 / nq, q1 / nq, q2 / nq, q3 / nq
+    else:
+        th2 = math.acos(min(1.0, d))
+        st = math.sin(th2)
+        c0 = math.sin((1.0 - s) * th2) / st
+        c1 = math.sin(s * th2) / st
+        x, y, z, w = c0 * ax + c1 * bx, c0 * ay + c1 * by, c0 * az + c1 * bz, c0 * aw + c1 * bw
+    out[iq + 0] = 1 - 2 * (y * y + z * z)
+    out[iq + 1] = 2 * (x * y - z * w)
+    out[iq + 2] = 2 * (x * z + y * w)
+    out[iq + 3] = 2 * (x * y + z * w)
+    out[iq + 4] = 1 - 2 * (x * x + z * z)
+    out[iq + 5] = 2 * (y * z - x * w)
+    out[iq + 6] = 2 * (x * z - y * w)
+    out[iq + 7] = 2 * (y * z + x * w)
+    out[iq + 8] = 1 - 2 * (x * x + y * y)
+    if sin_half < 1e-12 or T <= 0:
+        for i in range(3):
+            out[iw + i] = 0.0
+            out[iwd + i] = 0.0
+        return
+    th = 2.0 * math.atan2(sin_half, rw)
+    kk = th / (T * sin_half)
+    wv = kk * ds
+    al = kk * dds / T
+    out[iw + 0], out[iw + 1], out[iw + 2] = rx * wv, ry * wv, rz * wv
+    out[iwd + 0], out[iwd + 1], out[iwd + 2] = rx * al, ry * al, rz * al
+
+
+@njit(cache=True)
+def plan_sample(X_plan, u_plan, K_plan, dt, tp, p_com, v_com, pz, mass, gravity, pc, out, two):
+    """One tick of a walking plan (PlanReference.evaluate) into out (OUT_SIZE,): the point-mass COM
+    acceleration under the local policy u = u0 - K (X - Xp) (paper II-A, IV-B) at the measured X =
+    (p_com, v_com), interpolated linearly between the knots of X_plan (N, 6), u_plan (N, 3), K_plan
+    (N, 18) at tp / dt; the desired COM position; the torso orientation (IV-C) and, in a swing
+    phase, the swing foot's quintic (p, v, a) and orientation (II); the CoP cue of both feet and
+    the swing progress. pc: the phase's constants (PC_* layout); pz: the support height [m]; two: see
+    _slerp_motion."""
+    n = X_plan.shape[0]
+    x = tp / dt
+    if x <= 0.0:
+        kk, a = 0, 0.0
+    elif int(x) >= n - 1:
+        kk, a = n - 1, 0.0
+    else:
+        kk = int(x)
+        a = x - kk
+    k1 = kk + 1 if a > 0.0 else kk
+    b = 1.0 - a
+    X = (p_com[0], p_com[1], p_com[2], v_com[0], v_com[1], v_com[2])
+    dX = np.empty(6)
+    for i in range(6):
+        dX[i] = X[i] - (b * X_plan[kk, i] + a * X_plan[k1, i])
+    u = np.empty(3)
+    for r in range(3):
+        acc = b * u_plan[kk, r] + a * u_plan[k1, r]
+        o = 6 * r
+        for j in range(6):
+            acc -= (b * K_plan[kk, o + j] + a * K_plan[k1, o + j]) * dX[j]
+        u[r] = acc
+    w = u[2] / (mass * (X[2] - pz))
+    out[OUT_COMDD + 0] = (X[0] - u[0]) * w
+    out[OUT_COMDD + 1] = (X[1] - u[1]) * w
+    out[OUT_COMDD + 2] = u[2] / mass - gravity
+    for i in range(3):
+        out[OUT_PCOM + i] = X_plan[kk, i] if a == 0.0 else X_plan[kk, i] + a * (X_plan[k1, i] - X_plan[kk, i])
+    t0, t1 = pc[PC_T0], pc[PC_T1]
+    _slerp_motion(pc[PC_TORSO:PC_TORSO + 4], pc[PC_TORSO + 4:PC_TORSO + 8], tp, t0, t1, out, OUT_RT, OUT_WT,
+                  OUT_WDT, two)
+    out[OUT_PROGRESS] = 0.0
+    if pc[PC_SWING] >= 0.0:
+        s = min(max(tp, t0), t1) - t0
+        still = tp < t0 or tp > t1
+        for ax in range(3):
+            o = PC_COEFFS + 6 * ax
+            c0, c1, c2, c3, c4, c5 = pc[o], pc[o + 1], pc[o + 2], pc[o + 3], pc[o + 4], pc[o + 5]
+            out[OUT_P + ax] = c0 + s * (c1 + s * (c2 + s * (c3 + s * (c4 + s * c5))))
+            if still:
+                out[OUT_V + ax] = 0.0
+                out[OUT_A + ax] = 0.0
+            else:
+                out[OUT_V + ax] = c1 + s * (2 * c2 + s * (3 * c3 + s * (4 * c4 + s * 5 * c5)))
+                out[OUT_A + ax] = 2 * c2 + s * (6 * c3 + s * (12 * c4 + s * 20 * c5))
+        _slerp_motion(pc[PC_FOOT:PC_FOOT + 4], pc[PC_FOOT + 4:PC_FOOT + 8], tp, t0, t1, out, OUT_RF, OUT_WF,
+                      OUT_WDF, two)
+        t_a, t_b = pc[PC_WINDOW], pc[PC_WINDOW + 1]
+        out[OUT_PROGRESS] = min(max((tp - t_a) / max(t_b - t_a, 1e-6), 0.0), 1.0)
+    if t1 - t0 > 0:
+        tau = min(max((tp - t0) / (t1 - t0), 0.0), 1.0)
+    else:
+        tau = 0.0
+    for i in range(4):
+        c0, c1 = pc[PC_COP0 + i], pc[PC_COP1 + i]
+        out[OUT_COP + i] = c0 + tau * (c1 - c0)
+
+
 def solve_equality_kkt_reference(H, g, A, lo, n_eq) -> np.ndarray:
     """The same equality-constrained optimum as one dense KKT system [H A_eq'; A_eq 0] (numpy)."""
     n = H.shape[0]
@@ -291,6 +432,10 @@ def warm_up() -> None:
     nj = 30
     posture_targets(np.zeros(nj + 7), np.zeros(nj + 6), np.zeros(nj), np.ones(nj), 1.0, np.zeros(nj),
                     np.ones(nj), 0.05, np.zeros(nj))
+    pc = np.zeros(PC_SIZE)
+    pc[PC_T1], pc[PC_TORSO + 3], pc[PC_TORSO + 7], pc[PC_FOOT + 3], pc[PC_FOOT + 7] = 1.0, 1.0, 1.0, 1.0, 1.0
+    plan_sample(np.zeros((3, 6)), np.zeros((3, 3)), np.zeros((3, 18)), 0.01, 0.005, np.ones(3), np.zeros(3),
+                0.0, 1.0, 9.81, pc, np.zeros(OUT_SIZE), 2.0)
     # No compilation at 1 kHz: a call with another signature raises (the controller then falls back
     # and reports it) instead of stalling the loop for seconds.
     build_reduced.disable_compile()
@@ -298,3 +443,4 @@ def warm_up() -> None:
     split_reduced.disable_compile()
     posture_targets.disable_compile()
     centroidal_torque_rows.disable_compile()
+    plan_sample.disable_compile()

@@ -17,12 +17,8 @@ import numpy as np
 
 from services.common.constants import GRAVITY_MPS2
 from services.common.status import MODE_WALK
-from services.common.walking_plan import (
-    WalkingPlan,
-    quat_to_matrix,
-    slerp_motion_floats,
-    support_height_of,
-)
+from services.common.walking_plan import WalkingPlan, quat_to_matrix, support_height_of
+from services.controller import kernels as K
 from services.controller.references import (
     BalanceTarget,
     SwingSample,
@@ -74,32 +70,40 @@ class PlanReference:
             if p.toe_off and k + 1 < n and ph[k + 1].swing_foot >= 0:
                 self.toe[k, ph[k + 1].swing_foot] = True
         self._phase_cache: list = [None] * n
-        self.fast = True  # evaluate() uses the scalar path; evaluate_reference() is the plain one
+        self.fast = True  # evaluate() uses the compiled kernel; evaluate_reference() is the plain one
+        self._X = np.ascontiguousarray(plan.com_state, dtype=float)
+        self._u = np.ascontiguousarray(plan.com_control, dtype=float)
+        self._K = np.ascontiguousarray(plan.com_gain.reshape(-1, 18), dtype=float)
 
     def _phase(self, k: int):
-        """Per-phase constants of the scalar path as Python floats (built once per phase)."""
+        """Per-phase constants: (kernels.plan_sample's float64 row, support, pz constant or None, heel,
+        toe), built once per phase."""
         c = self._phase_cache[k]
         if c is None:
             plan, ph = self.plan, self.plan.phases[k]
             nxt = plan.phases[k + 1] if k + 1 < len(plan.phases) else None
             cop1 = ph.cop_foot if (nxt is None or ph.duration <= 0) else nxt.cop_foot
-            c = self._phase_cache[k] = dict(
-                t0=ph.t_start_s, t1=ph.t_end_s, swing=ph.swing_foot,
-                support=(ph.in_contact(0), ph.in_contact(1)),
-                torso=(tuple(map(float, ph.quat_world_torso_start)),
-                       tuple(map(float, ph.quat_world_torso_end))),
-                foot=[(tuple(map(float, ph.quat_world_foot[f])), tuple(map(float, ph.quat_world_foot_end[f])))
-                      for f in range(2)],
-                coeffs=[tuple(map(float, ph.swing_coeffs[a])) for a in range(3)],
-                cop0=ph.cop_foot.tolist(), cop1=np.asarray(cop1).tolist(),
-                pz_const=float(ph.p_world_foot[ph.stance_foot][2]) if ph.stance_foot >= 0 else None,
-                heel=(bool(self.heel[k, 0]), bool(self.heel[k, 1])),
-                toe=(bool(self.toe[k, 0]), bool(self.toe[k, 1])))
+            pc = np.zeros(K.PC_SIZE)
+            pc[K.PC_T0], pc[K.PC_T1], pc[K.PC_SWING] = ph.t_start_s, ph.t_end_s, ph.swing_foot
+            pc[K.PC_TORSO : K.PC_TORSO + 4] = ph.quat_world_torso_start
+            pc[K.PC_TORSO + 4 : K.PC_TORSO + 8] = ph.quat_world_torso_end
+            f = ph.swing_foot
+            if f >= 0:
+                pc[K.PC_FOOT : K.PC_FOOT + 4] = ph.quat_world_foot[f]
+                pc[K.PC_FOOT + 4 : K.PC_FOOT + 8] = ph.quat_world_foot_end[f]
+                pc[K.PC_COEFFS : K.PC_COEFFS + 18] = np.asarray(ph.swing_coeffs, dtype=float).reshape(18)
+            pc[K.PC_COP0 : K.PC_COP0 + 4] = np.asarray(ph.cop_foot, dtype=float).reshape(4)
+            pc[K.PC_COP1 : K.PC_COP1 + 4] = np.asarray(cop1, dtype=float).reshape(4)
+            pc[K.PC_WINDOW : K.PC_WINDOW + 2] = self.swing_window[k]
+            c = self._phase_cache[k] = (
+                pc, (ph.in_contact(0), ph.in_contact(1)),
+                float(ph.p_world_foot[ph.stance_foot][2]) if ph.stance_foot >= 0 else None,
+                (bool(self.heel[k, 0]), bool(self.heel[k, 1])), (bool(self.toe[k, 0]), bool(self.toe[k, 1])))
         return c
 
     def evaluate(self, t: float, kin, gains) -> TickReference:
-        """The TickReference at time t: the same numbers as evaluate_reference (to rounding), computed
-        on Python floats with per-phase constants cached (a third of the time)."""
+        """The TickReference at time t: the numbers of evaluate_reference (to rounding), computed by one
+        compiled kernel (kernels.plan_sample) on per-phase constants cached."""
         if not self.fast:
             return self.evaluate_reference(t, kin, gains)
         plan = self.plan
@@ -107,74 +111,30 @@ class PlanReference:
         k = plan.phase_index(tp)
         if k < 0:
             raise ValueError(f"walking plan {plan.replan_index} has no phases")
-        c = self._phase(k)
-        # COM policy u = u0 - K (X - Xp) and the point-mass acceleration under it (IV-B, II-A).
-        n = len(plan._Xl)
-        x = tp / plan.dt
-        if x <= 0.0:
-            kk, a = 0, 0.0
-        elif int(x) >= n - 1:
-            kk, a = n - 1, 0.0
-        else:
-            kk = int(x)
-            a = x - kk
-        k1 = kk + 1 if a > 0.0 else kk
-        b = 1.0 - a
-        Xa, Xb, ua, ub = plan._Xl[kk], plan._Xl[k1], plan._ul[kk], plan._ul[k1]
-        Ka, Kb = plan._Kl[kk], plan._Kl[k1]
-        pc, vc = kin.p_W_com, kin.v_W_com
-        X = pc.tolist() + vc.tolist()
-        Xp = [b * Xa[i] + a * Xb[i] for i in range(6)]
-        dX = [X[i] - Xp[i] for i in range(6)]
-        u = [0.0, 0.0, 0.0]
-        for r in range(3):
-            acc = b * ua[r] + a * ub[r]
-            o = 6 * r
-            for j in range(6):
-                acc -= (b * Ka[o + j] + a * Kb[o + j]) * dX[j]
-            u[r] = acc
-        pz = c["pz_const"] if c["pz_const"] is not None else support_height_of(plan.phases, k, tp)
-        m = plan.mass_kg
-        w = u[2] / (m * (X[2] - pz))
-        comdd = np.array([(X[0] - u[0]) * w, (X[1] - u[1]) * w, u[2] / m - GRAVITY_MPS2])
-        if a == 0.0:
-            p_com = np.array(Xa[:3])
-        else:
-            p_com = np.array([Xa[i] + a * (Xb[i] - Xa[i]) for i in range(3)])
-        q_t, w_t, wd_t = slerp_motion_floats(c["torso"][0], c["torso"][1], tp, c["t0"], c["t1"])
+        pc, support, pz, heel, toe = self._phase(k)
+        if pz is None:
+            pz = support_height_of(plan.phases, k, tp)
+        out = np.empty(K.OUT_SIZE)  # one buffer per tick: the reference's arrays are views of it
+        K.plan_sample(self._X, self._u, self._K, plan.dt, tp, kin.p_W_com, kin.v_W_com, pz, plan.mass_kg,
+                      GRAVITY_MPS2, pc, out, 2.0)
+        p_com = out[K.OUT_PCOM : K.OUT_PCOM + 3]
         swing: list[SwingSample | None] = [None, None]
         progress = np.zeros(2)
-        f = c["swing"]
+        f = int(pc[K.PC_SWING])
         if f >= 0:
-            s = min(max(tp, c["t0"]), c["t1"]) - c["t0"]
-            p, v, acc3 = [0.0] * 3, [0.0] * 3, [0.0] * 3
-            for ax in range(3):
-                c0, c1, c2, c3, c4, c5 = c["coeffs"][ax]
-                p[ax] = c0 + s * (c1 + s * (c2 + s * (c3 + s * (c4 + s * c5))))
-                v[ax] = c1 + s * (2 * c2 + s * (3 * c3 + s * (4 * c4 + s * 5 * c5)))
-                acc3[ax] = 2 * c2 + s * (6 * c3 + s * (12 * c4 + s * 20 * c5))
-            if tp < c["t0"] or tp > c["t1"]:
-                v, acc3 = [0.0] * 3, [0.0] * 3
-            qf, wf, wdf = slerp_motion_floats(c["foot"][f][0], c["foot"][f][1], tp, c["t0"], c["t1"])
-            swing[f] = SwingSample(np.array(p), np.array(v), np.array(acc3), quat_to_matrix(qf), np.array(wf),
-                                   np.array(wdf))
-            t_a, t_b = self.swing_window[k]
-            progress[f] = min(max((tp - t_a) / max(t_b - t_a, 1e-6), 0.0), 1.0)
-        support = c["support"]
+            swing[f] = SwingSample(out[K.OUT_P : K.OUT_P + 3], out[K.OUT_V : K.OUT_V + 3],
+                                   out[K.OUT_A : K.OUT_A + 3], out[K.OUT_RF : K.OUT_RF + 9].reshape(3, 3),
+                                   out[K.OUT_WF : K.OUT_WF + 3], out[K.OUT_WDF : K.OUT_WDF + 3])
+            progress[f] = out[K.OUT_PROGRESS]
         weight = None
         if support[0] and support[1]:
             weight = weight_share(p_com, kin.p_W_foot[0], kin.p_W_foot[1])
-        if c["t1"] - c["t0"] > 0:
-            tau = min(max((tp - c["t0"]) / (c["t1"] - c["t0"]), 0.0), 1.0)
-        else:
-            tau = 0.0
-        c0, c1 = c["cop0"], c["cop1"]
-        cop = np.array([[c0[i][j] + tau * (c1[i][j] - c0[i][j]) for j in range(2)] for i in range(2)])
         return TickReference(
-            mode=MODE_WALK, support=support, comdd=comdd, p_com=p_com, R_torso=quat_to_matrix(q_t),
-            swing=swing, swing_progress=progress, cop=cop, weight_left=weight, heel_strike=c["heel"],
-            toe_off=c["toe"], liftoff_in_s=self.next_liftoff[k] - tp, replan_index=int(plan.replan_index),
-            w_torso=np.array(w_t), wd_torso=np.array(wd_t))
+            mode=MODE_WALK, support=support, comdd=out[K.OUT_COMDD : K.OUT_COMDD + 3], p_com=p_com,
+            R_torso=out[K.OUT_RT : K.OUT_RT + 9].reshape(3, 3), swing=swing, swing_progress=progress,
+            cop=out[K.OUT_COP : K.OUT_COP + 4].reshape(2, 2), weight_left=weight, heel_strike=heel,
+            toe_off=toe, liftoff_in_s=self.next_liftoff[k] - tp, replan_index=int(plan.replan_index),
+            w_torso=out[K.OUT_WT : K.OUT_WT + 3], wd_torso=out[K.OUT_WDT : K.OUT_WDT + 3])
 
     def evaluate_reference(self, t: float, kin, gains) -> TickReference:
         plan = self.plan

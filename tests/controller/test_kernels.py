@@ -96,6 +96,27 @@ def test_controller_with_the_equality_fast_path_gives_the_reference_torques(robo
     assert fast.kkt_ticks > 0
 
 
+def test_compiled_slerp_motion_equals_the_scalar_form_bit_for_bit():
+    """kernels._slerp_motion (inside plan_sample) and walking_plan.slerp_motion_floats: the same
+    rotation matrix, angular velocity and acceleration to the last bit, before, inside and after the
+    motion, for near-equal and far-apart orientations (the minimum-jerk ds is the case that rounds
+    differently when LLVM turns pow(x, 2) into x * x)."""
+    from services.common import walking_plan as wp
+
+    rng = np.random.default_rng(11)
+    out = np.zeros(kernels.OUT_SIZE)
+    for _ in range(4000):
+        a = rng.standard_normal(4)
+        a /= np.linalg.norm(a)
+        b = a + rng.standard_normal(4) * 10.0 ** rng.uniform(-8, 0)
+        b /= np.linalg.norm(b)
+        t = rng.uniform(-0.1, 0.7)
+        q, w, wd = wp.slerp_motion_floats(a.tolist(), b.tolist(), t, 0.0, 0.6)
+        kernels._slerp_motion(a, b, t, 0.0, 0.6, out, 0, 9, 12, 2.0)
+        assert np.array_equal(out[:9], np.array(wp.quat_to_matrix_tuple(*q)))
+        assert np.array_equal(out[9:12], np.array(w)) and np.array_equal(out[12:15], np.array(wd))
+
+
 def test_compiled_posture_targets_equal_the_numpy_joint_space_bit_for_bit(robot):
     """assembly.JointSpace with kernels.posture_targets and with its numpy form: the same qdd*, the
     same push-back decision, on random postures, some with a joint inside the limit margin."""
