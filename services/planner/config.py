@@ -168,6 +168,11 @@ class PlannerConfig:
     swing_apex_fraction: float = 0.5
     swing_descent_fraction: float = 0.5
     heel_strike_pitch_rad: float = 0.10  # landing foot toe-up pitch with heel_toe (II-E 1) [rad]
+    # With heel_toe: a footstep lands on its heel only when it lands at least this far ahead of the
+    # stance foot (along its heading); a shorter one, such as the final step that brings the feet
+    # together, lands flat. A pitched foot arriving lightly loaded slid 5-6 cm on the walks' final
+    # steps (0.3 m ahead) while it rolled flat [m]
+    heel_strike_min_advance_m: float = 0.5
     heel_toe_margin_m: float = 0.03  # heel/toe CoP cue this far inside the sole edge [m]
     # CoP reference point of a flat stance foot, forward of the sole centre along the foot [m]:
     # the COM then passes further forward over each foot, which shortens the reach the swing leg

@@ -275,6 +275,13 @@ class Planner:
             return quat_from_rpy(0.0, pitch, step.yaw)
         return quat_from_rpy(step.roll, step.pitch, step.yaw)
 
+    def _heel_strike(self, step: Footstep, stance_p: np.ndarray) -> bool:
+        """II-E 1 for one footstep of a heel_toe plan: a heel strike when it lands at least
+        heel_strike_min_advance_m ahead of the stance foot at stance_p (along the footstep's heading)."""
+        d = step.p - stance_p
+        advance = math.cos(step.yaw) * d[0] + math.sin(step.yaw) * d[1]
+        return advance >= self.config.heel_strike_min_advance_m
+
     def _torso_quat(self, yaw: float, pitch: float) -> np.ndarray:
         return quat_from_rpy(0.0, pitch, yaw)
 
@@ -366,17 +373,18 @@ class Planner:
         if heel_toe and not from_standing and next_step > 0 and window:
             landed = fplan.steps[next_step - 1]
             prev_p = fplan.steps[next_step - 2].p if next_step >= 2 else cur_p[1 - landed.foot]
-            ph0.quat_world_foot_end[landed.foot] = self._foot_quat(landed, prev_p)
-            ph0.cop_foot[landed.foot] = heel_cop
             ph0.cop_foot[1 - landed.foot] = toe_cop
             ph0.toe_off = True
-            # the landed foot rolls flat about its heel (II-E 1): plan from that flat pose, not from
-            # the measured pitched one (whose sole centre is raised and would lift the COM reference)
-            lf = landed.foot
-            heel_w = cur_p[lf] + quat_to_matrix(cur_q[lf]) @ heel_pt
-            cur_q[lf] = ph0.quat_world_foot_end[lf]
-            cur_p[lf] = heel_w - quat_to_matrix(cur_q[lf]) @ heel_pt
-            ph0.p_world_foot_end[lf] = cur_p[lf]
+            if self._heel_strike(landed, prev_p):
+                ph0.quat_world_foot_end[landed.foot] = self._foot_quat(landed, prev_p)
+                ph0.cop_foot[landed.foot] = heel_cop
+                # the landed foot rolls flat about its heel (II-E 1): plan from that flat pose, not from
+                # the measured pitched one (whose sole centre is raised and would lift the COM reference)
+                lf = landed.foot
+                heel_w = cur_p[lf] + quat_to_matrix(cur_q[lf]) @ heel_pt
+                cur_q[lf] = ph0.quat_world_foot_end[lf]
+                cur_p[lf] = heel_w - quat_to_matrix(cur_q[lf]) @ heel_pt
+                ph0.p_world_foot_end[lf] = cur_p[lf]
         phases.append(ph0)
         t += d0
 
@@ -387,7 +395,8 @@ class Planner:
             pa, qa = cur_p[f].copy(), cur_q[f].copy()
             qb = self._foot_quat(step, cur_p[s])
             pb = step.p
-            if heel_toe:
+            heel = heel_toe and self._heel_strike(step, cur_p[s])
+            if heel:
                 q_land = quat_mul(qb, quat_from_rpy(0.0, -cfg.heel_strike_pitch_rad, 0.0))
                 c = pb + quat_to_matrix(qb) @ heel_pt - quat_to_matrix(q_land) @ heel_pt
             else:
@@ -431,7 +440,7 @@ class Planner:
                 ph.swing_coeffs = np.array(coeffs)
                 ph.quat_world_torso_start = tq0
                 ph.quat_world_torso_end = tq1
-                ph.heel_strike = bool(heel_toe and k == len(segments) - 1)
+                ph.heel_strike = bool(heel and k == len(segments) - 1)
                 if heel_toe and k == 2:
                     # with a hold at the apex the stance foot's CoP cue rolls to its toe over the hold
                     # and stays there during the descent (heel-off before the toe push-off, II-E 2)
@@ -454,7 +463,8 @@ class Planner:
             ds.quat_world_torso_start = torso.copy()
             ds.quat_world_torso_end = torso.copy()
             if heel_toe:
-                ds.cop_foot[f] = heel_cop
+                if heel:
+                    ds.cop_foot[f] = heel_cop
                 if not last_of_plan:
                     ds.cop_foot[s] = toe_cop
                     ds.toe_off = True

@@ -224,11 +224,11 @@ def test_orientations_follow_yaw_and_torso_averages_the_feet():
 
 
 def test_heel_strike_and_toe_off_cues():
-    fplan, state = straight_walk(4, 0.4, heel_toe=True)
+    fplan, state = straight_walk(4, 0.6, heel_toe=True)  # 0.6 m ahead, three times; then feet together
     cfg = PlannerConfig()
     plan = Planner(cfg).plan(fplan, 0, state).plan
     land = [p for p in plan.phases if p.heel_strike]
-    assert len(land) == 3
+    assert len(land) == 3 and {p.step_index for p in land} == {0, 1, 2}
     for ph in land:
         f = ph.swing_foot
         R = quat_to_matrix(ph.quat_world_foot_end[f])
@@ -243,6 +243,20 @@ def test_heel_strike_and_toe_off_cues():
         if nxt is not None:
             assert ds.toe_off and ds.cop_foot[1 - f][0] > 0  # trailing foot on its toe
             assert ds.cop_foot[f][0] < plan.cop_foot_at(t_mid, f)[0] < 0  # ... moving to the middle
+
+
+def test_a_footstep_shorter_than_the_heel_strike_advance_lands_flat():
+    """II-E 1 applies to long steps: footsteps landing less than heel_strike_min_advance_m ahead of
+    the stance foot land flat, with the CoP cue in the middle, also in a heel_toe plan."""
+    cfg = PlannerConfig()
+    fplan, state = straight_walk(4, cfg.heel_strike_min_advance_m - 0.05, heel_toe=True)
+    plan = Planner(cfg).plan(fplan, 0, state).plan
+    assert not any(p.heel_strike for p in plan.phases)
+    for ph in plan.phases:
+        if ph.swing_foot >= 0:
+            R = quat_to_matrix(ph.quat_world_foot_end[ph.swing_foot])
+            assert math.asin(-R[2, 0]) == pytest.approx(0.0, abs=1e-12)
+    assert any(p.toe_off for p in plan.phases)  # the trailing foot still pushes off from its toe
 
 
 def _ramp_walk(x0: float, angle: float, ramp_from: float = -math.inf, ramp_to: float = math.inf):
