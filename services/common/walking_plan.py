@@ -310,6 +310,11 @@ class WalkingPlan:
     com_gain: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 6)))  # K (N, 3, 6)
     phases: list[WalkingPhase] = field(default_factory=list)
     num_steps_remaining: int = 0  # footsteps still to take after this plan's first step
+    # footstep adjustment (Section VI): the footstep moved by the planner (-1: none), its nominal and
+    # its adjusted foothold (sole centre, world [m]); the phases hold the adjusted one
+    adjusted_step_index: int = -1
+    p_world_sole_nominal: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    p_world_sole_adjusted: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self):
         self._prepare()
@@ -356,6 +361,9 @@ class WalkingPlan:
         m.num_phases = self.num_phases
         m.phases = [p.to_lcm() for p in self.phases]
         m.num_steps_remaining = int(self.num_steps_remaining)
+        m.adjusted_step_index = int(self.adjusted_step_index)
+        m.p_world_sole_nominal = [float(v) for v in self.p_world_sole_nominal]
+        m.p_world_sole_adjusted = [float(v) for v in self.p_world_sole_adjusted]
         return m
 
     def encode(self) -> bytes:
@@ -378,6 +386,9 @@ class WalkingPlan:
             com_gain=np.asarray(m.com_gain, dtype=float).reshape(n, 3, 6),
             phases=[WalkingPhase.from_lcm(p) for p in m.phases],
             num_steps_remaining=int(m.num_steps_remaining),
+            adjusted_step_index=int(m.adjusted_step_index),
+            p_world_sole_nominal=np.asarray(m.p_world_sole_nominal, dtype=float),
+            p_world_sole_adjusted=np.asarray(m.p_world_sole_adjusted, dtype=float),
         )
 
     # ---------------------------------------------------------------- time and phases

@@ -128,6 +128,34 @@ class FootstepLimits:
 
 
 @dataclass(frozen=True)
+class StepAdjustSettings:
+    """The next footstep's horizontal position as a DDP parameter (Section VI: "foot steps ... treated
+    as parameters in DDP ... along with viable regions").
+
+    The parameter e = (e_fwd, e_left) [m] is the offset of the next footstep's sole centre from its
+    nominal foothold in that footstep's heading frame, held constant along the trajectory; the
+    viable region is the reachable box below around the nominal foothold (outward / inward: away
+    from / toward the stance foot). w_step [1/m^2] weighs 1/2 |e|^2 against the trajectory cost
+    (the price of leaving the footstep planner's choice). Applied only on flat ground (the stance
+    sole and the foothold level within flat_tolerance_m, zero pitch and roll); elsewhere the
+    nominal foothold is kept. Off: the planner is the paper's, bit for bit."""
+
+    enabled: bool = False
+    forward_m: float = 0.20
+    backward_m: float = 0.20
+    outward_m: float = 0.20
+    inward_m: float = 0.05
+    w_step: float = 1.0e4
+    flat_tolerance_m: float = 0.01
+
+    def box(self, foot: int) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) bounds of e for a footstep of foot 0 (left) / 1 (right) [m]."""
+        if foot == 0:  # left: outward is +y of its heading frame
+            return np.array([-self.backward_m, -self.inward_m]), np.array([self.forward_m, self.outward_m])
+        return np.array([-self.backward_m, -self.outward_m]), np.array([self.forward_m, self.inward_m])
+
+
+@dataclass(frozen=True)
 class PlannerConfig:
     """Model, schedule and geometry of the planner (Section II)."""
 
@@ -188,6 +216,7 @@ class PlannerConfig:
     weights: CostWeights = field(default_factory=CostWeights)
     solver: SolverSettings = field(default_factory=SolverSettings)
     limits: FootstepLimits = field(default_factory=FootstepLimits)
+    step_adjust: StepAdjustSettings = field(default_factory=StepAdjustSettings)
 
     def __post_init__(self):
         if self.mass_kg <= 0 or self.com_height_m <= 0 or self.dt_s <= 0:

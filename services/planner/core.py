@@ -21,6 +21,7 @@ Nothing here touches LCM.
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import math
 import time
@@ -47,7 +48,7 @@ from services.common.walking_plan import (
     yaw_of_quat,
 )
 from services.planner.config import PlannerConfig
-from services.planner.ddp import DDP, Policy, Problem, Solution
+from services.planner.ddp import DDP, FootholdParameter, Policy, Problem, Solution
 
 HeightFn = Callable[[float, float], float]
 
@@ -605,6 +606,59 @@ class Planner:
             return None
         return Policy(prev.com_state[k0:k0 + M + 1], prev.com_control[k0:k0 + M], prev.com_gain[k0:k0 + M])
 
+    # ---------------------------------------------------------------- footstep adjustment (VI)
+    def _adjustable(self, fplan: FootstepPlan, next_step: int, state: ComFeetState) -> bool:
+        """The next footstep may move (StepAdjustSettings): on flat ground only, a level foothold
+        (zero pitch and roll, at the stance sole's height) with no terrain height function."""
+        if self.height_fn is not None:
+            return False
+        st = fplan.steps[next_step]
+        stance_z = float(np.asarray(state.p_world_foot, dtype=float).reshape(2, 3)[1 - st.foot, 2])
+        return (abs(st.pitch) < 1e-9 and abs(st.roll) < 1e-9
+                and abs(st.p[2] - stance_z) <= self.config.step_adjust.flat_tolerance_m)
+
+    @staticmethod
+    def _moved(fplan: FootstepPlan, i: int, p) -> FootstepPlan:
+        steps = list(fplan.steps)
+        steps[i] = dataclasses.replace(steps[i], p_world_sole=tuple(float(v) for v in p))
+        return dataclasses.replace(fplan, steps=tuple(steps))
+
+    def foothold_parameter(self, fplan: FootstepPlan, next_step: int, state: ComFeetState,
+                           from_standing: bool, phases: list[WalkingPhase], N: int) -> FootholdParameter:
+        """The footstep steps[next_step] as the DDP parameter e (FootholdParameter): G_t, the motion
+        of the CoP reference points (II-A) per unit e, and the viable box. The references are linear
+        in the foothold's x, y (the stance sole, the double-support ramps between soles), so G is
+        their exact difference for unit moves of the foothold along its heading and to its left."""
+        cfg = self.config
+        st = fplan.steps[next_step]
+        pts0 = self.references(phases, N, from_standing)[3][:, :2]
+        c, s_ = math.cos(st.yaw), math.sin(st.yaw)
+        G = np.empty((N + 1, 2, 2))
+        for j, axis in enumerate(((c, s_), (-s_, c))):
+            p = st.p + np.array([axis[0], axis[1], 0.0])
+            ph = self.build_phases(self._moved(fplan, next_step, p), next_step, state, from_standing)[0]
+            G[:, :, j] = self.references(ph, N, from_standing)[3][:, :2] - pts0
+        lo, hi = cfg.step_adjust.box(st.foot)
+        return FootholdParameter(G, lo, hi, np.full(2, cfg.step_adjust.w_step))
+
+    def _adjusted_plan(self, fplan: FootstepPlan, next_step: int, state: ComFeetState, e
+                       ) -> FootstepPlan | None:
+        """The footstep plan with steps[next_step] moved by the optimised e (heading frame), or None
+        when e is zero or the moved footstep fails the footstep checks (the nominal one is kept)."""
+        if e is None or not np.any(e):
+            return None
+        st = fplan.steps[next_step]
+        c, s_ = math.cos(st.yaw), math.sin(st.yaw)
+        p = st.p + np.array([c * e[0] - s_ * e[1], s_ * e[0] + c * e[1], 0.0])
+        moved = self._moved(fplan, next_step, p)
+        quats = np.asarray(state.quat_world_foot, dtype=float).reshape(2, 4)
+        try:
+            validate_footsteps(moved, next_step, np.asarray(state.p_world_foot, dtype=float), self.config,
+                               [yaw_of_quat(q) for q in quats])
+        except FootstepError:
+            return None
+        return moved
+
     # ---------------------------------------------------------------- plan
     def refuse(self, fplan: FootstepPlan | None, state_utime: int, reason: str,
                status: int = PLAN_INVALID_FOOTSTEPS, replan_index: int = 0) -> WalkingPlan:
@@ -645,10 +699,22 @@ class Planner:
             return PlanResult(self.refuse(fplan, state.utime, f"COM only {above:.3f} m above the support",
                                           replan_index=replan_index))
         prob = Problem(X0, Xref, uref, pz, cfg.dt_s, cfg.mass_kg, cfg.weights.Q(), cfg.weights.R())
+        adjust = n_window > 0 and cfg.step_adjust.enabled and self._adjustable(fplan, next_step, state)
+        if adjust:
+            prob.param = self.foothold_parameter(fplan, next_step, state, from_standing, phases, N)
         t_ref = time.perf_counter()
         warm = self.warm_policy(previous, next_step, N) if not from_standing else None
         sol = self.ddp.solve(prob, warm)
         t_ddp = time.perf_counter()
+        adjusted = None
+        if adjust and math.isfinite(sol.cost):
+            adjusted = self._adjusted_plan(fplan, next_step, state, sol.e)
+            if adjusted is None and np.any(sol.e):  # moved beyond the footstep checks: keep the nominal
+                prob.param = None
+                sol = self.ddp.solve(prob, warm)
+            elif adjusted is not None:
+                phases = self.build_phases(adjusted, next_step, state, from_standing)[0]
+                _, _, _, pts = self.references(phases, N, from_standing)
         n_remaining = max(0, len(fplan.steps) - next_step - 1)
         if not math.isfinite(sol.cost):
             res = PlanResult(self.refuse(fplan, state.utime, f"DDP failed: {sol.status}",
@@ -664,6 +730,10 @@ class Planner:
             com_gain=np.concatenate([sol.K, sol.K_lqr[None]], axis=0), phases=phases,
             num_steps_remaining=n_remaining,
         )
+        if adjust:
+            plan.adjusted_step_index = next_step
+            plan.p_world_sole_nominal = fplan.steps[next_step].p.copy()
+            plan.p_world_sole_adjusted = (adjusted or fplan).steps[next_step].p.copy()
         toc = time.perf_counter()
         plan.solve_ms = (toc - tic) * 1e3
         return PlanResult(plan, sol, prob, pts, {"schedule_ms": (t_ref - tic) * 1e3,

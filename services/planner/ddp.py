@@ -49,6 +49,7 @@ class Problem:
     m: float
     Q: np.ndarray
     R: np.ndarray
+    param: FootholdParameter | None = None  # the next footstep as a DDP parameter (Section VI)
 
     @property
     def N(self) -> int:
@@ -58,6 +59,23 @@ class Problem:
     def u_terminal(self) -> np.ndarray:
         """u* at the last knot: the CoP under the terminal COM reference and Fz = m g."""
         return np.array([self.Xref[-1, 0], self.Xref[-1, 1], self.m * GRAVITY_MPS2])
+
+
+@dataclass
+class FootholdParameter:
+    """The next footstep's horizontal offset e (2,) [m] from its nominal foothold, in the footstep's
+    heading frame, as a parameter of the DDP (Section VI), constant along the trajectory.
+
+    The references are linear in the foothold: the CoP reference points (and with them X*'s x, y and
+    u*'s px, py) at knot t move by G_t e, G (N+1, 2, 2) [m/m] (the stance share s_t of the footstep
+    at knot t, 0..1 across the double-support ramps, times the heading rotation). The cost is
+        J(e) = sum_t L(X_t, u_t; X*_t + G_t e, u*_t + G_t e) + V_N + 1/2 e' W e,
+    with e in the box lo <= e <= hi (the viable region) and W = diag(w) [1/m^2]."""
+
+    G: np.ndarray  # (N+1, 2, 2)
+    lo: np.ndarray  # (2,)
+    hi: np.ndarray  # (2,)
+    w: np.ndarray  # (2,) diagonal of W
 
 
 @dataclass
@@ -83,6 +101,8 @@ class Solution:
     u_init: np.ndarray
     cost_history: list[float] = field(default_factory=list)
     status: str = "ok"
+    e: np.ndarray | None = None  # the optimised foothold parameter (FootholdParameter), if any
+    K_e: np.ndarray | None = None  # (N, 3, 2) feedback gains on e of the last backward pass
 
 
 _LQR_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
@@ -324,7 +344,10 @@ class DDP:
         return roll, cost, back
 
     def solve(self, prob: Problem, warm: Policy | None = None) -> Solution:
-        """Optimise from X0: LQR initialisation (or a warm-start policy), then DDP iterations."""
+        """Optimise from X0: LQR initialisation (or a warm-start policy), then DDP iterations; with a
+        FootholdParameter on the problem, the footstep along with the trajectory (`_solve_param`)."""
+        if prob.param is not None:
+            return _solve_param(self, prob, warm)
         s = self.settings
         us_N = prob.u_terminal
         P, K_lqr = lqr_at(prob.Xref[-1], us_N, float(prob.pz[-1]), prob.dt, prob.m, prob.Q, prob.R)
@@ -396,3 +419,270 @@ class DDP:
                 converged = True
                 break
         return Solution(X, u, K, J, it, converged, P, K_lqr, X_init, u_init, history, status)
+
+
+# --------------------------------------------------------------------------------------------------
+# the next footstep as a DDP parameter (Section VI)
+# --------------------------------------------------------------------------------------------------
+
+def shifted_references(prob: Problem, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """X*(e) (N+1, 6) and u*(e) (N, 3): the references with the footstep moved by e
+    (FootholdParameter): x, y of X* and px, py of u* shifted by G_t e."""
+    sh = prob.param.G @ np.asarray(e, dtype=float)  # (N+1, 2)
+    Xr = prob.Xref.copy()
+    ur = prob.uref.copy()
+    Xr[:, :2] += sh
+    ur[:, :2] += sh[:-1]
+    return Xr, ur
+
+
+def total_cost_param(prob: Problem, X: np.ndarray, u: np.ndarray, e: np.ndarray, P: np.ndarray) -> float:
+    """J(e) of FootholdParameter: the cost of II-A, II-B on the shifted references plus 1/2 e' W e."""
+    Xr, ur = shifted_references(prob, e)
+    dX = X[:-1] - Xr[:-1]
+    du = u - ur
+    qd = np.diag(prob.Q)
+    rd = np.diag(prob.R)
+    eN = X[-1] - Xr[-1]
+    e = np.asarray(e, dtype=float)
+    return float(0.5 * (np.sum(dX * dX * qd) + np.sum(du * du * rd)) + 0.5 * eN @ P @ eN
+                 + 0.5 * float(e @ (prob.param.w * e)))
+
+
+def rollout_param(prob: Problem, X: np.ndarray, u: np.ndarray, K: np.ndarray, K_e: np.ndarray, e: np.ndarray,
+                  du: np.ndarray | None = None, de: np.ndarray | None = None, alpha: float = 0.0
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Forward pass (II-D) of the augmented state (X, e): e_new = e + alpha de (once, at t = 0, e is
+    constant), u_new = (u - alpha du) - K (X_new - X) - K_e (e_new - e). Returns (X, u, e_new), or
+    None where the COM falls to the support height."""
+    N, dt, m = prob.N, prob.dt, prob.m
+    g = GRAVITY_MPS2
+    e = np.asarray(e, dtype=float)
+    e_new = e if de is None else e + alpha * np.asarray(de, dtype=float)
+    uff = u if du is None else u - alpha * du
+    uff = uff - K_e @ (e_new - e)
+    Kl = np.asarray(K).reshape(N, 18).tolist()
+    Xbl = np.asarray(X).tolist()
+    ul = uff.tolist()
+    pz = prob.pz.tolist()
+    Xn = [None] * (N + 1)
+    un = [None] * N
+    x, y, z, vx, vy, vz = (float(v) for v in prob.X0)
+    Xn[0] = [x, y, z, vx, vy, vz]
+    for t in range(N):
+        xb = Xbl[t]
+        d = (x - xb[0], y - xb[1], z - xb[2], vx - xb[3], vy - xb[4], vz - xb[5])
+        k = Kl[t]
+        ub = ul[t]
+        px = ub[0] - sum(k[j] * d[j] for j in range(6))
+        py = ub[1] - sum(k[6 + j] * d[j] for j in range(6))
+        fz = ub[2] - sum(k[12 + j] * d[j] for j in range(6))
+        zz = z - pz[t]
+        if zz < 0.05:
+            return None
+        w = fz / (m * zz)
+        vx += (x - px) * w * dt
+        vy += (y - py) * w * dt
+        vz += (fz / m - g) * dt
+        x += vx * dt
+        y += vy * dt
+        z += vz * dt
+        un[t] = [px, py, fz]
+        Xn[t + 1] = [x, y, z, vx, vy, vz]
+    if not math.isfinite(x + y + z + vx + vy + vz):
+        return None
+    return np.array(Xn), np.array(un), e_new
+
+
+def backward_param(prob: Problem, X: np.ndarray, u: np.ndarray, e: np.ndarray, P: np.ndarray, mu: float,
+                   second_order: bool = False):
+    """Backward pass (II-C) of the augmented state z = (X, e) with e' = e (FootholdParameter):
+        f_z = [[f_X, 0], [0, I]],  f_u = [f_u; 0],
+        L_X = Q eX, L_u = R eu, L_e = -G_X' Q eX - G_u' R eu, L_Xe = -Q G_X, L_ue = -R G_u,
+        L_ee = G_X' Q G_X + G_u' R G_u   (eX = X - X*(e), eu = u - u*(e); G_X, G_u: G_t in the x, y rows),
+    terminal V_N(X, e) = 1/2 (X - X*_N(e))' P (...), and the Q-function recursion of II-C over z.
+    At t = 0, where e is chosen, the prior 1/2 e' W e is added to V. Returns (K (N, 3, 6),
+    K_e (N, 3, 2), du (N, 3), dV1, V_e (2,), V_ee (2, 2)) or None if Q_uu + mu R is not positive
+    definite somewhere."""
+    N, dt, m = prob.N, prob.dt, prob.m
+    Xr, ur = shifted_references(prob, e)
+    F = dyn.jacobians(X[:-1], u, prob.pz[:-1], dt, m)
+    qd = np.diag(prob.Q)
+    rd = np.diag(prob.R)
+    G = prob.param.G
+    eX = X - Xr
+    eu = u - ur
+    if second_order:
+        Hx, Hy = dyn.accel_hessians(X[:-1], u, prob.pz[:-1], m)
+    Rmu = np.diag(mu * rd)
+    # terminal value over z = (X, e)
+    GN = np.zeros((6, 2))
+    GN[:2] = G[-1]
+    Vzz = np.zeros((8, 8))
+    Vz = np.zeros(8)
+    Vzz[:6, :6] = P
+    Vzz[:6, 6:] = -P @ GN
+    Vzz[6:, :6] = Vzz[:6, 6:].T
+    Vzz[6:, 6:] = GN.T @ P @ GN
+    Vz[:6] = P @ eX[-1]
+    Vz[6:] = -GN.T @ Vz[:6]
+    K = np.empty((N, 3, 6))
+    K_e = np.empty((N, 3, 2))
+    du = np.empty((N, 3))
+    dV1 = 0.0
+    Fz = np.eye(8)
+    Fu = np.zeros((8, 3))
+    Lzz = np.zeros((8, 8))
+    Lzz[:6, :6] = np.diag(qd)
+    Luz = np.zeros((3, 8))
+    for t in range(N - 1, -1, -1):
+        Fz[:6, :6] = F[t, :, :6]
+        Fu[:6] = F[t, :, 6:]
+        Gt = G[t]
+        GX = np.zeros((6, 2))
+        GX[:2] = Gt
+        Gu = np.zeros((3, 2))
+        Gu[:2] = Gt
+        qeX = qd * eX[t]
+        reu = rd * eu[t]
+        Lz = np.concatenate([qeX, -(GX.T @ qeX) - (Gu.T @ reu)])
+        Lzz[:6, 6:] = -(qd[:, None] * GX)
+        Lzz[6:, :6] = Lzz[:6, 6:].T
+        Lzz[6:, 6:] = GX.T @ (qd[:, None] * GX) + Gu.T @ (rd[:, None] * Gu)
+        Luz[:, 6:] = -(rd[:, None] * Gu)
+        VF = Vzz @ Fz
+        Qz = Lz + Fz.T @ Vz
+        Qu = reu + Fu.T @ Vz
+        Qzz = Lzz + Fz.T @ VF
+        Quz = Luz + Fu.T @ VF
+        Quu = np.diag(rd) + Fu.T @ Vzz @ Fu
+        if second_order:  # V_X f_XX, V_X f_uX, V_X f_uu (only ax, ay are nonlinear)
+            c = (Vz[0] * dt * dt + Vz[3] * dt) * Hx[t] + (Vz[1] * dt * dt + Vz[4] * dt) * Hy[t]
+            Qzz[:6, :6] += c[:6, :6]
+            Quz[:, :6] += c[6:, :6]
+            Quu = Quu + c[6:, 6:]
+        try:
+            L = np.linalg.cholesky(Quu + Rmu)
+        except np.linalg.LinAlgError:
+            return None
+        S = scipy.linalg.cho_solve((L, True), np.column_stack([Quz, Qu]))  # [K_z | du]
+        Kz = S[:, :8]
+        dut = S[:, 8]
+        K[t] = Kz[:, :6]
+        K_e[t] = Kz[:, 6:]
+        du[t] = dut
+        dV1 += float(dut @ Qu)
+        Vz = Qz - Kz.T @ Qu
+        Vzz = Qzz - Quz.T @ Kz
+        Vzz = 0.5 * (Vzz + Vzz.T)
+    w = prob.param.w
+    V_e = Vz[6:] + w * np.asarray(e, dtype=float)
+    V_ee = Vzz[6:, 6:] + np.diag(w)
+    return K, K_e, du, dV1, V_e, V_ee
+
+
+def box_qp2(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """argmin 1/2 x' H x + g' x over lo <= x <= hi for a 2x2 positive definite H (lo <= 0 <= hi):
+    the best of the nine active sets (each coordinate free, at its lower or at its upper bound)."""
+    best, best_f = np.zeros(2), 0.0
+    for a in (None, 0, 1):
+        for b in (None, 0, 1):
+            x = np.empty(2)
+            fixed = []
+            for i, s in enumerate((a, b)):
+                if s is not None:
+                    x[i] = lo[i] if s == 0 else hi[i]
+                    fixed.append(i)
+            free = [i for i in range(2) if i not in fixed]
+            if free:
+                Hf = H[np.ix_(free, free)]
+                rhs = g[free] + (H[np.ix_(free, fixed)] @ x[fixed] if fixed else 0.0)
+                if np.linalg.det(np.atleast_2d(Hf)) <= 0:
+                    continue
+                x[free] = -np.linalg.solve(np.atleast_2d(Hf), np.atleast_1d(rhs))
+            if np.any(x < lo - 1e-12) or np.any(x > hi + 1e-12):
+                continue
+            f = 0.5 * x @ H @ x + g @ x
+            if f < best_f:
+                best, best_f = x, f
+    return best
+
+
+def _solve_param(ddp: DDP, prob: Problem, warm: Policy | None) -> Solution:
+    """DDP.solve for a Problem with a FootholdParameter: the same iterations (II-B..D) on the augmented
+    state (X, e). Each backward pass also gives the quadratic model of the cost-to-go in e at t = 0
+    (V_e, V_ee); its minimiser over the box (box_qp2) is the parameter's step de, taken with the
+    controls' step in the same line search. e starts at the nominal foothold (0)."""
+    s = ddp.settings
+    prm = prob.param
+    P, K_lqr = lqr_at(prob.Xref[-1], prob.u_terminal, float(prob.pz[-1]), prob.dt, prob.m, prob.Q, prob.R)
+    e = np.zeros(2)
+    policy = ddp.initial_policy(prob, K_lqr) if warm is None else ddp._pad(prob, warm, K_lqr)
+    K = np.array(policy.K, dtype=float)
+    K_e = np.zeros((prob.N, 3, 2))
+    traj = rollout_param(prob, policy.X, policy.u, K, K_e, e)
+    if traj is None and warm is not None:
+        policy = ddp.initial_policy(prob, K_lqr)
+        K = np.array(policy.K, dtype=float)
+        traj = rollout_param(prob, policy.X, policy.u, K, K_e, e)
+    if traj is None:
+        z = np.zeros((prob.N, 3))
+        X0s = np.repeat(prob.X0[None], prob.N + 1, 0)
+        return Solution(X0s, prob.uref.copy(), np.zeros((prob.N, 3, 6)), math.inf, 0, False, P, K_lqr,
+                        X0s.copy(), z, [], "initial rollout diverged", e, K_e)
+    X, u, _ = traj
+    X_init, u_init = X.copy(), u.copy()
+    J = total_cost_param(prob, X, u, e, P)
+    history = [J]
+    mu = s.reg_init
+    converged = False
+    it = 0
+    status = "ok"
+    while it < s.max_iterations:
+        it += 1
+        bw = backward_param(prob, X, u, e, P, mu, s.second_order)
+        while bw is None:
+            mu = max(s.reg_min, mu * s.reg_factor)
+            if mu > s.reg_max:
+                break
+            bw = backward_param(prob, X, u, e, P, mu, s.second_order)
+        if bw is None:
+            status = "Quu not positive definite at the largest regularisation"
+            break
+        Kn, Ken, du, dV1, V_e, V_ee = bw
+        de = box_qp2(V_ee, V_e, prm.lo - e, prm.hi - e)
+        dV1 = dV1 - float(V_e @ de)  # the parameter's share of the first-order decrease
+        if it > 1 and 0.5 * dV1 <= s.tol_rel * abs(J) + s.tol_abs:
+            K, K_e = Kn, Ken
+            converged = True
+            break
+        accepted = False
+        for alpha in s.line_search:
+            traj = rollout_param(prob, X, u, Kn, Ken, e, du, de, alpha)
+            if traj is None:
+                continue
+            Jn = total_cost_param(prob, traj[0], traj[1], traj[2], P)
+            predicted = alpha * dV1 - 0.5 * alpha * alpha * dV1
+            if Jn < J and (J - Jn) >= s.armijo * max(predicted, 0.0):
+                accepted = True
+                break
+        if not accepted:
+            if abs(dV1) <= s.tol_rel * abs(J) + s.tol_abs:
+                converged = True
+                K, K_e = Kn, Ken
+                break
+            mu = max(s.reg_min, mu * s.reg_factor)
+            if mu > s.reg_max:
+                status = "line search failed at the largest regularisation"
+                break
+            continue
+        X, u, e = traj
+        K, K_e = Kn, Ken
+        change = J - Jn
+        J = Jn
+        history.append(J)
+        mu = mu / s.reg_factor if mu > s.reg_min else 0.0
+        if change <= s.tol_rel * abs(J) + s.tol_abs:
+            converged = True
+            break
+    return Solution(X, u, K, J, it, converged, P, K_lqr, X_init, u_init, history, status, e, K_e)

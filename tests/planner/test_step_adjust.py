@@ -1,0 +1,153 @@
+"""The next footstep as a DDP parameter (paper Section VI; issue 17): finite-difference checks of
+the augmented backward pass's derivatives in the foothold offset e, the box step, the plan it gives
+(adjusted swing target and support schedule, nominal and adjusted footholds in the message), and
+that the option off leaves the planner's answer unchanged."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from services.planner.config import PlannerConfig, SolverSettings, StepAdjustSettings
+from services.planner.core import ComFeetState, Planner
+from services.planner.ddp import backward_param, box_qp2, rollout_param, total_cost_param
+from services.planner.demo import straight_walk
+
+ON = StepAdjustSettings(enabled=True)
+
+
+def _touchdown_problem(dv=(0.0, 0.0), iterations=30):
+    """The replan at the first touchdown of a 0.45 m walk, from the first plan's own state there
+    plus a COM velocity change dv [m/s] (a push)."""
+    fplan, state = straight_walk(6, 0.45)
+    planner = Planner(PlannerConfig(step_adjust=ON, solver=SolverSettings(max_iterations=iterations)))
+    first = planner.plan(fplan, 0, state).plan
+    t_td = max(p.t_end_s for p in first.phases if p.swing_foot >= 0 and p.step_index == 0)
+    i_ds = next(i for i, p in enumerate(first.phases) if p.t_start_s >= t_td - 1e-9)
+    X = first.com_reference(t_td).copy()
+    X[3:5] += dv
+    st = ComFeetState(first.t0_utime + int(round(t_td * 1e6)), X, first.phases[i_ds].p_world_foot_end,
+                      first.phases[i_ds].quat_world_foot_end)
+    return planner, fplan, st, first
+
+
+@pytest.fixture(scope="module")
+def one_iteration():
+    planner, fplan, st, first = _touchdown_problem((0.15, -0.2), iterations=1)
+    res = planner.plan(fplan, 1, st, from_standing=False, previous=first)
+    return res.problem, res.solution
+
+
+def test_backward_pass_gradient_in_e_matches_finite_differences(one_iteration):
+    """V_e of the augmented recursion is the derivative of the closed-loop cost J(e + eps de) under
+    the pass's feedback u = u - K (X_new - X) - K_e (e_new - e): checks L_e, L_Xe, L_ue, the
+    terminal V_e and the V_z recursion in e."""
+    prob, sol = one_iteration
+    e = np.array([0.03, -0.02])
+    # the trajectory the pass linearised about is the one of e: roll it out first
+    X, u, _ = rollout_param(prob, sol.X, sol.u, sol.K, np.zeros_like(K_e), e)
+    K, K_e, du, dV1, V_e, V_ee = backward_param(prob, X, u, e, sol.P, 0.0)
+    eps = 1e-5
+    for de in (np.array([1.0, 0.0]), np.array([0.0, 1.0]), np.array([0.6, -0.8])):
+        Jp = total_cost_param(prob, *rollout_param(prob, X, u, K, K_e, e, None, de, eps), sol.P)
+        Jm = total_cost_param(prob, *rollout_param(prob, X, u, K, K_e, e, None, de, -eps), sol.P)
+        assert (Jp - Jm) / (2 * eps) == pytest.approx(V_e @ de, rel=1e-5, abs=1e-6)
+    # and the controls' step: dJ/dalpha = -sum du' Q_u, as for the plain pass
+    Jp = total_cost_param(prob, *rollout_param(prob, X, u, K, K_e, e, du, None, eps)[:2], e, sol.P)
+    Jm = total_cost_param(prob, *rollout_param(prob, X, u, K, K_e, e, du, None, -eps)[:2], e, sol.P)
+    assert dV1 > 0
+    assert (Jp - Jm) / (2 * eps) == pytest.approx(-dV1, rel=1e-4)
+
+
+def test_backward_pass_hessian_in_e_matches_finite_differences(one_iteration):
+    """With the second-order terms (full DDP, V_X f_zz), V_ee = Q_ee - Q_eu Q_uu^-1 Q_ue is the
+    curvature of the closed-loop cost in e under the pass's gains (K = Q_uu^-1 Q_uz), also away from
+    the optimum: checks L_ee and the V_zz recursion in e."""
+    prob, sol = one_iteration
+    e = np.zeros(2)
+    X, u, _ = rollout_param(prob, sol.X, sol.u, sol.K, np.zeros((prob.N, 3, 2)), e)
+    K, K_e, du, dV1, V_e, V_ee = backward_param(prob, X, u, e, sol.P, 0.0, second_order=True)
+    h = 1e-3
+    H = np.empty((2, 2))
+    J0 = total_cost_param(prob, X, u, e, sol.P)
+    for i in range(2):
+        for j in range(2):
+            di, dj = np.eye(2)[i] * h, np.eye(2)[j] * h
+
+            def J(d):
+                Xn, un, en = rollout_param(prob, X, u, K, K_e, e, None, d, 1.0)
+                return total_cost_param(prob, Xn, un, en, sol.P)
+
+            H[i, j] = (J(di + dj) - J(di) - J(dj) + J0) / (h * h)
+    np.testing.assert_allclose(V_ee, 0.5 * (H + H.T), rtol=2e-3)
+    # far from the optimum the full curvature is indefinite; iLQR's (Gauss-Newton) V_ee, which the
+    # solver uses by default, is positive definite, so the box step is well posed
+    V_ee_gn = backward_param(prob, X, u, e, sol.P, 0.0)[5]
+    assert np.all(np.linalg.eigvalsh(V_ee_gn) > 0)
+
+
+def test_box_step_is_the_box_constrained_minimiser():
+    rng = np.random.default_rng(3)
+    grid = np.stack(np.meshgrid(np.linspace(-1, 1, 201), np.linspace(-1, 1, 201)), -1).reshape(-1, 2)
+    for _ in range(20):
+        A = rng.normal(size=(2, 2))
+        H = A @ A.T + 0.1 * np.eye(2)
+        g = rng.normal(size=2) * 2
+        lo, hi = -rng.uniform(0, 1, 2), rng.uniform(0, 1, 2)
+        x = box_qp2(H, g, lo, hi)
+        assert np.all(x >= lo - 1e-12) and np.all(x <= hi + 1e-12)
+        pts = grid * np.where(grid < 0, -lo, hi)  # the grid scaled into the box
+        f = 0.5 * np.einsum("ni,ij,nj->n", pts, H, pts) + pts @ g
+        assert 0.5 * x @ H @ x + g @ x <= f.min() + 1e-9
+
+
+def test_a_push_moves_the_next_footstep_within_the_box_and_into_the_plan():
+    """A COM velocity kick at the touchdown moves the next footstep along the kick (capture-point
+    like), never beyond the viable box; the plan's swing spline ends and its support schedule
+    stands on the adjusted foothold; the message carries nominal and adjusted footholds."""
+    from atlas_lcm import walking_plan_t
+
+    from services.common.walking_plan import WalkingPlan, quintic_eval
+
+    planner, fplan, st, first = _touchdown_problem()
+    calm = planner.plan(fplan, 1, st, from_standing=False, previous=first)
+    nominal = fplan.steps[1].p
+    assert calm.plan.adjusted_step_index == 1
+    assert np.linalg.norm(calm.plan.p_world_sole_adjusted - nominal) < 0.01  # no push: ~ nominal
+    lo, hi = ON.box(fplan.steps[1].foot)
+    for dv, sign in (((0.2, 0.0), (1, 0)), ((-0.2, 0.0), (-1, 0)), ((0.0, -0.3), (0, -1))):
+        _, _, stp, _ = _touchdown_problem(dv)
+        res = planner.plan(fplan, 1, stp, from_standing=False, previous=first)
+        plan = res.plan
+        e = res.solution.e
+        assert np.all(e >= lo - 1e-12) and np.all(e <= hi + 1e-12)
+        moved = plan.p_world_sole_adjusted - plan.p_world_sole_nominal
+        np.testing.assert_allclose(plan.p_world_sole_nominal, nominal)
+        axis = int(np.argmax(np.abs(sign)))
+        assert moved[axis] * sign[axis] > 0.03, (dv, moved)
+        swing = [p for p in plan.phases if p.swing_foot >= 0 and p.step_index == 1]
+        end = np.array([quintic_eval(c, swing[-1].duration)[0] for c in swing[-1].swing_coeffs])
+        np.testing.assert_allclose(end[:2], plan.p_world_sole_adjusted[:2], atol=1e-9)
+        after = next(p for p in plan.phases if p.swing_foot < 0 and p.step_index == 2)
+        np.testing.assert_allclose(after.p_world_foot[fplan.steps[1].foot], plan.p_world_sole_adjusted)
+        back = WalkingPlan.from_lcm(walking_plan_t.decode(plan.encode()))
+        assert back.adjusted_step_index == 1
+        np.testing.assert_array_equal(back.p_world_sole_adjusted, plan.p_world_sole_adjusted)
+        np.testing.assert_array_equal(back.p_world_sole_nominal, plan.p_world_sole_nominal)
+
+
+def test_off_gives_the_planner_of_the_paper_bit_for_bit():
+    fplan, state = straight_walk(4, 0.45)
+    a = Planner().plan(fplan, 0, state).plan
+    b = Planner(PlannerConfig(step_adjust=dataclasses.replace(ON, enabled=False))).plan(fplan, 0, state).plan
+    assert a.adjusted_step_index == b.adjusted_step_index == -1
+    np.testing.assert_array_equal(a.com_state, b.com_state)
+    np.testing.assert_array_equal(a.com_gain, b.com_gain)
+    a.solve_ms = b.solve_ms = 0.0  # wall clock
+    assert a.encode() == b.encode()
+
+
+def test_terrain_footsteps_keep_the_nominal_foothold():
+    fplan, state = straight_walk(4, 0.4, stair_height=0.15, stair_run=0.4)
+    res = Planner(PlannerConfig(step_adjust=ON)).plan(fplan, 0, state)
+    assert res.plan.status == 0 and res.problem.param is None and res.plan.adjusted_step_index == -1
