@@ -45,7 +45,7 @@ def test_backward_pass_gradient_in_e_matches_finite_differences(one_iteration):
     prob, sol = one_iteration
     e = np.array([0.03, -0.02])
     # the trajectory the pass linearised about is the one of e: roll it out first
-    X, u, _ = rollout_param(prob, sol.X, sol.u, sol.K, np.zeros_like(K_e), e)
+    X, u, _ = rollout_param(prob, sol.X, sol.u, sol.K, np.zeros((prob.N, 3, 2)), e)
     K, K_e, du, dV1, V_e, V_ee = backward_param(prob, X, u, e, sol.P, 0.0)
     eps = 1e-5
     for de in (np.array([1.0, 0.0]), np.array([0.0, 1.0]), np.array([0.6, -0.8])):
