@@ -136,7 +136,9 @@ class StepAdjustSettings:
     nominal foothold in that footstep's heading frame, held constant along the trajectory; the
     viable region is the reachable box below around the nominal foothold (outward / inward: away
     from / toward the stance foot). w_step [1/m^2] weighs 1/2 |e|^2 against the trajectory cost
-    (the price of leaving the footstep planner's choice). Applied only on flat ground (the stance
+    (the price of leaving the footstep planner's choice); a linear term makes the nominal foothold
+    the optimum when the COM is where the plan in force expected it (ddp.FootholdParameter), and
+    deviations inside deadband_m are not answered at all. Applied only on flat ground (the stance
     sole and the foothold level within flat_tolerance_m, zero pitch and roll); elsewhere the
     nominal foothold is kept. Off: the planner is the paper's, bit for bit."""
 
@@ -146,6 +148,9 @@ class StepAdjustSettings:
     outward_m: float = 0.20
     inward_m: float = 0.05
     w_step: float = 1.0e4
+    # the COM's deviation from the plan in force counts only beyond this capture-point error [m]
+    # (Planner._expected_state): the walk's own tracking error leaves the footholds nominal
+    deadband_m: float = 0.05
     flat_tolerance_m: float = 0.01
 
     def box(self, foot: int) -> tuple[np.ndarray, np.ndarray]:

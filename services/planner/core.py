@@ -48,7 +48,7 @@ from services.common.walking_plan import (
     yaw_of_quat,
 )
 from services.planner.config import PlannerConfig
-from services.planner.ddp import DDP, FootholdParameter, Policy, Problem, Solution
+from services.planner.ddp import DDP, FootholdParameter, Policy, Problem, Solution, backward_param
 
 HeightFn = Callable[[float, float], float]
 
@@ -641,6 +641,41 @@ class Planner:
         lo, hi = cfg.step_adjust.box(st.foot)
         return FootholdParameter(G, lo, hi, np.full(2, cfg.step_adjust.w_step))
 
+    def _expected_state(self, previous: WalkingPlan | None, state: ComFeetState) -> np.ndarray | None:
+        """The COM state the footstep adjustment answers to: the one the plan in force expected at
+        this state's time (its knots), moved toward the measured one by the dead band -- the
+        deviation d = X - X_expected counts only beyond deadband_m of its capture-point error
+        |d_xy + d_vxy / omega| (omega = sqrt(g / com_height_m)), d scaled by 1 - deadband / |.|.
+        None (no adjustment: the nominal foothold, the plain DDP) inside the dead band, without a
+        plan in force (a walk's first plan) or past its horizon."""
+        if previous is None or previous.status != PLAN_OK or previous.num_knots < 2:
+            return None
+        t = previous.rel_time(state.utime)
+        if not 0.0 <= t <= (previous.num_knots - 1) * previous.dt:
+            return None
+        X = np.asarray(state.X, dtype=float)
+        d = X - np.asarray(previous.com_reference(t), dtype=float)
+        omega = math.sqrt(GRAVITY_MPS2 / self.config.com_height_m)
+        n = float(np.hypot(d[0] + d[3] / omega, d[1] + d[4] / omega))
+        band = self.config.step_adjust.deadband_m
+        if n <= band:
+            return None
+        return X - (1.0 - band / n) * d
+
+    def _nominal_gradient(self, prob: Problem, prm: FootholdParameter, X_expected: np.ndarray,
+                          warm: Policy | None) -> np.ndarray:
+        """c of FootholdParameter: the gradient in e, at the nominal foothold (e = 0), of the optimal
+        cost from the expected COM state (the trajectory optimised with the nominal footholds from
+        there, then one backward pass of the augmented state). With it the nominal foothold is the
+        optimum when the COM is where the walk expected it."""
+        expected = dataclasses.replace(prob, X0=np.asarray(X_expected, dtype=float), param=None)
+        sol = self.ddp.solve(expected, warm)
+        if not math.isfinite(sol.cost):
+            return np.zeros(2)
+        expected.param = dataclasses.replace(prm, c=np.zeros(2))
+        bw = backward_param(expected, sol.X, sol.u, np.zeros(2), sol.P, 0.0, self.config.solver.second_order)
+        return np.zeros(2) if bw is None else np.asarray(bw[4], dtype=float)
+
     def _adjusted_plan(self, fplan: FootstepPlan, next_step: int, state: ComFeetState, e
                        ) -> FootstepPlan | None:
         """The footstep plan with steps[next_step] moved by the optimised e (heading frame), or None
@@ -700,10 +735,14 @@ class Planner:
                                           replan_index=replan_index))
         prob = Problem(X0, Xref, uref, pz, cfg.dt_s, cfg.mass_kg, cfg.weights.Q(), cfg.weights.R())
         adjust = n_window > 0 and cfg.step_adjust.enabled and self._adjustable(fplan, next_step, state)
-        if adjust:
-            prob.param = self.foothold_parameter(fplan, next_step, state, from_standing, phases, N)
         t_ref = time.perf_counter()
         warm = self.warm_policy(previous, next_step, N) if not from_standing else None
+        X_expected = self._expected_state(previous, state) if adjust else None
+        adjust = adjust and X_expected is not None
+        if adjust:
+            prm = self.foothold_parameter(fplan, next_step, state, from_standing, phases, N)
+            prm.c = self._nominal_gradient(prob, prm, X_expected, warm)
+            prob.param = prm
         sol = self.ddp.solve(prob, warm)
         t_ddp = time.perf_counter()
         adjusted = None

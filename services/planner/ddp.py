@@ -70,12 +70,17 @@ class FootholdParameter:
     u*'s px, py) at knot t move by G_t e, G (N+1, 2, 2) [m/m] (the stance share s_t of the footstep
     at knot t, 0..1 across the double-support ramps, times the heading rotation). The cost is
         J(e) = sum_t L(X_t, u_t; X*_t + G_t e, u*_t + G_t e) + V_N + 1/2 e' W e,
-    with e in the box lo <= e <= hi (the viable region) and W = diag(w) [1/m^2]."""
+        - c' e,
+    with e in the box lo <= e <= hi (the viable region) and W = diag(w) [1/m^2]. The linear term c
+    (2,) makes the nominal foothold the optimum of the undisturbed motion (`Planner.plan` sets it to
+    the gradient of the optimal cost in e along the plan the walk was expected to follow), so that
+    e answers the COM's deviation from that plan rather than the footstep planner's choice."""
 
     G: np.ndarray  # (N+1, 2, 2)
     lo: np.ndarray  # (2,)
     hi: np.ndarray  # (2,)
     w: np.ndarray  # (2,) diagonal of W
+    c: np.ndarray = field(default_factory=lambda: np.zeros(2))  # (2,) linear term
 
 
 @dataclass
@@ -446,7 +451,7 @@ def total_cost_param(prob: Problem, X: np.ndarray, u: np.ndarray, e: np.ndarray,
     eN = X[-1] - Xr[-1]
     e = np.asarray(e, dtype=float)
     return float(0.5 * (np.sum(dX * dX * qd) + np.sum(du * du * rd)) + 0.5 * eN @ P @ eN
-                 + 0.5 * float(e @ (prob.param.w * e)))
+                 + 0.5 * float(e @ (prob.param.w * e)) - float(prob.param.c @ e))
 
 
 def rollout_param(prob: Problem, X: np.ndarray, u: np.ndarray, K: np.ndarray, K_e: np.ndarray, e: np.ndarray,
@@ -501,7 +506,7 @@ def backward_param(prob: Problem, X: np.ndarray, u: np.ndarray, e: np.ndarray, P
         L_X = Q eX, L_u = R eu, L_e = -G_X' Q eX - G_u' R eu, L_Xe = -Q G_X, L_ue = -R G_u,
         L_ee = G_X' Q G_X + G_u' R G_u   (eX = X - X*(e), eu = u - u*(e); G_X, G_u: G_t in the x, y rows),
     terminal V_N(X, e) = 1/2 (X - X*_N(e))' P (...), and the Q-function recursion of II-C over z.
-    At t = 0, where e is chosen, the prior 1/2 e' W e is added to V. Returns (K (N, 3, 6),
+    At t = 0, where e is chosen, the prior 1/2 e' W e - c' e is added to V. Returns (K (N, 3, 6),
     K_e (N, 3, 2), du (N, 3), dV1, V_e (2,), V_ee (2, 2)) or None if Q_uu + mu R is not positive
     definite somewhere."""
     N, dt, m = prob.N, prob.dt, prob.m
@@ -576,7 +581,7 @@ def backward_param(prob: Problem, X: np.ndarray, u: np.ndarray, e: np.ndarray, P
         Vzz = Qzz - Quz.T @ Kz
         Vzz = 0.5 * (Vzz + Vzz.T)
     w = prob.param.w
-    V_e = Vz[6:] + w * np.asarray(e, dtype=float)
+    V_e = Vz[6:] + w * np.asarray(e, dtype=float) - prob.param.c
     V_ee = Vzz[6:, 6:] + np.diag(w)
     return K, K_e, du, dV1, V_e, V_ee
 

@@ -33,8 +33,9 @@ def _touchdown_problem(dv=(0.0, 0.0), iterations=30):
 
 @pytest.fixture(scope="module")
 def one_iteration():
-    planner, fplan, st, first = _touchdown_problem((0.15, -0.2), iterations=1)
+    planner, fplan, st, first = _touchdown_problem((0.15, -0.3), iterations=1)
     res = planner.plan(fplan, 1, st, from_standing=False, previous=first)
+    assert res.problem.param is not None and np.any(res.problem.param.c)
     return res.problem, res.solution
 
 
@@ -102,20 +103,22 @@ def test_box_step_is_the_box_constrained_minimiser():
 
 
 def test_a_push_moves_the_next_footstep_within_the_box_and_into_the_plan():
-    """A COM velocity kick at the touchdown moves the next footstep along the kick (capture-point
-    like), never beyond the viable box; the plan's swing spline ends and its support schedule
+    """A COM velocity kick at the touchdown beyond the dead band moves the next footstep along the
+    kick (capture-point like), never beyond the viable box; the plan's swing spline ends and its support schedule
     stands on the adjusted foothold; the message carries nominal and adjusted footholds."""
     from atlas_lcm import walking_plan_t
 
     from services.common.walking_plan import WalkingPlan, quintic_eval
 
     planner, fplan, st, first = _touchdown_problem()
-    calm = planner.plan(fplan, 1, st, from_standing=False, previous=first)
     nominal = fplan.steps[1].p
-    assert calm.plan.adjusted_step_index == 1
-    assert np.linalg.norm(calm.plan.p_world_sole_adjusted - nominal) < 0.01  # no push: ~ nominal
+    # where the plan in force expected the COM, or within the dead band of it: the nominal foothold
+    for dv in ((0.0, 0.0), (0.15, 0.0), (0.0, -0.15)):
+        _, _, stp, _ = _touchdown_problem(dv)
+        calm = planner.plan(fplan, 1, stp, from_standing=False, previous=first)
+        assert calm.plan.adjusted_step_index == -1 and calm.problem.param is None
     lo, hi = ON.box(fplan.steps[1].foot)
-    for dv, sign in (((0.2, 0.0), (1, 0)), ((-0.2, 0.0), (-1, 0)), ((0.0, -0.3), (0, -1))):
+    for dv, sign in (((0.4, 0.0), (1, 0)), ((-0.4, 0.0), (-1, 0)), ((0.0, -0.4), (0, -1))):
         _, _, stp, _ = _touchdown_problem(dv)
         res = planner.plan(fplan, 1, stp, from_standing=False, previous=first)
         plan = res.plan
