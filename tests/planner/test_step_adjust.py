@@ -104,8 +104,9 @@ def test_box_step_is_the_box_constrained_minimiser():
 
 def test_a_push_moves_the_next_footstep_within_the_box_and_into_the_plan():
     """A COM velocity kick at the touchdown beyond the dead band moves the next footstep along the
-    kick (capture-point like), never beyond the viable box; the plan's swing spline ends and its support schedule
-    stands on the adjusted foothold; the message carries nominal and adjusted footholds."""
+    kick (capture-point like), never beyond the viable box; the plan's swing spline ends and its
+    support schedule stands on the adjusted foothold; the message carries nominal and adjusted
+    footholds."""
     from atlas_lcm import walking_plan_t
 
     from services.common.walking_plan import WalkingPlan, quintic_eval
