@@ -182,6 +182,17 @@ def quintic_rest_to_rest(p0: float, p1: float, T: float) -> np.ndarray:
     return np.array([p0, 0.0, 0.0, 10.0 * d / T ** 3, -15.0 * d / T ** 4, 6.0 * d / T ** 5])
 
 
+def quintic_boundary(p0: float, v0: float, a0: float, p1: float, T: float) -> np.ndarray:
+    """Coefficients c[0..5] of the quintic from p0, v0, a0 at s = 0 to p1 at rest (zero velocity and
+    acceleration) at s = T [s]: a swing spline retargeted in flight (Section II's quintic)."""
+    T2 = T * T
+    A = np.array([[T2 * T, T2 * T2, T2 * T2 * T],
+                  [3 * T2, 4 * T2 * T, 5 * T2 * T2],
+                  [6 * T, 12 * T2, 20 * T2 * T]])
+    b = np.array([p1 - (p0 + v0 * T + 0.5 * a0 * T2), -(v0 + a0 * T), -a0])
+    return np.concatenate([[p0, v0, 0.5 * a0], np.linalg.solve(A, b)])
+
+
 def quintic_shift(c, s0: float) -> np.ndarray:
     """Coefficients of q(s) = p(s + s0) for a polynomial p with coefficients c (Taylor shift)."""
     c = np.asarray(c, dtype=float)

@@ -40,6 +40,7 @@ from services.common.walking_plan import (
     quat_from_rpy,
     quat_mul,
     quat_to_matrix,
+    quintic_boundary,
     quintic_eval,
     quintic_rest_to_rest,
     quintic_shift,
@@ -641,6 +642,145 @@ class Planner:
         lo, hi = cfg.step_adjust.box(st.foot)
         return FootholdParameter(G, lo, hi, np.full(2, cfg.step_adjust.w_step))
 
+    def tube_error(self, plan: WalkingPlan, state: ComFeetState) -> float:
+        """Capture-point error [m] of the measured COM state from the plan's knots at its time:
+        |dx_xy + dv_xy / omega|, omega = sqrt(g / com_height_m) (TubeReplanSettings); 0 outside the
+        plan's horizon."""
+        t = plan.rel_time(state.utime)
+        if plan.num_knots < 2 or not 0.0 <= t <= (plan.num_knots - 1) * plan.dt:
+            return 0.0
+        d = np.asarray(state.X, dtype=float) - np.asarray(plan.com_reference(t), dtype=float)
+        omega = math.sqrt(GRAVITY_MPS2 / self.config.com_height_m)
+        return float(np.hypot(d[0] + d[3] / omega, d[1] + d[4] / omega))
+
+    def swing_remaining(self, plan: WalkingPlan, state: ComFeetState) -> tuple[int, float] | None:
+        """(footstep index, time to its planned touchdown [s]) when the plan is in the single support of
+        the first footstep it plans (the one a tube replan may move), else None."""
+        origin = getattr(plan, "_origin", None)
+        t = plan.rel_time(state.utime)
+        ph = plan.phase_at(t)
+        if origin is None or ph is None or ph.swing_foot < 0 or ph.step_index != origin[1]:
+            return None
+        t_td = max(p.t_end_s for p in plan.phases if p.swing_foot >= 0 and p.step_index == ph.step_index)
+        return ph.step_index, t_td - t
+
+    def replan_in_swing(self, previous: WalkingPlan, state: ComFeetState, replan_index: int = 0
+                        ) -> PlanResult | None:
+        """Replan from `state` in the middle of the single support of the plan's first footstep (the
+        COM has left its tube, TubeReplanSettings): the same footsteps, schedule and references as the
+        plan in force (rebuilt from its request, its time origin moved to now: the phase in progress
+        starts in the past), the DDP from the measured COM state, warm-started from the plan's knots
+        from now; with step_adjust on, the footstep in flight is the parameter (FootholdParameter,
+        its box around the nominal foothold) and the swing spline's x, y are retargeted from the
+        current spline sample (position, velocity, acceleration) to the adjusted foothold at the
+        planned touchdown time (quintic_boundary). None if the plan is not in such a swing."""
+        tic = time.perf_counter()
+        cfg = self.config
+        origin = getattr(previous, "_origin", None)
+        rem = self.swing_remaining(previous, state)
+        if origin is None or rem is None or previous.status != PLAN_OK:
+            return None
+        fplan, ns, st0, from_standing, t_off = origin
+        t_now = previous.rel_time(state.utime)
+        T0 = t_off + t_now  # now on the time axis of the footsteps' first plan (st0)
+        base = fplan
+        e_prev = np.zeros(2)
+        st_ns = fplan.steps[ns]
+        if previous.adjusted_step_index == ns:
+            base = self._moved(fplan, ns, previous.p_world_sole_adjusted)
+            d = previous.p_world_sole_adjusted - st_ns.p
+            c_, s_ = math.cos(st_ns.yaw), math.sin(st_ns.yaw)
+            e_prev = np.array([c_ * d[0] + s_ * d[1], -s_ * d[0] + c_ * d[1]])
+
+        def schedule(fp: FootstepPlan) -> list[WalkingPhase]:
+            out = []
+            for ph in self.build_phases(fp, ns, st0, from_standing)[0]:
+                if ph.t_end_s - T0 <= 1e-9:
+                    continue
+                ph.t_start_s -= T0
+                ph.t_end_s -= T0
+                out.append(ph)
+            return out
+
+        phases = schedule(base)
+        N = max(1, int(round(phases[-1].t_end_s / cfg.dt_s)))
+        Xref, uref, pz, pts = self.references(phases, N, False)
+        X0 = np.asarray(state.X, dtype=float)
+        if not np.all(np.isfinite(X0)) or float(X0[2] - pz[0]) < 0.3:
+            return None
+        prob = Problem(X0, Xref, uref, pz, cfg.dt_s, cfg.mass_kg, cfg.weights.Q(), cfg.weights.R())
+        k = int(round(t_now / previous.dt))
+        M = min(previous.num_knots - 1 - k, N)
+        warm = None
+        if M >= 1:
+            warm = Policy(previous.com_state[k:k + M + 1], previous.com_control[k:k + M],
+                          previous.com_gain[k:k + M])
+        # the tube is the gate here: the whole deviation from the plan in force counts (no dead band)
+        adjust = cfg.step_adjust.enabled and self._adjustable(fplan, ns, state)
+        X_expected = np.asarray(previous.com_reference(t_now), dtype=float)
+        if adjust:
+            pts0 = pts[:, :2]
+            c_, s_ = math.cos(st_ns.yaw), math.sin(st_ns.yaw)
+            G = np.empty((N + 1, 2, 2))
+            for j, axis in enumerate(((c_, s_), (-s_, c_))):
+                moved = self._moved(base, ns, base.steps[ns].p + np.array([axis[0], axis[1], 0.0]))
+                G[:, :, j] = self.references(schedule(moved), N, False)[3][:, :2] - pts0
+            lo, hi = cfg.step_adjust.box(st_ns.foot)
+            prm = FootholdParameter(G, lo - e_prev, hi - e_prev, np.full(2, cfg.step_adjust.w_step))
+            prm.c = self._nominal_gradient(prob, prm, X_expected, warm)
+            prob.param = prm
+        sol = self.ddp.solve(prob, warm)
+        if not math.isfinite(sol.cost):
+            return None
+        adjusted = None
+        if adjust:
+            adjusted = self._adjusted_plan(base, ns, state, sol.e)
+            if adjusted is None and np.any(sol.e):
+                prob.param = None
+                sol = self.ddp.solve(prob, warm)
+            elif adjusted is not None:
+                phases = schedule(adjusted)
+        # the swing in flight goes on from the plan in force's spline sample (the same quintic when
+        # the foothold did not move)
+        self._retarget_swing(phases, ns, previous.swing_reference(t_now))
+        u_last = prob.u_terminal - sol.K_lqr @ (sol.X[-1] - Xref[-1])
+        plan = WalkingPlan(
+            utime=state.utime, plan_id=fplan.plan_id, replan_index=replan_index, status=PLAN_OK,
+            status_reason="" if sol.converged else f"not converged in {sol.iterations} it. ({sol.status})",
+            iterations=sol.iterations, cost=sol.cost, t0_utime=state.utime, dt=cfg.dt_s, mass_kg=cfg.mass_kg,
+            com_state=sol.X, com_control=np.vstack([sol.u, u_last]),
+            com_gain=np.concatenate([sol.K, sol.K_lqr[None]], axis=0), phases=phases,
+            num_steps_remaining=previous.num_steps_remaining,
+        )
+        if adjust or previous.adjusted_step_index == ns:
+            plan.adjusted_step_index = ns
+            plan.p_world_sole_nominal = st_ns.p.copy()
+            plan.p_world_sole_adjusted = (adjusted or base).steps[ns].p.copy()
+        plan._origin = (fplan, ns, st0, from_standing, T0)
+        plan._in_swing = True
+        plan.solve_ms = (time.perf_counter() - tic) * 1e3
+        return PlanResult(plan, sol, prob, pts)
+
+    @staticmethod
+    def _retarget_swing(phases: list[WalkingPhase], step: int, sample) -> None:
+        """The swing phases of footstep `step`, the first starting in the past (t_start_s < 0 <= now):
+        their x, y quintics replaced from now by one quintic_boundary from the spline sample at now
+        (p, v, a of the plan in force) to the phases' landing point at rest at the touchdown time;
+        the height quintics stay (flat ground: the clearance does not change)."""
+        sw = [p for p in phases if p.swing_foot >= 0 and p.step_index == step]
+        if not sw or sample is None:
+            return
+        f = sw[0].swing_foot
+        t_td = sw[-1].t_end_s
+        target = sw[-1].p_world_foot_end[f]
+        for ax in range(2):
+            c = quintic_boundary(float(sample.p[ax]), float(sample.v[ax]), float(sample.a[ax]),
+                                 float(target[ax]), t_td)
+            for ph in sw:
+                ph.swing_coeffs[ax] = quintic_shift(c, ph.t_start_s)
+                ph.p_world_foot[f][ax] = quintic_eval(c, max(ph.t_start_s, 0.0))[0]
+                ph.p_world_foot_end[f][ax] = quintic_eval(c, ph.t_end_s)[0]
+
     def _expected_state(self, previous: WalkingPlan | None, state: ComFeetState) -> np.ndarray | None:
         """The COM state the footstep adjustment answers to: the one the plan in force expected at
         this state's time (its knots), moved toward the measured one by the dead band -- the
@@ -773,6 +913,7 @@ class Planner:
             plan.adjusted_step_index = next_step
             plan.p_world_sole_nominal = fplan.steps[next_step].p.copy()
             plan.p_world_sole_adjusted = (adjusted or fplan).steps[next_step].p.copy()
+        plan._origin = (fplan, next_step, state, from_standing, 0.0)  # for replan_in_swing
         toc = time.perf_counter()
         plan.solve_ms = (toc - tic) * 1e3
         return PlanResult(plan, sol, prob, pts, {"schedule_ms": (t_ref - tic) * 1e3,

@@ -42,6 +42,7 @@ class PlanRequest:
     from_standing: bool
     previous: WalkingPlan | None
     replan_index: int
+    in_swing: bool = False  # a tube replan in single support (Planner.replan_in_swing)
 
 
 class WalkSession:
@@ -99,6 +100,26 @@ class WalkSession:
             return True, None
         return True, PlanRequest(fplan, self.next_step, state, False, self.last_good, self.next_index())
 
+    def tube_check(self, state: ComFeetState) -> PlanRequest | None:
+        """The tube replan (PlannerConfig.tube_replan) this state asks for, if any: the plan in force is
+        in the single support of its first footstep, at least min_remaining_s before its planned
+        touchdown and min_interval_s after the last tube replan, and the COM's capture-point error
+        from the plan exceeds cp_error_m."""
+        cfg = self.planner.config.tube_replan
+        plan = self.last_good
+        if not cfg.enabled or plan is None or self.fplan is None or self.pending is not None:
+            return None
+        last = getattr(self, "_last_tube_utime", None)
+        if last is not None and state.utime - last < cfg.min_interval_s * 1e6:
+            return None
+        rem = self.planner.swing_remaining(plan, state)
+        if rem is None or rem[0] != self.next_step or rem[1] < cfg.min_remaining_s:
+            return None
+        if self.planner.tube_error(plan, state) <= cfg.cp_error_m:
+            return None
+        self._last_tube_utime = state.utime
+        return PlanRequest(self.fplan, self.next_step, state, False, plan, self.next_index(), in_swing=True)
+
     def feet_after_current_step(self, utime: int) -> np.ndarray:
         """Sole positions at the next double support of the plan in force (2, 3) [m]."""
         plan = self.last_good
@@ -111,8 +132,13 @@ class WalkSession:
     def solve(self, req: PlanRequest) -> WalkingPlan:
         """The plan `req` asks for (the request rides along on it, not serialised); touches no session
         state, so it may run on a worker thread."""
-        plan = self.planner.plan(req.fplan, req.next_step, req.state, req.from_standing, req.previous,
-                                 req.replan_index).plan
+        if req.in_swing:
+            res = self.planner.replan_in_swing(req.previous, req.state, req.replan_index)
+            plan = res.plan if res is not None else self.planner.refuse(
+                req.fplan, req.state.utime, "no single support to replan in", replan_index=req.replan_index)
+        else:
+            plan = self.planner.plan(req.fplan, req.next_step, req.state, req.from_standing, req.previous,
+                                     req.replan_index).plan
         plan._request = req
         return plan
 

@@ -37,6 +37,7 @@ class WalkResult:
     fell: bool = False
     fell_t: float | None = None
     plans: int = 0
+    tube_replans: int = 0  # of them in single support, the COM out of its tube
     fallbacks: int = 0
     qp_failures: int = 0
     wall_s: float = 0.0
@@ -143,6 +144,10 @@ def run_walk(walk: InprocWalk, record=None, progress: bool = False) -> WalkResul
             if not session.accept(plan):
                 raise RuntimeError(f"planner refused the footsteps: {plan.status_reason}")
             res.plans += 1
+        tube = session.tube_check(cfs)  # the COM left its plan's tube (PlannerConfig.tube_replan)
+        if tube is not None and session.accept(session.solve(tube)):
+            res.plans += 1
+            res.tube_replans += 1
         cmd, status = ctrl.step(st, session.last_good)
         if status.qp_status != QP_OK:
             res.qp_failures += 1

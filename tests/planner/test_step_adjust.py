@@ -155,3 +155,44 @@ def test_terrain_footsteps_keep_the_nominal_foothold():
     fplan, state = straight_walk(4, 0.4, stair_height=0.15, stair_run=0.4)
     res = Planner(PlannerConfig(step_adjust=ON)).plan(fplan, 0, state)
     assert res.plan.status == 0 and res.problem.param is None and res.plan.adjusted_step_index == -1
+
+
+def test_tube_replan_in_swing_retargets_the_swing_from_its_current_sample():
+    """Issue 17 item 2: a COM kicked out of its tube in single support is replanned from there; the
+    swing in flight goes on from the plan in force's spline sample (position, velocity and
+    acceleration continuous), lands on the adjusted foothold at the planned touchdown time, and
+    the phase in progress keeps its start (in the past), so the swing's progress is unchanged."""
+    from services.common.walking_plan import quintic_eval
+    from services.planner.session import WalkSession
+
+    cfg = PlannerConfig(step_adjust=ON, tube_replan=dataclasses.replace(PlannerConfig().tube_replan,
+                                                                        enabled=True))
+    planner, fplan, st, first = _touchdown_problem()
+    planner = Planner(cfg)
+    plan = planner.plan(fplan, 1, st, from_standing=False, previous=first).plan
+    swing = [p for p in plan.phases if p.swing_foot >= 0 and p.step_index == 1]
+    t_mid = swing[0].t_start_s + 0.4 * (swing[-1].t_end_s - swing[0].t_start_s)
+    utime = plan.t0_utime + int(round(t_mid * 1e6))
+    X = plan.com_reference(t_mid).copy()
+    session = WalkSession(planner)
+    session.fplan, session.next_step, session.last_good = fplan, 1, plan
+    calm = ComFeetState(utime, X, st.p_world_foot, st.quat_world_foot)
+    assert session.tube_check(calm) is None  # on the plan: inside the tube
+    X[3] += 0.4  # pushed forward
+    kicked = ComFeetState(utime, X, st.p_world_foot, st.quat_world_foot)
+    req = session.tube_check(kicked)
+    assert req is not None and req.in_swing
+    assert session.tube_check(kicked) is None  # not again within min_interval_s
+    new = session.solve(req)
+    assert new.status == 0 and new.adjusted_step_index == 1
+    assert new.p_world_sole_adjusted[0] > new.p_world_sole_nominal[0] + 0.03  # stepped forward
+    assert new.phases[0].t_start_s < 0.0 <= new.phases[0].t_end_s
+    a, b = plan.swing_reference(t_mid), new.swing_reference(0.0)
+    np.testing.assert_allclose(b.p, a.p, atol=1e-9)
+    np.testing.assert_allclose(b.v, a.v, atol=1e-9)
+    np.testing.assert_allclose(b.a, a.a, atol=1e-7)
+    sw = [p for p in new.phases if p.swing_foot >= 0 and p.step_index == 1]
+    assert sw[-1].t_end_s == pytest.approx(swing[-1].t_end_s - t_mid, abs=1e-9)  # same touchdown time
+    end = np.array([quintic_eval(c, sw[-1].duration)[0] for c in sw[-1].swing_coeffs])
+    np.testing.assert_allclose(end[:2], new.p_world_sole_adjusted[:2], atol=1e-9)
+    np.testing.assert_allclose(new.com_state[0], X)  # the DDP from the measured state
