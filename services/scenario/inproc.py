@@ -298,7 +298,8 @@ def main(argv=None) -> int:
     except ConfigError as e:  # a field name or value the configs do not have
         ap.error(str(e))
     print(
-        f"fell={res.fell} at {res.fell_t}  touchdowns={len(res.touchdowns)}/{len(steps)}  plans={res.plans}  "
+        f"fell={res.fell} at {res.fell_t}  touchdowns={len(res.touchdowns)}/{len(steps)}  plans={res.plans}"
+        f" (tube replans {res.tube_replans})  "
         f"fallbacks={res.fallbacks}  qp_failures={res.qp_failures}  wall {res.wall_s:.1f} s"
     )
     if res.est_pos_err:
