@@ -63,7 +63,9 @@ def test_walk_with_the_services_on_another_host(two_namespaces, tmp_path):
     a, b = two_namespaces
     other = f"ip netns exec {b}"
     out = tmp_path / "report.json"
-    env = dict(os.environ, ATLAS_LCM_LAN="1", PYTHONPATH=REPO)
+    # this checkout first; a PYTHONPATH already set (the root conftest's generated types) kept after it
+    path = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH", "")) if p)
+    env = dict(os.environ, ATLAS_LCM_LAN="1", PYTHONPATH=path)
     argv = ["ip", "netns", "exec", a, sys.executable, "-m", "services.scenario", "ci_walk", "--lan",
             "--quiet", "--out", str(out)]
     for service in ("estimator", "planner", "controller"):
