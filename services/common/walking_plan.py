@@ -182,6 +182,17 @@ def quintic_rest_to_rest(p0: float, p1: float, T: float) -> np.ndarray:
     return np.array([p0, 0.0, 0.0, 10.0 * d / T ** 3, -15.0 * d / T ** 4, 6.0 * d / T ** 5])
 
 
+def quintic_boundary(p0: float, v0: float, a0: float, p1: float, T: float) -> np.ndarray:
+    """Coefficients c[0..5] of the quintic from p0, v0, a0 at s = 0 to p1 at rest (zero velocity and
+    acceleration) at s = T [s]: a swing spline retargeted in flight (Section II's quintic)."""
+    T2 = T * T
+    A = np.array([[T2 * T, T2 * T2, T2 * T2 * T],
+                  [3 * T2, 4 * T2 * T, 5 * T2 * T2],
+                  [6 * T, 12 * T2, 20 * T2 * T]])
+    b = np.array([p1 - (p0 + v0 * T + 0.5 * a0 * T2), -(v0 + a0 * T), -a0])
+    return np.concatenate([[p0, v0, 0.5 * a0], np.linalg.solve(A, b)])
+
+
 def quintic_shift(c, s0: float) -> np.ndarray:
     """Coefficients of q(s) = p(s + s0) for a polynomial p with coefficients c (Taylor shift)."""
     c = np.asarray(c, dtype=float)
@@ -310,6 +321,11 @@ class WalkingPlan:
     com_gain: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 6)))  # K (N, 3, 6)
     phases: list[WalkingPhase] = field(default_factory=list)
     num_steps_remaining: int = 0  # footsteps still to take after this plan's first step
+    # footstep adjustment (Section VI): the footstep moved by the planner (-1: none), its nominal and
+    # its adjusted foothold (sole centre, world [m]); the phases hold the adjusted one
+    adjusted_step_index: int = -1
+    p_world_sole_nominal: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    p_world_sole_adjusted: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self):
         self._prepare()
@@ -356,6 +372,9 @@ class WalkingPlan:
         m.num_phases = self.num_phases
         m.phases = [p.to_lcm() for p in self.phases]
         m.num_steps_remaining = int(self.num_steps_remaining)
+        m.adjusted_step_index = int(self.adjusted_step_index)
+        m.p_world_sole_nominal = [float(v) for v in self.p_world_sole_nominal]
+        m.p_world_sole_adjusted = [float(v) for v in self.p_world_sole_adjusted]
         return m
 
     def encode(self) -> bytes:
@@ -378,6 +397,9 @@ class WalkingPlan:
             com_gain=np.asarray(m.com_gain, dtype=float).reshape(n, 3, 6),
             phases=[WalkingPhase.from_lcm(p) for p in m.phases],
             num_steps_remaining=int(m.num_steps_remaining),
+            adjusted_step_index=int(m.adjusted_step_index),
+            p_world_sole_nominal=np.asarray(m.p_world_sole_nominal, dtype=float),
+            p_world_sole_adjusted=np.asarray(m.p_world_sole_adjusted, dtype=float),
         )
 
     # ---------------------------------------------------------------- time and phases

@@ -128,6 +128,54 @@ class FootstepLimits:
 
 
 @dataclass(frozen=True)
+class StepAdjustSettings:
+    """The next footstep's horizontal position as a DDP parameter (Section VI: "foot steps ... treated
+    as parameters in DDP ... along with viable regions").
+
+    The parameter e = (e_fwd, e_left) [m] is the offset of the next footstep's sole centre from its
+    nominal foothold in that footstep's heading frame, held constant along the trajectory; the
+    viable region is the reachable box below around the nominal foothold (outward / inward: away
+    from / toward the stance foot). w_step [1/m^2] weighs 1/2 |e|^2 against the trajectory cost
+    (the price of leaving the footstep planner's choice); a linear term makes the nominal foothold
+    the optimum when the COM is where the plan in force expected it (ddp.FootholdParameter), and
+    deviations inside deadband_m are not answered at all. Applied only on flat ground (the stance
+    sole and the foothold level within flat_tolerance_m, zero pitch and roll); elsewhere the
+    nominal foothold is kept. Off: the planner is the paper's, bit for bit."""
+
+    enabled: bool = False
+    forward_m: float = 0.20
+    backward_m: float = 0.20
+    outward_m: float = 0.20
+    inward_m: float = 0.05
+    w_step: float = 1.0e4
+    # the COM's deviation from the plan in force counts only beyond this capture-point error [m]
+    # (Planner._expected_state): the walk's own tracking error leaves the footholds nominal
+    deadband_m: float = 0.05
+    flat_tolerance_m: float = 0.01
+
+    def box(self, foot: int) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) bounds of e for a footstep of foot 0 (left) / 1 (right) [m]."""
+        if foot == 0:  # left: outward is +y of its heading frame
+            return np.array([-self.backward_m, -self.inward_m]), np.array([self.forward_m, self.outward_m])
+        return np.array([-self.backward_m, -self.outward_m]), np.array([self.forward_m, self.inward_m])
+
+
+@dataclass(frozen=True)
+class TubeReplanSettings:
+    """Replan in single support when the measured COM leaves the tube around the plan in force
+    (issue 17 item 2), not only at touchdowns: the tube is a bound on the capture-point error
+    |dx_xy + dv_xy / omega| (omega = sqrt(g / com_height_m)) of the COM state from the plan's knots
+    [m]. Such replans come at least min_interval_s apart and while at least min_remaining_s of the
+    swing remain; with step_adjust on, they move the footstep in flight (the swing spline retargeted
+    from its current position, velocity and acceleration)."""
+
+    enabled: bool = False
+    cp_error_m: float = 0.05
+    min_remaining_s: float = 0.15
+    min_interval_s: float = 0.05
+
+
+@dataclass(frozen=True)
 class PlannerConfig:
     """Model, schedule and geometry of the planner (Section II)."""
 
@@ -193,6 +241,8 @@ class PlannerConfig:
     weights: CostWeights = field(default_factory=CostWeights)
     solver: SolverSettings = field(default_factory=SolverSettings)
     limits: FootstepLimits = field(default_factory=FootstepLimits)
+    step_adjust: StepAdjustSettings = field(default_factory=StepAdjustSettings)
+    tube_replan: TubeReplanSettings = field(default_factory=TubeReplanSettings)
 
     def __post_init__(self):
         if self.mass_kg <= 0 or self.com_height_m <= 0 or self.dt_s <= 0:

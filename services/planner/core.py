@@ -21,6 +21,7 @@ Nothing here touches LCM.
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import math
 import time
@@ -39,6 +40,7 @@ from services.common.walking_plan import (
     quat_from_rpy,
     quat_mul,
     quat_to_matrix,
+    quintic_boundary,
     quintic_eval,
     quintic_rest_to_rest,
     quintic_shift,
@@ -47,7 +49,7 @@ from services.common.walking_plan import (
     yaw_of_quat,
 )
 from services.planner.config import PlannerConfig
-from services.planner.ddp import DDP, Policy, Problem, Solution
+from services.planner.ddp import DDP, FootholdParameter, Policy, Problem, Solution, backward_param
 
 HeightFn = Callable[[float, float], float]
 
@@ -615,6 +617,233 @@ class Planner:
             return None
         return Policy(prev.com_state[k0:k0 + M + 1], prev.com_control[k0:k0 + M], prev.com_gain[k0:k0 + M])
 
+    # ---------------------------------------------------------------- footstep adjustment (VI)
+    def _adjustable(self, fplan: FootstepPlan, next_step: int, state: ComFeetState) -> bool:
+        """The next footstep may move (StepAdjustSettings): on flat ground only, a level foothold
+        (zero pitch and roll, at the stance sole's height) with no terrain height function."""
+        if self.height_fn is not None:
+            return False
+        st = fplan.steps[next_step]
+        stance_z = float(np.asarray(state.p_world_foot, dtype=float).reshape(2, 3)[1 - st.foot, 2])
+        return (abs(st.pitch) < 1e-9 and abs(st.roll) < 1e-9
+                and abs(st.p[2] - stance_z) <= self.config.step_adjust.flat_tolerance_m)
+
+    @staticmethod
+    def _moved(fplan: FootstepPlan, i: int, p) -> FootstepPlan:
+        steps = list(fplan.steps)
+        steps[i] = dataclasses.replace(steps[i], p_world_sole=tuple(float(v) for v in p))
+        return dataclasses.replace(fplan, steps=tuple(steps))
+
+    def foothold_parameter(self, fplan: FootstepPlan, next_step: int, state: ComFeetState,
+                           from_standing: bool, phases: list[WalkingPhase], N: int) -> FootholdParameter:
+        """The footstep steps[next_step] as the DDP parameter e (FootholdParameter): G_t, the motion
+        of the CoP reference points (II-A) per unit e, and the viable box. The references are linear
+        in the foothold's x, y (the stance sole, the double-support ramps between soles), so G is
+        their exact difference for unit moves of the foothold along its heading and to its left."""
+        cfg = self.config
+        st = fplan.steps[next_step]
+        pts0 = self.references(phases, N, from_standing)[3][:, :2]
+        c, s_ = math.cos(st.yaw), math.sin(st.yaw)
+        G = np.empty((N + 1, 2, 2))
+        for j, axis in enumerate(((c, s_), (-s_, c))):
+            p = st.p + np.array([axis[0], axis[1], 0.0])
+            ph = self.build_phases(self._moved(fplan, next_step, p), next_step, state, from_standing)[0]
+            G[:, :, j] = self.references(ph, N, from_standing)[3][:, :2] - pts0
+        lo, hi = cfg.step_adjust.box(st.foot)
+        return FootholdParameter(G, lo, hi, np.full(2, cfg.step_adjust.w_step))
+
+    def tube_error(self, plan: WalkingPlan, state: ComFeetState) -> float:
+        """Capture-point error [m] of the measured COM state from the plan's knots at its time:
+        |dx_xy + dv_xy / omega|, omega = sqrt(g / com_height_m) (TubeReplanSettings); 0 outside the
+        plan's horizon."""
+        t = plan.rel_time(state.utime)
+        if plan.num_knots < 2 or not 0.0 <= t <= (plan.num_knots - 1) * plan.dt:
+            return 0.0
+        d = np.asarray(state.X, dtype=float) - np.asarray(plan.com_reference(t), dtype=float)
+        omega = math.sqrt(GRAVITY_MPS2 / self.config.com_height_m)
+        return float(np.hypot(d[0] + d[3] / omega, d[1] + d[4] / omega))
+
+    def swing_remaining(self, plan: WalkingPlan, state: ComFeetState) -> tuple[int, float] | None:
+        """(footstep index, time to its planned touchdown [s]) when the plan is in the single support of
+        the first footstep it plans (the one a tube replan may move), else None."""
+        origin = getattr(plan, "_origin", None)
+        t = plan.rel_time(state.utime)
+        ph = plan.phase_at(t)
+        if origin is None or ph is None or ph.swing_foot < 0 or ph.step_index != origin[1]:
+            return None
+        t_td = max(p.t_end_s for p in plan.phases if p.swing_foot >= 0 and p.step_index == ph.step_index)
+        return ph.step_index, t_td - t
+
+    def replan_in_swing(self, previous: WalkingPlan, state: ComFeetState, replan_index: int = 0
+                        ) -> PlanResult | None:
+        """Replan from `state` in the middle of the single support of the plan's first footstep (the
+        COM has left its tube, TubeReplanSettings): the same footsteps, schedule and references as the
+        plan in force (rebuilt from its request, its time origin moved to now: the phase in progress
+        starts in the past), the DDP from the measured COM state, warm-started from the plan's knots
+        from now; with step_adjust on, the footstep in flight is the parameter (FootholdParameter,
+        its box around the nominal foothold) and the swing spline's x, y are retargeted from the
+        current spline sample (position, velocity, acceleration) to the adjusted foothold at the
+        planned touchdown time (quintic_boundary). None if the plan is not in such a swing."""
+        tic = time.perf_counter()
+        cfg = self.config
+        origin = getattr(previous, "_origin", None)
+        rem = self.swing_remaining(previous, state)
+        if origin is None or rem is None or previous.status != PLAN_OK:
+            return None
+        fplan, ns, st0, from_standing, t_off = origin
+        t_now = previous.rel_time(state.utime)
+        T0 = t_off + t_now  # now on the time axis of the footsteps' first plan (st0)
+        base = fplan
+        e_prev = np.zeros(2)
+        st_ns = fplan.steps[ns]
+        if previous.adjusted_step_index == ns:
+            base = self._moved(fplan, ns, previous.p_world_sole_adjusted)
+            d = previous.p_world_sole_adjusted - st_ns.p
+            c_, s_ = math.cos(st_ns.yaw), math.sin(st_ns.yaw)
+            e_prev = np.array([c_ * d[0] + s_ * d[1], -s_ * d[0] + c_ * d[1]])
+
+        def schedule(fp: FootstepPlan) -> list[WalkingPhase]:
+            out = []
+            for ph in self.build_phases(fp, ns, st0, from_standing)[0]:
+                if ph.t_end_s - T0 <= 1e-9:
+                    continue
+                ph.t_start_s -= T0
+                ph.t_end_s -= T0
+                out.append(ph)
+            return out
+
+        phases = schedule(base)
+        N = max(1, int(round(phases[-1].t_end_s / cfg.dt_s)))
+        Xref, uref, pz, pts = self.references(phases, N, False)
+        X0 = np.asarray(state.X, dtype=float)
+        if not np.all(np.isfinite(X0)) or float(X0[2] - pz[0]) < 0.3:
+            return None
+        prob = Problem(X0, Xref, uref, pz, cfg.dt_s, cfg.mass_kg, cfg.weights.Q(), cfg.weights.R())
+        k = int(round(t_now / previous.dt))
+        M = min(previous.num_knots - 1 - k, N)
+        warm = None
+        if M >= 1:
+            warm = Policy(previous.com_state[k:k + M + 1], previous.com_control[k:k + M],
+                          previous.com_gain[k:k + M])
+        # the tube is the gate here: the whole deviation from the plan in force counts (no dead band)
+        adjust = cfg.step_adjust.enabled and self._adjustable(fplan, ns, state)
+        X_expected = np.asarray(previous.com_reference(t_now), dtype=float)
+        if adjust:
+            pts0 = pts[:, :2]
+            c_, s_ = math.cos(st_ns.yaw), math.sin(st_ns.yaw)
+            G = np.empty((N + 1, 2, 2))
+            for j, axis in enumerate(((c_, s_), (-s_, c_))):
+                moved = self._moved(base, ns, base.steps[ns].p + np.array([axis[0], axis[1], 0.0]))
+                G[:, :, j] = self.references(schedule(moved), N, False)[3][:, :2] - pts0
+            lo, hi = cfg.step_adjust.box(st_ns.foot)
+            prm = FootholdParameter(G, lo - e_prev, hi - e_prev, np.full(2, cfg.step_adjust.w_step))
+            prm.c = self._nominal_gradient(prob, prm, X_expected, warm)
+            prob.param = prm
+        sol = self.ddp.solve(prob, warm)
+        if not math.isfinite(sol.cost):
+            return None
+        adjusted = None
+        if adjust:
+            adjusted = self._adjusted_plan(base, ns, state, sol.e)
+            if adjusted is None and np.any(sol.e):
+                prob.param = None
+                sol = self.ddp.solve(prob, warm)
+            elif adjusted is not None:
+                phases = schedule(adjusted)
+        # the swing in flight goes on from the plan in force's spline sample (the same quintic when
+        # the foothold did not move)
+        self._retarget_swing(phases, ns, previous.swing_reference(t_now))
+        u_last = prob.u_terminal - sol.K_lqr @ (sol.X[-1] - Xref[-1])
+        plan = WalkingPlan(
+            utime=state.utime, plan_id=fplan.plan_id, replan_index=replan_index, status=PLAN_OK,
+            status_reason="" if sol.converged else f"not converged in {sol.iterations} it. ({sol.status})",
+            iterations=sol.iterations, cost=sol.cost, t0_utime=state.utime, dt=cfg.dt_s, mass_kg=cfg.mass_kg,
+            com_state=sol.X, com_control=np.vstack([sol.u, u_last]),
+            com_gain=np.concatenate([sol.K, sol.K_lqr[None]], axis=0), phases=phases,
+            num_steps_remaining=previous.num_steps_remaining,
+        )
+        if adjust or previous.adjusted_step_index == ns:
+            plan.adjusted_step_index = ns
+            plan.p_world_sole_nominal = st_ns.p.copy()
+            plan.p_world_sole_adjusted = (adjusted or base).steps[ns].p.copy()
+        plan._origin = (fplan, ns, st0, from_standing, T0)
+        plan._in_swing = True
+        plan.solve_ms = (time.perf_counter() - tic) * 1e3
+        return PlanResult(plan, sol, prob, pts)
+
+    @staticmethod
+    def _retarget_swing(phases: list[WalkingPhase], step: int, sample) -> None:
+        """The swing phases of footstep `step`, the first starting in the past (t_start_s < 0 <= now):
+        their x, y quintics replaced from now by one quintic_boundary from the spline sample at now
+        (p, v, a of the plan in force) to the phases' landing point at rest at the touchdown time;
+        the height quintics stay (flat ground: the clearance does not change)."""
+        sw = [p for p in phases if p.swing_foot >= 0 and p.step_index == step]
+        if not sw or sample is None:
+            return
+        f = sw[0].swing_foot
+        t_td = sw[-1].t_end_s
+        target = sw[-1].p_world_foot_end[f]
+        for ax in range(2):
+            c = quintic_boundary(float(sample.p[ax]), float(sample.v[ax]), float(sample.a[ax]),
+                                 float(target[ax]), t_td)
+            for ph in sw:
+                ph.swing_coeffs[ax] = quintic_shift(c, ph.t_start_s)
+                ph.p_world_foot[f][ax] = quintic_eval(c, max(ph.t_start_s, 0.0))[0]
+                ph.p_world_foot_end[f][ax] = quintic_eval(c, ph.t_end_s)[0]
+
+    def _expected_state(self, previous: WalkingPlan | None, state: ComFeetState) -> np.ndarray | None:
+        """The COM state the footstep adjustment answers to: the one the plan in force expected at
+        this state's time (its knots), moved toward the measured one by the dead band -- the
+        deviation d = X - X_expected counts only beyond deadband_m of its capture-point error
+        |d_xy + d_vxy / omega| (omega = sqrt(g / com_height_m)), d scaled by 1 - deadband / |.|.
+        None (no adjustment: the nominal foothold, the plain DDP) inside the dead band, without a
+        plan in force (a walk's first plan) or past its horizon."""
+        if previous is None or previous.status != PLAN_OK or previous.num_knots < 2:
+            return None
+        t = previous.rel_time(state.utime)
+        if not 0.0 <= t <= (previous.num_knots - 1) * previous.dt:
+            return None
+        X = np.asarray(state.X, dtype=float)
+        d = X - np.asarray(previous.com_reference(t), dtype=float)
+        omega = math.sqrt(GRAVITY_MPS2 / self.config.com_height_m)
+        n = float(np.hypot(d[0] + d[3] / omega, d[1] + d[4] / omega))
+        band = self.config.step_adjust.deadband_m
+        if n <= band:
+            return None
+        return X - (1.0 - band / n) * d
+
+    def _nominal_gradient(self, prob: Problem, prm: FootholdParameter, X_expected: np.ndarray,
+                          warm: Policy | None) -> np.ndarray:
+        """c of FootholdParameter: the gradient in e, at the nominal foothold (e = 0), of the optimal
+        cost from the expected COM state (the trajectory optimised with the nominal footholds from
+        there, then one backward pass of the augmented state). With it the nominal foothold is the
+        optimum when the COM is where the walk expected it."""
+        expected = dataclasses.replace(prob, X0=np.asarray(X_expected, dtype=float), param=None)
+        sol = self.ddp.solve(expected, warm)
+        if not math.isfinite(sol.cost):
+            return np.zeros(2)
+        expected.param = dataclasses.replace(prm, c=np.zeros(2))
+        bw = backward_param(expected, sol.X, sol.u, np.zeros(2), sol.P, 0.0, self.config.solver.second_order)
+        return np.zeros(2) if bw is None else np.asarray(bw[4], dtype=float)
+
+    def _adjusted_plan(self, fplan: FootstepPlan, next_step: int, state: ComFeetState, e
+                       ) -> FootstepPlan | None:
+        """The footstep plan with steps[next_step] moved by the optimised e (heading frame), or None
+        when e is zero or the moved footstep fails the footstep checks (the nominal one is kept)."""
+        if e is None or not np.any(e):
+            return None
+        st = fplan.steps[next_step]
+        c, s_ = math.cos(st.yaw), math.sin(st.yaw)
+        p = st.p + np.array([c * e[0] - s_ * e[1], s_ * e[0] + c * e[1], 0.0])
+        moved = self._moved(fplan, next_step, p)
+        quats = np.asarray(state.quat_world_foot, dtype=float).reshape(2, 4)
+        try:
+            validate_footsteps(moved, next_step, np.asarray(state.p_world_foot, dtype=float), self.config,
+                               [yaw_of_quat(q) for q in quats])
+        except FootstepError:
+            return None
+        return moved
+
     # ---------------------------------------------------------------- plan
     def refuse(self, fplan: FootstepPlan | None, state_utime: int, reason: str,
                status: int = PLAN_INVALID_FOOTSTEPS, replan_index: int = 0) -> WalkingPlan:
@@ -655,10 +884,26 @@ class Planner:
             return PlanResult(self.refuse(fplan, state.utime, f"COM only {above:.3f} m above the support",
                                           replan_index=replan_index))
         prob = Problem(X0, Xref, uref, pz, cfg.dt_s, cfg.mass_kg, cfg.weights.Q(), cfg.weights.R())
+        adjust = n_window > 0 and cfg.step_adjust.enabled and self._adjustable(fplan, next_step, state)
         t_ref = time.perf_counter()
         warm = self.warm_policy(previous, next_step, N) if not from_standing else None
+        X_expected = self._expected_state(previous, state) if adjust else None
+        adjust = adjust and X_expected is not None
+        if adjust:
+            prm = self.foothold_parameter(fplan, next_step, state, from_standing, phases, N)
+            prm.c = self._nominal_gradient(prob, prm, X_expected, warm)
+            prob.param = prm
         sol = self.ddp.solve(prob, warm)
         t_ddp = time.perf_counter()
+        adjusted = None
+        if adjust and math.isfinite(sol.cost):
+            adjusted = self._adjusted_plan(fplan, next_step, state, sol.e)
+            if adjusted is None and np.any(sol.e):  # moved beyond the footstep checks: keep the nominal
+                prob.param = None
+                sol = self.ddp.solve(prob, warm)
+            elif adjusted is not None:
+                phases = self.build_phases(adjusted, next_step, state, from_standing)[0]
+                _, _, _, pts = self.references(phases, N, from_standing)
         n_remaining = max(0, len(fplan.steps) - next_step - 1)
         if not math.isfinite(sol.cost):
             res = PlanResult(self.refuse(fplan, state.utime, f"DDP failed: {sol.status}",
@@ -674,6 +919,11 @@ class Planner:
             com_gain=np.concatenate([sol.K, sol.K_lqr[None]], axis=0), phases=phases,
             num_steps_remaining=n_remaining,
         )
+        if adjust:
+            plan.adjusted_step_index = next_step
+            plan.p_world_sole_nominal = fplan.steps[next_step].p.copy()
+            plan.p_world_sole_adjusted = (adjusted or fplan).steps[next_step].p.copy()
+        plan._origin = (fplan, next_step, state, from_standing, 0.0)  # for replan_in_swing
         toc = time.perf_counter()
         plan.solve_ms = (toc - tic) * 1e3
         return PlanResult(plan, sol, prob, pts, {"schedule_ms": (t_ref - tic) * 1e3,

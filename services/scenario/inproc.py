@@ -37,6 +37,7 @@ class WalkResult:
     fell: bool = False
     fell_t: float | None = None
     plans: int = 0
+    tube_replans: int = 0  # of them in single support, the COM out of its tube
     fallbacks: int = 0
     qp_failures: int = 0
     wall_s: float = 0.0
@@ -143,6 +144,10 @@ def run_walk(walk: InprocWalk, record=None, progress: bool = False) -> WalkResul
             if not session.accept(plan):
                 raise RuntimeError(f"planner refused the footsteps: {plan.status_reason}")
             res.plans += 1
+        tube = session.tube_check(cfs)  # the COM left its plan's tube (PlannerConfig.tube_replan)
+        if tube is not None and session.accept(session.solve(tube)):
+            res.plans += 1
+            res.tube_replans += 1
         cmd, status = ctrl.step(st, session.last_good)
         if status.qp_status != QP_OK:
             res.qp_failures += 1
@@ -293,7 +298,8 @@ def main(argv=None) -> int:
     except ConfigError as e:  # a field name or value the configs do not have
         ap.error(str(e))
     print(
-        f"fell={res.fell} at {res.fell_t}  touchdowns={len(res.touchdowns)}/{len(steps)}  plans={res.plans}  "
+        f"fell={res.fell} at {res.fell_t}  touchdowns={len(res.touchdowns)}/{len(steps)}  plans={res.plans}"
+        f" (tube replans {res.tube_replans})  "
         f"fallbacks={res.fallbacks}  qp_failures={res.qp_failures}  wall {res.wall_s:.1f} s"
     )
     if res.est_pos_err:
