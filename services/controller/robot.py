@@ -133,36 +133,43 @@ class Kinematics:
         self._Jl4 = self.J_local_foot.reshape(2, 2, 3, nv)
         self._JW4 = self.J_task[6:18].reshape(2, 2, 3, nv)
         self._Jt = np.zeros((6, nv))
+        # pinocchio's Data members as numpy views, fetched once: each attribute access (d.com[0],
+        # d.oMf[id].rotation, ...) builds a new view, ~1-2 us apiece at 1 kHz; the views follow the
+        # Data's storage, which pinocchio writes in place (tests/controller/test_tasks.py checks it)
+        d = self.data
+        self._d_M, self._d_nle, self._d_Jcom = d.M, d.nle, d.Jcom
+        self._d_com, self._d_vcom, self._d_acom, self._d_k = d.com[0], d.vcom[0], d.acom[0], d.hg.angular
+        self._d_R_foot = [d.oMf[fid].rotation for fid in self.foot_ids]
+        self._d_p_foot = [d.oMf[fid].translation for fid in self.foot_ids]
+        self._d_R_torso = d.oMf[self.torso_id].rotation
 
     def update(self, q: np.ndarray, v: np.ndarray) -> None:
         m, d = self.model, self.data
         pin.computeAllTerms(m, d, q, v)  # M, nle, J, Jcom, com, vcom, Ag, hg, data.a (qdd = 0)
         pin.updateFramePlacements(m, d)
         pin.centerOfMass(m, d, pin.KinematicLevel.ACCELERATION, False)  # acom with qdd = 0 (uses data.a)
-        self.M[:] = d.M.T  # d.M is full, symmetric and column-major: its transpose is a plain copy
-        self.h[:] = d.nle
+        self.M[:] = self._d_M.T  # d.M is full, symmetric and column-major: its transpose is a plain copy
+        self.h[:] = self._d_nle
         if self._use_damping:
             np.multiply(self._damping, v, out=self._h_damp)
             self.h += self._h_damp
-        oMf = d.oMf
         for i, fid in enumerate(self.foot_ids):
-            X = oMf[fid]
-            self.R_W_foot[i] = X.rotation
-            self.p_W_foot[i] = X.translation
+            self.R_W_foot[i] = self._d_R_foot[i]
+            self.p_W_foot[i] = self._d_p_foot[i]
             self.J_local_foot[i] = pin.getFrameJacobian(m, d, fid, LOCAL)
             self.a_bias_W_foot[i] = pin.getFrameClassicalAcceleration(m, d, fid, LWA).vector
         np.matmul(self._R4, self._Jl4, out=self._JW4)  # J_W_foot = [R J_lin; R J_ang]
         np.matmul(self.J_W_foot, v, out=self.v_W_foot)
-        self.R_W_torso[:] = oMf[self.torso_id].rotation
+        self.R_W_torso[:] = self._d_R_torso
         self._Jt[:] = pin.getFrameJacobian(m, d, self.torso_id, LOCAL)
         np.matmul(self.R_W_torso, self._Jt[3:], out=self.J_W_torso_ang)
         self.a_bias_W_torso_ang[:] = pin.getFrameClassicalAcceleration(m, d, self.torso_id, LWA).angular
         np.dot(self.J_W_torso_ang, v, out=self.w_W_torso)
-        self.p_W_com[:] = d.com[0]
-        self.v_W_com[:] = d.vcom[0]
-        self.J_com[:] = d.Jcom
-        self.a_bias_com[:] = d.acom[0]
-        self.k_com[:] = d.hg.angular
+        self.p_W_com[:] = self._d_com
+        self.v_W_com[:] = self._d_vcom
+        self.J_com[:] = self._d_Jcom
+        self.a_bias_com[:] = self._d_acom
+        self.k_com[:] = self._d_k
 
     def gravity(self, q: np.ndarray) -> np.ndarray:
         """Generalized gravity g(q) (nv,). Separate pinocchio call: used by the fallback only."""

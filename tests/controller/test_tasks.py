@@ -147,6 +147,34 @@ def test_kinematics_bias_accelerations_match_pinocchio(robot):
     assert np.allclose(kin.k_com, h.angular, atol=1e-9)
 
 
+def test_kinematics_update_reads_this_ticks_data_on_every_call(robot):
+    """Kinematics keeps numpy views of pinocchio's Data members (M, nle, COM terms, frame poses)
+    from its construction: over successive random states, every quantity equals what a fresh Data
+    computes for that state (the views follow pinocchio's in-place writes)."""
+    rng = np.random.default_rng(4)
+    m = robot.model
+    kin = Kinematics(robot)
+    for _ in range(5):
+        q = pin.neutral(m)
+        q[:3] = rng.standard_normal(3)
+        q[7:] = robot.q_nominal[7:] + 0.2 * rng.standard_normal(m.nv - 6)
+        q[3:7] = pin.Quaternion(pin.utils.rpyToMatrix(*(0.3 * rng.standard_normal(3)))).coeffs()
+        v = rng.standard_normal(m.nv)
+        kin.update(q, v)
+        d = m.createData()
+        pin.computeAllTerms(m, d, q, v)
+        pin.updateFramePlacements(m, d)
+        pin.centerOfMass(m, d, pin.KinematicLevel.ACCELERATION, False)
+        assert np.array_equal(kin.M, d.M.T) and np.array_equal(kin.h, d.nle)
+        assert np.array_equal(kin.p_W_com, d.com[0]) and np.array_equal(kin.v_W_com, d.vcom[0])
+        assert np.array_equal(kin.a_bias_com, d.acom[0]) and np.array_equal(kin.J_com, d.Jcom)
+        assert np.array_equal(kin.k_com, d.hg.angular)
+        for i, fid in enumerate(kin.foot_ids):
+            assert np.array_equal(kin.R_W_foot[i], d.oMf[fid].rotation)
+            assert np.array_equal(kin.p_W_foot[i], d.oMf[fid].translation)
+        assert np.array_equal(kin.R_W_torso, d.oMf[kin.torso_id].rotation)
+
+
 def test_float_orientation_pd_and_skew_times_match_their_numpy_references():
     """The float forms used at 1 kHz against numpy + pinocchio, over rotation errors from 1e-9 rad to
     just short of pi (near pi, log3_product defers to pin.log3)."""
