@@ -753,15 +753,8 @@ class Planner:
         # the swing in flight goes on from the plan in force's spline sample (the same quintic when
         # the foothold did not move)
         self._retarget_swing(phases, ns, previous.swing_reference(t_now))
-        u_last = prob.u_terminal - sol.K_lqr @ (sol.X[-1] - Xref[-1])
-        plan = WalkingPlan(
-            utime=state.utime, plan_id=fplan.plan_id, replan_index=replan_index, status=PLAN_OK,
-            status_reason="" if sol.converged else f"not converged in {sol.iterations} it. ({sol.status})",
-            iterations=sol.iterations, cost=sol.cost, t0_utime=state.utime, dt=cfg.dt_s, mass_kg=cfg.mass_kg,
-            com_state=sol.X, com_control=np.vstack([sol.u, u_last]),
-            com_gain=np.concatenate([sol.K, sol.K_lqr[None]], axis=0), phases=phases,
-            num_steps_remaining=previous.num_steps_remaining,
-        )
+        plan = self._walking_plan(fplan, state, replan_index, sol, prob, Xref, phases,
+                                  previous.num_steps_remaining)
         if adjust or previous.adjusted_step_index == ns:
             plan.adjusted_step_index = ns
             plan.p_world_sole_nominal = st_ns.p.copy()
@@ -845,6 +838,21 @@ class Planner:
         return moved
 
     # ---------------------------------------------------------------- plan
+    def _walking_plan(self, fplan: FootstepPlan, state: ComFeetState, replan_index: int, sol, prob, Xref,
+                      phases: list[WalkingPhase], n_remaining: int) -> WalkingPlan:
+        """The WALKING_PLAN of a DDP solution from `state`: X*, u*, K of every knot, the last knot
+        carrying the terminal LQR policy (II-B), held after the horizon."""
+        cfg = self.config
+        u_last = prob.u_terminal - sol.K_lqr @ (sol.X[-1] - Xref[-1])
+        return WalkingPlan(
+            utime=state.utime, plan_id=fplan.plan_id, replan_index=replan_index, status=PLAN_OK,
+            status_reason="" if sol.converged else f"not converged in {sol.iterations} it. ({sol.status})",
+            iterations=sol.iterations, cost=sol.cost, t0_utime=state.utime, dt=cfg.dt_s, mass_kg=cfg.mass_kg,
+            com_state=sol.X, com_control=np.vstack([sol.u, u_last]),
+            com_gain=np.concatenate([sol.K, sol.K_lqr[None]], axis=0), phases=phases,
+            num_steps_remaining=n_remaining,
+        )
+
     def refuse(self, fplan: FootstepPlan | None, state_utime: int, reason: str,
                status: int = PLAN_INVALID_FOOTSTEPS, replan_index: int = 0) -> WalkingPlan:
         """A plan with status != 0 and the reason (the controller keeps its previous plan)."""
@@ -909,16 +917,7 @@ class Planner:
             res = PlanResult(self.refuse(fplan, state.utime, f"DDP failed: {sol.status}",
                                          PLAN_SOLVER_FAILURE, replan_index), sol, prob)
             return res
-        # the last knot carries the terminal LQR policy (II-B), held after the horizon
-        u_last = prob.u_terminal - sol.K_lqr @ (sol.X[-1] - Xref[-1])
-        plan = WalkingPlan(
-            utime=state.utime, plan_id=fplan.plan_id, replan_index=replan_index, status=PLAN_OK,
-            status_reason="" if sol.converged else f"not converged in {sol.iterations} it. ({sol.status})",
-            iterations=sol.iterations, cost=sol.cost, t0_utime=state.utime, dt=cfg.dt_s, mass_kg=cfg.mass_kg,
-            com_state=sol.X, com_control=np.vstack([sol.u, u_last]),
-            com_gain=np.concatenate([sol.K, sol.K_lqr[None]], axis=0), phases=phases,
-            num_steps_remaining=n_remaining,
-        )
+        plan = self._walking_plan(fplan, state, replan_index, sol, prob, Xref, phases, n_remaining)
         if adjust:
             plan.adjusted_step_index = next_step
             plan.p_world_sole_nominal = fplan.steps[next_step].p.copy()

@@ -458,45 +458,14 @@ def rollout_param(prob: Problem, X: np.ndarray, u: np.ndarray, K: np.ndarray, K_
                   du: np.ndarray | None = None, de: np.ndarray | None = None, alpha: float = 0.0
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """Forward pass (II-D) of the augmented state (X, e): e_new = e + alpha de (once, at t = 0, e is
-    constant), u_new = (u - alpha du) - K (X_new - X) - K_e (e_new - e). Returns (X, u, e_new), or
-    None where the COM falls to the support height."""
-    N, dt, m = prob.N, prob.dt, prob.m
-    g = GRAVITY_MPS2
+    constant), u_new = (u - alpha du) - K (X_new - X) - K_e (e_new - e): `rollout` with the parameter's
+    step folded into the feed-forward. Returns (X, u, e_new), or None where the COM falls to the
+    support height."""
     e = np.asarray(e, dtype=float)
     e_new = e if de is None else e + alpha * np.asarray(de, dtype=float)
     uff = u if du is None else u - alpha * du
-    uff = uff - K_e @ (e_new - e)
-    Kl = np.asarray(K).reshape(N, 18).tolist()
-    Xbl = np.asarray(X).tolist()
-    ul = uff.tolist()
-    pz = prob.pz.tolist()
-    Xn = [None] * (N + 1)
-    un = [None] * N
-    x, y, z, vx, vy, vz = (float(v) for v in prob.X0)
-    Xn[0] = [x, y, z, vx, vy, vz]
-    for t in range(N):
-        xb = Xbl[t]
-        d = (x - xb[0], y - xb[1], z - xb[2], vx - xb[3], vy - xb[4], vz - xb[5])
-        k = Kl[t]
-        ub = ul[t]
-        px = ub[0] - sum(k[j] * d[j] for j in range(6))
-        py = ub[1] - sum(k[6 + j] * d[j] for j in range(6))
-        fz = ub[2] - sum(k[12 + j] * d[j] for j in range(6))
-        zz = z - pz[t]
-        if zz < 0.05:
-            return None
-        w = fz / (m * zz)
-        vx += (x - px) * w * dt
-        vy += (y - py) * w * dt
-        vz += (fz / m - g) * dt
-        x += vx * dt
-        y += vy * dt
-        z += vz * dt
-        un[t] = [px, py, fz]
-        Xn[t + 1] = [x, y, z, vx, vy, vz]
-    if not math.isfinite(x + y + z + vx + vy + vz):
-        return None
-    return np.array(Xn), np.array(un), e_new
+    traj = rollout(prob, Policy(X, uff - K_e @ (e_new - e), K))
+    return None if traj is None else (traj[0], traj[1], e_new)
 
 
 def backward_param(prob: Problem, X: np.ndarray, u: np.ndarray, e: np.ndarray, P: np.ndarray, mu: float,
