@@ -152,6 +152,10 @@ class StepAdjustSettings:
     # (Planner._expected_state): the walk's own tracking error leaves the footholds nominal
     deadband_m: float = 0.05
     flat_tolerance_m: float = 0.01
+    # the footsteps after the moved one move with it (the same horizontal offset, while they stay
+    # level at its height): the stride after a moved foothold keeps its planned length, and the
+    # walk goes on from where the push sent it instead of stretching back to the nominal line
+    shift_following: bool = True
 
     def box(self, foot: int) -> tuple[np.ndarray, np.ndarray]:
         """(lower, upper) bounds of e for a footstep of foot 0 (left) / 1 (right) [m]."""

@@ -628,10 +628,22 @@ class Planner:
         return (abs(st.pitch) < 1e-9 and abs(st.roll) < 1e-9
                 and abs(st.p[2] - stance_z) <= self.config.step_adjust.flat_tolerance_m)
 
-    @staticmethod
-    def _moved(fplan: FootstepPlan, i: int, p) -> FootstepPlan:
+    def _moved(self, fplan: FootstepPlan, i: int, p) -> FootstepPlan:
+        """`fplan` with steps[i]'s sole centre at p; with step_adjust.shift_following, the level
+        footsteps after it (zero pitch and roll, at its height within flat_tolerance_m, up to the
+        first that is not) moved by the same horizontal offset."""
         steps = list(fplan.steps)
+        d = np.asarray(p, dtype=float) - steps[i].p
         steps[i] = dataclasses.replace(steps[i], p_world_sole=tuple(float(v) for v in p))
+        cfg = self.config.step_adjust
+        if cfg.shift_following:
+            z = float(steps[i].p[2])
+            for j in range(i + 1, len(steps)):
+                st = steps[j]
+                if abs(st.pitch) > 1e-9 or abs(st.roll) > 1e-9 or abs(st.p[2] - z) > cfg.flat_tolerance_m:
+                    break
+                steps[j] = dataclasses.replace(
+                    st, p_world_sole=(float(st.p[0] + d[0]), float(st.p[1] + d[1]), float(st.p[2])))
         return dataclasses.replace(fplan, steps=tuple(steps))
 
     def foothold_parameter(self, fplan: FootstepPlan, next_step: int, state: ComFeetState,
@@ -759,10 +771,17 @@ class Planner:
             plan.adjusted_step_index = ns
             plan.p_world_sole_nominal = st_ns.p.copy()
             plan.p_world_sole_adjusted = (adjusted or base).steps[ns].p.copy()
+            plan._footsteps = self._walked_footsteps(adjusted or base)
         plan._origin = (fplan, ns, st0, from_standing, T0)
         plan._in_swing = True
         plan.solve_ms = (time.perf_counter() - tic) * 1e3
         return PlanResult(plan, sol, prob, pts)
+
+    def _walked_footsteps(self, moved: FootstepPlan | None) -> FootstepPlan | None:
+        """The footsteps a plan walks when they differ from its request's: the moved footstep plan,
+        which the walk session adopts (WalkSession.accept) when the footsteps after the moved one
+        moved with it (step_adjust.shift_following); None otherwise (the request's footsteps)."""
+        return moved if moved is not None and self.config.step_adjust.shift_following else None
 
     @staticmethod
     def _retarget_swing(phases: list[WalkingPhase], step: int, sample) -> None:
@@ -922,6 +941,7 @@ class Planner:
             plan.adjusted_step_index = next_step
             plan.p_world_sole_nominal = fplan.steps[next_step].p.copy()
             plan.p_world_sole_adjusted = (adjusted or fplan).steps[next_step].p.copy()
+        plan._footsteps = self._walked_footsteps(adjusted)
         plan._origin = (fplan, next_step, state, from_standing, 0.0)  # for replan_in_swing
         toc = time.perf_counter()
         plan.solve_ms = (toc - tic) * 1e3

@@ -150,5 +150,8 @@ class WalkSession:
         if req is not None and req.fplan is not self.fplan:
             self.fplan = req.fplan
             self.next_step = req.next_step
+        moved = getattr(plan, "_footsteps", None)  # footsteps moved by the step adjustment
+        if moved is not None and self.fplan is not None and moved.plan_id == self.fplan.plan_id:
+            self.fplan = moved
         self.last_good = plan
         return True

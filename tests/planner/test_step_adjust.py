@@ -196,3 +196,48 @@ def test_tube_replan_in_swing_retargets_the_swing_from_its_current_sample():
     end = np.array([quintic_eval(c, sw[-1].duration)[0] for c in sw[-1].swing_coeffs])
     np.testing.assert_allclose(end[:2], new.p_world_sole_adjusted[:2], atol=1e-9)
     np.testing.assert_allclose(new.com_state[0], X)  # the DDP from the measured state
+
+
+def test_the_footsteps_after_a_moved_one_move_with_it_and_the_session_walks_them():
+    """step_adjust.shift_following: a kick that moves footstep 1 moves every later level footstep by
+    the same horizontal offset (the stride after it keeps its planned length; the plan's later
+    double supports stand on the shifted footholds), and the walk session adopts the moved
+    footsteps, so the next touchdown replans from them. Off: only footstep 1 moves, and the session
+    keeps the footsteps it was given."""
+    from services.planner.session import PlanRequest, WalkSession
+
+    for follow in (True, False):
+        planner = Planner(PlannerConfig(step_adjust=dataclasses.replace(ON, shift_following=follow)))
+        _, fplan, stp, first = _touchdown_problem((-0.4, 0.0))
+        session = WalkSession(planner)
+        session.fplan, session.next_step, session.last_good = fplan, 1, first
+        req = PlanRequest(fplan, 1, stp, False, first, session.next_index())
+        plan = session.solve(req)
+        assert plan.status == 0 and plan.adjusted_step_index == 1
+        d = plan.p_world_sole_adjusted - plan.p_world_sole_nominal
+        assert d[0] < -0.03  # pushed back: stepped back
+        assert session.accept(plan)
+        walked = session.fplan
+        if follow:
+            assert walked is not fplan and walked.plan_id == fplan.plan_id
+            for j in range(1, len(fplan.steps)):
+                np.testing.assert_allclose(walked.steps[j].p[:2] - fplan.steps[j].p[:2], d[:2], atol=1e-12)
+                assert walked.steps[j].p[2] == fplan.steps[j].p[2]
+            ds2 = next(p for p in plan.phases if p.swing_foot < 0 and p.step_index == 3)
+            np.testing.assert_allclose(ds2.p_world_foot[fplan.steps[2].foot], walked.steps[2].p, atol=1e-12)
+        else:
+            assert walked is fplan
+            np.testing.assert_array_equal(planner._moved(fplan, 1, fplan.steps[1].p + d).steps[2].p,
+                                          fplan.steps[2].p)
+
+
+def test_shifting_stops_at_the_first_footstep_that_is_not_level_with_the_moved_one():
+    fplan, _ = straight_walk(5, 0.45)
+    steps = list(fplan.steps)
+    steps[3] = dataclasses.replace(steps[3], p_world_sole=(steps[3].p[0], steps[3].p[1], 0.1))
+    fplan = dataclasses.replace(fplan, steps=tuple(steps))
+    planner = Planner(PlannerConfig(step_adjust=ON))
+    moved = planner._moved(fplan, 1, fplan.steps[1].p + np.array([-0.1, 0.02, 0.0]))
+    np.testing.assert_allclose(moved.steps[2].p, fplan.steps[2].p + np.array([-0.1, 0.02, 0.0]))
+    for j in (0, 3, 4):
+        np.testing.assert_array_equal(moved.steps[j].p, fplan.steps[j].p)
