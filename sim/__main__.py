@@ -145,6 +145,7 @@ def main(argv=None) -> int:
         ground_truth_channel=args.ground_truth_channel,
         command_channel=args.command_channel,
         status_channel=args.status_channel,
+        terrain_spec={"name": args.terrain, "opts": config.terrain_opts},
     )
     sim = AtlasSim(config)
     node = SimNode(sim, lcm_util.make_lcm(args.lcm_url), options)

@@ -71,6 +71,9 @@ class NodeOptions:
     ground_truth_channel: str = lcm_util.GROUND_TRUTH
     command_channel: str = lcm_util.COMMAND
     status_channel: str = lcm_util.SIM_STATUS
+    terrain_channel: str = lcm_util.SIM_TERRAIN
+    terrain_spec: dict | None = None  # {"name": ..., "opts": {...}}: make_terrain's arguments
+    terrain_period_ticks: int = 1000  # SIM_TERRAIN every second of sim time (and at the start)
 
 
 class CommandInbox:
@@ -308,6 +311,16 @@ class SimNode:
         )
         self.lc.publish(self.options.status_channel, msg.encode())
 
+    def publish_terrain(self) -> None:
+        """SIM_TERRAIN: the terrain this sim stands on, as make_terrain's arguments in JSON, for tools
+        that plan on it while it runs (`make walk-to`); the message of a service_status_t."""
+        spec = self.options.terrain_spec
+        if spec is None:
+            return
+        text = json.dumps(spec, sort_keys=True)
+        msg = lcm_util.status_msg("sim", self.sim.utime, SERVICE_OK, text, 0.0, {})
+        self.lc.publish(self.options.terrain_channel, msg.encode())
+
     # ------------------------------------------------------------------ startup
     def wait_for_first_command(self) -> JointCommand | None:
         """Republish tick 0 until its first command arrives (at most --startup-timeout s)."""
@@ -338,6 +351,7 @@ class SimNode:
         self.inbox.tick = sim.tick
         self.publish_tick()
         self.publish_status()
+        self.publish_terrain()
         first = True
         wall0 = time.monotonic()
         while not self.stopping and (n_ticks is None or sim.tick < n_ticks):
@@ -359,6 +373,8 @@ class SimNode:
             self.compute.add(dt)
             if sim.tick % opts.status_period_ticks == 0:
                 self.publish_status()
+            if sim.tick % opts.terrain_period_ticks == 0:
+                self.publish_terrain()
             if opts.render_every > 0 and sim.tick % opts.render_every == 0:
                 self.save_frame(render_dir / f"frame_{sim.tick:07d}.png")
             if opts.progress and sim.tick % 1000 == 0:

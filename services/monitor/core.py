@@ -299,7 +299,7 @@ class Monitor:
                 self.controller.add(self.peek.controller_tick_us(data) * 1e-3)
             elif channel == lcm_util.WALKING_PLAN:
                 self.replan.add(self.peek.replan_solve_ms(data))
-            elif data[:8] == self._status_fp:
+            elif data[:8] == self._status_fp and channel != lcm_util.SIM_TERRAIN:  # a description, no status
                 self._on_status(channel, data)
         except (PeekError, ValueError, struct.error):
             st.decode_errors += 1

@@ -152,6 +152,9 @@ def run_one(name: str, args) -> dict:
     prefixes = parse_launch_prefixes(args.launch_prefix, [p.name for p in sc.services] + ["sim", "monitor"])
     if not args.quiet:
         print(f"scenario {name}: {sc.description}\n  run folder {run_dir}\n  lcm {url}", file=sys.stderr)
+    if name == "operator":  # the URL is what the operator's commands need (printed even with --quiet)
+        print(f"operator: make walk-to LCM_URL='{url}' X=<m> [Y=<m>] [YAW=<rad>]", file=sys.stderr,
+              flush=True)
     sim_argv = ["sim", "--duration", str(sc.duration_s), "--terrain", sc.terrain, "--seed", str(args.seed),
                 "--noise", args.noise, "--stop-on-fall"] + sc.sim_args  # fmt: skip
     for p in args.push:

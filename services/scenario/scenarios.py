@@ -289,6 +289,27 @@ def _walk(description: str, d: WalkDefaults):
     return build
 
 
+def _operator(args) -> Scenario:
+    """The walking stack standing by for an operator: no footsteps of its own; it walks every
+    FOOTSTEP_PLAN sent to it (`make walk-to`, services.footsteps.teleop) with the default
+    configuration, on the terrain of the command line."""
+    source, est = _state_services(args)
+    terrain_name = args.terrain or "flat"
+    opts = _terrain_opts(args, terrain_name)
+    lockstep = not args.realtime
+    planner = service("planner", {"state": source, "lockstep": lockstep, "touchdown_source": "controller"},
+                      _checked_config(args, "planner", {}))
+    return Scenario(
+        description="the walking stack standing by: walks the FOOTSTEP_PLANs an operator sends "
+                    "(make walk-to, make teleop)",
+        duration_s=args.duration or 120.0,
+        terrain=terrain_name,
+        state_source=source,
+        sim_args=_terrain_sim_args(terrain_name, opts),
+        services=est + [planner, _controller(args, source, {"mode": "walk", "lockstep_plan": lockstep}, {})],
+    )
+
+
 def _default_goal(name: str, opts: dict) -> float:
     if name == "stairs":
         # continuous climbing, one foot per tread, up to the top tread; the walk ends staggered (the
@@ -399,4 +420,5 @@ SCENARIOS: dict[str, Callable] = {
         one_foot="left", lift_height_m=0.05),
 }
 
+SCENARIOS["operator"] = _operator
 SCENARIOS["run-sim"] = SCENARIOS["flat"]

@@ -1,0 +1,13 @@
+# Operator commands for a running stack (services/footsteps; README "Operator"): start one with
+# `make scenario NAME=operator [ARGS='--terrain stairs --duration 300']`, which prints its LCM URL.
+#   make walk-to LCM_URL=... X=2.0 [Y=0.5] [YAW=0.3] [WALK_TO_ARGS='--state ground_truth']
+X ?=
+Y ?= 0
+YAW ?= 0
+WALK_TO_ARGS ?=
+
+.PHONY: walk-to
+
+walk-to: $(STAMP_TYPES)
+	@test -n "$(X)" || { echo "usage: make walk-to LCM_URL=<the stack's URL> X=<m> [Y=<m>] [YAW=<rad>]" >&2; exit 2; }
+	$(PY) -m services.footsteps.walk_to $(if $(LCM_URL),--lcm-url '$(LCM_URL)') --x $(X) --y $(Y) --yaw $(YAW) $(WALK_TO_ARGS)

@@ -1,0 +1,127 @@
+"""The operator's footsteps (services/footsteps/omni.py, walk_to.py): to a goal pose on flat ground
+within the planner's checks, refusals with reasons, and the running stack walking them."""
+
+import math
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from services.common import lcm_util
+from services.common.pin_model import nominal_sole_xy
+from services.footsteps.core import FootstepError, to_lcm
+from services.footsteps.omni import Pose2, StepBounds, at_velocity, path_frame, walk_to
+from services.planner.config import PlannerConfig
+from services.planner.core import ComFeetState, FootstepPlan, validate_footsteps
+
+QUAT0 = np.array([[0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 1.0]])
+
+
+def _stance():
+    left, right = nominal_sole_xy()
+    return np.array([[left[0], left[1], 0.0], [right[0], right[1], 0.0]])
+
+
+GOALS = [Pose2(2.0, 0.0, 0.0), Pose2(1.0, 0.5, 0.5), Pose2(0.2, 0.3, 0.0), Pose2(0.1, -0.25, -0.2),
+         Pose2(-0.5, 0.0, 0.0), Pose2(-1.5, 0.2, 0.0), Pose2(0.0, 0.0, math.pi / 2),
+         Pose2(-2.0, 1.0, math.pi), Pose2(0.0, 1.5, 0.0)]
+
+
+@pytest.mark.parametrize("goal", GOALS, ids=lambda g: f"{g.x}_{g.y}_{g.yaw:.2f}")
+def test_walk_to_reaches_the_goal_within_the_bounds_and_the_planners_checks(goal):
+    b = StepBounds()
+    feet = _stance()
+    steps = walk_to(feet, QUAT0, goal, b)
+    fplan = FootstepPlan.from_lcm(to_lcm(steps, 0, 1, 0.8, 0.15))
+    validate_footsteps(fplan, 0, feet, PlannerConfig(), [0.0, 0.0])  # raises with the reason
+    # both feet end side by side on the goal
+    last = {s.foot: s for s in steps[-2:]}
+    assert set(last) == {0, 1}
+    p = np.array([[last[0].x, last[0].y, 0.0], [last[1].x, last[1].y, 0.0]])
+    q = np.array([[0, 0, math.sin(0.5 * s.yaw), math.cos(0.5 * s.yaw)] for s in (last[0], last[1])])
+    P = path_frame(p, q)
+    assert math.hypot(P.x - goal.x, P.y - goal.y) <= 0.01
+    assert abs(math.atan2(math.sin(P.yaw - goal.yaw), math.cos(P.yaw - goal.yaw))) <= 0.01
+    # every footstep: the feet alternate, each within reach and turn bounds of its stance foot
+    placed = {0: (feet[0, 0], feet[0, 1], 0.0), 1: (feet[1, 0], feet[1, 1], 0.0)}
+    for s in steps:
+        o = placed[1 - s.foot]
+        assert math.hypot(s.x - o[0], s.y - o[1]) <= b.forward_m + b.step_width_m + 1e-9
+        assert abs(math.atan2(math.sin(s.yaw - o[2]), math.cos(s.yaw - o[2]))) <= b.turn_rad + 1e-9
+        placed[s.foot] = (s.x, s.y, s.yaw)
+    assert all(a.foot != b_.foot for a, b_ in zip(steps, steps[1:], strict=False))
+
+
+def test_walk_to_the_stance_itself_is_no_footsteps_and_too_far_is_refused():
+    feet = _stance()
+    P = path_frame(feet, QUAT0)
+    assert walk_to(feet, QUAT0, P) == []
+    with pytest.raises(FootstepError, match="not reached in 60 footsteps"):
+        walk_to(feet, QUAT0, Pose2(40.0, 0.0, 0.0))
+
+
+def test_a_velocity_beyond_the_bounds_walks_at_the_bounds():
+    b = StepBounds()
+    steps = at_velocity(Pose2(0.0, 0.0, 0.0), 0, 2.0, 0.5, 0.0, 0.8, 4, b)
+    x = [s.x for s in steps]
+    np.testing.assert_allclose(np.diff(x), b.forward_m)
+    # sideways only on the left foot's steps (it opens, the right one follows): y of the path frame
+    mid_y = [s.y - (0.11 if s.foot == 0 else -0.11) for s in steps]
+    np.testing.assert_allclose(mid_y, [0.1, 0.1, 0.2, 0.2])
+
+
+def test_on_terrain_only_a_goal_ahead_on_the_x_axis_is_planned():
+    from services.footsteps.walk_to import plan_footsteps_to
+
+    feet = _stance()
+    st = ComFeetState(0, np.zeros(6), feet, QUAT0)
+    spec = {"name": "stairs", "opts": {"height": 0.15, "run": 0.4, "count": 2}}
+    with pytest.raises(FootstepError, match="walks along \\+x facing \\+x"):
+        plan_footsteps_to(Pose2(2.0, 0.5, 0.0), st, spec)
+    with pytest.raises(FootstepError, match="walks forward"):
+        plan_footsteps_to(Pose2(-1.0, 0.0, 0.0), st, spec)
+    steps = plan_footsteps_to(Pose2(1.6, 0.0, 0.0), st, spec)
+    assert max(s.z for s in steps) == pytest.approx(0.30)
+
+
+def test_walk_to_without_a_stack_says_so():
+    url = lcm_util.unique_test_url()
+    proc = subprocess.run([sys.executable, "-m", "services.footsteps.walk_to", "--lcm-url", url, "--x", "1",
+                           "--timeout", "1"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "no SIM_TERRAIN on" in proc.stderr and "is a stack running there" in proc.stderr
+
+
+@pytest.mark.slow
+def test_the_operator_stack_walks_to_a_goal_sent_over_lcm(tmp_path):
+    """Issue 16 item 4: a stack standing by (scenario `operator`, default configuration, lockstep,
+    estimated state) walks the footsteps `walk-to` sends it, and stands at the goal."""
+    out = tmp_path / "r.json"
+    stack = subprocess.Popen([sys.executable, "-m", "services.scenario", "operator", "--duration", "14",
+                              "--quiet", "--out", str(out)], stderr=subprocess.PIPE, text=True)
+    try:
+        url = None
+        t_end = time.monotonic() + 120
+        while url is None and time.monotonic() < t_end:
+            line = stack.stderr.readline()
+            if "make walk-to LCM_URL=" in line:
+                url = line.split("LCM_URL='")[1].split("'")[0]
+        assert url, "the operator scenario did not print its URL"
+        walk = subprocess.run([sys.executable, "-m", "services.footsteps.walk_to", "--lcm-url", url,
+                               "--x", "0.9", "--y", "0.2", "--yaw", "0.3", "--timeout", "120"],
+                              capture_output=True, text=True, timeout=600)
+        assert walk.returncode == 0, walk.stdout + walk.stderr
+        assert "planned" in walk.stdout
+        err = walk.stdout.split("standing at")[1]
+        cm = float(err.split(":")[1].split("cm")[0])
+        rad = float(err.split("and")[1].split("rad")[0])
+        assert cm < 3.0 and rad < 0.05, walk.stdout  # the estimate's feet, against the goal
+    finally:
+        rest = stack.communicate(timeout=600)[1]
+    import json
+
+    r = json.loads(out.read_text())
+    assert r["fell"] is False, rest
+    assert r["steps_planned"] >= 4 and r["steps_completed"] == r["steps_planned"]
