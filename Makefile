@@ -25,6 +25,8 @@ help:
 	@echo "make lint         ruff"
 	@echo "make view         browser viewer of a running stack (LCM_URL=..., PORT=7000); LOG=runs/<run>/lcm.log replays"
 	@echo "make view-snapshot LOG=... T=<sim s> OUT=shot.png   the viewer's page at T, headless Chromium"
+	@echo "make scenario NAME=operator   the stack standing by; then make walk-to LCM_URL=... X= Y= YAW="
+	@echo "                  or make teleop LCM_URL=... (keyboard velocity commands)"
 
 # constraints.txt pins every package to the version `make test` last passed with (make constraints).
 $(STAMP_VENV): pyproject.toml constraints.txt

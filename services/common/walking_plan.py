@@ -428,6 +428,21 @@ class WalkingPlan:
         """True when t [s] is at or past the end of the last phase (the horizon)."""
         return (not self.phases) or t >= self.phases[-1].t_end_s
 
+    def next_touchdown(self, t: float) -> tuple[np.ndarray, np.ndarray, int] | None:
+        """(soles (2, 3), quaternions (2, 4), swing foot) at the end of the swing in progress at t [s],
+        or of the next one in a double support: the stance the walk stands in at its next touchdown.
+        A swing is split at its apex into two phases; this is the end of its last. None when no swing
+        is left."""
+        phases = self.phases
+        for i, ph in enumerate(phases):
+            if ph.swing_foot >= 0 and ph.t_end_s > t:
+                j = i
+                while (j + 1 < len(phases) and phases[j + 1].swing_foot == ph.swing_foot
+                       and phases[j + 1].step_index == ph.step_index):
+                    j += 1
+                return phases[j].p_world_foot_end, phases[j].quat_world_foot_end, ph.swing_foot
+        return None
+
     @property
     def is_final(self) -> bool:
         """True if the plan's window holds every remaining footstep (it ends with the final double

@@ -7,7 +7,8 @@ Rules (paper IV-D, II-E, and the brief's early/late touchdown):
     reaching down (handled by the core) and is forced into contact after `late_touchdown_timeout_s`.
   * lift-off: a foot in contact leaves the QP when the schedule says it swings (and it has not
     touched down early in the same swing), but never while the other foot is not in contact: a late
-    touchdown would otherwise leave the robot with no support when the next swing starts.
+    touchdown would otherwise leave the robot with no support when the next swing starts; nor in the
+    tick the other foot touches down (the lift-off is the old plan's; the touchdown's replan decides).
   * ramps: a new contact's Fz upper bound rises from fz_min to the robot's weight over `ramp_s` (then
     to its full value); before a scheduled lift-off it falls from the foot's QP force at the start of
     the ramp to fz_min over `liftoff_ramp_s`. No step change of the feasible wrench set, so
@@ -85,6 +86,7 @@ class ContactManager:
         if not self.initialised:
             self._start(ref, force_z)
         out = []
+        touched = [False, False]  # touched down at this tick
         for i in range(2):
             d = FootDecision()
             measured = force_z[i] > cfg.touchdown_fz
@@ -96,14 +98,16 @@ class ContactManager:
                     timed_out = t - self.t_late[i] >= cfg.late_touchdown_timeout_s
                     if measured or timed_out:
                         self._touchdown(i, t, ref)
-                        d.touchdown = True
+                        d.touchdown = touched[i] = True
                     else:
                         d.late = True
                 elif early_ok and measured:
                     self._touchdown(i, t, ref)
-                    d.touchdown = True
+                    d.touchdown = touched[i] = True
             elif not ref.support[i] and not early_ok:
-                if self.in_contact[1 - i]:
+                # not in the tick the other foot lands: after a late touchdown the schedule that lifts
+                # this foot is the old plan's, and the touchdown's replan starts with a double support
+                if self.in_contact[1 - i] and not touched[1 - i]:
                     self.in_contact[i] = False  # scheduled lift-off
                     self.t_loaded[i] = np.inf
                     self.fz_ramp_start[i] = np.nan

@@ -299,6 +299,9 @@ class ControllerNode:
         except Exception as e:  # noqa: BLE001
             self.rejects.reject("bad_footstep_plan", str(e))
             return
+        plan = self.plan
+        if plan is not None and not plan.is_finished(plan.rel_time(self.ctrl_utime)):
+            return  # walking: the planner takes it at the next touchdown, where this node waits anyway
         if self.walk_start_utime is None or int(msg.utime) != self.walk_start_utime:
             self.walk_start_utime = int(msg.utime)
             self.walk_started = False

@@ -121,13 +121,12 @@ class WalkSession:
         return PlanRequest(self.fplan, self.next_step, state, False, plan, self.next_index(), in_swing=True)
 
     def feet_after_current_step(self, utime: int) -> np.ndarray:
-        """Sole positions at the next double support of the plan in force (2, 3) [m]."""
+        """Sole positions (2, 3) [m] at the next touchdown of the plan in force, where a footstep plan
+        that arrives now starts: the end of the swing in progress, or of the next one in a double
+        support; the plan's last feet when no swing is left."""
         plan = self.last_good
-        i = plan.phase_index(plan.rel_time(utime))
-        for ph in plan.phases[i:]:
-            if ph.swing_foot < 0:
-                return ph.p_world_foot_end
-        return plan.phases[-1].p_world_foot_end
+        nxt = plan.next_touchdown(plan.rel_time(utime))
+        return plan.phases[-1].p_world_foot_end if nxt is None else nxt[0]
 
     def solve(self, req: PlanRequest) -> WalkingPlan:
         """The plan `req` asks for (the request rides along on it, not serialised); touches no session

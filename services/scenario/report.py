@@ -158,6 +158,27 @@ def _read_event(d: LogData, ch: str, data: bytes) -> None:
         d.unknown_channels[ch] += 1  # channels the report's own numbers do not use
 
 
+def walked_footsteps(d: LogData) -> list:
+    """The footsteps the run was asked to walk: those of its footstep plan; with several (an
+    operator's, teleoperation: each replaces the footsteps at a touchdown), of each plan the ones
+    walked before the next took over (as many as the WALKING_PLANs it got, one per footstep
+    started), then all of the last plan's."""
+    plans: dict = {}
+    for m in d.footstep_plans:  # republished copies keep the first
+        plans.setdefault(int(m.plan_id), m)
+    if len(plans) <= 1:
+        return list(next(iter(plans.values())).steps) if plans else []
+    started: dict = defaultdict(int)
+    for m in d.plans:
+        if m.status == 0:
+            started[int(m.plan_id)] += 1
+    ids = list(plans)
+    steps = []
+    for pid in ids[:-1]:
+        steps += list(plans[pid].steps[:started[pid]])
+    return steps + list(plans[ids[-1]].steps)
+
+
 SETTLE_S = 0.1  # a touchdown's foothold is where the sole is this long after contact onset [s]
 MIN_AIR_S = 0.05  # a contact gap shorter than this is a scuff within one stance, not a step [s]
 
@@ -304,7 +325,7 @@ def compute_report(d: LogData, scenario: str, terrain: str, state_source: str, w
     r["distance_m"] = float(np.linalg.norm(pel[-1, :2] - pel[0, :2]))
     r["pelvis_max_deviation_m"] = float(np.max(np.linalg.norm(pel - pel[0], axis=1)))
 
-    steps = d.footstep_plans[-1].steps if d.footstep_plans else []
+    steps = walked_footsteps(d)
     r["steps_planned"] = len(steps)
     downs, ups = _touchdowns(d)
     completed = 0

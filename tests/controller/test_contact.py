@@ -95,6 +95,8 @@ def test_only_support_foot_is_never_lifted_off():
     assert d[1].in_contact and d[1].liftoff_held and d[1].fz_max > W
     d = cm.update(0.61, ref((True, False)), np.array([200.0, W]))  # the left foot lands
     assert d[0].in_contact and d[0].touchdown
+    # not in the landing tick: that schedule is the old plan's (the touchdown's replan decides)
+    assert d[1].in_contact and d[1].liftoff_held
     d = cm.update(0.62, ref((True, False)), np.array([400.0, W]))
     assert not d[1].in_contact  # now the scheduled lift-off goes ahead
 

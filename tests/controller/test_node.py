@@ -80,6 +80,14 @@ def test_lockstep_plan_holds_the_next_state_until_the_plan_of_the_start_tick(rob
     for _ in range(3):
         lc.handle_timeout(20)
     assert cmds == [0, 1, 2] and node.plan_waits == 1 and node.plan_wait_timeouts == 0
+    # a new footstep plan while that plan is in force (an operator's): taken at the next touchdown by
+    # the planner, so no wait for a start here
+    fp2 = FootstepPlan((Footstep(1, (0.3, -0.11, 0.0), 0.0),), utime=2000, plan_id=2)
+    lc.publish(lcm_util.FOOTSTEP_PLAN, fp2.to_lcm().encode())
+    lc.handle_timeout(20)
+    for tick in range(3, 6):
+        publish_state(tick)
+    assert cmds == [0, 1, 2, 3, 4, 5] and node.plan_waits == 1
 
 
 def test_fast_codecs_match_the_generated_lcm_classes(robot):

@@ -125,3 +125,76 @@ def test_the_operator_stack_walks_to_a_goal_sent_over_lcm(tmp_path):
     r = json.loads(out.read_text())
     assert r["fell"] is False, rest
     assert r["steps_planned"] >= 4 and r["steps_completed"] == r["steps_planned"]
+
+
+def test_velocity_footsteps_walk_the_command_and_end_side_by_side():
+    from services.footsteps.teleop import velocity_footsteps
+
+    feet = _stance()
+    b = StepBounds()
+    steps = velocity_footsteps(feet, QUAT0, 1, (0.3, 0.0, 0.0), 0.8, 3, b)
+    assert [s.foot for s in steps] == [1, 0, 1, 0]
+    np.testing.assert_allclose([s.x for s in steps], feet[0, 0] + 0.24 * np.array([1, 2, 3, 3]))
+    assert steps[-1].y == pytest.approx(0.11) and steps[-2].y == pytest.approx(-0.11)
+    stop = velocity_footsteps(np.array([[0.5, 0.11, 0.0], [0.2, -0.11, 0.0]]), QUAT0, 1, (0.0, 0.0, 0.0),
+                              0.8, 3, b)
+    assert len(stop) == 1 and stop[0].foot == 1
+    assert stop[0].x == pytest.approx(0.5) and stop[0].y == pytest.approx(-0.11)  # beside the left foot
+
+
+@pytest.mark.slow
+def test_teleoperation_walks_the_commanded_velocity_and_stops(tmp_path):
+    """Issue 16 item 4: WALK_VELOCITY_COMMAND -> services.footsteps.teleop -> FOOTSTEP_PLANs replacing
+    each other at the touchdowns -> the operator stack walks them (lockstep, estimated state): forward
+    at 0.3 m/s turning at 0.15 rad/s until the pelvis is 1 m out, then a zero command: the feet come
+    side by side and the robot stands."""
+    import json
+
+    from atlas_lcm import ground_truth_t, walk_velocity_command_t
+
+    out = tmp_path / "r.json"
+    stack = subprocess.Popen([sys.executable, "-m", "services.scenario", "operator", "--duration", "16",
+                              "--quiet", "--out", str(out)], stderr=subprocess.PIPE, text=True)
+    teleop = None
+    try:
+        url = None
+        t_end = time.monotonic() + 120
+        while url is None and time.monotonic() < t_end:
+            line = stack.stderr.readline()
+            if "make walk-to LCM_URL=" in line:
+                url = line.split("LCM_URL='")[1].split("'")[0]
+        assert url, "the operator scenario did not print its URL"
+        teleop = subprocess.Popen([sys.executable, "-m", "services.footsteps.teleop", "--lcm-url", url,
+                                   "--duration", "900"], stderr=subprocess.DEVNULL)
+        lc = lcm_util.make_lcm(url)
+        seen = {}
+        lc.subscribe(lcm_util.GROUND_TRUTH, lambda _c, d: seen.__setitem__("gt", d))
+        cmd = walk_velocity_command_t()
+        cmd.v_forward, cmd.yaw_rate = 0.3, 0.15
+        x, t_end = 0.0, time.monotonic() + 600
+        while x < 1.0 and stack.poll() is None and time.monotonic() < t_end:
+            lc.publish(lcm_util.WALK_VELOCITY_COMMAND, cmd.encode())
+            lc.handle_timeout(100)
+            if "gt" in seen:
+                x = float(np.asarray(ground_truth_t.decode(seen["gt"]).state.q[0]))
+        assert x >= 1.0, "the robot did not walk 1 m on the command"
+        cmd.v_forward = cmd.yaw_rate = 0.0
+        while stack.poll() is None:
+            lc.publish(lcm_util.WALK_VELOCITY_COMMAND, cmd.encode())
+            lc.handle_timeout(100)
+    finally:
+        rest = stack.communicate(timeout=600)[1]
+        if teleop is not None:
+            teleop.kill()
+    r = json.loads(out.read_text())
+    assert r["fell"] is False, rest
+    assert r["steps_planned"] >= 4 and r["steps_completed"] == r["steps_planned"]
+    gt = ground_truth_t.decode(seen["gt"])
+    feet = np.asarray(gt.p_world_foot).reshape(2, 3)
+    assert all(gt.foot_contact)
+    yaw = [math.atan2(2 * (q[2] * q[3] + q[0] * q[1]), 1 - 2 * (q[1] ** 2 + q[2] ** 2))
+           for q in np.asarray(gt.quat_world_foot).reshape(2, 4)]
+    assert yaw[0] > 0.1 and abs(yaw[0] - yaw[1]) < 0.05  # turned left, the feet parallel
+    c, s = math.cos(yaw[0]), math.sin(yaw[0])
+    d = feet[0] - feet[1]
+    assert abs(c * d[0] + s * d[1]) < 0.05  # side by side: no advance of one over the other

@@ -146,3 +146,21 @@ def test_swing_reference_outside_single_support_is_none(plan):
     ref = plan.swing_reference(0.5 * (ss.t_start_s + ss.t_end_s))
     assert ref is not None and ref.foot == ss.swing_foot
     assert math.isfinite(ref.p[2]) and ref.p[2] > ss.p_world_foot[ss.swing_foot][2]
+
+
+def test_next_touchdown_is_the_end_of_the_whole_swing_not_its_apex():
+    """A swing is two phases (lift-off to apex, apex to touchdown): the stance at the next touchdown
+    stands the swing foot on its footstep, from the double support before it and from either half."""
+    from services.planner.core import Planner
+    from services.planner.demo import straight_walk
+
+    fplan, state = straight_walk(4, 0.45)
+    plan = Planner().plan(fplan, 0, state).plan
+    swings = [p for p in plan.phases if p.swing_foot >= 0 and p.step_index == 0]
+    assert len(swings) == 2
+    first = fplan.steps[0]
+    for t in (0.0, swings[0].t_start_s + 0.01, swings[1].t_start_s + 0.01):
+        p, q, foot = plan.next_touchdown(t)
+        assert foot == first.foot
+        np.testing.assert_allclose(p[first.foot], first.p, atol=1e-9)
+    assert plan.next_touchdown(plan.duration + 1.0) is None
