@@ -121,6 +121,13 @@ class Teleop:
     def step(self) -> None:
         """One decision (called every few ms): the plan to send now, if any (module docstring)."""
         view = self.view
+        terrain = (view.terrain_spec or {}).get("name")
+        if terrain not in (None, "flat"):
+            if not self.counters.get("refused_terrain"):
+                log.error("terrain %r: teleoperation places footsteps on flat ground only; no footsteps sent",
+                          terrain)
+            self.counters["refused_terrain"] = self.counters.get("refused_terrain", 0) + 1
+            return
         answer = view.plans.get(self.sent_id)
         if answer is not None and answer.status != 0 and self.counters.get("refused_id") != self.sent_id:
             self.counters["refused_id"] = self.sent_id
