@@ -596,3 +596,52 @@ def support_height_of(phases: list[WalkingPhase], i: int, t: float) -> float:
 def ds_ramp_endpoints(phases: list[WalkingPhase], i: int) -> tuple[int | None, int | None]:
     """Public alias of the double-support ramp rule (start foot, end foot; None = feet's mean)."""
     return _ds_endpoints(phases, i)
+
+
+# ------------------------------------------------------------------------ the plan's tube (issue 17)
+@dataclass(frozen=True)
+class TubeSettings:
+    """When the measured COM has left the tube around the plan in force, so the planner should
+    replan from it in single support (not only at the touchdowns): the tube is a bound on the
+    capture-point error |dx_xy + dv_xy / omega| of the COM state from the plan's knots, omega =
+    sqrt(g / h) with h the plan's COM height above its support then. Requests come at least
+    min_interval_s apart and while at least min_remaining_s of the swing of the plan's first
+    footstep remain (the footstep a replan may still move)."""
+
+    enabled: bool = False
+    cp_error_m: float = 0.05
+    min_remaining_s: float = 0.15
+    min_interval_s: float = 0.05
+
+
+def capture_point_error(plan: WalkingPlan, t: float, p_com, v_com) -> float:
+    """|dx_xy + dv_xy / omega| [m] of the COM (position, velocity) from the plan's knots at t [s]
+    (TubeSettings); 0 outside the plan's horizon."""
+    if plan.num_knots < 2 or not 0.0 <= t <= (plan.num_knots - 1) * plan.dt:
+        return 0.0
+    X = plan.com_reference(t)
+    h = max(float(X[2]) - plan.support_height(t), 0.3)
+    omega = math.sqrt(GRAVITY_MPS2 / h)
+    dx, dy = float(p_com[0]) - float(X[0]), float(p_com[1]) - float(X[1])
+    dvx, dvy = float(v_com[0]) - float(X[3]), float(v_com[1]) - float(X[4])
+    return math.hypot(dx + dvx / omega, dy + dvy / omega)
+
+
+def tube_replan_due(plan: WalkingPlan, utime: int, p_com, v_com, cfg: TubeSettings,
+                    last_request_utime: int | None) -> bool:
+    """Whether the COM state at `utime` asks for a replan in single support (TubeSettings): the
+    plan is in the swing of its first footstep, min_remaining_s or more before that footstep's
+    touchdown, min_interval_s after the last request, and the capture-point error beyond cp_error_m."""
+    if not cfg.enabled or plan.status != 0 or not plan.phases:
+        return False
+    if last_request_utime is not None and utime - last_request_utime < cfg.min_interval_s * 1e6:
+        return False
+    t = plan.rel_time(utime)
+    ph = plan.phase_at(t)
+    first = next((p.step_index for p in plan.phases if p.swing_foot >= 0), None)
+    if ph is None or ph.swing_foot < 0 or ph.step_index != first or t < ph.t_start_s:
+        return False
+    t_td = max(p.t_end_s for p in plan.phases if p.swing_foot >= 0 and p.step_index == first)
+    if t_td - t < cfg.min_remaining_s:
+        return False
+    return capture_point_error(plan, t, p_com, v_com) > cfg.cp_error_m

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from services.common.overrides import ConfigError, merge
+from services.common.walking_plan import TubeSettings
 from services.controller.qp import SOLVERS
 
 
@@ -163,6 +164,9 @@ class ControllerConfig:
     gains: Gains = field(default_factory=Gains)
     contact: ContactConfig = field(default_factory=ContactConfig)
     solver: SolverConfig = field(default_factory=SolverConfig)
+    # ask the planner for a replan in single support when the COM leaves its plan's tube (issue 17):
+    # CONTROLLER_STATUS.replan_request, and in lockstep this node waits for that plan
+    tube_replan: TubeSettings = field(default_factory=TubeSettings)
     dt: float = 1e-3  # control period [s]
     fallback_kd: float = 5.0  # fallback command: joint damping [N m s/rad] on top of gravity compensation
 
@@ -171,7 +175,7 @@ class ControllerConfig:
         return merge(self, sections)
 
     def validate(self) -> ControllerConfig:
-        for sec in (self.weights, self.gains, self.contact, self.solver):
+        for sec in (self.weights, self.gains, self.contact, self.solver, self.tube_replan):
             for f in dataclasses.fields(sec):
                 val = getattr(sec, f.name)
                 if isinstance(val, float) and not val >= 0.0:

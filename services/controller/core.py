@@ -31,7 +31,7 @@ from services.common.status import (
     SUPPORT_NONE,
     SUPPORT_RIGHT,
 )
-from services.common.walking_plan import min_jerk
+from services.common.walking_plan import WalkingPlan, min_jerk, tube_replan_due
 from services.controller import kernels, tasks
 from services.controller.assembly import CONTACT_IDX, Assembly
 from services.controller.config import ControllerConfig
@@ -69,6 +69,7 @@ class Status:
     contact: tuple[bool, bool] = (False, False)
     touchdown_count: int = 0
     touchdown_foot: int = -1
+    replan_request: bool = False  # the COM left its plan's tube (ControllerConfig.tube_replan)
     plan_replan_index: int = -1
     qp_status: int = QP_OK
     qp_status_text: str = ""
@@ -118,6 +119,7 @@ class Controller:
         self.last_command: Command | None = None
         self.fallback_count = 0
         self.rejected_count = 0
+        self._tube_request_utime: int | None = None  # the last replan request (tube_replan)
         # The QP's task lists (assembly.py); the formulation turns their blocks into the solver's QP.
         self.assembly = Assembly(r, self.kin, self.cfg, self.w2, self.d_lo, self.d_hi, self.tau_max)
         # For tests and benchmarks. Its arrays are the controller's per-tick buffers (M, h, Jc, A_q, b_q,
@@ -285,6 +287,11 @@ class Controller:
         st.support = _SUPPORT[st.contact]
         st.touchdown_count = self.contacts.touchdown_count
         st.touchdown_foot = 0 if d0.touchdown else (1 if d1.touchdown else -1)
+        if self.cfg.tube_replan.enabled and isinstance(reference, WalkingPlan) and st.touchdown_foot < 0:
+            st.replan_request = tube_replan_due(reference, st.utime, kin.p_W_com, kin.v_W_com,
+                                                self.cfg.tube_replan, self._tube_request_utime)
+            if st.replan_request:
+                self._tube_request_utime = st.utime
         st.p_world_com_desired = ref.p_com
         st.p_world_com_measured = kin.p_W_com.copy()
         st.a_world_com_desired = ref.comdd

@@ -64,6 +64,7 @@ def status_msg(st: Status):
     m.contact = [bool(c) for c in st.contact]
     m.touchdown_count = int(st.touchdown_count)
     m.touchdown_foot = int(st.touchdown_foot)
+    m.replan_request = bool(st.replan_request)
     m.plan_replan_index = int(st.plan_replan_index)
     m.qp_status = int(st.qp_status)
     m.qp_status_text = st.qp_status_text
@@ -148,9 +149,10 @@ def encode_status(st: Status) -> bytes:
     text, solver = st.qp_status_text.encode("utf-8"), st.solver.encode("utf-8")
     c = st.contact
     return struct.pack(
-        f">8sqqbb2bibqiI{len(text)}sxI{len(solver)}sxddddiii12d", _fingerprint("controller_status_t"),
+        f">8sqqbb2bibbqiI{len(text)}sxI{len(solver)}sxddddiii12d", _fingerprint("controller_status_t"),
         int(st.utime), int(st.sensor_tick), int(st.mode), int(min(st.support, 2)), bool(c[0]), bool(c[1]),
-        int(st.touchdown_count), int(st.touchdown_foot), int(st.plan_replan_index), int(st.qp_status),
+        int(st.touchdown_count), int(st.touchdown_foot), bool(st.replan_request), int(st.plan_replan_index),
+        int(st.qp_status),
         len(text) + 1, text, len(solver) + 1, solver, float(st.tick_us), float(st.model_us),
         float(st.assembly_us), float(st.solve_us), int(st.fallback_count), int(st.rejected_state_count),
         int(st.stale_state_count),
@@ -213,6 +215,7 @@ class ControllerNode:
         self.walk_started = False
         self.plan_waits = 0
         self.plan_wait_timeouts = 0
+        self.replan_requests = 0  # tube replans asked for (ControllerConfig.tube_replan)
         self.awaiting_touchdown = False  # the wait is for a touchdown's plan (not the walk's start)
         self.plans_heard_at_wait = 0
         self.stand = StandFallback(controller.robot.sole_length, controller.robot.sole_width)
@@ -356,6 +359,8 @@ class ControllerNode:
         if plan.status != PLAN_OK:
             log.warning("walking plan %d refused (%s): keeping the previous plan", plan.replan_index,
                         plan.status_reason)
+            if self.awaited_utime is not None and plan.utime == self.awaited_utime:
+                self._release()  # the planner's answer to the awaited tick: go on with the plan in force
             return
         if not self.stand.accepts(plan):
             log.warning("walking plan %d from utime %d: older than the stop at %d, ignored",
@@ -451,6 +456,9 @@ class ControllerNode:
                 self._await_plan(st.utime)
             elif status.touchdown_foot >= 0 and self.plan is not None and self.stand.target is None:
                 self._await_plan(st.utime, touchdown=True)
+            elif status.replan_request and self.plan is not None and self.stand.target is None:
+                self.replan_requests += 1
+                self._await_plan(st.utime)
         elif self.mode == "walk" and status.qp_status != QP_BAD_STATE:
             why = self.stand.realtime_check(st.utime, status.touchdown_foot >= 0, self.plan is not None,
                                             self.ctrl.last_reference)

@@ -165,21 +165,6 @@ class StepAdjustSettings:
 
 
 @dataclass(frozen=True)
-class TubeReplanSettings:
-    """Replan in single support when the measured COM leaves the tube around the plan in force
-    (issue 17 item 2), not only at touchdowns: the tube is a bound on the capture-point error
-    |dx_xy + dv_xy / omega| (omega = sqrt(g / com_height_m)) of the COM state from the plan's knots
-    [m]. Such replans come at least min_interval_s apart and while at least min_remaining_s of the
-    swing remain; with step_adjust on, they move the footstep in flight (the swing spline retargeted
-    from its current position, velocity and acceleration)."""
-
-    enabled: bool = False
-    cp_error_m: float = 0.05
-    min_remaining_s: float = 0.15
-    min_interval_s: float = 0.05
-
-
-@dataclass(frozen=True)
 class PlannerConfig:
     """Model, schedule and geometry of the planner (Section II)."""
 
@@ -246,7 +231,6 @@ class PlannerConfig:
     solver: SolverSettings = field(default_factory=SolverSettings)
     limits: FootstepLimits = field(default_factory=FootstepLimits)
     step_adjust: StepAdjustSettings = field(default_factory=StepAdjustSettings)
-    tube_replan: TubeReplanSettings = field(default_factory=TubeReplanSettings)
 
     def __post_init__(self):
         if self.mass_kg <= 0 or self.com_height_m <= 0 or self.dt_s <= 0:

@@ -49,7 +49,15 @@ from services.common.walking_plan import (
     yaw_of_quat,
 )
 from services.planner.config import PlannerConfig
-from services.planner.ddp import DDP, FootholdParameter, Policy, Problem, Solution, backward_param
+from services.planner.ddp import (
+    DDP,
+    FootholdParameter,
+    Policy,
+    Problem,
+    Solution,
+    backward_param,
+    backward_param_compiled,
+)
 
 HeightFn = Callable[[float, float], float]
 
@@ -664,17 +672,6 @@ class Planner:
         lo, hi = cfg.step_adjust.box(st.foot)
         return FootholdParameter(G, lo, hi, np.full(2, cfg.step_adjust.w_step))
 
-    def tube_error(self, plan: WalkingPlan, state: ComFeetState) -> float:
-        """Capture-point error [m] of the measured COM state from the plan's knots at its time:
-        |dx_xy + dv_xy / omega|, omega = sqrt(g / com_height_m) (TubeReplanSettings); 0 outside the
-        plan's horizon."""
-        t = plan.rel_time(state.utime)
-        if plan.num_knots < 2 or not 0.0 <= t <= (plan.num_knots - 1) * plan.dt:
-            return 0.0
-        d = np.asarray(state.X, dtype=float) - np.asarray(plan.com_reference(t), dtype=float)
-        omega = math.sqrt(GRAVITY_MPS2 / self.config.com_height_m)
-        return float(np.hypot(d[0] + d[3] / omega, d[1] + d[4] / omega))
-
     def swing_remaining(self, plan: WalkingPlan, state: ComFeetState) -> tuple[int, float] | None:
         """(footstep index, time to its planned touchdown [s]) when the plan is in the single support of
         the first footstep it plans (the one a tube replan may move), else None."""
@@ -689,7 +686,8 @@ class Planner:
     def replan_in_swing(self, previous: WalkingPlan, state: ComFeetState, replan_index: int = 0
                         ) -> PlanResult | None:
         """Replan from `state` in the middle of the single support of the plan's first footstep (the
-        COM has left its tube, TubeReplanSettings): the same footsteps, schedule and references as the
+        COM has left its tube: the controller's request, walking_plan.TubeSettings): the same
+        footsteps, schedule and references as the
         plan in force (rebuilt from its request, its time origin moved to now: the phase in progress
         starts in the past), the DDP from the measured COM state, warm-started from the plan's knots
         from now; with step_adjust on, the footstep in flight is the parameter (FootholdParameter,
@@ -835,7 +833,8 @@ class Planner:
         if not math.isfinite(sol.cost):
             return np.zeros(2)
         expected.param = dataclasses.replace(prm, c=np.zeros(2))
-        bw = backward_param(expected, sol.X, sol.u, np.zeros(2), sol.P, 0.0, self.config.solver.second_order)
+        backward = backward_param_compiled if self.ddp.compiled else backward_param
+        bw = backward(expected, sol.X, sol.u, np.zeros(2), sol.P, 0.0, self.config.solver.second_order)
         return np.zeros(2) if bw is None else np.asarray(bw[4], dtype=float)
 
     def _adjusted_plan(self, fplan: FootstepPlan, next_step: int, state: ComFeetState, e

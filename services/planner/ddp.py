@@ -555,6 +555,27 @@ def backward_param(prob: Problem, X: np.ndarray, u: np.ndarray, e: np.ndarray, P
     return K, K_e, du, dV1, V_e, V_ee
 
 
+def backward_param_compiled(prob: Problem, X: np.ndarray, u: np.ndarray, e: np.ndarray, P: np.ndarray,
+                            mu: float, second_order: bool = False):
+    """`backward_param` through the compiled kernel (kernels.backward_param): the same recursion, the
+    same returns (tests/planner/test_planner_kernels.py compares them)."""
+    Xr, ur = shifted_references(prob, e)
+    X, u = _f64(X), _f64(u)
+    pz = _f64(prob.pz)
+    F = kernels.jacobians(X[:-1], u, pz[:-1], prob.dt, prob.m)
+    if second_order:
+        Hx, Hy = (_f64(h) for h in dyn.accel_hessians(X[:-1], u, pz[:-1], prob.m))
+    else:
+        Hx = Hy = np.zeros((1, 9, 9))
+    ok, K, K_e, du, dV1, Vz_e, Vzz_ee = kernels.backward_param(
+        _f64(X - Xr), _f64(u - ur), _f64(prob.param.G), F, Hx, Hy, _f64(np.diag(prob.Q)),
+        _f64(np.diag(prob.R)), _f64(P), float(mu), prob.dt, bool(second_order))
+    if not ok:
+        return None
+    w = prob.param.w
+    return K, K_e, du, dV1, Vz_e + w * np.asarray(e, dtype=float) - prob.param.c, Vzz_ee + np.diag(w)
+
+
 def box_qp2(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """argmin 1/2 x' H x + g' x over lo <= x <= hi for a 2x2 positive definite H (lo <= 0 <= hi):
     the best of the nine active sets (each coordinate free, at its lower or at its upper bound)."""
@@ -612,14 +633,15 @@ def _solve_param(ddp: DDP, prob: Problem, warm: Policy | None) -> Solution:
     converged = False
     it = 0
     status = "ok"
+    backward = backward_param_compiled if ddp.compiled else backward_param
     while it < s.max_iterations:
         it += 1
-        bw = backward_param(prob, X, u, e, P, mu, s.second_order)
+        bw = backward(prob, X, u, e, P, mu, s.second_order)
         while bw is None:
             mu = max(s.reg_min, mu * s.reg_factor)
             if mu > s.reg_max:
                 break
-            bw = backward_param(prob, X, u, e, P, mu, s.second_order)
+            bw = backward(prob, X, u, e, P, mu, s.second_order)
         if bw is None:
             status = "Quu not positive definite at the largest regularisation"
             break

@@ -278,6 +278,201 @@ def _add_sym(Hh, a, b, v):
     Hh[b, a + 1 if a >= 6 else a] += v
 
 
+@njit(cache=True, nogil=True)
+def backward_param(eX, eu, G, F, Hx, Hy, qd, rd, P, mu, dt, second_order):
+    """`ddp.backward_param` (II-C over the augmented state z = (X, e), e' = e) as one loop: eX, eu
+    the errors from the shifted references (N+1, 6), (N, 3); G (N+1, 2, 2); F = [f_X | f_u] per knot
+    (N, 6, 9); Hx, Hy the Hessians of ax, ay in (X, u) per knot (N, 9, 9; read only with
+    second_order). Returns (ok, K (N, 3, 6), K_e (N, 3, 2), du (N, 3),
+    dV1, Vz_e (2,), Vzz_ee (2, 2)) before the prior 1/2 e' W e - c' e (the caller adds it); ok is
+    False where Q_uu + mu R is not positive definite."""
+    N = eu.shape[0]
+    K = np.empty((N, 3, 6))
+    K_e = np.empty((N, 3, 2))
+    dU = np.empty((N, 3))
+    Vzz = np.zeros((8, 8))
+    Vz = np.zeros(8)
+    # terminal: V_N = 1/2 (X - X*_N(e))' P (.), X*_N(e) moving by G_N e in x, y
+    GN = np.zeros((6, 2))
+    GN[0, 0], GN[0, 1], GN[1, 0], GN[1, 1] = G[N, 0, 0], G[N, 0, 1], G[N, 1, 0], G[N, 1, 1]
+    PG = np.zeros((6, 2))
+    for i in range(6):
+        for j in range(2):
+            s = 0.0
+            for k in range(6):
+                s += P[i, k] * GN[k, j]
+            PG[i, j] = s
+    for i in range(6):
+        for j in range(6):
+            Vzz[i, j] = P[i, j]
+        for j in range(2):
+            Vzz[i, 6 + j] = -PG[i, j]
+            Vzz[6 + j, i] = -PG[i, j]
+    for a in range(2):
+        for b in range(2):
+            s = 0.0
+            for k in range(6):
+                s += GN[k, a] * PG[k, b]
+            Vzz[6 + a, 6 + b] = s
+    for i in range(6):
+        s = 0.0
+        for k in range(6):
+            s += P[i, k] * eX[N, k]
+        Vz[i] = s
+    for a in range(2):
+        s = 0.0
+        for k in range(6):
+            s += GN[k, a] * Vz[k]
+        Vz[6 + a] = -s
+    Fz = np.eye(8)
+    Fu = np.zeros((8, 3))
+    VF = np.empty((8, 8))
+    Qz = np.empty(8)
+    Qu = np.empty(3)
+    Qzz = np.empty((8, 8))
+    Quz = np.empty((3, 8))
+    Quu = np.empty((3, 3))
+    S = np.empty((3, 9))
+    Minv = np.empty((3, 3))
+    dV1 = 0.0
+    for t in range(N - 1, -1, -1):
+        for i in range(6):
+            for j in range(6):
+                Fz[i, j] = F[t, i, j]
+            for j in range(3):
+                Fu[i, j] = F[t, i, 6 + j]
+        # VF = Vzz Fz
+        for i in range(8):
+            for j in range(8):
+                s = 0.0
+                for k in range(8):
+                    s += Vzz[i, k] * Fz[k, j]
+                VF[i, j] = s
+        # L terms: L_z = [Q eX; -G' (Q eX)_xy - G' (R eu)_xy], L_zz, L_uz
+        g00, g01, g10, g11 = G[t, 0, 0], G[t, 0, 1], G[t, 1, 0], G[t, 1, 1]
+        q0, q1, r0, r1 = qd[0] * eX[t, 0], qd[1] * eX[t, 1], rd[0] * eu[t, 0], rd[1] * eu[t, 1]
+        for i in range(8):
+            s = 0.0
+            for k in range(8):
+                s += Fz[k, i] * Vz[k]
+            Qz[i] = s
+        for i in range(6):
+            Qz[i] += qd[i] * eX[t, i]
+        Qz[6] += -(g00 * q0 + g10 * q1) - (g00 * r0 + g10 * r1)
+        Qz[7] += -(g01 * q0 + g11 * q1) - (g01 * r0 + g11 * r1)
+        for i in range(3):
+            s = 0.0
+            for k in range(8):
+                s += Fu[k, i] * Vz[k]
+            Qu[i] = rd[i] * eu[t, i] + s
+        for i in range(8):
+            for j in range(8):
+                s = 0.0
+                for k in range(8):
+                    s += Fz[k, i] * VF[k, j]
+                Qzz[i, j] = s
+        for i in range(6):
+            Qzz[i, i] += qd[i]
+        # L_Xe = -Q G_X (x, y rows), L_ee = G' Q_xy G + G' R_xy G
+        Qzz[0, 6] += -qd[0] * g00
+        Qzz[0, 7] += -qd[0] * g01
+        Qzz[1, 6] += -qd[1] * g10
+        Qzz[1, 7] += -qd[1] * g11
+        Qzz[6, 0] += -qd[0] * g00
+        Qzz[7, 0] += -qd[0] * g01
+        Qzz[6, 1] += -qd[1] * g10
+        Qzz[7, 1] += -qd[1] * g11
+        wq0, wq1 = qd[0] + rd[0], qd[1] + rd[1]
+        Qzz[6, 6] += g00 * wq0 * g00 + g10 * wq1 * g10
+        Qzz[6, 7] += g00 * wq0 * g01 + g10 * wq1 * g11
+        Qzz[7, 6] += g01 * wq0 * g00 + g11 * wq1 * g10
+        Qzz[7, 7] += g01 * wq0 * g01 + g11 * wq1 * g11
+        for i in range(3):
+            for j in range(8):
+                s = 0.0
+                for k in range(8):
+                    s += Fu[k, i] * VF[k, j]
+                Quz[i, j] = s
+        Quz[0, 6] += -rd[0] * g00
+        Quz[0, 7] += -rd[0] * g01
+        Quz[1, 6] += -rd[1] * g10
+        Quz[1, 7] += -rd[1] * g11
+        for i in range(3):
+            for j in range(3):
+                s = 0.0
+                for k in range(8):
+                    for l_ in range(8):
+                        s += Fu[k, i] * Vzz[k, l_] * Fu[l_, j]
+                Quu[i, j] = s
+            Quu[i, i] += rd[i]
+        if second_order:  # V_X f_XX, V_X f_uX, V_X f_uu (only ax, ay are nonlinear)
+            cx = Vz[0] * dt * dt + Vz[3] * dt
+            cy = Vz[1] * dt * dt + Vz[4] * dt
+            for i in range(6):
+                for j in range(6):
+                    Qzz[i, j] += cx * Hx[t, i, j] + cy * Hy[t, i, j]
+            for i in range(3):
+                for j in range(6):
+                    Quz[i, j] += cx * Hx[t, 6 + i, j] + cy * Hy[t, 6 + i, j]
+                for j in range(3):
+                    Quu[i, j] += cx * Hx[t, 6 + i, 6 + j] + cy * Hy[t, 6 + i, 6 + j]
+        # (Q_uu + mu R)^-1 by the Cholesky factor of the 3x3
+        a = Quu[0, 0] + mu * rd[0]
+        b = Quu[1, 0]
+        c = Quu[2, 0]
+        e = Quu[1, 1] + mu * rd[1]
+        f = Quu[2, 1]
+        i_ = Quu[2, 2] + mu * rd[2]
+        if not a > 0.0:
+            return False, K, K_e, dU, dV1, Vz[6:].copy(), Vzz[6:, 6:].copy()
+        l00 = math.sqrt(a)
+        l10 = b / l00
+        l20 = c / l00
+        d1 = e - l10 * l10
+        if not d1 > 0.0:
+            return False, K, K_e, dU, dV1, Vz[6:].copy(), Vzz[6:, 6:].copy()
+        l11 = math.sqrt(d1)
+        l21 = (f - l20 * l10) / l11
+        d2 = i_ - l20 * l20 - l21 * l21
+        if not d2 > 0.0:
+            return False, K, K_e, dU, dV1, Vz[6:].copy(), Vzz[6:, 6:].copy()
+        l22 = math.sqrt(d2)
+        m00 = 1.0 / l00
+        m11 = 1.0 / l11
+        m22 = 1.0 / l22
+        m10 = -l10 * m00 * m11
+        m21 = -l21 * m11 * m22
+        m20 = -(l20 * m00 + l21 * m10) * m22
+        Minv[0, 0] = m00 * m00 + m10 * m10 + m20 * m20
+        Minv[0, 1] = Minv[1, 0] = m10 * m11 + m20 * m21
+        Minv[0, 2] = Minv[2, 0] = m20 * m22
+        Minv[1, 1] = m11 * m11 + m21 * m21
+        Minv[1, 2] = Minv[2, 1] = m21 * m22
+        Minv[2, 2] = m22 * m22
+        # S = [K_z | du]
+        for i in range(3):
+            for j in range(8):
+                S[i, j] = Minv[i, 0] * Quz[0, j] + Minv[i, 1] * Quz[1, j] + Minv[i, 2] * Quz[2, j]
+            S[i, 8] = Minv[i, 0] * Qu[0] + Minv[i, 1] * Qu[1] + Minv[i, 2] * Qu[2]
+        for i in range(3):
+            for j in range(6):
+                K[t, i, j] = S[i, j]
+            K_e[t, i, 0] = S[i, 6]
+            K_e[t, i, 1] = S[i, 7]
+            dU[t, i] = S[i, 8]
+        dV1 += S[0, 8] * Qu[0] + S[1, 8] * Qu[1] + S[2, 8] * Qu[2]
+        for i in range(8):
+            Vz[i] = Qz[i] - (S[0, i] * Qu[0] + S[1, i] * Qu[1] + S[2, i] * Qu[2])
+            for j in range(8):
+                Vzz[i, j] = Qzz[i, j] - (Quz[0, i] * S[0, j] + Quz[1, i] * S[1, j] + Quz[2, i] * S[2, j])
+        for i in range(8):
+            for j in range(i + 1, 8):
+                s = 0.5 * (Vzz[i, j] + Vzz[j, i])
+                Vzz[i, j] = s
+                Vzz[j, i] = s
+    return True, K, K_e, dU, dV1, Vz[6:].copy(), Vzz[6:, 6:].copy()
+
+
 def warm_up() -> None:
     """Load (or on a cold cache compile) every kernel with the signature `ddp` calls it with, on a
     three-knot problem, so that no compile lands in a replan."""
@@ -296,3 +491,5 @@ def warm_up() -> None:
     total_cost(X, u, X, u, qd, rd, P)
     for second in (False, True):
         backward(X, u, X, u, pz, qd, rd, P, 0.0, 0.01, 1.0, second)
+        backward_param(X, u, np.zeros((N + 1, 2, 2)), np.zeros((N, 6, 9)), np.zeros((N, 9, 9)),
+                       np.zeros((N, 9, 9)), qd, rd, P, 0.0, 0.01, second)

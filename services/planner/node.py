@@ -137,6 +137,7 @@ class PlannerNode:
 
         self._peek_td_count = FieldPeeker(controller_status_t, "touchdown_count")
         self._peek_td_foot = FieldPeeker(controller_status_t, "touchdown_foot")
+        self._peek_replan = FieldPeeker(controller_status_t, "replan_request")
         self.controller_seen_utime: int | None = None
         self.controller_touchdowns: int | None = None  # CONTROLLER_STATUS.touchdown_count last seen
         self.last_status_utime = -(10**18)
@@ -155,6 +156,7 @@ class PlannerNode:
             "states_rejected": 0,
             "statuses_rejected": 0,
             "replans_dropped": 0,
+            "swing_replans": 0,
             "resumed_from_checkpoint": 0,
         }
         self._fplan_bytes: dict[int, bytes] = {}  # FOOTSTEP_PLAN bytes by plan_id (for the checkpoint)
@@ -316,6 +318,8 @@ class PlannerNode:
             return
         if foot >= 0:
             self._touchdown(int(foot))
+        elif self._peek_replan(data):
+            self._swing_replan()
         elif last is not None and count == last + 1 and self.session.fplan is not None \
                 and self.session.next_step < len(self.session.fplan.steps):
             # The status of the touchdown tick itself was lost (a dropped datagram): the count says a
@@ -392,6 +396,18 @@ class PlannerNode:
         self._save_checkpoint()
         if req is not None:
             self._request(req)
+
+    def _swing_replan(self) -> None:
+        """The controller's replan request (the COM left its plan's tube): a plan from this state in
+        single support, or a refusal with the reason (either ends the lockstep controller's wait)."""
+        if self.state is None:
+            return
+        req = self.session.swing_request(self.state)
+        if isinstance(req, str):
+            self._refuse(self.session.fplan, f"replan in single support: {req}")
+            return
+        self.counters["swing_replans"] += 1
+        self._request(req)
 
     # ---------------------------------------------------------------- solving
     def _request(self, req: PlanRequest) -> None:

@@ -42,7 +42,7 @@ class PlanRequest:
     from_standing: bool
     previous: WalkingPlan | None
     replan_index: int
-    in_swing: bool = False  # a tube replan in single support (Planner.replan_in_swing)
+    in_swing: bool = False  # a replan in single support, the COM out of its tube (Planner.replan_in_swing)
 
 
 class WalkSession:
@@ -100,25 +100,16 @@ class WalkSession:
             return True, None
         return True, PlanRequest(fplan, self.next_step, state, False, self.last_good, self.next_index())
 
-    def tube_check(self, state: ComFeetState) -> PlanRequest | None:
-        """The tube replan (PlannerConfig.tube_replan) this state asks for, if any: the plan in force is
-        in the single support of its first footstep, at least min_remaining_s before its planned
-        touchdown and min_interval_s after the last tube replan, and the COM's capture-point error
-        from the plan exceeds cp_error_m."""
-        cfg = self.planner.config.tube_replan
-        plan = self.last_good
-        if not cfg.enabled or plan is None or self.fplan is None or self.pending is not None:
-            return None
-        last = getattr(self, "_last_tube_utime", None)
-        if last is not None and state.utime - last < cfg.min_interval_s * 1e6:
-            return None
-        rem = self.planner.swing_remaining(plan, state)
-        if rem is None or rem[0] != self.next_step or rem[1] < cfg.min_remaining_s:
-            return None
-        if self.planner.tube_error(plan, state) <= cfg.cp_error_m:
-            return None
-        self._last_tube_utime = state.utime
-        return PlanRequest(self.fplan, self.next_step, state, False, plan, self.next_index(), in_swing=True)
+    def swing_request(self, state: ComFeetState) -> PlanRequest | str:
+        """The replan in single support the controller asked for at `state` (CONTROLLER_STATUS
+        replan_request: the COM left its plan's tube, walking_plan.TubeSettings), or why there is none
+        (the caller publishes that as a refusal, which ends the controller's wait)."""
+        if self.last_good is None or self.fplan is None:
+            return "no walk in progress"
+        if self.pending is not None:
+            return "a new footstep plan is waiting for the next touchdown"
+        return PlanRequest(self.fplan, self.next_step, state, False, self.last_good, self.next_index(),
+                           in_swing=True)
 
     def feet_after_current_step(self, utime: int) -> np.ndarray:
         """Sole positions (2, 3) [m] at the next touchdown of the plan in force, where a footstep plan

@@ -144,10 +144,6 @@ def run_walk(walk: InprocWalk, record=None, progress: bool = False) -> WalkResul
             if not session.accept(plan):
                 raise RuntimeError(f"planner refused the footsteps: {plan.status_reason}")
             res.plans += 1
-        tube = session.tube_check(cfs)  # the COM left its plan's tube (PlannerConfig.tube_replan)
-        if tube is not None and session.accept(session.solve(tube)):
-            res.plans += 1
-            res.tube_replans += 1
         cmd, status = ctrl.step(st, session.last_good)
         if status.qp_status != QP_OK:
             res.qp_failures += 1
@@ -157,6 +153,11 @@ def run_walk(walk: InprocWalk, record=None, progress: bool = False) -> WalkResul
             _, req = session.touchdown(status.touchdown_foot, cfs)
             if req is not None and session.accept(session.solve(req)):
                 res.plans += 1
+        elif status.replan_request:  # the COM left its plan's tube (ControllerConfig.tube_replan)
+            req = session.swing_request(cfs)
+            if not isinstance(req, str) and session.accept(session.solve(req)):
+                res.plans += 1
+                res.tube_replans += 1
         delayed.append(JointCommand(cmd.tau, cmd.kp, cmd.kd, cmd.q_d, cmd.v_d, sensor_tick=gt.tick))
         sim.set_command(delayed.pop(0) if len(delayed) > walk.command_delay_ticks else delayed[0])
         sim.step()

@@ -36,10 +36,11 @@ from services.scenario.runner import REPO
 DIRECTIONS = ("forward", "backward", "toward_stance", "away_from_stance")
 # fixed: the paper's planner (footsteps fixed, replans at touchdowns); adjust: the next footstep a DDP
 # parameter at each touchdown replan; adjust_tube: also replanned (and the footstep in flight moved)
-# in single support when the COM leaves its tube (PlannerConfig.tube_replan)
-CONFIGS = {"fixed": {"step_adjust": {"enabled": False}},
-           "adjust": {"step_adjust": {"enabled": True}},
-           "adjust_tube": {"step_adjust": {"enabled": True}, "tube_replan": {"enabled": True}}}
+# in single support when the COM leaves its tube (the controller asks: ControllerConfig.tube_replan)
+CONFIGS = {"fixed": {"planner": {"step_adjust": {"enabled": False}}},
+           "adjust": {"planner": {"step_adjust": {"enabled": True}}},
+           "adjust_tube": {"planner": {"step_adjust": {"enabled": True}},
+                           "controller": {"tube_replan": {"enabled": True}}}}
 LABELS = {"fixed": "fixed footsteps", "adjust": "adjust at touchdown", "adjust_tube": "adjust + tube replans"}
 PUSH_DURATION_S = 0.1
 STEPS = 10
@@ -69,9 +70,10 @@ def _walk(config: str, push: str | None, seed: int, planner_extra: dict | None =
 
     left, _ = nominal_sole_xy()
     steps = straight(STEPS, STEP_LENGTH_M, STEP_WIDTH_M, start_x=left[0])
-    planner = deep_update(CONFIGS[config], planner_extra or {})
+    planner = deep_update(CONFIGS[config]["planner"], planner_extra or {})
     return steps, InprocWalk(steps, PERIOD_S, DOUBLE_SUPPORT_S, seed=seed, noise=True,
-                             pushes=(push,) if push else (), state_source="estimated", planner=planner)
+                             pushes=(push,) if push else (), state_source="estimated", planner=planner,
+                             controller=CONFIGS[config].get("controller", {}))
 
 
 def push_time(config: str, step: int, seed: int, planner_extra: dict | None = None) -> tuple[float, int]:

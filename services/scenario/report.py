@@ -159,24 +159,50 @@ def _read_event(d: LogData, ch: str, data: bytes) -> None:
 
 
 def walked_footsteps(d: LogData) -> list:
-    """The footsteps the run was asked to walk: those of its footstep plan; with several (an
+    """((plan_id, index), footstep_t) of the footsteps the run was asked to walk: those of its
+    footstep plan; with several (an
     operator's, teleoperation: each replaces the footsteps at a touchdown), of each plan the ones
     walked before the next took over (as many as the WALKING_PLANs it got, one per footstep
     started), then all of the last plan's."""
     plans: dict = {}
     for m in d.footstep_plans:  # republished copies keep the first
         plans.setdefault(int(m.plan_id), m)
-    if len(plans) <= 1:
-        return list(next(iter(plans.values())).steps) if plans else []
+
+    def of(pid: int, n: int | None = None) -> list:
+        return [((pid, i), s) for i, s in enumerate(plans[pid].steps[:n])]
+
+    ids = list(plans)
+    if len(ids) <= 1:
+        return of(ids[0]) if ids else []
     started: dict = defaultdict(int)
     for m in d.plans:
         if m.status == 0:
             started[int(m.plan_id)] += 1
-    ids = list(plans)
     steps = []
     for pid in ids[:-1]:
-        steps += list(plans[pid].steps[:started[pid]])
-    return steps + list(plans[ids[-1]].steps)
+        steps += of(pid, started[pid])
+    return steps + of(ids[-1])
+
+
+def planned_footholds(d: LogData) -> dict:
+    """(plan_id, footstep index) -> the (x, y) the planner last sent for that footstep's touchdown
+    [m], where it differs from the footstep plan's by more than 1 mm: the footsteps the step
+    adjustment moved (PlannerConfig.step_adjust), and those moved with them."""
+    given = {(int(m.plan_id), i): np.asarray(s.p_world_sole[:2], dtype=float)
+             for m in d.footstep_plans for i, s in enumerate(m.steps)}
+    out = {}
+    for m in d.plans:
+        if m.status != 0:
+            continue
+        for ph in m.phases:  # a swing is two phases; the second ends at the touchdown
+            key = (int(m.plan_id), int(ph.step_index))
+            if ph.swing_foot >= 0 and key in given:
+                p = np.asarray(ph.p_world_foot_end[ph.swing_foot][:2], dtype=float)
+                if np.linalg.norm(p - given[key]) > 1e-3:
+                    out[key] = p
+                else:
+                    out.pop(key, None)
+    return out
 
 
 SETTLE_S = 0.1  # a touchdown's foothold is where the sole is this long after contact onset [s]
@@ -329,8 +355,9 @@ def compute_report(d: LogData, scenario: str, terrain: str, state_source: str, w
     r["steps_planned"] = len(steps)
     downs, ups = _touchdowns(d)
     completed = 0
-    for st in steps:
-        target = np.asarray(st.p_world_sole[:2])
+    moved = planned_footholds(d)
+    for key, st in steps:
+        target = moved.get(key, np.asarray(st.p_world_sole[:2]))
         if any(f == st.foot and np.linalg.norm(p[:2] - target) <= FOOTHOLD_TOLERANCE_M
                for _, f, p, _ in downs):
             completed += 1

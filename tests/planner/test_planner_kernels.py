@@ -140,3 +140,35 @@ def test_planner_construction_warms_up_the_first_replan():
     assert planner.plan(fplan, 0, state).plan.status == 0
     assert len(ddp._LQR_CACHE) == 1  # the plan's terminal (X*, u*) hit the cached DARE solution
     assert len(kernels.backward.signatures) + len(kernels.rollout.signatures) == n_sig
+
+
+@pytest.mark.parametrize("second_order", [False, True])
+@pytest.mark.parametrize("mu", [0.0, 1e-3])
+def test_backward_param_kernel_equals_numpy(second_order, mu):
+    """The augmented-state backward pass of the footstep parameter (kernels.backward_param against
+    ddp.backward_param) on a replan where a push moved the COM off its plan."""
+    from services.planner.ddp import backward_param, backward_param_compiled
+    from tests.planner.test_step_adjust import _touchdown_problem
+
+    planner, fplan, st, first = _touchdown_problem((0.15, -0.3), iterations=1)
+    res = planner.plan(fplan, 1, st, from_standing=False, previous=first)
+    prob, sol = res.problem, res.solution
+    assert prob.param is not None
+    e = np.array([0.03, -0.02])
+    a = backward_param(prob, sol.X, sol.u, e, sol.P, mu, second_order)
+    b = backward_param_compiled(prob, sol.X, sol.u, e, sol.P, mu, second_order)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_allclose(y, x, rtol=1e-9, atol=1e-9)
+
+
+def test_replans_with_the_footstep_parameter_compiled_equal_the_numpy_reference():
+    from tests.planner.test_step_adjust import _touchdown_problem
+
+    planner, fplan, st, first = _touchdown_problem((-0.4, 0.0))
+    plain = Planner(planner.config)
+    plain.ddp = DDP(planner.config.solver, compiled=False)
+    a = planner.plan(fplan, 1, st, from_standing=False, previous=first)
+    b = plain.plan(fplan, 1, st, from_standing=False, previous=first)
+    assert a.plan.adjusted_step_index == b.plan.adjusted_step_index == 1
+    np.testing.assert_allclose(a.plan.p_world_sole_adjusted, b.plan.p_world_sole_adjusted, atol=1e-9)
+    np.testing.assert_allclose(a.plan.com_state, b.plan.com_state, atol=1e-8)

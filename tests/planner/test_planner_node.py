@@ -249,3 +249,39 @@ def test_states_are_decoded_only_when_read_and_bad_ones_are_rejected_and_counted
     assert node.counters["states_rejected"] == 1
     b.send("ATLAS_GROUND_TRUTH", gt_msg(3000, com=(float("nan"), 0.0, 1.0)))
     assert node.state.utime == 2000 and node.counters["states_rejected"] == 2
+
+
+def test_a_replan_request_in_single_support_is_answered_from_that_state():
+    """CONTROLLER_STATUS.replan_request (the COM left its plan's tube): the node plans in single
+    support from the state of that tick (the phase in progress started in the past); before a walk
+    there is none, and the answer is a refusal with the reason (it ends the controller's wait)."""
+    b = Bus(NodeOptions(lockstep=True, touchdown_source="controller"))
+    try:
+        cs = controller_status_t()
+        cs.touchdown_foot = -1
+        cs.contact = [True, True]
+        cs.p_world_com_desired = cs.p_world_com_measured = cs.a_world_com_desired = [0.0] * 3
+        cs.p_world_swing_desired = [0.0] * 3
+        b.send("ATLAS_GROUND_TRUTH", gt_msg(0))
+        cs.utime, cs.replan_request = 0, True
+        b.send("CONTROLLER_STATUS", cs)
+        assert len(b.plans) == 1
+        refusal = WalkingPlan.from_lcm(walking_plan_t.decode(b.plans[0]))
+        assert refusal.status != 0 and "no walk in progress" in refusal.status_reason and refusal.utime == 0
+        fplan, _ = straight_walk(4, 0.3)
+        b.send("FOOTSTEP_PLAN", fplan.to_lcm())
+        first = WalkingPlan.from_lcm(walking_plan_t.decode(b.plans[-1]))
+        assert first.status == 0
+        swing = [p for p in first.phases if p.swing_foot >= 0 and p.step_index == 0]
+        t_mid = swing[0].t_start_s + 0.4 * (swing[-1].t_end_s - swing[0].t_start_s)
+        utime = first.t0_utime + int(round(t_mid * 1e6))
+        X = first.com_reference(t_mid)
+        b.send("ATLAS_GROUND_TRUTH", gt_msg(utime, tuple(X[:3]), (X[3] + 0.3, X[4], X[5])))
+        cs.utime = utime
+        b.send("CONTROLLER_STATUS", cs)
+        new = WalkingPlan.from_lcm(walking_plan_t.decode(b.plans[-1]))
+        assert new.status == 0 and new.utime == utime and b.node.counters["swing_replans"] == 1
+        assert new.phases[0].t_start_s < 0.0 <= new.phases[0].t_end_s
+        np.testing.assert_allclose(new.com_state[0, 3], X[3] + 0.3)
+    finally:
+        b.node.close()

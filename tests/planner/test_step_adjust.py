@@ -162,13 +162,12 @@ def test_tube_replan_in_swing_retargets_the_swing_from_its_current_sample():
     swing in flight goes on from the plan in force's spline sample (position, velocity and
     acceleration continuous), lands on the adjusted foothold at the planned touchdown time, and
     the phase in progress keeps its start (in the past), so the swing's progress is unchanged."""
-    from services.common.walking_plan import quintic_eval
+    from services.common.walking_plan import TubeSettings, quintic_eval, tube_replan_due
     from services.planner.session import WalkSession
 
-    cfg = PlannerConfig(step_adjust=ON, tube_replan=dataclasses.replace(PlannerConfig().tube_replan,
-                                                                        enabled=True))
+    tube = TubeSettings(enabled=True)
     planner, fplan, st, first = _touchdown_problem()
-    planner = Planner(cfg)
+    planner = Planner(PlannerConfig(step_adjust=ON))
     plan = planner.plan(fplan, 1, st, from_standing=False, previous=first).plan
     swing = [p for p in plan.phases if p.swing_foot >= 0 and p.step_index == 1]
     t_mid = swing[0].t_start_s + 0.4 * (swing[-1].t_end_s - swing[0].t_start_s)
@@ -176,13 +175,16 @@ def test_tube_replan_in_swing_retargets_the_swing_from_its_current_sample():
     X = plan.com_reference(t_mid).copy()
     session = WalkSession(planner)
     session.fplan, session.next_step, session.last_good = fplan, 1, plan
-    calm = ComFeetState(utime, X, st.p_world_foot, st.quat_world_foot)
-    assert session.tube_check(calm) is None  # on the plan: inside the tube
+    assert not tube_replan_due(plan, utime, X[:3], X[3:], tube, None)  # on the plan: inside the tube
     X[3] += 0.4  # pushed forward
+    assert tube_replan_due(plan, utime, X[:3], X[3:], tube, None)
+    assert not tube_replan_due(plan, utime, X[:3], X[3:], tube, utime - 1000)  # within min_interval_s
+    assert not tube_replan_due(plan, utime, X[:3], X[3:], dataclasses.replace(tube, enabled=False), None)
+    late = plan.t0_utime + int(round((swing[-1].t_end_s - 0.1) * 1e6))  # 0.1 s before touchdown
+    assert not tube_replan_due(plan, late, X[:3], X[3:], tube, None)
     kicked = ComFeetState(utime, X, st.p_world_foot, st.quat_world_foot)
-    req = session.tube_check(kicked)
-    assert req is not None and req.in_swing
-    assert session.tube_check(kicked) is None  # not again within min_interval_s
+    req = session.swing_request(kicked)
+    assert req.in_swing
     new = session.solve(req)
     assert new.status == 0 and new.adjusted_step_index == 1
     assert new.p_world_sole_adjusted[0] > new.p_world_sole_nominal[0] + 0.03  # stepped forward
