@@ -645,3 +645,64 @@ def tube_replan_due(plan: WalkingPlan, utime: int, p_com, v_com, cfg: TubeSettin
     if t_td - t < cfg.min_remaining_s:
         return False
     return capture_point_error(plan, t, p_com, v_com) > cfg.cp_error_m
+
+
+# ------------------------------------------------------------------------ a recovery step (issue 17)
+@dataclass(frozen=True)
+class RecoverySettings:
+    """Standing, a push the balance controller cannot absorb in place asks for a recovery step: the
+    instantaneous capture point c_xy + v_xy / omega (omega = sqrt(g / h), h the COM above the feet)
+    beyond the support polygon of the two soles by more than margin_m, both feet down. The planner
+    then plans the step (PlannerConfig.recovery_step); requests come min_interval_s apart."""
+
+    enabled: bool = False
+    margin_m: float = 0.0
+    min_interval_s: float = 0.5
+
+
+def capture_point(p_com, v_com, feet_z: float) -> np.ndarray:
+    """The instantaneous capture point (x, y) [m] of the COM over ground at height feet_z."""
+    h = max(float(p_com[2]) - feet_z, 0.3)
+    omega = math.sqrt(GRAVITY_MPS2 / h)
+    return np.array([float(p_com[0]) + float(v_com[0]) / omega, float(p_com[1]) + float(v_com[1]) / omega])
+
+
+def distance_outside_soles(point, p_feet, R_feet, length: float, width: float) -> float:
+    """How far the point (x, y) lies outside the convex hull of the two soles (sole centres (2, 3),
+    rotations (2, 3, 3), a length x width rectangle each) [m]; negative inside (the distance to the
+    nearest edge)."""
+    hl, hw = 0.5 * length, 0.5 * width
+    pts = []
+    for i in range(2):
+        R, p = np.asarray(R_feet[i], dtype=float), np.asarray(p_feet[i], dtype=float)
+        for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1)):
+            pts.append(p[:2] + R[:2, 0] * sx * hl + R[:2, 1] * sy * hw)
+    hull = _convex_hull(pts)
+    q = np.asarray(point, dtype=float)[:2]
+    worst = -math.inf
+    for a, b in zip(hull, hull[1:] + hull[:1], strict=True):
+        edge = b - a
+        n = np.array([edge[1], -edge[0]]) / math.hypot(edge[0], edge[1])  # outward for a CCW hull
+        worst = max(worst, float(n @ (q - a)))
+    return worst
+
+
+def _convex_hull(pts) -> list:
+    """Counter-clockwise convex hull of 2-D points (monotone chain)."""
+    P = sorted({(float(p[0]), float(p[1])) for p in pts})
+    if len(P) < 3:
+        return [np.array(p) for p in P]
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower, upper = [], []
+    for p in P:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
+            lower.pop()
+        lower.append(p)
+    for p in reversed(P):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
+            upper.pop()
+        upper.append(p)
+    return [np.array(p) for p in lower[:-1] + upper[:-1]]

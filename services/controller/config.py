@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from services.common.overrides import ConfigError, merge
-from services.common.walking_plan import TubeSettings
+from services.common.walking_plan import RecoverySettings, TubeSettings
 from services.controller.qp import SOLVERS
 
 
@@ -167,6 +167,9 @@ class ControllerConfig:
     # ask the planner for a replan in single support when the COM leaves its plan's tube (issue 17):
     # CONTROLLER_STATUS.replan_request, and in lockstep this node waits for that plan
     tube_replan: TubeSettings = field(default_factory=TubeSettings)
+    # standing (walk mode, no plan in force): ask the planner for a recovery step when the capture
+    # point leaves the feet's support polygon (the same CONTROLLER_STATUS.replan_request)
+    recovery: RecoverySettings = field(default_factory=RecoverySettings)
     dt: float = 1e-3  # control period [s]
     fallback_kd: float = 5.0  # fallback command: joint damping [N m s/rad] on top of gravity compensation
 
@@ -175,7 +178,7 @@ class ControllerConfig:
         return merge(self, sections)
 
     def validate(self) -> ControllerConfig:
-        for sec in (self.weights, self.gains, self.contact, self.solver, self.tube_replan):
+        for sec in (self.weights, self.gains, self.contact, self.solver, self.tube_replan, self.recovery):
             for f in dataclasses.fields(sec):
                 val = getattr(sec, f.name)
                 if isinstance(val, float) and not val >= 0.0:

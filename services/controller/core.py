@@ -31,7 +31,13 @@ from services.common.status import (
     SUPPORT_NONE,
     SUPPORT_RIGHT,
 )
-from services.common.walking_plan import WalkingPlan, min_jerk, tube_replan_due
+from services.common.walking_plan import (
+    WalkingPlan,
+    capture_point,
+    distance_outside_soles,
+    min_jerk,
+    tube_replan_due,
+)
 from services.controller import kernels, tasks
 from services.controller.assembly import CONTACT_IDX, Assembly
 from services.controller.config import ControllerConfig
@@ -120,6 +126,7 @@ class Controller:
         self.fallback_count = 0
         self.rejected_count = 0
         self._tube_request_utime: int | None = None  # the last replan request (tube_replan)
+        self._recovery_request_utime: int | None = None  # the last recovery step request (recovery)
         # The QP's task lists (assembly.py); the formulation turns their blocks into the solver's QP.
         self.assembly = Assembly(r, self.kin, self.cfg, self.w2, self.d_lo, self.d_hi, self.tau_max)
         # For tests and benchmarks. Its arrays are the controller's per-tick buffers (M, h, Jc, A_q, b_q,
@@ -213,6 +220,19 @@ class Controller:
             wd = bdd * dr + E @ s.wd + tasks.cross(w_rot, E @ s.w)
             ref.swing[i] = SwingSample(s.p + b * dp, s.v + bd * dp, s.a + bdd * dp, E @ s.R, w, wd)
 
+    def _recovery_due(self, utime: int) -> bool:
+        """Standing: the capture point beyond the soles' support polygon (RecoverySettings)."""
+        cfg, kin, last = self.cfg.recovery, self.kin, self._recovery_request_utime
+        if last is not None and utime - last < cfg.min_interval_s * 1e6:
+            return False
+        cp = capture_point(kin.p_W_com, kin.v_W_com, float(np.mean(kin.p_W_foot[:, 2])))
+        r = self.robot
+        out = distance_outside_soles(cp, kin.p_W_foot, kin.R_W_foot, r.sole_length, r.sole_width)
+        if out <= cfg.margin_m:
+            return False
+        self._recovery_request_utime = utime
+        return True
+
     def step(self, state, reference=None) -> tuple[Command, Status]:
         t_start = time.perf_counter()
         st = Status(solver=self.solver.name, utime=int(getattr(state, "utime", 0)),
@@ -287,11 +307,15 @@ class Controller:
         st.support = _SUPPORT[st.contact]
         st.touchdown_count = self.contacts.touchdown_count
         st.touchdown_foot = 0 if d0.touchdown else (1 if d1.touchdown else -1)
-        if self.cfg.tube_replan.enabled and isinstance(reference, WalkingPlan) and st.touchdown_foot < 0:
+        walking = (isinstance(reference, WalkingPlan)
+                   and not reference.is_finished(reference.rel_time(st.utime)))
+        if self.cfg.tube_replan.enabled and walking and st.touchdown_foot < 0:
             st.replan_request = tube_replan_due(reference, st.utime, kin.p_W_com, kin.v_W_com,
                                                 self.cfg.tube_replan, self._tube_request_utime)
             if st.replan_request:
                 self._tube_request_utime = st.utime
+        elif self.cfg.recovery.enabled and not walking and d0.in_contact and d1.in_contact:
+            st.replan_request = self._recovery_due(st.utime)
         st.p_world_com_desired = ref.p_com
         st.p_world_com_measured = kin.p_W_com.copy()
         st.a_world_com_desired = ref.comdd

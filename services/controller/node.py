@@ -456,7 +456,7 @@ class ControllerNode:
                 self._await_plan(st.utime)
             elif status.touchdown_foot >= 0 and self.plan is not None and self.stand.target is None:
                 self._await_plan(st.utime, touchdown=True)
-            elif status.replan_request and self.plan is not None and self.stand.target is None:
+            elif status.replan_request and self.stand.target is None:  # tube replan or recovery step
                 self.replan_requests += 1
                 self._await_plan(st.utime)
         elif self.mode == "walk" and status.qp_status != QP_BAD_STATE:

@@ -165,6 +165,25 @@ class StepAdjustSettings:
 
 
 @dataclass(frozen=True)
+class RecoveryStepSettings:
+    """The recovery step the planner plans when the standing controller asks for one (issue 17 item
+    4, ControllerConfig.recovery): one foot steps to where the capture point will be at its
+    touchdown (the stance foot's centre as the pendulum's base over the single support), beyond it by
+    beyond_m, within reach of the stance foot; the other foot then comes beside it. The foot on the
+    side the capture point left the polygon steps; fore and aft, the one it reaches with the shorter
+    step."""
+
+    step_period_s: float = 0.6
+    double_support_s: float = 0.1
+    cop_reach: float = 0.8  # share of the stance sole's half length / width the CoP may go out to
+    beyond_m: float = 0.05
+    max_forward_m: float = 0.6
+    max_backward_m: float = 0.4
+    max_outward_m: float = 0.35
+    step_width_m: float = 0.22
+
+
+@dataclass(frozen=True)
 class PlannerConfig:
     """Model, schedule and geometry of the planner (Section II)."""
 
@@ -231,6 +250,7 @@ class PlannerConfig:
     solver: SolverSettings = field(default_factory=SolverSettings)
     limits: FootstepLimits = field(default_factory=FootstepLimits)
     step_adjust: StepAdjustSettings = field(default_factory=StepAdjustSettings)
+    recovery_step: RecoveryStepSettings = field(default_factory=RecoveryStepSettings)
 
     def __post_init__(self):
         if self.mass_kg <= 0 or self.com_height_m <= 0 or self.dt_s <= 0:

@@ -871,6 +871,60 @@ class Planner:
             num_steps_remaining=n_remaining,
         )
 
+    def recovery_footsteps(self, state: ComFeetState, plan_id: int) -> FootstepPlan:
+        """The recovery step of a standing robot pushed beyond its feet (RecoveryStepSettings): the
+        stepping foot lands where the capture point xi will be at its touchdown, xi(T) = p + (xi0 - p)
+        exp(omega T) over the single support, p the CoP on the stance sole as near xi0 as the sole
+        allows (cop_reach of its half length and width, in the feet's heading frame), beyond_m
+        further on, within reach; the other foot then comes beside it, square to the feet's heading.
+        Flat ground only (FootstepError otherwise, or for a state that is not finite)."""
+        cfg = self.config.recovery_step
+        X = np.asarray(state.X, dtype=float)
+        feet = np.asarray(state.p_world_foot, dtype=float).reshape(2, 3)
+        quats = np.asarray(state.quat_world_foot, dtype=float).reshape(2, 4)
+        if self.height_fn is not None:
+            raise FootstepError("recovery steps are planned on flat ground only")
+        if not (np.all(np.isfinite(X)) and np.all(np.isfinite(feet)) and np.all(np.isfinite(quats))):
+            raise FootstepError("the state is not finite")
+        z = float(np.mean(feet[:, 2]))
+        yaw = mean_yaw(yaw_of_quat(quats[0]), yaw_of_quat(quats[1]))
+        c, s_ = math.cos(yaw), math.sin(yaw)
+        omega = math.sqrt(GRAVITY_MPS2 / max(float(X[2]) - z, 0.3))
+        xi0 = X[:2] + X[3:5] / omega
+        grow = math.exp(omega * (cfg.step_period_s - cfg.double_support_s))
+        mid = 0.5 * (feet[0, :2] + feet[1, :2])
+        lateral = -s_ * (xi0[0] - mid[0]) + c * (xi0[1] - mid[1])
+        half = 0.5 * abs(-s_ * (feet[0, 0] - feet[1, 0]) + c * (feet[0, 1] - feet[1, 1]))
+        candidates = [0 if lateral > 0 else 1] if abs(lateral) > half else [0, 1]
+        best = None
+        hl = cfg.cop_reach * 0.5 * self.config.foot_length_m
+        hw = cfg.cop_reach * 0.5 * self.config.foot_width_m
+        for foot in candidates:
+            ps = feet[1 - foot, :2]
+            f0 = min(hl, max(-hl, c * (xi0[0] - ps[0]) + s_ * (xi0[1] - ps[1])))
+            l0 = min(hw, max(-hw, -s_ * (xi0[0] - ps[0]) + c * (xi0[1] - ps[1])))
+            p = ps + np.array([c * f0 - s_ * l0, s_ * f0 + c * l0])  # the CoP on the stance sole
+            xi = p + (xi0 - p) * grow
+            d = xi - p
+            n = math.hypot(d[0], d[1])
+            if n > 1e-9:
+                xi = xi + cfg.beyond_m * d / n
+            fwd = c * (xi[0] - ps[0]) + s_ * (xi[1] - ps[1])
+            left = -s_ * (xi[0] - ps[0]) + c * (xi[1] - ps[1])
+            fwd = min(cfg.max_forward_m, max(-cfg.max_backward_m, fwd))
+            side = 1.0 if foot == 0 else -1.0
+            left = side * min(cfg.step_width_m + cfg.max_outward_m, max(0.75 * cfg.step_width_m, side * left))
+            length = math.hypot(fwd, left - side * cfg.step_width_m)
+            if best is None or length < best[0]:
+                best = (length, foot, ps[0] + c * fwd - s_ * left, ps[1] + s_ * fwd + c * left)
+        _, foot, x, y = best
+        side = 1.0 if foot == 0 else -1.0
+        bx, by = x + s_ * side * cfg.step_width_m, y - c * side * cfg.step_width_m  # the other foot beside
+        steps = (Footstep(foot, (float(x), float(y), z), yaw),
+                 Footstep(1 - foot, (float(bx), float(by), z), yaw))
+        return FootstepPlan(steps, cfg.step_period_s, cfg.double_support_s, plan_id=plan_id,
+                            utime=state.utime)
+
     def refuse(self, fplan: FootstepPlan | None, state_utime: int, reason: str,
                status: int = PLAN_INVALID_FOOTSTEPS, replan_index: int = 0) -> WalkingPlan:
         """A plan with status != 0 and the reason (the controller keeps its previous plan)."""

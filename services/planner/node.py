@@ -43,6 +43,7 @@ from services.common import lcm_util
 from services.common.overrides import merge, parse_sets
 from services.common.status import (
     PLAN_INVALID_FOOTSTEPS,
+    PLAN_OK,
     SERVICE_DEGRADED,
     SERVICE_ERROR,
     SERVICE_OK,
@@ -157,6 +158,7 @@ class PlannerNode:
             "statuses_rejected": 0,
             "replans_dropped": 0,
             "swing_replans": 0,
+            "recovery_steps": 0,
             "resumed_from_checkpoint": 0,
         }
         self._fplan_bytes: dict[int, bytes] = {}  # FOOTSTEP_PLAN bytes by plan_id (for the checkpoint)
@@ -398,15 +400,18 @@ class PlannerNode:
             self._request(req)
 
     def _swing_replan(self) -> None:
-        """The controller's replan request (the COM left its plan's tube): a plan from this state in
-        single support, or a refusal with the reason (either ends the lockstep controller's wait)."""
+        """The controller's replan request: walking (the COM left its plan's tube), a plan from this
+        state in single support; standing (its capture point left the feet), a recovery step; or a
+        refusal with the reason (each ends the lockstep controller's wait)."""
         if self.state is None:
             return
-        req = self.session.swing_request(self.state)
+        s = self.session
+        walking = s.walking(self.state.utime)
+        req = s.swing_request(self.state) if walking else s.recovery_request(self.state)
         if isinstance(req, str):
-            self._refuse(self.session.fplan, f"replan in single support: {req}")
+            self._refuse(s.fplan, f"{'replan in single support' if walking else 'recovery step'}: {req}")
             return
-        self.counters["swing_replans"] += 1
+        self.counters["swing_replans" if walking else "recovery_steps"] += 1
         self._request(req)
 
     # ---------------------------------------------------------------- solving
@@ -459,6 +464,13 @@ class PlannerNode:
             log.warning("plan %d refused (status %d): %s", plan.plan_id, plan.status, plan.status_reason)
         self.last_solve_ms = plan.solve_ms
         self._publish_plan(plan)
+        req = getattr(plan, "_request", None)
+        if plan.status == PLAN_OK and req is not None and req.recovery:
+            # the recovery footsteps on FOOTSTEP_PLAN too, for the log, lcm-spy and the viewer (after
+            # the plan: the controller then walks and takes no footstep plan for a start)
+            data = req.fplan.to_lcm().encode()
+            self._fplan_bytes[req.fplan.plan_id] = data
+            self.lc.publish(lcm_util.FOOTSTEP_PLAN, data)
 
     def _refuse(self, fplan: FootstepPlan | None, reason: str) -> None:
         utime = self._raw_utime if self._raw_utime is not None else 0

@@ -29,7 +29,7 @@ import numpy as np
 
 from services.common.status import PLAN_OK
 from services.common.walking_plan import WalkingPlan
-from services.planner.core import ComFeetState, FootstepPlan, Planner
+from services.planner.core import ComFeetState, FootstepError, FootstepPlan, Planner
 
 
 @dataclass
@@ -43,6 +43,7 @@ class PlanRequest:
     previous: WalkingPlan | None
     replan_index: int
     in_swing: bool = False  # a replan in single support, the COM out of its tube (Planner.replan_in_swing)
+    recovery: bool = False  # the footsteps are the planner's own recovery step (Planner.recovery_footsteps)
 
 
 class WalkSession:
@@ -110,6 +111,22 @@ class WalkSession:
             return "a new footstep plan is waiting for the next touchdown"
         return PlanRequest(self.fplan, self.next_step, state, False, self.last_good, self.next_index(),
                            in_swing=True)
+
+    def recovery_request(self, state: ComFeetState) -> PlanRequest | str:
+        """The recovery step the standing controller asked for at `state` (its capture point left the
+        feet's support polygon): two footsteps (Planner.recovery_footsteps) planned from this state
+        with the short double support, or why there is none."""
+        if self.walking(state.utime):
+            return "a walk is in progress"
+        if self.pending is not None:
+            return "a footstep plan is waiting for its start"
+        try:
+            fplan = self.planner.recovery_footsteps(state, (self.last_plan_id or 0) + 1)
+        except FootstepError as e:
+            return f"no recovery step: {e}"
+        self.last_plan_id = fplan.plan_id
+        self.next_step = 0
+        return PlanRequest(fplan, 0, state, False, None, self.next_index(), recovery=True)
 
     def feet_after_current_step(self, utime: int) -> np.ndarray:
         """Sole positions (2, 3) [m] at the next touchdown of the plan in force, where a footstep plan

@@ -78,6 +78,9 @@ def common_parser(prog: str) -> argparse.ArgumentParser:
     ap.add_argument("--launch-prefix", action="append", default=[], metavar="SERVICE=COMMAND",
                     help="start SERVICE through COMMAND (e.g. controller='ip netns exec hostb'); repeatable")
     ap.add_argument("--noise", choices=["on", "off"], default="on")
+    ap.add_argument("--recovery-step", action="store_true",
+                    help="stand: the walking stack standing, which takes a recovery step when a push "
+                         "carries its capture point beyond the feet (ControllerConfig.recovery)")
     ap.add_argument("--render-every", type=int, default=0, help="write a PNG every N ticks")
     ap.add_argument("--solver", default=None, choices=list(SOLVERS),
                     help="controller QP solver (the same as --controller-set solver.name=NAME)")

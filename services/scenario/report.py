@@ -166,7 +166,7 @@ def walked_footsteps(d: LogData) -> list:
     started), then all of the last plan's."""
     plans: dict = {}
     for m in d.footstep_plans:  # republished copies keep the first
-        plans.setdefault(int(m.plan_id), m)
+        plans.setdefault(int(getattr(m, "plan_id", 0)), m)
 
     def of(pid: int, n: int | None = None) -> list:
         return [((pid, i), s) for i, s in enumerate(plans[pid].steps[:n])]
@@ -188,7 +188,7 @@ def planned_footholds(d: LogData) -> dict:
     """(plan_id, footstep index) -> the (x, y) the planner last sent for that footstep's touchdown
     [m], where it differs from the footstep plan's by more than 1 mm: the footsteps the step
     adjustment moved (PlannerConfig.step_adjust), and those moved with them."""
-    given = {(int(m.plan_id), i): np.asarray(s.p_world_sole[:2], dtype=float)
+    given = {(int(getattr(m, "plan_id", 0)), i): np.asarray(s.p_world_sole[:2], dtype=float)
              for m in d.footstep_plans for i, s in enumerate(m.steps)}
     out = {}
     for m in d.plans:

@@ -107,6 +107,16 @@ def _controller(args, source: str, options: dict, config: dict | None = None) ->
 def _balance(description: str, default_duration: float, **options):
     """A QP balance scenario; `options`: the controller's balance-target options (sway_hz=0.5, ...)."""
     def build(args) -> Scenario:
+        if getattr(args, "recovery_step", False):
+            if options:
+                raise ScenarioError("--recovery-step: only with stand (a balance task of its own has no "
+                                    "planner)")
+            # the step planned when the capture point leaves the feet is moved in flight as the push
+            # goes on (tube replans with the footstep adjustment)
+            return _standing_walker(args, description + "; a push it cannot absorb in place: a recovery step",
+                                    args.duration or default_duration,
+                                    {"recovery": {"enabled": True}, "tube_replan": {"enabled": True}},
+                                    {"step_adjust": {"enabled": True}})
         source, est = _state_services(args)
         return Scenario(
             description=description,
@@ -289,25 +299,33 @@ def _walk(description: str, d: WalkDefaults):
     return build
 
 
-def _operator(args) -> Scenario:
-    """The walking stack standing by for an operator: no footsteps of its own; it walks every
-    FOOTSTEP_PLAN sent to it (`make walk-to`, services.footsteps.teleop) with the default
-    configuration, on the terrain of the command line."""
+def _standing_walker(args, description: str, duration_s: float, controller: dict | None = None,
+                     planner: dict | None = None) -> Scenario:
+    """The walking stack (planner, walk-mode controller) with no footsteps of its own: it stands, and
+    walks what it is sent or (with the controller's recovery on) the recovery steps it asks for."""
     source, est = _state_services(args)
     terrain_name = args.terrain or "flat"
     opts = _terrain_opts(args, terrain_name)
     lockstep = not args.realtime
     planner = service("planner", {"state": source, "lockstep": lockstep, "touchdown_source": "controller"},
-                      _checked_config(args, "planner", {}))
+                      _checked_config(args, "planner", planner or {}))
     return Scenario(
-        description="the walking stack standing by: walks the FOOTSTEP_PLANs an operator sends "
-                    "(make walk-to, make teleop)",
-        duration_s=args.duration or 120.0,
+        description=description,
+        duration_s=duration_s,
         terrain=terrain_name,
         state_source=source,
         sim_args=_terrain_sim_args(terrain_name, opts),
-        services=est + [planner, _controller(args, source, {"mode": "walk", "lockstep_plan": lockstep}, {})],
+        services=est + [planner, _controller(args, source, {"mode": "walk", "lockstep_plan": lockstep},
+                                             controller or {})],
     )
+
+
+def _operator(args) -> Scenario:
+    """The walking stack standing by for an operator: it walks every FOOTSTEP_PLAN sent to it
+    (`make walk-to`, services.footsteps.teleop) with the default configuration, on the terrain of the
+    command line."""
+    return _standing_walker(args, "the walking stack standing by: walks the FOOTSTEP_PLANs an operator "
+                                  "sends (make walk-to, make teleop)", args.duration or 120.0)
 
 
 def _default_goal(name: str, opts: dict) -> float:

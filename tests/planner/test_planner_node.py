@@ -252,9 +252,8 @@ def test_states_are_decoded_only_when_read_and_bad_ones_are_rejected_and_counted
 
 
 def test_a_replan_request_in_single_support_is_answered_from_that_state():
-    """CONTROLLER_STATUS.replan_request (the COM left its plan's tube): the node plans in single
-    support from the state of that tick (the phase in progress started in the past); before a walk
-    there is none, and the answer is a refusal with the reason (it ends the controller's wait)."""
+    """CONTROLLER_STATUS.replan_request while walking (the COM left its plan's tube): the node plans
+    in single support from the state of that tick (the phase in progress started in the past)."""
     b = Bus(NodeOptions(lockstep=True, touchdown_source="controller"))
     try:
         cs = controller_status_t()
@@ -262,12 +261,8 @@ def test_a_replan_request_in_single_support_is_answered_from_that_state():
         cs.contact = [True, True]
         cs.p_world_com_desired = cs.p_world_com_measured = cs.a_world_com_desired = [0.0] * 3
         cs.p_world_swing_desired = [0.0] * 3
+        cs.replan_request = True
         b.send("ATLAS_GROUND_TRUTH", gt_msg(0))
-        cs.utime, cs.replan_request = 0, True
-        b.send("CONTROLLER_STATUS", cs)
-        assert len(b.plans) == 1
-        refusal = WalkingPlan.from_lcm(walking_plan_t.decode(b.plans[0]))
-        assert refusal.status != 0 and "no walk in progress" in refusal.status_reason and refusal.utime == 0
         fplan, _ = straight_walk(4, 0.3)
         b.send("FOOTSTEP_PLAN", fplan.to_lcm())
         first = WalkingPlan.from_lcm(walking_plan_t.decode(b.plans[-1]))
@@ -283,5 +278,33 @@ def test_a_replan_request_in_single_support_is_answered_from_that_state():
         assert new.status == 0 and new.utime == utime and b.node.counters["swing_replans"] == 1
         assert new.phases[0].t_start_s < 0.0 <= new.phases[0].t_end_s
         np.testing.assert_allclose(new.com_state[0, 3], X[3] + 0.3)
+    finally:
+        b.node.close()
+
+
+def test_a_replan_request_standing_is_a_recovery_step_published_with_its_footsteps():
+    """Standing (no walk in progress), the request is the recovery step (issue 17 item 4): a plan of
+    two footsteps from that tick's state, with the short double support, and the footsteps on
+    FOOTSTEP_PLAN after it (for the log and the viewer); the node takes its own copy for a repeat."""
+    from atlas_lcm import footstep_plan_t
+
+    b = Bus(NodeOptions(lockstep=True, touchdown_source="controller"))
+    fps = []
+    b.lc.subscribe("FOOTSTEP_PLAN", lambda c, d: fps.append(footstep_plan_t.decode(d)))
+    try:
+        cs = controller_status_t()
+        cs.touchdown_foot = -1
+        cs.contact = [True, True]
+        cs.p_world_com_desired = cs.p_world_com_measured = cs.a_world_com_desired = [0.0] * 3
+        cs.p_world_swing_desired = [0.0] * 3
+        cs.utime, cs.replan_request = 2_000_000, True
+        b.send("ATLAS_GROUND_TRUTH", gt_msg(2_000_000, (0.05, 0.0, 0.85), (0.6, 0.0, 0.0)))
+        b.send("CONTROLLER_STATUS", cs)
+        plan = WalkingPlan.from_lcm(walking_plan_t.decode(b.plans[-1]))
+        assert plan.status == 0 and plan.utime == 2_000_000 and b.node.counters["recovery_steps"] == 1
+        assert plan.phases[0].swing_foot < 0 and plan.phases[0].duration == pytest.approx(0.1)
+        assert len(fps) == 1 and fps[0].num_steps == 2 and fps[0].steps[0].p_world_sole[0] > 0.2
+        b.drain()
+        assert b.node.session.fplan is not None and b.node.session.fplan.plan_id == fps[0].plan_id
     finally:
         b.node.close()
