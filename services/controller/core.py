@@ -31,20 +31,21 @@ from services.common.status import (
     SUPPORT_NONE,
     SUPPORT_RIGHT,
 )
-from services.common.walking_plan import (
-    WalkingPlan,
-    capture_point,
-    distance_outside_soles,
-    min_jerk,
-    tube_replan_due,
-)
+from services.common.walking_plan import WalkingPlan, capture_point, min_jerk, tube_replan_due
 from services.controller import kernels, tasks
 from services.controller.assembly import CONTACT_IDX, Assembly
 from services.controller.config import ControllerConfig
 from services.controller.contact import ContactManager
 from services.controller.formulation import CompiledReducedForm, IdProblem, ReducedForm
 from services.controller.qp import QpResult, make_solver
-from services.controller.references import BalanceReference, BalanceTarget, SwingSample, TickReference
+from services.controller.references import (
+    BalanceReference,
+    BalanceTarget,
+    SwingSample,
+    TickReference,
+    polygon_margin,
+    support_polygon,
+)
 from services.controller.robot import Kinematics, RobotModel, atlas_robot_model
 
 _SUPPORT = {(True, True): SUPPORT_DOUBLE, (True, False): SUPPORT_LEFT, (False, True): SUPPORT_RIGHT,
@@ -227,8 +228,8 @@ class Controller:
             return False
         cp = capture_point(kin.p_W_com, kin.v_W_com, float(np.mean(kin.p_W_foot[:, 2])))
         r = self.robot
-        out = distance_outside_soles(cp, kin.p_W_foot, kin.R_W_foot, r.sole_length, r.sole_width)
-        if out <= cfg.margin_m:
+        poly = support_polygon(kin.p_W_foot, kin.R_W_foot, r.sole_length, r.sole_width)
+        if -polygon_margin(poly, cp) <= cfg.margin_m:
             return False
         self._recovery_request_utime = utime
         return True

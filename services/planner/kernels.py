@@ -137,6 +137,39 @@ def total_cost(X, u, Xref, uref, qd, rd, P):
 
 
 @njit(cache=True, nogil=True)
+def _inv3_spd(a, b, c, e, f, i_, Minv):
+    """Minv = S^-1 of the symmetric 3x3 S = [[a, b, c], [b, e, f], [c, f, i_]] by its Cholesky factor
+    L (S = L L', S^-1 = L^-T L^-1); False (Minv untouched) if S is not positive definite."""
+    if not a > 0.0:
+        return False
+    l00 = math.sqrt(a)
+    l10 = b / l00
+    l20 = c / l00
+    d1 = e - l10 * l10
+    if not d1 > 0.0:
+        return False
+    l11 = math.sqrt(d1)
+    l21 = (f - l20 * l10) / l11
+    d2 = i_ - l20 * l20 - l21 * l21
+    if not d2 > 0.0:
+        return False
+    l22 = math.sqrt(d2)
+    m00 = 1.0 / l00
+    m11 = 1.0 / l11
+    m22 = 1.0 / l22
+    m10 = -l10 * m00 * m11
+    m21 = -l21 * m11 * m22
+    m20 = -(l20 * m00 + l21 * m10) * m22
+    Minv[0, 0] = m00 * m00 + m10 * m10 + m20 * m20
+    Minv[0, 1] = Minv[1, 0] = m10 * m11 + m20 * m21
+    Minv[0, 2] = Minv[2, 0] = m20 * m22
+    Minv[1, 1] = m11 * m11 + m21 * m21
+    Minv[1, 2] = Minv[2, 1] = m21 * m22
+    Minv[2, 2] = m22 * m22
+    return True
+
+
+@njit(cache=True, nogil=True)
 def backward(X, u, Xref, uref, pz, qd, rd, P, mu, dt, m, second_order):
     """Backward pass (II-C) from V_N = P (X - X*_N) at the end of the horizon:
         Q_X = L_X + f_X' V_X,  Q_u = L_u + f_u' V_X,
@@ -215,39 +248,10 @@ def backward(X, u, Xref, uref, pz, qd, rd, P, mu, dt, m, second_order):
                 _add_sym(Hh, 2, pi, sc * (fz * inv / zz))
                 _add_sym(Hh, 2, 8, sc * (-d * inv / zz))
                 _add_sym(Hh, pi, 8, sc * -inv)
-        # Q_uu + mu R: Cholesky factor of the 3x3 (not positive definite -> not ok)
-        a = Hh[6, 7] + Rmu0
-        b = Hh[6, 8]
-        c = Hh[6, 9]
-        e = Hh[7, 8] + Rmu1
-        f = Hh[7, 9]
-        i_ = Hh[8, 9] + Rmu2
-        if not a > 0.0:
+        # Q_uu + mu R: inverse by the Cholesky factor of the 3x3 (not positive definite -> not ok)
+        if not _inv3_spd(Hh[6, 7] + Rmu0, Hh[6, 8], Hh[6, 9], Hh[7, 8] + Rmu1, Hh[7, 9], Hh[8, 9] + Rmu2,
+                         Minv):
             return False, K, dU, dV1
-        l00 = math.sqrt(a)
-        l10 = b / l00
-        l20 = c / l00
-        d1 = e - l10 * l10
-        if not d1 > 0.0:
-            return False, K, dU, dV1
-        l11 = math.sqrt(d1)
-        l21 = (f - l20 * l10) / l11
-        d2 = i_ - l20 * l20 - l21 * l21
-        if not d2 > 0.0:
-            return False, K, dU, dV1
-        l22 = math.sqrt(d2)
-        m00 = 1.0 / l00
-        m11 = 1.0 / l11
-        m22 = 1.0 / l22
-        m10 = -l10 * m00 * m11
-        m21 = -l21 * m11 * m22
-        m20 = -(l20 * m00 + l21 * m10) * m22
-        Minv[0, 0] = m00 * m00 + m10 * m10 + m20 * m20
-        Minv[0, 1] = Minv[1, 0] = m10 * m11 + m20 * m21
-        Minv[0, 2] = Minv[2, 0] = m20 * m22
-        Minv[1, 1] = m11 * m11 + m21 * m21
-        Minv[1, 2] = Minv[2, 1] = m21 * m22
-        Minv[2, 2] = m22 * m22
         # S = (Q_uu + mu R)^-1 [Q_uX | Q_u] = [K | du]
         for i in range(3):
             for j in range(7):
@@ -417,38 +421,9 @@ def backward_param(eX, eu, G, F, Hx, Hy, qd, rd, P, mu, dt, second_order):
                 for j in range(3):
                     Quu[i, j] += cx * Hx[t, 6 + i, 6 + j] + cy * Hy[t, 6 + i, 6 + j]
         # (Q_uu + mu R)^-1 by the Cholesky factor of the 3x3
-        a = Quu[0, 0] + mu * rd[0]
-        b = Quu[1, 0]
-        c = Quu[2, 0]
-        e = Quu[1, 1] + mu * rd[1]
-        f = Quu[2, 1]
-        i_ = Quu[2, 2] + mu * rd[2]
-        if not a > 0.0:
+        if not _inv3_spd(Quu[0, 0] + mu * rd[0], Quu[1, 0], Quu[2, 0], Quu[1, 1] + mu * rd[1], Quu[2, 1],
+                         Quu[2, 2] + mu * rd[2], Minv):
             return False, K, K_e, dU, dV1, Vz[6:].copy(), Vzz[6:, 6:].copy()
-        l00 = math.sqrt(a)
-        l10 = b / l00
-        l20 = c / l00
-        d1 = e - l10 * l10
-        if not d1 > 0.0:
-            return False, K, K_e, dU, dV1, Vz[6:].copy(), Vzz[6:, 6:].copy()
-        l11 = math.sqrt(d1)
-        l21 = (f - l20 * l10) / l11
-        d2 = i_ - l20 * l20 - l21 * l21
-        if not d2 > 0.0:
-            return False, K, K_e, dU, dV1, Vz[6:].copy(), Vzz[6:, 6:].copy()
-        l22 = math.sqrt(d2)
-        m00 = 1.0 / l00
-        m11 = 1.0 / l11
-        m22 = 1.0 / l22
-        m10 = -l10 * m00 * m11
-        m21 = -l21 * m11 * m22
-        m20 = -(l20 * m00 + l21 * m10) * m22
-        Minv[0, 0] = m00 * m00 + m10 * m10 + m20 * m20
-        Minv[0, 1] = Minv[1, 0] = m10 * m11 + m20 * m21
-        Minv[0, 2] = Minv[2, 0] = m20 * m22
-        Minv[1, 1] = m11 * m11 + m21 * m21
-        Minv[1, 2] = Minv[2, 1] = m21 * m22
-        Minv[2, 2] = m22 * m22
         # S = [K_z | du]
         for i in range(3):
             for j in range(8):

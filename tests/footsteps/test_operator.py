@@ -94,21 +94,29 @@ def test_walk_to_without_a_stack_says_so():
     assert "no SIM_TERRAIN on" in proc.stderr and "is a stack running there" in proc.stderr
 
 
+def _operator_stack(duration_s: float, out):
+    """The operator scenario started (lockstep, estimated state) and the LCM URL it prints."""
+    stack = subprocess.Popen([sys.executable, "-m", "services.scenario", "operator", "--duration",
+                              str(duration_s), "--quiet", "--out", str(out)],
+                             stderr=subprocess.PIPE, text=True)
+    t_end = time.monotonic() + 120
+    while time.monotonic() < t_end:
+        line = stack.stderr.readline()
+        if "make walk-to LCM_URL=" in line:
+            return stack, line.split("LCM_URL='")[1].split("'")[0]
+        if not line and stack.poll() is not None:
+            break
+    stack.kill()
+    raise AssertionError("the operator scenario did not print its URL")
+
+
 @pytest.mark.slow
 def test_the_operator_stack_walks_to_a_goal_sent_over_lcm(tmp_path):
     """Issue 16 item 4: a stack standing by (scenario `operator`, default configuration, lockstep,
     estimated state) walks the footsteps `walk-to` sends it, and stands at the goal."""
     out = tmp_path / "r.json"
-    stack = subprocess.Popen([sys.executable, "-m", "services.scenario", "operator", "--duration", "14",
-                              "--quiet", "--out", str(out)], stderr=subprocess.PIPE, text=True)
+    stack, url = _operator_stack(14, out)
     try:
-        url = None
-        t_end = time.monotonic() + 120
-        while url is None and time.monotonic() < t_end:
-            line = stack.stderr.readline()
-            if "make walk-to LCM_URL=" in line:
-                url = line.split("LCM_URL='")[1].split("'")[0]
-        assert url, "the operator scenario did not print its URL"
         walk = subprocess.run([sys.executable, "-m", "services.footsteps.walk_to", "--lcm-url", url,
                                "--x", "0.9", "--y", "0.2", "--yaw", "0.3", "--timeout", "120"],
                               capture_output=True, text=True, timeout=600)
@@ -153,17 +161,9 @@ def test_teleoperation_walks_the_commanded_velocity_and_stops(tmp_path):
     from atlas_lcm import ground_truth_t, walk_velocity_command_t
 
     out = tmp_path / "r.json"
-    stack = subprocess.Popen([sys.executable, "-m", "services.scenario", "operator", "--duration", "16",
-                              "--quiet", "--out", str(out)], stderr=subprocess.PIPE, text=True)
+    stack, url = _operator_stack(16, out)
     teleop = None
     try:
-        url = None
-        t_end = time.monotonic() + 120
-        while url is None and time.monotonic() < t_end:
-            line = stack.stderr.readline()
-            if "make walk-to LCM_URL=" in line:
-                url = line.split("LCM_URL='")[1].split("'")[0]
-        assert url, "the operator scenario did not print its URL"
         teleop = subprocess.Popen([sys.executable, "-m", "services.footsteps.teleop", "--lcm-url", url,
                                    "--duration", "900"], stderr=subprocess.DEVNULL)
         lc = lcm_util.make_lcm(url)

@@ -251,16 +251,21 @@ def test_states_are_decoded_only_when_read_and_bad_ones_are_rejected_and_counted
     assert node.state.utime == 2000 and node.counters["states_rejected"] == 2
 
 
+def _status():
+    cs = controller_status_t()
+    cs.touchdown_foot = -1
+    cs.contact = [True, True]
+    cs.p_world_com_desired = cs.p_world_com_measured = cs.a_world_com_desired = [0.0] * 3
+    cs.p_world_swing_desired = [0.0] * 3
+    return cs
+
+
 def test_a_replan_request_in_single_support_is_answered_from_that_state():
     """CONTROLLER_STATUS.replan_request while walking (the COM left its plan's tube): the node plans
     in single support from the state of that tick (the phase in progress started in the past)."""
     b = Bus(NodeOptions(lockstep=True, touchdown_source="controller"))
     try:
-        cs = controller_status_t()
-        cs.touchdown_foot = -1
-        cs.contact = [True, True]
-        cs.p_world_com_desired = cs.p_world_com_measured = cs.a_world_com_desired = [0.0] * 3
-        cs.p_world_swing_desired = [0.0] * 3
+        cs = _status()
         cs.replan_request = True
         b.send("ATLAS_GROUND_TRUTH", gt_msg(0))
         fplan, _ = straight_walk(4, 0.3)
@@ -292,11 +297,7 @@ def test_a_replan_request_standing_is_a_recovery_step_published_with_its_footste
     fps = []
     b.lc.subscribe("FOOTSTEP_PLAN", lambda c, d: fps.append(footstep_plan_t.decode(d)))
     try:
-        cs = controller_status_t()
-        cs.touchdown_foot = -1
-        cs.contact = [True, True]
-        cs.p_world_com_desired = cs.p_world_com_measured = cs.a_world_com_desired = [0.0] * 3
-        cs.p_world_swing_desired = [0.0] * 3
+        cs = _status()
         cs.utime, cs.replan_request = 2_000_000, True
         b.send("ATLAS_GROUND_TRUTH", gt_msg(2_000_000, (0.05, 0.0, 0.85), (0.6, 0.0, 0.0)))
         b.send("CONTROLLER_STATUS", cs)

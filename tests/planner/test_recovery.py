@@ -1,29 +1,17 @@
-"""The standing recovery step (issue 17 item 4): the capture point against the soles' support
-polygon, and the planner's recovery footsteps."""
+"""The standing recovery step (issue 17 item 4): the capture point and the planner's recovery
+footsteps."""
 
 import math
 
 import numpy as np
 import pytest
 
-from services.common.walking_plan import capture_point, distance_outside_soles
+from services.common.walking_plan import capture_point
 from services.planner.config import PlannerConfig
 from services.planner.core import ComFeetState, FootstepError, Planner, validate_footsteps
 
 FEET = np.array([[0.0, 0.11, 0.0], [0.0, -0.11, 0.0]])
 QUATS = np.array([[0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 1.0]])
-R = np.stack([np.eye(3), np.eye(3)])
-
-
-def test_distance_outside_the_soles_support_polygon():
-    L, W = 0.26, 0.13
-    # the hull of the two soles is the rectangle x in [-0.13, 0.13], y in [-0.175, 0.175]
-    assert distance_outside_soles((0.0, 0.0), FEET, R, L, W) == pytest.approx(-0.13)
-    assert distance_outside_soles((0.2, 0.0), FEET, R, L, W) == pytest.approx(0.07)
-    assert distance_outside_soles((0.0, -0.3), FEET, R, L, W) == pytest.approx(0.125)
-    # a sole turned by 90 deg: its length now lies across
-    Rz = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-    assert distance_outside_soles((0.0, 0.3), FEET, np.stack([Rz, np.eye(3)]), L, W) == pytest.approx(0.06)
 
 
 def test_capture_point_is_the_com_plus_its_velocity_over_omega():
