@@ -25,7 +25,7 @@ The plant (documented choices; the controller does not know them exactly):
   * Contact: rigid (Bullet's LCP with the default ERP 0.2 split-impulse penetration recovery, no
     contact stiffness/damping spring), which holds a flat box foot without the sinking and
     bouncing of a soft spring contact. Foot box from atlas_model.FOOT_SOLE. Lateral friction:
-    feet `foot_friction` (1.0) x terrain `terrain_friction` (1.0) -> mu = 1.0 (rubber sole on
+    feet `foot_friction` (0.8) x terrain `terrain_friction` (1.0) -> mu = 0.8 (rubber sole on
     concrete); other links 0.5; restitution 0 everywhere; spinning and rolling friction 0.
     Solver: at most `solver_iterations` (50, PyBullet's default) iterations, fewer once every
     constraint's velocity error is below `solver_residual` [m/s] (PyBullet's 1e-7 by default); cone
@@ -154,7 +154,7 @@ class SimConfig:
     joint_friction_model: str = "regularized"  # or "motor" (see the module docstring)
     friction_band_radps: float = 0.01  # regularized friction: |v| below which it is linear [rad/s]
     joint_damping_scale: float = 1.0  # x atlas_model joint damping [-]
-    foot_friction: float = 1.0
+    foot_friction: float = 0.8
     terrain_friction: float = 1.0
     other_friction: float = 0.5
     solver_iterations: int = 50

@@ -149,9 +149,10 @@ class FootSole:
                          for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))])
 
 
-# Sole from the public foot collision box: 0.327 x 0.233887 x 0.05 m centred at
-# (0.023, 0, -0.049119) in the foot frame, so its bottom face is at z = -0.049119 - 0.025.
-FOOT_SOLE = FootSole(length=0.327, width=0.233887, x=0.023, y=0.0, z=-0.074119, thickness=0.05)
+# Atlas's contact sole, ~0.26 x 0.13 m, as IHMC's and MIT's Atlas models use (heel and toe contact
+# points 0.26 m apart, ~0.13 m across), not the public URDF's 0.327 x 0.234 m box around the foot
+# mesh: heel at x = -0.082, toe at 0.178 in the foot frame; bottom face where the mesh box has it.
+FOOT_SOLE = FootSole(length=0.26, width=0.13, x=0.048, y=0.0, z=-0.074119, thickness=0.05)
 
 FOOT_LINKS = ("l_foot", "r_foot")  # index 0 = left, 1 = right (CONTRACTS.md)
 PELVIS_LINK = "pelvis"  # floating base

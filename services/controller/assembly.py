@@ -11,8 +11,8 @@ Adding a task is one class here and one entry in a list.
     wrench tasks, rows on F (A_F, b_F, w_F):           CentroidalForce, CentroidalTorque,
                                                        CenterOfPressure, WeightDistribution
     diagonals on F and tau:                            WrenchRegularisation, TorqueRegularisation
-    constraints on F:                                  WrenchLimits (friction pyramid, Fz bounds,
-                                                       CoP in the sole, torsion)
+    constraints on F:                                  WrenchLimits (Fz bounds, CoP in the sole,
+                                                       the sole's contact wrench cone)
 
 Every task writes whole rows (or the same entries of a per-contact-structure buffer each tick), so
 buffers are reused without clearing. A row's weight is the paper's w_k squared (config.Weights):
@@ -369,27 +369,29 @@ class TorqueRegularisation:
 
 # ---------------------------------------------------------------- constraints on F
 class WrenchLimits:
-    """III-C per foot in contact (tasks.wrench_constraints): friction pyramid (mu), fz_min <= Fz <=
-    the contact decision's fz_max (the ramps), CoP inside the sole less cop_margin (its x range
-    narrowed to the decision's heel-strike / toe-off strip), |Mz| <= mu torsion_radius Fz."""
+    """III-C per foot in contact (tasks.wrench_constraints): fz_min <= Fz <= the contact decision's
+    fz_max (the ramps), CoP inside the sole less cop_margin (its x range narrowed to the decision's
+    heel-strike / toe-off strip), and the sole's contact wrench cone (its four corners' friction
+    polygons at mu; computed once here)."""
 
     name = "wrench_limits"
 
-    def __init__(self, contact_cfg, d_lo: np.ndarray, d_hi: np.ndarray):
+    def __init__(self, contact_cfg, d_lo: np.ndarray, d_hi: np.ndarray, sole_length: float,
+                 sole_width: float):
         self.d_lo, self.d_hi = d_lo, d_hi
         cc = contact_cfg
-        self.C1, self.l1, self.u1 = tasks.wrench_constraints(cc.mu, cc.fz_min, 1.0, d_lo, d_hi,
-                                                             cc.mu * cc.torsion_radius_m)
+        self.cone = tasks.contact_wrench_cone(sole_length, sole_width, cc.mu)
+        self.C1, self.l1, self.u1 = tasks.wrench_constraints(self.cone, cc.fz_min, 1.0, d_lo, d_hi)
         self.r1 = self.C1.shape[0]
 
     def write(self, t: Tick):
         S, r1 = t.S, self.r1
         u_F, C_F = S["u_F_tick"], S["C_F"]
         for k, i in enumerate(t.contacts):
-            d = t.dec[i]
-            u_F[r1 * k + 4] = d.fz_max
-            C_F[r1 * k + 6, 6 * k + 2] = max(self.d_lo[0], d.cop_x_min)  # CoP x >= (toe push-off)
-            C_F[r1 * k + 5, 6 * k + 2] = min(self.d_hi[0], d.cop_x_max)  # CoP x <= (heel strike)
+            d, r = t.dec[i], r1 * k
+            u_F[r + tasks.ROW_FZ] = d.fz_max
+            C_F[r + tasks.ROW_COP_X_MIN, 6 * k + 2] = max(self.d_lo[0], d.cop_x_min)  # (toe push-off)
+            C_F[r + tasks.ROW_COP_X_MAX, 6 * k + 2] = min(self.d_hi[0], d.cop_x_max)  # (heel strike)
         return C_F, S["l_F"], u_F, S["pat"]
 
 
@@ -408,7 +410,7 @@ class Assembly:
                              CenterOfPressure(w2), WeightDistribution(w2)]
         self.wrench_reg = WrenchRegularisation(w2)
         self.torque_reg = TorqueRegularisation(w2, robot.na)
-        self.wrench_limits = WrenchLimits(cfg.contact, d_lo, d_hi)
+        self.wrench_limits = WrenchLimits(cfg.contact, d_lo, d_hi, robot.sole_length, robot.sole_width)
         self.wF_diag_value = w2.w_regF + w2.w_Fd
         self._A_q = np.zeros((MAX_ACC_ROWS, robot.nv))
         self._b_q = np.zeros(MAX_ACC_ROWS)

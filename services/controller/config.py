@@ -103,8 +103,9 @@ class Gains:
 class ContactConfig:
     """Contact model and switching (III-C, IV-D, II-E)."""
 
-    mu: float = 0.6  # friction coefficient used in the pyramid |Fx|, |Fy| <= mu Fz [-]
-    torsion_radius_m: float = 0.05  # |Mz| <= mu r Fz (not in the paper; PyBullet's box contact) [m]
+    # Friction of each sole corner: a square polygon with its vertices on the sole's axes at mu,
+    # inside the sim's 0.8 cone; the foot's wrench cone is the four corners' (tasks.contact_wrench_cone) [-]
+    mu: float = 0.7
     fz_min: float = 5.0  # minimum normal force of a foot in contact [N]
     fz_max_factor: float = 2.5  # upper bound on a foot's Fz as a multiple of m g [-]
     cop_margin_m: float = 0.01  # support polygon shrunk by this from the sole edges [m]

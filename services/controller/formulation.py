@@ -12,7 +12,7 @@ diagonal in tau (wregTau, wTaud), so the caller passes the cost in three parts:
     F:    A_F (kf, nF), b_F, w_F (kf,) + diagonal  wF_diag (nF,) towards F_star
     tau:  diagonal wtau (na,) towards tau_star
 Constraints: M qdd + h = S^T tau + J^T F (equalities), tau_min <= tau <= tau_max, C_F F in [l_F, u_F]
-(friction pyramid, Fz bounds, CoP in the sole, torsion).
+(Fz bounds, CoP in the sole, the sole's contact wrench cone).
 
 Full form: x = [qdd, tau, F], 36 equalities, tau limits as simple bounds.
 Reduced form: x = [qdd, F]; tau = M_a qdd + h_a - J_a^T F eliminated through the na actuated rows,

@@ -85,27 +85,65 @@ def weight_rows(w_left: float) -> tuple[np.ndarray, np.ndarray]:
     return A, np.zeros(1)
 
 
-def wrench_constraints(mu: float, fz_min: float, fz_max: float, d_lo: np.ndarray, d_hi: np.ndarray,
-                       torsion: float):
-    """III-C for one foot, as l <= C F <= u (11 rows on the sole-frame wrench):
-    friction pyramid |fx|, |fy| <= mu fz; fz_min <= fz <= fz_max; CoP d- <= (-My/Fz, Mx/Fz) <= d+;
-    |Mz| <= torsion fz (torsion = mu * radius, not in the paper)."""
+def corner_wrench_generators(length: float, width: float, mu: float) -> np.ndarray:
+    """(16, 6) wrenches (fx fy fz Mx My Mz, about the sole centre, sole frame) of unit normal force
+    at each corner of a length x width sole, along each vertex of its friction polygon: a square with
+    its vertices on the sole's axes at mu ((+-mu, 0, 1), (0, +-mu, 1)). Every wrench the sole can
+    exert touching at its corners is a non-negative combination of these."""
+    gens = []
+    for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1)):
+        p = np.array([0.5 * sx * length, 0.5 * sy * width, 0.0])
+        for f in ((mu, 0.0, 1.0), (-mu, 0.0, 1.0), (0.0, mu, 1.0), (0.0, -mu, 1.0)):
+            f = np.array(f)
+            gens.append(np.concatenate([f, np.cross(p, f)]))
+    return np.array(gens)
+
+
+def contact_wrench_cone(length: float, width: float, mu: float, tol: float = 1e-9) -> np.ndarray:
+    """Face form G of the sole's contact wrench cone: w is a non-negative combination of
+    corner_wrench_generators iff G w <= 0 (rows of unit norm, one per face).
+
+    Every generator has fz = 1, so the cone's faces are the facets of the generators' convex hull
+    in the fz = 1 slice (5-D: fx fy Mx My Mz): a y + b <= 0 there is a w' + b fz <= 0 for the cone.
+    Qhull triangulates facets; the simplices of one facet share its plane and are merged."""
+    from scipy.spatial import ConvexHull
+
+    gens = corner_wrench_generators(length, width, mu)
+    slice_pts = gens[:, [0, 1, 3, 4, 5]]
+    eq = ConvexHull(slice_pts).equations  # (a_fx a_fy a_Mx a_My a_Mz, b): a y + b <= 0 inside
+    rows = np.column_stack([eq[:, 0], eq[:, 1], eq[:, 5], eq[:, 2], eq[:, 3], eq[:, 4]])
+    rows /= np.linalg.norm(rows, axis=1, keepdims=True)
+    faces: list[np.ndarray] = []
+    for r in rows:
+        if not any(np.max(np.abs(r - f)) < 1e-6 for f in faces):
+            faces.append(r)
+    G = np.array(faces)
+    assert np.all(G @ gens.T <= tol), "every generator must lie inside the cone"
+    return G
+
+
+# Rows of wrench_constraints that the contact decisions rewrite each tick (per foot).
+ROW_FZ = 0  # fz_min <= fz <= fz_max
+ROW_COP_X_MAX = 1  # CoP x <= d+x
+ROW_COP_X_MIN = 2  # CoP x >= d-x
+
+
+def wrench_constraints(cone: np.ndarray, fz_min: float, fz_max: float, d_lo: np.ndarray,
+                       d_hi: np.ndarray):
+    """III-C for one foot, as l <= C F <= u on the sole-frame wrench: fz_min <= fz <= fz_max; CoP
+    d- <= (-My/Fz, Mx/Fz) <= d+; the friction of the sole as its contact wrench cone, cone F <= 0
+    (contact_wrench_cone: friction, CoP and yaw moment of the four corners' forces together)."""
     inf = np.inf
-    C = np.array([
-        [1.0, 0.0, -mu, 0.0, 0.0, 0.0],  # fx - mu fz <= 0
-        [1.0, 0.0, mu, 0.0, 0.0, 0.0],  # fx + mu fz >= 0
-        [0.0, 1.0, -mu, 0.0, 0.0, 0.0],
-        [0.0, 1.0, mu, 0.0, 0.0, 0.0],
+    C = np.vstack([np.array([
         [0.0, 0.0, 1.0, 0.0, 0.0, 0.0],  # fz_min <= fz <= fz_max
         [0.0, 0.0, d_hi[0], 0.0, 1.0, 0.0],  # -My <= d+x fz  ->  My + d+x fz >= 0
         [0.0, 0.0, d_lo[0], 0.0, 1.0, 0.0],  # -My >= d-x fz  ->  My + d-x fz <= 0
         [0.0, 0.0, -d_hi[1], 1.0, 0.0, 0.0],  # Mx <= d+y fz
         [0.0, 0.0, -d_lo[1], 1.0, 0.0, 0.0],  # Mx >= d-y fz
-        [0.0, 0.0, -torsion, 0.0, 0.0, 1.0],  # Mz <= torsion fz
-        [0.0, 0.0, torsion, 0.0, 0.0, 1.0],  # Mz >= -torsion fz
-    ])
-    lo = np.array([-inf, 0.0, -inf, 0.0, fz_min, 0.0, -inf, -inf, 0.0, -inf, 0.0])
-    hi = np.array([0.0, inf, 0.0, inf, fz_max, inf, 0.0, 0.0, inf, 0.0, inf])
+    ]), cone])
+    n = cone.shape[0]
+    lo = np.concatenate([[fz_min, 0.0, -inf, -inf, 0.0], np.full(n, -inf)])
+    hi = np.concatenate([[fz_max, inf, 0.0, 0.0, inf], np.zeros(n)])
     return C, lo, hi
 
 

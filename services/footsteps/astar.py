@@ -36,9 +36,9 @@ class AStarConfig:
     max_residual: float = 0.012  # sole plane-fit residual [m]
     max_tilt: float = 0.45  # [rad] (the 0.4 rad slope must pass)
     max_step_height: float = 0.22  # [m]
-    # sampled patch [m]: the whole sole plus a margin, so no part of the foot hangs over an edge
-    # (a 0.30 m patch once put a 0.327 m sole's heel 1.4 cm over a stair edge)
-    sole_length: float = field(default_factory=lambda: FOOT_SOLE.length + 0.03)
+    # sampled patch [m]: the whole sole plus 5 cm at heel and toe, so no part of the foot hangs over
+    # an edge and the footholds on stair treads sit mid-tread, not with the heel at the edge
+    sole_length: float = field(default_factory=lambda: FOOT_SOLE.length + 0.10)
     sole_width: float = field(default_factory=lambda: FOOT_SOLE.width)
     # height samples over the patch along x, y [-]: a 3 x 3 grid (0.18 m apart along the foot) missed
     # block edges 12-21 mm proud under the rough-terrain soles, which landed tilted and fell

@@ -224,8 +224,9 @@ class PlannerConfig:
     heel_toe_margin_m: float = 0.03  # heel/toe CoP cue this far inside the sole edge [m]
     # CoP reference point of a flat stance foot, forward of the sole centre along the foot [m]:
     # the COM then passes further forward over each foot, which shortens the reach the swing leg
-    # needs at touchdown (Atlas's COM sits ~8 cm ahead of its hips in the stance).
-    cop_offset_x_m: float = 0.05
+    # needs at touchdown (Atlas's COM sits ~8 cm ahead of its hips in the stance). 7.3 cm ahead of
+    # the ankle, 2.5 cm ahead of FOOT_SOLE's centre.
+    cop_offset_x_m: float = 0.025
     # With heel_toe plans (II-E): the CoP reference u* of the DDP follows the controller's desired CoP
     # of each foot (WalkingPlan.cop_foot_at: heel -> middle after a heel strike, middle -> toe before
     # the toe push-off, the toe during it) instead of the flat-foot cop_offset_x_m, so that the

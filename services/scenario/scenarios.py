@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from services.common import atlas_model, lcm_util
+from services.common import lcm_util
 from services.common.overrides import deep_update, parse_sets, set_args
 from services.common.pin_model import nominal_sole_xy
 from services.common.terrain import make_terrain
@@ -304,6 +304,9 @@ def _default_goal(name: str, opts: dict) -> float:
 # configuration). What each option does and the rounds that chose them: docs/experiments.md,
 # "The long-step options".
 STAIRS_PLANNER = {"swing_clearance_m": 0.07, "swing_apex_fraction": 0.35, "swing_descent_fraction": 0.6}
+# stairs: a longer double support (0.25 s, the walks' default 0.15) moves the weight onto the upper
+# tread before the trailing foot lifts off, which on the narrow sole falls behind its heel otherwise
+STAIRS_DOUBLE_SUPPORT_S = 0.25
 LONG_STEP_PLANNER = {"com_height_m": 0.82, "com_height_double_support_m": 0.74, "horizon_steps": 5,
                      "swing_apex_fraction": 0.5, "swing_descent_fraction": 0.8, "swing_clearance_m": 0.15,
                      "heel_strike_pitch_rad": 0.2, "heel_toe_cop_reference": True,
@@ -374,24 +377,24 @@ SCENARIOS: dict[str, Callable] = {
     # controller modelled the joint damping; measured in-process, seeds 1-3, both state sources, 7/7.
     "stairs": _walk(
         "climbing 0.2 m risers 0.4 m apart (A* footsteps)",
-        WalkDefaults(terrain="stairs", square_up=False, planner=STAIRS_PLANNER),
+        WalkDefaults(terrain="stairs", square_up=False, double_support=STAIRS_DOUBLE_SUPPORT_S,
+                     planner=STAIRS_PLANNER),
     ),
-    # rough: footholds clear of block edges (a long, flat patch: sole + 10 cm, 6 mm residual) and a
-    # higher swing (0.15 m) so the heel clears higher blocks behind a lower target; measured in the
-    # in-process walk on seed 1 (45/45 steps); not defaults: the long patch finds no path on 0.4 m
-    # stair treads and the higher swing makes the flat walk fall
+    # rough: footholds clear of block edges (a flat patch, 6 mm residual) and a higher swing (0.15 m)
+    # so the heel clears higher blocks behind a lower target; not defaults: the higher swing makes the
+    # flat walk fall
     "rough": _walk(
         "seeded rough terrain, A* footsteps over 12 m",
         WalkDefaults(
             terrain="rough",
-            astar={"max_residual": 0.006, "sole_length": atlas_model.FOOT_SOLE.length + 0.10},
+            astar={"max_residual": 0.006},
             planner={"swing_clearance_m": 0.15},
         ),
     ),
     "ci_walk": _walk(
         "CI-sized walk: flat steps, then up two 0.2 m risers one foot per tread (A* footsteps)",
         WalkDefaults(terrain="stairs", stair_count=2, goal_x=1.6, square_up=False,
-                     planner=STAIRS_PLANNER),
+                     double_support=STAIRS_DOUBLE_SUPPORT_S, planner=STAIRS_PLANNER),
     ),
     "push": _walk("flat walk pushed sideways mid-stride", WalkDefaults(push_mid_stride=(4, 120.0, 0.1))),
     "one_foot": _balance(

@@ -246,7 +246,7 @@ def test_long_step_options_shape_the_rows(robot, pair):
     _assert_same_qp(c._compiled_form.build(p), p.reduced())
     k = p.contacts.index(next(i for i in range(2) if dec[i].in_contact))
     r1 = c.assembly.wrench_limits.r1
-    assert p.C_F[r1 * k + 5, 6 * k + 2] == -0.09  # CoP x <= the heel strip's front edge
+    assert p.C_F[r1 * k + tasks.ROW_COP_X_MAX, 6 * k + 2] == -0.09  # CoP x <= the heel strip's front edge
     i_sw = next(i for i in range(2) if pair[i] == "swing") if "swing" in pair else None
     if i_sw is not None:
         assert np.any(p.w_q < c.w2.w_footdd) and np.any(p.w_q == c.w2.w_footdd)

@@ -61,14 +61,16 @@ def _feasible(C, lo, hi, F):
     return bool(np.all(y >= lo - 1e-9) and np.all(y <= hi + 1e-9))
 
 
-def test_wrench_constraints_friction_cop_fz_torsion():
-    d_lo, d_hi = np.array([-0.15, -0.1]), np.array([0.15, 0.1])
-    C, lo, hi = tasks.wrench_constraints(0.5, 10.0, 1000.0, d_lo, d_hi, 0.02)
+def test_wrench_constraints_cop_fz_and_cone():
+    d_lo, d_hi = np.array([-0.12, -0.055]), np.array([0.12, 0.055])
+    cone = tasks.contact_wrench_cone(0.26, 0.13, 0.7)
+    C, lo, hi = tasks.wrench_constraints(cone, 10.0, 1000.0, d_lo, d_hi)
+    assert C.shape == (5 + cone.shape[0], 6)
     fz = 400.0
-    ok = np.array([100.0, -100.0, fz, 0.05 * fz, -0.1 * fz, 5.0])  # CoP (0.1, 0.05)
+    ok = np.array([50.0, -50.0, fz, 0.02 * fz, -0.05 * fz, 2.0])  # CoP (0.05, 0.02)
     assert _feasible(C, lo, hi, ok)
-    for k, bad_value in ((0, 0.6 * fz), (1, -0.6 * fz), (4, -0.2 * fz), (4, 0.2 * fz), (3, 0.15 * fz),
-                         (3, -0.15 * fz), (5, 10.0), (5, -10.0)):
+    for k, bad_value in ((0, 0.75 * fz), (1, -0.75 * fz), (4, -0.125 * fz), (4, 0.125 * fz),
+                         (3, 0.06 * fz), (3, -0.06 * fz), (5, 40.0), (5, -40.0)):
         bad = ok.copy()
         bad[k] = bad_value
         assert not _feasible(C, lo, hi, bad), (k, bad_value)
@@ -77,6 +79,53 @@ def test_wrench_constraints_friction_cop_fz_torsion():
     assert not _feasible(C, lo, hi, low)
     high = ok * 3.0  # fz = 1200 N > fz_max
     assert not _feasible(C, lo, hi, high)
+    # the rows the contact decisions rewrite: fz's bounds and the CoP's x range
+    assert C[tasks.ROW_FZ, 2] == 1.0 and lo[tasks.ROW_FZ] == 10.0 and hi[tasks.ROW_FZ] == 1000.0
+    assert C[tasks.ROW_COP_X_MAX, 2] == d_hi[0] and C[tasks.ROW_COP_X_MIN, 2] == d_lo[0]
+
+
+def _sole_corner_wrench(forces, L, W):
+    """Wrench about the sole centre of point forces (4, 3) at the corners of an L x W sole."""
+    w = np.zeros(6)
+    for (sx, sy), f in zip(((1, 1), (1, -1), (-1, -1), (-1, 1)), forces, strict=True):
+        p = np.array([0.5 * sx * L, 0.5 * sy * W, 0.0])
+        w[:3] += f
+        w[3:] += np.cross(p, f)
+    return w
+
+
+def test_contact_wrench_cone_of_the_sole_corners():
+    L, W, mu = 0.26, 0.13, 0.7
+    G = tasks.contact_wrench_cone(L, W, mu)
+    assert 20 <= G.shape[0] <= 40  # one row per face (the triangulated facets merged)
+    np.testing.assert_allclose(np.linalg.norm(G, axis=1), 1.0)
+    inside = lambda w: bool(np.all(G @ w <= 1e-9 * np.linalg.norm(w)))
+    # Corner forces each inside its friction square (|fx| + |fy| <= mu fz): their wrench is inside.
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        fz = rng.uniform(0.0, 300.0, 4)
+        t = rng.uniform(-1.0, 1.0, (4, 2))
+        t *= (mu * fz * rng.uniform(0.0, 1.0, 4) / np.maximum(np.abs(t).sum(axis=1), 1e-12))[:, None]
+        assert inside(_sole_corner_wrench(np.column_stack([t, fz]), L, W))
+    fz = 400.0
+    # Pure yaw moment: the corners reach at most mu (L / 2) fz (each corner's force mu fz / 4 along
+    # y, opposite at heel and toe: the net force stays 0).
+    mz_max = mu * 0.5 * L * fz
+    reach = np.full((4, 3), [0.0, mu * fz / 4, fz / 4])
+    reach[2:, 1] *= -1.0
+    np.testing.assert_allclose(_sole_corner_wrench(reach, L, W), [0, 0, fz, 0, 0, mz_max], atol=1e-9)
+    for sign in (1.0, -1.0):
+        assert inside(np.array([0, 0, fz, 0, 0, sign * 0.99 * mz_max]))
+        assert not inside(np.array([0, 0, fz, 0, 0, sign * 1.01 * mz_max]))
+    # Shear: mu fz along an axis, mu fz / 2 on each axis at once (the squares' diagonal edge).
+    assert inside(np.array([0.99 * mu * fz, 0, fz, 0, 0, 0]))
+    assert not inside(np.array([1.01 * mu * fz, 0, fz, 0, 0, 0]))
+    assert inside(np.array([0.49 * mu * fz, 0.49 * mu * fz, fz, 0, 0, 0]))
+    assert not inside(np.array([0.51 * mu * fz, 0.51 * mu * fz, fz, 0, 0, 0]))
+    # CoP beyond the toe edge (My = -x fz), or a pulling foot: outside.
+    assert inside(np.array([0, 0, fz, 0, -0.99 * 0.5 * L * fz, 0]))
+    assert not inside(np.array([0, 0, fz, 0, -1.01 * 0.5 * L * fz, 0]))
+    assert not inside(np.array([0, 0, -fz, 0, 0, 0]))
 
 
 def test_joint_limit_push_back_direction():

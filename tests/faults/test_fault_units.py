@@ -218,7 +218,7 @@ def test_watchdog_ignores_a_corrupt_sensors_tick():
 
 # ---- the controller's stop when the planner is dead (services/controller/references.py standing_target,
 # plan_reference.StandFallback; docs/FAULTS.md)
-_SOLE = (0.327, 0.234)  # Atlas sole length, width [m] (atlas_model.FOOT_SOLE)
+_SOLE = (0.327, 0.234)  # a sole length, width [m] (the public URDF's foot box; the answers below are for it)
 _FEET = np.array([[0.0, 0.12, 0.0], [0.0, -0.12, 0.0]])
 _R = np.array([np.eye(3), np.eye(3)])
 
