@@ -56,8 +56,10 @@ Bad input (never a NaN published; each problem is counted and named in the statu
   the attitude takes the measured IMU orientation (one gyro sample integrated over the gap can be
   tens of mrad off); for gap_slip_holdoff_ticks no foot is released as slipping (the predicted
   velocity is poor); a gap longer than max_gap_s resets the base velocity and covariance.
-- NaN/inf IMU parts: the attitude dead-reckons with the last rate, the base filter predicts at
-  constant velocity with inflated process noise; the kinematic update keeps it anchored.
+- NaN/inf IMU parts: without a gyro sample the pelvis rate comes from the anchored feet's leg
+  kinematics (the last rate held when no foot is anchored) and the attitude dead-reckons with it;
+  without a specific force the base filter predicts at constant velocity with inflated process
+  noise; the kinematic update keeps it anchored.
 - NaN joint values: the last good value is used; a leg with a bad joint gives no kinematic
   measurement.
 - NaN or stuck foot sensor: its normal force comes from the accelerometer fallback.
@@ -467,6 +469,8 @@ class Estimator:
 
         # ---- kinematics (one FK) and 2. contacts
         self._kinematics(omega, self.v_joints)
+        if gyro is None:
+            omega = self._kinematic_rate(omega, leg_ok)
         if f_imu is not None:
             self._f_total_z = self.mass * (kernels.row_dot(R, 2, f_imu) if self.config.fast_path
                                            else float(R[2] @ f_imu))
@@ -547,6 +551,20 @@ class Estimator:
             else:
                 self._still_rate_error = 0.5 * (self.w_P_sole[0] + self.w_P_sole[1])
         return self._output(utime, tick), self._status(utime, t0)
+
+    def _kinematic_rate(self, omega: np.ndarray, leg_ok: list[bool]) -> np.ndarray:
+        """Without a gyro sample: the pelvis rate from the anchored feet's leg kinematics (a stance
+        foot does not turn, so omega = omega - w_P_sole = -J_w qdot), not the last rate held, which
+        while walking soon makes a planted foot look as if it slid and releases its anchor; the sole
+        velocities are recomputed with it. Without an anchored foot the held rate stays."""
+        w = [max(f.force_z, 1.0) if f.anchored and leg_ok[i] else 0.0 for i, f in enumerate(self.feet)]
+        w_sum = w[0] + w[1]
+        if w_sum <= 0.0:
+            return omega
+        rate = omega - (w[0] * self.w_P_sole[0] + w[1] * self.w_P_sole[1]) / w_sum
+        self.attitude.omega[:] = rate
+        self._kinematics(self.attitude.omega, self.v_joints)
+        return self.attitude.omega
 
     def _filter_joint_velocities(self, dt: float) -> None:
         fc = self.config.joint_velocity_cutoff_hz

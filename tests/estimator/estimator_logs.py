@@ -39,9 +39,12 @@ class Scenario:
 SCENARIOS = {
     "stand": Scenario("stand"),
     "sway": Scenario("sway", sway_roll_rad=0.06, bend_rad=0.08),
-    "push": Scenario("push", push="2.0:300,150,0:0.2"),
-    # slow, wide weight shift: each foot unloads below the contact thresholds in turn
-    "shift": Scenario("shift", sway_roll_rad=0.13, sway_hz=0.25, ramp_s=2.0),
+    # 250 / 125 N: on the 0.13 m wide sole the joint-PD stand tips over its front outer corner
+    # after 300 / 150 N (the test asks for a motion, not for the largest push a PD stand survives)
+    "push": Scenario("push", push="2.0:250,125,0:0.2"),
+    # slow, wide weight shift: each foot unloads below the contact thresholds in turn (0.11 rad: a
+    # wider shift carries the COM past the narrow sole's outer edge)
+    "shift": Scenario("shift", sway_roll_rad=0.11, sway_hz=0.25, ramp_s=2.0),
 }
 
 KP_LEG, KD_LEG = 3000.0, 60.0  # [N m/rad], [N m s/rad]

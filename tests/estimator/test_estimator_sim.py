@@ -266,10 +266,10 @@ def test_rolling_feet_are_anchored_at_their_centre_of_pressure():
 def test_frozen_imu_is_detected_and_not_integrated(walk_log):
     """The IMU's readings frozen for 0.2 s, at five moments of the walk: each freeze is flagged
     after imu_frozen_ticks and its rate and specific force are not used, and the worst drift and
-    height error over the five are smaller than when the frozen values are integrated. (Freeze by
-    freeze it is not always smaller: on the walk logs of 2026-12-17 the check was worse at two or
-    three of the five moments, and far better at the worst ones.) The frozen orientation stays a
-    measurement either way, so the attitude error is the rotation during the freeze."""
+    height error over the five are smaller than when the frozen values are integrated. The frozen
+    orientation stays a measurement either way; with the check the pelvis rate comes from the
+    stance leg's kinematics instead of the frozen gyro (a held rate made the planted foot look as
+    if it slid, released its anchor and let the height drift)."""
     name, log = walk_log
     ticks = 200
     worst = {True: {}, False: {}}
