@@ -39,7 +39,9 @@ def test_swing_holds_its_apex_and_lands_on_the_heel_last():
     for t in np.linspace(hold.t_start_s, hold.t_end_s, 5):
         assert p.swing_reference(t).p[2] == pytest.approx(hold.p_world_foot[hold.swing_foot][2])
     assert [ph.heel_strike for ph in step0] == [False, False, True]
-    assert down.cop_foot[down.stance_foot][0] > 0.1  # the stance foot's CoP cue is at its toe
+    cfg = PlannerConfig()  # the stance foot's CoP cue is at its toe (the margin inside the toe edge)
+    toe_x = 0.5 * cfg.foot_length_m - cfg.heel_toe_margin_m
+    assert down.cop_foot[down.stance_foot][0] == pytest.approx(toe_x)
 
 
 def test_com_height_arc_and_its_vertical_force():
