@@ -230,22 +230,20 @@ def test_fast_path_matches_reference_on_the_walk(walk_log, cop):
 def test_rolling_feet_are_anchored_at_their_centre_of_pressure():
     """Heel strike and toe push-off (II-E; the long_steps options, 0.8 m steps): a rolling stance foot
     keeps its CoP still, not its sole centre. Anchored at the F/T CoP the estimate stays within
-    1.5 cm RMSE; anchored at the sole centre it is several times worse (3 cm when measured).
-    The walk keeps the heel-strike support for 0.1 s (the long steps use 0.05 s since 2026-12-15):
-    the landing foot then rolls flat, back onto its heel and flat again, a stance foot that rolls
-    while loaded (with 0.05 s the feet roll little while loaded and both anchors give ~1 mm).
-    Recorded on the sim's motor-friction plant: on the default plant this walk's feet also roll
-    little while loaded (both anchors ~2 mm), and longer heel supports fall."""
+    1.5 cm RMSE; anchored at the sole centre it is several times worse (2 cm when measured).
+    The walk's double supports last 0.25 s (the long steps use 0.1 s): the trailing foot then rolls
+    onto its toe slowly while it still carries weight, a stance foot that rolls while loaded (with
+    0.1 s it rolls little while loaded and both anchors give ~2 mm); the last step brings the feet
+    together (it lands flat)."""
+    from services.common.pin_model import nominal_sole_xy
     from services.footsteps.core import straight
     from services.scenario import scenarios as sc
     from services.scenario.inproc import InprocWalk, run_walk
 
     rec = []
-    contact = {**sc.LONG_STEP_CONTROLLER["contact"], "heel_to_mid_s": 0.1}
-    rolling = {**sc.LONG_STEP_CONTROLLER, "contact": contact}
-    walk = InprocWalk(straight(6, 0.8, 0.22, start_x=0.076), 0.8, sc.LONG_STEP_DOUBLE_SUPPORT_S, True,
-                      noise=True, seed=1, planner=sc.LONG_STEP_PLANNER, controller=rolling,
-                      joint_friction_model="motor")
+    start_x = float(nominal_sole_xy()[0][0])
+    walk = InprocWalk(straight(6, 0.8, 0.22, start_x=start_x), 0.8, 0.25, True, noise=True, seed=1,
+                      planner=sc.LONG_STEP_PLANNER, controller=sc.LONG_STEP_CONTROLLER)
     res = run_walk(walk, record=lambda s, g: rec.append((s, g.q.copy())))
     assert not res.fell and len(res.touchdowns) >= 6
     rmse = {}
