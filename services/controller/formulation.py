@@ -2,7 +2,7 @@
 
 Variables (III-A): X = [qdd (nv), tau (na), F (6 nc)], F the stacked contact wrenches of the feet in
 contact, each [fx fy fz mx my mz] expressed in its *sole frame* about the sole centre, so that the
-friction pyramid and CoP limits (III-C) are constant linear rows, and J^T F uses the sole-frame
+contact wrench cone and CoP limits (III-C) are constant linear rows, and J^T F uses the sole-frame
 (LOCAL) Jacobian.
 
 Cost (III-B): sum_k w_k ||A_k X - b_k||^2. Every task of III-B acts either on qdd alone (Cartesian
