@@ -55,7 +55,8 @@ def test_cop_and_support_polygon_geometry():
         s.contact.append([True, False])
     t, cop, margin, _ = analyze.cop_series(s)
     assert np.allclose(cop, [[0.05, 0.0], [0.20, 0.0]])
-    assert margin[0] == pytest.approx(L / 2 - 0.05) and margin[1] == pytest.approx(L / 2 - 0.20)
+    # inside: the distance to the nearest edge (on the 0.13 m wide sole a side edge, not the toe)
+    assert margin[0] == pytest.approx(min(L / 2 - 0.05, W / 2)) and margin[1] == pytest.approx(L / 2 - 0.20)
     assert margin[1] < 0
 
 
