@@ -554,9 +554,10 @@ class Estimator:
 
     def _kinematic_rate(self, omega: np.ndarray, leg_ok: list[bool]) -> np.ndarray:
         """Without a gyro sample: the pelvis rate from the anchored feet's leg kinematics (a stance
-        foot does not turn, so omega = omega - w_P_sole = -J_w qdot), not the last rate held, which
-        while walking soon makes a planted foot look as if it slid and releases its anchor; the sole
-        velocities are recomputed with it. Without an anchored foot the held rate stays."""
+        foot does not turn, so the pelvis turns at omega - w_P_sole = -J_w qdot), not the last rate
+        held, which while walking soon makes a planted foot look as if it slid and releases its
+        anchor; the sole velocities are recomputed with it. Without an anchored foot the held rate
+        stays."""
         w = [max(f.force_z, 1.0) if f.anchored and leg_ok[i] else 0.0 for i, f in enumerate(self.feet)]
         w_sum = w[0] + w[1]
         if w_sum <= 0.0:
