@@ -2,7 +2,7 @@
 
 Variables (III-A): X = [qdd (nv), tau (na), F (6 nc)], F the stacked contact wrenches of the feet in
 contact, each [fx fy fz mx my mz] expressed in its *sole frame* about the sole centre, so that the
-friction pyramid and CoP limits (III-C) are constant linear rows, and J^T F uses the sole-frame
+contact wrench cone and CoP limits (III-C) are constant linear rows, and J^T F uses the sole-frame
 (LOCAL) Jacobian.
 
 Cost (III-B): sum_k w_k ||A_k X - b_k||^2. Every task of III-B acts either on qdd alone (Cartesian
@@ -12,7 +12,7 @@ diagonal in tau (wregTau, wTaud), so the caller passes the cost in three parts:
     F:    A_F (kf, nF), b_F, w_F (kf,) + diagonal  wF_diag (nF,) towards F_star
     tau:  diagonal wtau (na,) towards tau_star
 Constraints: M qdd + h = S^T tau + J^T F (equalities), tau_min <= tau <= tau_max, C_F F in [l_F, u_F]
-(friction pyramid, Fz bounds, CoP in the sole, torsion).
+(Fz bounds, CoP in the sole, the sole's contact wrench cone).
 
 Full form: x = [qdd, tau, F], 36 equalities, tau limits as simple bounds.
 Reduced form: x = [qdd, F]; tau = M_a qdd + h_a - J_a^T F eliminated through the na actuated rows,
