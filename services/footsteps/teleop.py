@@ -15,8 +15,9 @@ and WALKING_PLAN, and keeps the walking stack's planner a FOOTSTEP_PLAN ahead of
 * Each plan is `--steps` footsteps at the command (`omni.at_velocity`: per footstep the command times
   the step period, within `StepBounds`) and one that brings the feet side by side: if this node
   stops, the robot walks those and stands.
-* A zero command, or none for `--command-timeout` s of wall time: a plan of that closing footstep
-  alone, so the walk ends with the feet side by side.
+* A zero command, or none for `--command-timeout` s of wall time: a plan of one footstep at half the
+  last command and the closing one, so the walk slows over two footsteps and ends with the feet side
+  by side.
 """
 
 from __future__ import annotations
@@ -87,6 +88,7 @@ class Teleop:
         self.period_s, self.double_support_s, self.n_steps = period_s, double_support_s, n_steps
         self.lead_s, self.command_timeout_s, self.bounds = lead_s, command_timeout_s, bounds
         self.cmd = (0.0, 0.0, 0.0)
+        self.last_moving = (0.0, 0.0, 0.0)  # the last non-zero command walked (the stop slows from it)
         self.cmd_wall = -math.inf
         self.answered = None  # (plan_id, replan_index) of the WALKING_PLAN last answered
         self.sent_id = 0
@@ -150,12 +152,18 @@ class Teleop:
             feet, quats, first = stance
             if not moving and plan.is_final:
                 return  # already stopping: the plan's window holds its last footstep
-            self._send(velocity_footsteps(feet, quats, first, cmd, self.period_s, self.n_steps, self.bounds),
-                       st.utime)
+            if not moving:  # stop over two footsteps: one at half the last command, then the feet together
+                half = tuple(0.5 * c for c in self.last_moving)
+                steps = velocity_footsteps(feet, quats, first, half, self.period_s, 1, self.bounds)
+            else:
+                self.last_moving = cmd
+                steps = velocity_footsteps(feet, quats, first, cmd, self.period_s, self.n_steps, self.bounds)
+            self._send(steps, st.utime)
         elif moving and self.answered != ("standing", self.sent_id):
             P = path_frame(st.p_world_foot, st.quat_world_foot)
             _, left, dyaw = cmd
             first = 0 if (left > 1e-6 or (abs(left) <= 1e-6 and dyaw > 1e-6)) else 1
+            self.last_moving = cmd
             steps = velocity_footsteps(st.p_world_foot, st.quat_world_foot, first, cmd, self.period_s,
                                        self.n_steps, self.bounds)
             self._send(steps, int(st.utime + self.lead_s * 1e6))
