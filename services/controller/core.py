@@ -308,14 +308,15 @@ class Controller:
         st.support = _SUPPORT[st.contact]
         st.touchdown_count = self.contacts.touchdown_count
         st.touchdown_foot = 0 if d0.touchdown else (1 if d1.touchdown else -1)
-        walking = (isinstance(reference, WalkingPlan)
-                   and not reference.is_finished(reference.rel_time(st.utime)))
-        if self.cfg.tube_replan.enabled and walking and st.touchdown_foot < 0:
+        tube, recovery = self.cfg.tube_replan.enabled, self.cfg.recovery.enabled
+        walking = (tube or recovery) and (isinstance(reference, WalkingPlan)
+                                          and not reference.is_finished(reference.rel_time(st.utime)))
+        if tube and walking and st.touchdown_foot < 0:
             st.replan_request = tube_replan_due(reference, st.utime, kin.p_W_com, kin.v_W_com,
                                                 self.cfg.tube_replan, self._tube_request_utime)
             if st.replan_request:
                 self._tube_request_utime = st.utime
-        elif self.cfg.recovery.enabled and not walking and d0.in_contact and d1.in_contact:
+        elif recovery and not walking and d0.in_contact and d1.in_contact:
             st.replan_request = self._recovery_due(st.utime)
         st.p_world_com_desired = ref.p_com
         st.p_world_com_measured = kin.p_W_com.copy()

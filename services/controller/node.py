@@ -557,7 +557,8 @@ def main(argv=None) -> int:
     log.info("answered %d states (%d repeated ones again), %d fallbacks, %d rejected, %d stale skipped",
              node.ticks, node.repeated_states, ctrl.fallback_count, ctrl.rejected_count, node.stale_skipped)
     if node.plan_waits:
-        log.info("waited for %d plans, %d timeouts", node.plan_waits, node.plan_wait_timeouts)
+        log.info("waited for %d plans, %d timeouts; %d replan requests", node.plan_waits,
+                 node.plan_wait_timeouts, node.replan_requests)
     if node.rejects.total:
         log.warning("rejected messages: %s", dict(node.rejects.counts))
     write_counters(node, ctrl)
