@@ -172,6 +172,11 @@ class ControllerConfig:
     # point leaves the feet's support polygon (the same CONTROLLER_STATUS.replan_request)
     recovery: RecoverySettings = field(default_factory=RecoverySettings)
     dt: float = 1e-3  # control period [s]
+    # Delay compensation (not in the paper): the QP is solved for the state predicted this many ticks
+    # ahead of the sample it answers (the ticks until the sim applies its command), from the measured
+    # state and the last solution's qdd*. None: 0 in lockstep (the command is applied at the tick it
+    # answers), REALTIME_PREDICT_TICKS in real time (`resolve_predict_ticks`).
+    predict_ticks: float | None = None
     fallback_kd: float = 5.0  # fallback command: joint damping [N m s/rad] on top of gravity compensation
 
     def replace(self, **sections: dict[str, Any]) -> ControllerConfig:
@@ -191,11 +196,28 @@ class ControllerConfig:
         if self.solver.equality_fast_path_retry_ticks < 1:
             raise ConfigError(f"solver.equality_fast_path_retry_ticks = "
                               f"{self.solver.equality_fast_path_retry_ticks}: expected >= 1")
+        if self.predict_ticks is not None and not 0.0 <= self.predict_ticks <= MAX_PREDICT_TICKS:
+            raise ConfigError(f"predict_ticks = {self.predict_ticks}: expected null or a number of ticks "
+                              f"in [0, {MAX_PREDICT_TICKS}]")
         if not 0.0 < self.dt <= 0.01:
             raise ConfigError(f"dt = {self.dt}: expected (0, 0.01] s")
         if not 0.0 <= self.gains.joint_limit_margin < 0.5:
             raise ConfigError("gains.joint_limit_margin must be in [0, 0.5)")
         return self
+
+
+# Real time: the sim applies the answer to tick k at step k + 1 at the earliest (its pacing), and the
+# sensors -> estimator -> controller chain's median latency on this 2-core machine is 1.6-1.7 ms, so
+# a command is applied about two ticks after its sample (docs/experiments.md, 2026-12-21).
+REALTIME_PREDICT_TICKS = 2.0
+MAX_PREDICT_TICKS = 20.0
+
+
+def resolve_predict_ticks(cfg: ControllerConfig, realtime: bool) -> ControllerConfig:
+    """cfg with predict_ticks set: as given, else 0 in lockstep and REALTIME_PREDICT_TICKS in real time."""
+    if cfg.predict_ticks is not None:
+        return cfg
+    return dataclasses.replace(cfg, predict_ticks=REALTIME_PREDICT_TICKS if realtime else 0.0)
 
 
 def load_config(path: str | Path | None = None, **sections: dict[str, Any]) -> ControllerConfig:

@@ -248,6 +248,8 @@ class Controller:
             return cmd, st
         q, v = state.q, state.v
         t = state.utime * 1e-6
+        if self.cfg.predict_ticks and self.last_solution is not None:
+            q, v, t = self._predict(q, v, t)
         force_z = np.asarray(state.force_z, dtype=float)
         kin = self.kin
         kin.update(q, v)
@@ -343,7 +345,7 @@ class Controller:
             else:
                 self.last_solution = (qdd, tau, F)
                 st.qp_status, st.qp_status_text = QP_OK, "solved"
-                cmd = self._command(state, qdd, self._clip_tau(tau), st.contact)
+                cmd = self._command(state, q, v, qdd, self._clip_tau(tau), st.contact)
                 self.tau_prev = cmd.tau.copy()
                 self.F_prev[:] = 0.0
                 self.assembly.structure(prob.contacts, self.F_prev)["F_prev"][:] = F
@@ -397,10 +399,20 @@ class Controller:
         """np.clip(tau, -tau_max, tau_max), without np.clip's Python-level overhead (same min(max()))."""
         return np.minimum(np.maximum(tau, self._tau_min), self.tau_max)
 
-    def _command(self, state, qdd, tau, contact: tuple[bool, bool]) -> Command:
-        """QP torque, plus explicit stance-leg damping about the QP's planned velocity (IV-E)."""
+    def _predict(self, q, v, t):
+        """(q, v, t) predict_ticks ahead: v + h qdd*, q integrated with v + h qdd* / 2 (qdd* the last
+        solution's, which the robot executes until this tick's command is applied)."""
+        h = self.cfg.predict_ticks * self.cfg.dt
+        qdd = self.last_solution[0]
+        v_p = v + h * qdd
+        q_p = pin.integrate(self.robot.model, q, h * (v + 0.5 * h * qdd))
+        return q_p, v_p, t + h
+
+    def _command(self, state, q, v, qdd, tau, contact: tuple[bool, bool]) -> Command:
+        """QP torque, plus explicit stance-leg damping about the QP's planned velocity (IV-E).
+        q, v: the state the QP was solved for (the measured one, or its prediction)."""
         kd = self._kd_stance[contact].copy()
-        vj = state.v[6:]
+        vj = v[6:]
         g = self.cfg.gains
         if g.swing_friction_comp > 0.0:
             # Swing-leg joints carry torques of the order of the plant's dry friction: feed it forward
@@ -411,7 +423,7 @@ class Controller:
                 tau = tau + swing * (g.swing_friction_comp * np.tanh(v_plan / g.friction_comp_vel_eps))
                 tau = self._clip_tau(tau)
         return Command(int(state.utime), int(state.tick), tau, self._zeros.copy(), kd,
-                       state.q[7:].copy(), vj + qdd[6:] * self.cfg.dt)
+                       q[7:].copy(), vj + qdd[6:] * self.cfg.dt)
 
     def _gravity_torque(self, q, contact_idx) -> np.ndarray:
         """Contact-aware gravity compensation: S^T tau + Jc^T F = g(q) with the minimum-norm wrench

@@ -36,7 +36,7 @@ from services.common.overrides import ConfigError, deep_update, parse_sets
 from services.common.state import RobotState
 from services.common.status import PLAN_OK, QP_BAD_STATE
 from services.controller import watchdog as watchdog_mod
-from services.controller.config import ControllerConfig, load_config
+from services.controller.config import ControllerConfig, load_config, resolve_predict_ticks
 from services.controller.core import Command, Controller, Status
 from services.controller.plan_reference import StandFallback
 from services.controller.qp import SOLVERS
@@ -522,7 +522,7 @@ def main(argv=None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     lcm_util.setup_logging("controller", args.log_level)
-    cfg = config_from_args(ap, args)
+    cfg = resolve_predict_ticks(config_from_args(ap, args), args.realtime)
     ctrl = Controller(cfg)
     lc = lcm_util.make_lcm(args.lcm_url)
     watchdog = None
@@ -536,8 +536,9 @@ def main(argv=None) -> int:
     node = ControllerNode(lc, ctrl, args.state, args.mode, balance_target(args),
                           lockstep_plan=args.lockstep_plan, plan_wait_s=args.plan_wait_s,
                           newest_only=args.realtime, watchdog=watchdog, sensors_rx=sensors_rx)
-    log.info("QP controller (%s, %s form) on %s, state from %s, mode %s", cfg.solver.name, cfg.solver.form,
-             lcm_util.resolve_url(args.lcm_url), node.state_channel, args.mode)
+    log.info("QP controller (%s, %s form) on %s, state from %s, mode %s, solved for the state %g ticks "
+             "ahead", cfg.solver.name, cfg.solver.form, lcm_util.resolve_url(args.lcm_url),
+             node.state_channel, args.mode, cfg.predict_ticks)
     channels = [node.state_channel] + ([lcm_util.WALKING_PLAN] if args.mode == "walk" else [])
     channels += [lcm_util.FOOTSTEP_PLAN] if node.lockstep_plan else []
     lcm_util.receive_only(lc, args.lcm_url, channels, log)

@@ -12,6 +12,7 @@ overrides as the scenario registry holds them, `--planner-set` etc. on the comma
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -45,6 +46,45 @@ class WalkResult:
     est_vel_err: list = field(default_factory=list)  # estimated - true pelvis velocity (v[:3]) [m/s]
 
 
+@dataclass(frozen=True)
+class LatencyModel:
+    """State-to-command latency of the real-time stack, as a seeded random process: log-normal with
+    median `median_ms` and log-std `sigma`, AR(1) in log space with lag-1 correlation `rho` (the
+    latencies of neighbouring ticks are correlated: a slow millisecond slows the next ones too).
+    Defaults: the logged ATLAS_SENSORS -> ATLAS_COMMAND latencies of `run-sim --realtime` and
+    `fast --realtime` on this 2-core machine (2026-12-21: median 1.6-1.7 ms, log-std 0.33-0.36,
+    lag-1 correlation 0.57-0.58; 0.5-0.8 % of them over 5 ms)."""
+
+    median_ms: float = 1.65
+    sigma: float = 0.35
+    rho: float = 0.57
+    seed: int = 0
+
+    def ticks(self, n: int, dt_s: float = 1e-3) -> np.ndarray:
+        """(n,) latencies rounded up to whole ticks [ticks], >= 1."""
+        rng = np.random.default_rng(self.seed)
+        e = rng.standard_normal(n)
+        z = np.empty(n)
+        z[0] = e[0]
+        c = math.sqrt(1.0 - self.rho * self.rho)
+        for k in range(1, n):
+            z[k] = self.rho * z[k - 1] + c * e[k]
+        lat_s = self.median_ms * 1e-3 * np.exp(self.sigma * z)
+        return np.maximum(1, np.ceil(lat_s / dt_s - 1e-9)).astype(int)
+
+    @staticmethod
+    def parse(text: str) -> LatencyModel:
+        """"MEDIAN_MS[,SIGMA[,RHO[,SEED]]]" -> LatencyModel; "rt" the defaults."""
+        if text == "rt":
+            return LatencyModel()
+        vals = [float(x) for x in text.split(",")]
+        if not 1 <= len(vals) <= 4:
+            raise ValueError(f"latency {text!r}: expected MEDIAN_MS[,SIGMA[,RHO[,SEED]]] or rt")
+        names = ("median_ms", "sigma", "rho", "seed")
+        kw = {n: (int(v) if n == "seed" else v) for n, v in zip(names, vals, strict=False)}
+        return LatencyModel(**kw)
+
+
 @dataclass
 class InprocWalk:
     """One in-process walk: footsteps and their timing, the world, and the configs as overrides in
@@ -69,6 +109,14 @@ class InprocWalk:
     # the step of tick k applies the command computed from tick k - d (the sim's real-time pacing,
     # sim --realtime-delay-ticks), reproduced deterministically here
     command_delay_ticks: int = 0
+    # the real-time chain's latency on top of that delay (LatencyModel): each command arrives
+    # max(command_delay_ticks, ceil(latency)) ticks after its sensor sample; a step without a newer
+    # arrival holds the last command, as the sim does in real time
+    command_latency: LatencyModel | None = None
+    # the planner's answer time in real time: a plan computed at a touchdown (or a tube / recovery
+    # request) reaches the controller this long after it [s of sim time]; 0: in the same tick, as in
+    # lockstep, where the controller waits for it
+    plan_latency_s: float = 0.0
     stop_on_fall: bool = True
     joint_friction_model: str = "regularized"  # the sim's (SimConfig.joint_friction_model)
     planner: dict = field(default_factory=dict)  # PlannerConfig overrides (over the model's total mass)
@@ -84,7 +132,7 @@ def run_walk(walk: InprocWalk, record=None, progress: bool = False) -> WalkResul
     sensor sample (noise as configured) and ground truth of that tick, before the step (the
     estimator tests record walking logs with it)."""
     from services.common.overrides import merge
-    from services.controller.config import load_config
+    from services.controller.config import load_config, resolve_predict_ticks
     from services.controller.core import Controller
     from services.planner.config import PlannerConfig
     from services.planner.core import ComFeetState, FootstepPlan, Planner
@@ -98,7 +146,8 @@ def run_walk(walk: InprocWalk, record=None, progress: bool = False) -> WalkResul
                     joint_friction_model=walk.joint_friction_model)
     sim = AtlasSim(cfg)
     sim.reset()
-    ctrl = Controller(load_config(**walk.controller))
+    # with a latency model the controller compensates as in real time (unless the config says)
+    ctrl = Controller(resolve_predict_ticks(load_config(**walk.controller), walk.command_latency is not None))
     planner = Planner(merge(PlannerConfig(mass_kg=atlas_model.total_mass()), walk.planner))
     steps = walk.steps
     fplan = FootstepPlan(
@@ -123,6 +172,11 @@ def run_walk(walk: InprocWalk, record=None, progress: bool = False) -> WalkResul
     t_wall = time.monotonic()
     n_ticks = int(round(duration_s / cfg.dt_s))
     delayed: list = []  # commands not yet applied (command_delay_ticks)
+    in_flight: list = []  # (arrival step, command), ascending sensor tick (command_latency)
+    lat_ticks = walk.command_latency.ticks(n_ticks, cfg.dt_s) if walk.command_latency is not None else None
+    plan_lag = int(round(walk.plan_latency_s / cfg.dt_s))
+    plans_in_flight: list = []  # (arrival tick, plan) (plan_latency_s)
+    ctrl_plan = None  # the plan the controller walks: session.last_good, plan_lag ticks late
     for k in range(n_ticks):
         gt = sim.ground_truth()
         if record is not None:
@@ -144,7 +198,16 @@ def run_walk(walk: InprocWalk, record=None, progress: bool = False) -> WalkResul
             if not session.accept(plan):
                 raise RuntimeError(f"planner refused the footsteps: {plan.status_reason}")
             res.plans += 1
-        cmd, status = ctrl.step(st, session.last_good)
+        if plan_lag == 0:
+            ctrl_plan = session.last_good
+        else:
+            newest = session.last_good
+            sent = plans_in_flight[-1][1] if plans_in_flight else ctrl_plan
+            if newest is not None and newest is not sent:
+                plans_in_flight.append((k + plan_lag, newest))
+            while plans_in_flight and plans_in_flight[0][0] <= k:
+                ctrl_plan = plans_in_flight.pop(0)[1]
+        cmd, status = ctrl.step(st, ctrl_plan)
         if status.qp_status != QP_OK:
             res.qp_failures += 1
         if status.touchdown_foot >= 0 and session.last_good is not None:
@@ -158,8 +221,18 @@ def run_walk(walk: InprocWalk, record=None, progress: bool = False) -> WalkResul
             if not isinstance(req, str) and session.accept(session.solve(req)):
                 res.plans += 1
                 res.tube_replans += 1
-        delayed.append(JointCommand(cmd.tau, cmd.kp, cmd.kd, cmd.q_d, cmd.v_d, sensor_tick=gt.tick))
-        sim.set_command(delayed.pop(0) if len(delayed) > walk.command_delay_ticks else delayed[0])
+        jc = JointCommand(cmd.tau, cmd.kp, cmd.kd, cmd.q_d, cmd.v_d, sensor_tick=gt.tick)
+        if lat_ticks is None:
+            delayed.append(jc)
+            sim.set_command(delayed.pop(0) if len(delayed) > walk.command_delay_ticks else delayed[0])
+        else:
+            in_flight.append((k + max(walk.command_delay_ticks, int(lat_ticks[k])), jc))
+            n = 0  # the newest arrived command; the older ones are dropped, a step without one holds
+            for i, (arrival, _) in enumerate(in_flight):
+                if arrival <= k:
+                    n = i + 1
+            sim.set_command(in_flight[n - 1][1] if n else None)
+            del in_flight[:n]
         sim.step()
         res.t.append(gt.utime * 1e-6)
         res.com.append(gt.p_world_com.copy())
@@ -248,6 +321,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="sim seed (sensor noise)")
     ap.add_argument("--command-delay-ticks", type=int, default=0,
                     help="apply each command this many ticks late (the sim's real-time pacing uses 1)")
+    ap.add_argument("--latency", default=None, metavar="MEDIAN_MS[,SIGMA[,RHO[,SEED]]]|rt",
+                    help="the real-time chain's latency as a random process (LatencyModel; rt: as measured)")
+    ap.add_argument("--plan-latency", type=float, default=0.0, metavar="S",
+                    help="plans reach the controller this long after the tick they answer [s] (real time)")
     ap.add_argument("--long-step-options", action="store_true",
                     help="the planner / controller options and double support of the long_steps and fast"
                          " scenarios (scenarios.LONG_STEP_*); implies --heel-toe")
@@ -293,7 +370,10 @@ def main(argv=None) -> int:
     walk = InprocWalk(steps, args.period, 0.15 if args.double_support is None else args.double_support,
                       args.heel_toe, args.torso_pitch, args.terrain, opts, args.duration, seed=args.seed,
                       noise=args.noise, pushes=tuple(args.push), state_source=args.state,
-                      command_delay_ticks=args.command_delay_ticks, **configs)
+                      command_delay_ticks=args.command_delay_ticks,
+                      command_latency=None if args.latency is None else LatencyModel.parse(args.latency),
+                      plan_latency_s=args.plan_latency,
+                      **configs)
     try:
         res = run_walk(walk, progress=True)
     except ConfigError as e:  # a field name or value the configs do not have

@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from services.common.state import RobotState
 from services.common.status import MODE_FALLBACK, MODE_HOLD, QP_BAD_STATE, QP_OK
 from services.controller.config import ConfigError, ControllerConfig, load_config
 
@@ -260,3 +261,48 @@ def test_knee_soft_limit_starts_the_push_back_before_the_stop(robot):
     w0 = plain.last_problem.wq_diag[6 + j]
     assert soft.last_problem.wq_diag[6 + j] > w0  # the push-back row is on
     assert soft.last_problem.qdd_star[6 + j] > plain.last_problem.qdd_star[6 + j] + 1.0
+
+
+def test_predicted_state_is_the_last_solution_integrated_ahead(robot):
+    """Delay compensation: with predict_ticks = n the QP is solved for (q, v) n ticks ahead of the
+    sample, v + h qdd* and q integrated with v + h qdd* / 2 (h = n dt, qdd* the last solution's); the
+    command's q_d / v_d are that state's."""
+    import pinocchio as pin
+
+    n, dt = 2.0, 1e-3
+    rng = np.random.default_rng(3)
+    v0 = np.zeros(36)
+    v0[6:] = 0.05 * rng.standard_normal(30)
+    ctrl = make_controller(robot, predict_ticks=n)
+    ref = make_controller(robot, predict_ticks=0.0)
+    s0, s1 = nominal_state(robot, 0, v=v0), nominal_state(robot, 1, v=v0)
+    ctrl.step(s0)
+    ref.step(s0)
+    qdd = ctrl.last_solution[0].copy()
+    h = n * dt
+    q_p = pin.integrate(robot.model, s1.q, h * (s1.v + 0.5 * h * qdd))
+    v_p = s1.v + h * qdd
+    cmd, st = ctrl.step(s1)
+    assert st.qp_status == QP_OK
+    np.testing.assert_allclose(cmd.q_d, q_p[7:], atol=1e-15)
+    np.testing.assert_allclose(cmd.v_d, v_p[6:] + ctrl.last_solution[0][6:] * dt, atol=1e-15)
+    # the same state handed over already predicted gives the same torques (no prediction in ref)
+    ahead = RobotState(s1.utime + int(round(h * 1e6)), s1.tick, q_p, v_p, s1.contact, s1.force_z)
+    cmd_ref, _ = ref.step(ahead)
+    np.testing.assert_allclose(cmd.tau, cmd_ref.tau, atol=1e-9)
+    # and the prediction moved it: the command differs from the unpredicted one
+    plain = make_controller(robot)
+    plain.step(s0)
+    assert np.abs(plain.step(s1)[0].tau - cmd.tau).max() > 1e-3
+
+
+def test_predict_ticks_resolves_by_mode():
+    from services.controller.config import REALTIME_PREDICT_TICKS, resolve_predict_ticks
+
+    cfg = load_config()
+    assert cfg.predict_ticks is None
+    assert resolve_predict_ticks(cfg, realtime=False).predict_ticks == 0.0
+    assert resolve_predict_ticks(cfg, realtime=True).predict_ticks == REALTIME_PREDICT_TICKS
+    assert resolve_predict_ticks(load_config(predict_ticks=3), realtime=True).predict_ticks == 3.0
+    with pytest.raises(ConfigError, match="predict_ticks"):
+        load_config(predict_ticks=-1)
