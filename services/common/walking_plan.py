@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import struct
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -665,3 +666,93 @@ def capture_point(p_com, v_com, feet_z: float) -> np.ndarray:
     h = max(float(p_com[2]) - feet_z, 0.3)
     omega = math.sqrt(GRAVITY_MPS2 / h)
     return np.array([float(p_com[0]) + float(v_com[0]) / omega, float(p_com[1]) + float(v_com[1]) / omega])
+
+
+# ---------------------------------------------------------------- fast decoding
+# walking_plan_t decoded with struct and numpy views of its byte layout instead of the lcm-gen
+# class's per-number Python (a 5-step plan is ~90 kB, 12 000 doubles: 1.5 ms to decode and convert
+# that way, which the controller spent between two 1 kHz states). The same values and types as
+# WalkingPlan.from_lcm(walking_plan_t.decode(data)) (tests/common/test_walking_plan_codec.py).
+_PLAN_HEAD = struct.Struct(">8sqqqi")  # fingerprint, utime, plan_id, replan_index, status
+_PLAN_MID = struct.Struct(">didqddi")  # solve_ms, iterations, cost, t0_utime, dt, mass_kg, num_knots
+_PLAN_TAIL = struct.Struct(">ii3d3d")  # num_steps_remaining, adjusted_step_index, nominal, adjusted
+_PHASE_DTYPE = np.dtype([
+    ("t_start_s", ">f8"), ("t_end_s", ">f8"), ("support", "i1"), ("swing_foot", "i1"), ("step_index", ">i4"),
+    ("p_world_foot", ">f8", (2, 3)), ("quat_world_foot", ">f8", (2, 4)), ("p_world_foot_end", ">f8", (2, 3)),
+    ("quat_world_foot_end", ">f8", (2, 4)), ("swing_coeffs", ">f8", (3, 6)),
+    ("quat_world_torso_start", ">f8", (4,)), ("quat_world_torso_end", ">f8", (4,)),
+    ("cop_foot", ">f8", (2, 2)), ("heel_strike", "i1"), ("toe_off", "i1"),
+])  # fmt: skip
+_PHASE_ARRAYS = ("p_world_foot", "quat_world_foot", "p_world_foot_end", "quat_world_foot_end", "swing_coeffs",
+                 "quat_world_torso_start", "quat_world_torso_end", "cop_foot")
+_fingerprint = None
+
+
+def plan_is_finite(plan: WalkingPlan) -> bool:
+    """Every number of a WalkingPlan finite (the plain check decode_plan's flag is tested against)."""
+    for obj in (plan, *plan.phases):
+        for v in vars(obj).values():
+            if isinstance(v, float) and not math.isfinite(v):
+                return False
+            if isinstance(v, np.ndarray) and v.dtype.kind == "f" and not np.isfinite(v).all():
+                return False
+    return True
+
+
+def decode_plan(data: bytes) -> tuple[WalkingPlan, bool]:
+    """(WalkingPlan, every number finite) from walking_plan_t bytes. ValueError if the bytes are not
+    a walking_plan_t (fingerprint, truncated or trailing bytes, negative counts)."""
+    global _fingerprint
+    if _fingerprint is None:
+        from atlas_lcm import walking_plan_t
+
+        _fingerprint = walking_plan_t._get_packed_fingerprint()
+    mv = memoryview(data)
+    try:
+        fp, utime, plan_id, replan_index, status = _PLAN_HEAD.unpack_from(mv, 0)
+        if fp != _fingerprint:
+            raise ValueError("not a walking_plan_t (fingerprint)")
+        off = _PLAN_HEAD.size
+        (n_reason,) = struct.unpack_from(">I", mv, off)
+        off += 4
+        reason = bytes(mv[off : off + n_reason])[:-1].decode("utf-8", "replace")
+        off += n_reason
+        solve_ms, iterations, cost, t0_utime, dt, mass_kg, n = _PLAN_MID.unpack_from(mv, off)
+        off += _PLAN_MID.size
+        if n < 0:
+            raise ValueError(f"num_knots {n}")
+        knots = np.frombuffer(mv, ">f8", 27 * n, off).astype(float)
+        off += 8 * 27 * n
+        (n_phases,) = struct.unpack_from(">i", mv, off)
+        off += 4
+        if n_phases < 0:
+            raise ValueError(f"num_phases {n_phases}")
+        ph = np.frombuffer(mv, _PHASE_DTYPE, n_phases, off)
+        off += _PHASE_DTYPE.itemsize * n_phases
+        steps_remaining, adjusted, *soles = _PLAN_TAIL.unpack_from(mv, off)
+        off += _PLAN_TAIL.size
+    except struct.error as e:
+        raise ValueError(f"walking_plan_t truncated: {e}") from None
+    if off != len(data):
+        raise ValueError(f"walking_plan_t of {len(data)} bytes, its fields take {off}")
+    cols = {name: ph[name].astype(float) for name in _PHASE_ARRAYS}
+    t_start, t_end = ph["t_start_s"].tolist(), ph["t_end_s"].tolist()
+    support, swing, step = ph["support"].tolist(), ph["swing_foot"].tolist(), ph["step_index"].tolist()
+    heel, toe = ph["heel_strike"].tolist(), ph["toe_off"].tolist()
+    phases = [
+        WalkingPhase(t_start[i], t_end[i], support[i], swing[i], step[i],
+                     **{name: cols[name][i] for name in _PHASE_ARRAYS},
+                     heel_strike=bool(heel[i]), toe_off=bool(toe[i]))
+        for i in range(n_phases)
+    ]  # fmt: skip
+    finite = bool(np.isfinite(knots).all() and all(np.isfinite(c).all() for c in cols.values())
+                  and np.isfinite(ph["t_start_s"]).all() and np.isfinite(ph["t_end_s"]).all()
+                  and math.isfinite(solve_ms + cost + dt + mass_kg + sum(soles)))  # fmt: skip
+    plan = WalkingPlan(
+        utime=utime, plan_id=plan_id, replan_index=replan_index, status=status, status_reason=reason,
+        solve_ms=solve_ms, iterations=iterations, cost=cost, t0_utime=t0_utime, dt=dt, mass_kg=mass_kg,
+        com_state=knots[: 6 * n], com_control=knots[6 * n : 9 * n], com_gain=knots[9 * n :],
+        phases=phases, num_steps_remaining=steps_remaining, adjusted_step_index=adjusted,
+        p_world_sole_nominal=np.array(soles[:3]), p_world_sole_adjusted=np.array(soles[3:]),
+    )  # fmt: skip
+    return plan, finite

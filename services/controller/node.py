@@ -160,17 +160,6 @@ def encode_status(st: Status) -> bytes:
         *st.p_world_swing_desired[:3])
 
 
-def plan_is_finite(plan) -> bool:
-    """Every number of a WalkingPlan finite (a corrupt message can decode into NaN / inf)."""
-    for obj in (plan, *plan.phases):
-        for v in vars(obj).values():
-            if isinstance(v, float) and not np.isfinite(v):
-                return False
-            if isinstance(v, np.ndarray) and v.dtype.kind == "f" and not np.isfinite(v).all():
-                return False
-    return True
-
-
 def balance_target(args) -> BalanceTarget:
     foot = {"none": -1, "left": 0, "right": 1}[args.one_foot]
     return BalanceTarget(sway_lateral_m=args.sway_lateral_m, sway_vertical_m=args.sway_vertical_m,
@@ -184,7 +173,7 @@ class ControllerNode:
     def __init__(self, lc, controller: Controller, state_source: str, mode: str, target: BalanceTarget,
                  state_channel: str | None = None, lockstep_plan: bool = False, plan_wait_s: float = 2.0,
                  newest_only: bool = False, watchdog=None, sensors_rx=None):
-        from atlas_lcm import footstep_plan_t, ground_truth_t, robot_state_t, walking_plan_t
+        from atlas_lcm import footstep_plan_t, ground_truth_t, robot_state_t
 
         self.lc = lc
         self.ctrl = controller
@@ -201,7 +190,7 @@ class ControllerNode:
         self.plan = None
         self.ticks = 0
         self.rejects = lcm_util.RejectCounter("controller")
-        self._gt, self._rs, self._wp = ground_truth_t, robot_state_t, walking_plan_t
+        self._gt, self._rs = ground_truth_t, robot_state_t
         self.state_source = state_source
         default = lcm_util.GROUND_TRUTH if state_source == "ground_truth" else lcm_util.STATE
         self.state_channel = state_channel or default
@@ -345,15 +334,15 @@ class ControllerNode:
             log.warning("planner dead (%s): going on with the current plan", self.stand.last_reason)
 
     def on_plan(self, channel, data):
-        from services.common.walking_plan import WalkingPlan
+        from services.common.walking_plan import decode_plan
 
         self.stand.heard()
         try:
-            plan = WalkingPlan.from_lcm(self._wp.decode(data))
+            plan, finite = decode_plan(data)
         except Exception as e:  # noqa: BLE001 - a bad plan must not stop the 1 kHz loop
             self.rejects.reject("bad_plan", str(e))
             return
-        if not plan_is_finite(plan):
+        if not finite:
             self.rejects.reject("nonfinite_plan", f"plan {plan.replan_index}")
             return
         if plan.status != PLAN_OK:

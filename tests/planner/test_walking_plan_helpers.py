@@ -7,6 +7,8 @@ import pytest
 
 from services.common.walking_plan import (
     WalkingPlan,
+    decode_plan,
+    plan_is_finite,
     point_mass_acceleration,
     quat_from_rpy,
     quat_to_matrix,
@@ -26,6 +28,66 @@ def plan():
     p = Planner().plan(fplan, 0, state).plan
     assert p.status == 0
     return p
+
+
+def _same(a, b, where=""):
+    import dataclasses
+
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if f.name == "phases":
+            assert len(x) == len(y)
+            for i, (p, r) in enumerate(zip(x, y, strict=True)):
+                _same(p, r, f"phase {i} ")
+            continue
+        assert type(x) is type(y), f"{where}{f.name}: {type(x)} vs {type(y)}"
+        if isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype and x.shape == y.shape, f"{where}{f.name}"
+        assert np.array_equal(x, y), f"{where}{f.name}"
+
+
+def test_fast_decode_equals_the_generated_decode(plan):
+    """decode_plan (struct + numpy views) gives what WalkingPlan.from_lcm(walking_plan_t.decode()) gives:
+    the same fields, types, dtypes, shapes and values, and the finite flag of plan_is_finite."""
+    import copy
+
+    from atlas_lcm import walking_plan_t
+
+    plan = copy.deepcopy(plan)
+    plan.status_reason = "footstep 3: unicode \u00b0 kept"
+    plan.adjusted_step_index, plan.p_world_sole_adjusted = 1, np.array([1.0, -0.1, 0.02])
+    data = plan.encode()
+    ref = WalkingPlan.from_lcm(walking_plan_t.decode(data))
+    fast, finite = decode_plan(data)
+    _same(ref, fast)
+    assert finite and plan_is_finite(ref)
+    assert fast._Xl == ref._Xl and fast._Kl == ref._Kl and fast._ul == ref._ul
+    empty = WalkingPlan(status=1, status_reason="refused")
+    _same(WalkingPlan.from_lcm(walking_plan_t.decode(empty.encode())), decode_plan(empty.encode())[0])
+
+
+@pytest.mark.parametrize("where", ["knot", "phase", "sole"])
+def test_fast_decode_flags_a_non_finite_number(plan, where):
+    import copy
+
+    bad = copy.deepcopy(plan)
+    if where == "knot":
+        bad.com_gain[3, 1, 2] = np.nan
+    elif where == "phase":
+        bad.phases[2].swing_coeffs[1, 4] = np.inf
+    else:
+        bad.p_world_sole_nominal = np.array([0.0, np.nan, 0.0])
+    bad._prepare()
+    got, finite = decode_plan(bad.encode())
+    assert not finite and not plan_is_finite(got)
+
+
+def test_fast_decode_refuses_bytes_that_are_not_a_plan(plan):
+    data = plan.encode()
+    for junk, reason in ((data[:-5], "truncated|bytes"), (data + b"\0", "bytes"),
+                         (b"\1" * 8 + data[8:], "fingerprint"), (b"", "truncated")):
+        with pytest.raises(ValueError, match=reason):
+            decode_plan(junk)
 
 
 def test_lcm_round_trip_is_exact(plan):
