@@ -155,3 +155,24 @@ def test_scenario_configs_reach_the_services(name):
         assert (p.swing_clearance_m, p.swing_apex_fraction, p.swing_descent_fraction) == (0.07, 0.35, 0.6)
     if name == "sway":
         assert "--sway-hz" in built["controller"] and "0.5" in built["controller"]
+
+
+@pytest.mark.parametrize("argv,expected", [
+    (["flat"], 0.0),  # lockstep: commands applied at the tick they answer
+    (["flat", "--realtime"], 2.0),  # the sim's one-tick pacing + the chain's median latency
+    (["flat", "--realtime", "--realtime-delay-ticks", "2"], 3.0),
+    (["flat", "--realtime", "--realtime-delay-ticks", "2", "--controller-set", "predict_ticks=1"], 1.0),
+])
+def test_the_controller_predicts_as_far_as_the_sim_delays(argv, expected):
+    """The controller's delay compensation (ControllerConfig.predict_ticks) as the controller
+    process resolves it from the scenario's command line."""
+    from services.controller.config import resolve_predict_ticks
+    from services.controller.node import build_parser, config_from_args
+    from services.scenario import scenarios as sc
+    from services.scenario.cli import common_parser
+
+    args = common_parser("x").parse_args(argv)
+    ctrl_argv = next(p.argv for p in sc.SCENARIOS["flat"](args).services if p.name == "controller")
+    ap = build_parser()
+    cargs = ap.parse_args(ctrl_argv[1:])
+    assert resolve_predict_ticks(config_from_args(ap, cargs), cargs.realtime).predict_ticks == expected

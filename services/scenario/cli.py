@@ -56,6 +56,9 @@ def common_parser(prog: str) -> argparse.ArgumentParser:
     ap.add_argument("--busy-poll-us", type=float, default=None,
                     help="real time: the controller polls for its next state this long after each wake-up "
                          "before blocking (controller --busy-poll-us)")
+    ap.add_argument("--realtime-delay-ticks", type=int, default=None, metavar="N",
+                    help="real time: the sim applies the answer to tick k at step k + N (its default 1); the "
+                         "controller then predicts N + 1 ticks ahead unless --controller-set predict_ticks=")
     ap.add_argument("--solver-iterations", type=int, default=None,
                     help="the simulator's PyBullet solver iterations (its default: 50)")
     ap.add_argument("--solver-residual", type=float, default=None,
@@ -136,6 +139,9 @@ def run_one(name: str, args) -> dict:
             Push.parse(p)
         except ValueError as e:
             raise ScenarioError(str(e)) from None
+    delay = getattr(args, "realtime_delay_ticks", None)
+    if delay is not None and (delay < 0 or not args.realtime):
+        raise ScenarioError(f"--realtime-delay-ticks {delay}: needs --realtime and N >= 0")
     from services.scenario import faults as faults_mod
 
     for f in args.fault:  # the syntax before the scenario is built (that can take a second)
@@ -173,6 +179,8 @@ def run_one(name: str, args) -> dict:
         sim_argv += ["--model-error", str(args.model_error)]
     if args.realtime:
         sim_argv.append("--realtime")
+        if args.realtime_delay_ticks is not None:
+            sim_argv += ["--realtime-delay-ticks", str(args.realtime_delay_ticks)]
     if args.gui:
         sim_argv.append("--gui")
     if args.render_every:

@@ -97,6 +97,9 @@ def _controller(args, source: str, options: dict, config: dict | None = None) ->
     """The controller with the scenario's options and config; the command line's --controller-set
     and --solver on top (they win)."""
     config = _checked_config(args, "controller", config or {})
+    delay = getattr(args, "realtime_delay_ticks", None)
+    if args.realtime and delay is not None and "predict_ticks" not in config:
+        config = deep_update(config, {"predict_ticks": float(delay + 1)})  # the pacer's delay + the chain's
     if args.solver:
         config = deep_update(config, {"solver": {"name": args.solver}})
     busy = getattr(args, "busy_poll_us", None) if args.realtime else None

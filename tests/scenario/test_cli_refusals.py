@@ -19,6 +19,9 @@ from services.scenario import cli
     (["flat", "--controller-set", "contact.mu=fast"], "contact.mu: expected a number, got 'fast'"),
     (["long_steps", "--estimator-set", "base.nope=1"], "base.nope: unknown field of BaseKFConfig"),
     (["stand", "--controller-set", "solver.name=cplex"], "solver.name = 'cplex': expected one of daqp"),
+    (["flat", "--realtime-delay-ticks", "2"], "--realtime-delay-ticks 2: needs --realtime"),
+    (["flat", "--realtime", "--realtime-delay-ticks", "-1"], "N >= 0"),
+    (["flat", "--controller-set", "predict_ticks=-2"], "predict_ticks = -2.0: expected null or a number"),
 ])
 def test_refused_up_front_with_the_reason(argv, reason, capsys, monkeypatch):
     monkeypatch.delenv("ATLAS_LCM_LAN", raising=False)
