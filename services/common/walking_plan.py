@@ -379,7 +379,8 @@ class WalkingPlan:
         return m
 
     def encode(self) -> bytes:
-        return self.to_lcm().encode()
+        """walking_plan_t bytes: those of to_lcm().encode(), packed with struct and numpy (encode_plan)."""
+        return encode_plan(self)
 
     @classmethod
     def from_lcm(cls, m) -> WalkingPlan:
@@ -688,6 +689,39 @@ _PHASE_ARRAYS = ("p_world_foot", "quat_world_foot", "p_world_foot_end", "quat_wo
 _fingerprint = None
 
 
+def _packed_fingerprint() -> bytes:
+    global _fingerprint
+    if _fingerprint is None:
+        from atlas_lcm import walking_plan_t
+
+        _fingerprint = walking_plan_t._get_packed_fingerprint()
+    return _fingerprint
+
+
+def encode_plan(plan: WalkingPlan) -> bytes:
+    """walking_plan_t bytes of `plan`, equal to plan.to_lcm().encode() (the lcm-gen reference, ~1.4 ms for
+    a 5-step plan), with the knots and phases packed as numpy arrays."""
+    n = plan.num_knots
+    reason = str(plan.status_reason).encode("utf-8")
+    head = _PLAN_HEAD.pack(_packed_fingerprint(), int(plan.utime), int(plan.plan_id), int(plan.replan_index),
+                           int(plan.status))
+    mid = _PLAN_MID.pack(float(plan.solve_ms), int(plan.iterations), float(plan.cost), int(plan.t0_utime),
+                         float(plan.dt), float(plan.mass_kg), n)
+    knots = np.concatenate([plan.com_state.reshape(-1), plan.com_control.reshape(-1),
+                            plan.com_gain.reshape(-1)]).astype(">f8")
+    ph = np.zeros(len(plan.phases), _PHASE_DTYPE)
+    for i, p in enumerate(plan.phases):
+        ph[i] = (p.t_start_s, p.t_end_s, p.support, p.swing_foot, p.step_index, p.p_world_foot,
+                 p.quat_world_foot, p.p_world_foot_end, p.quat_world_foot_end, p.swing_coeffs,
+                 p.quat_world_torso_start, p.quat_world_torso_end, p.cop_foot, bool(p.heel_strike),
+                 bool(p.toe_off))
+    tail = _PLAN_TAIL.pack(int(plan.num_steps_remaining), int(plan.adjusted_step_index),
+                           *(float(v) for v in plan.p_world_sole_nominal[:3]),
+                           *(float(v) for v in plan.p_world_sole_adjusted[:3]))
+    return b"".join((head, struct.pack(">I", len(reason) + 1), reason, b"\0", mid, knots.tobytes(),
+                     struct.pack(">i", len(plan.phases)), ph.tobytes(), tail))
+
+
 def plan_is_finite(plan: WalkingPlan) -> bool:
     """Every number of a WalkingPlan finite (the plain check decode_plan's flag is tested against)."""
     for obj in (plan, *plan.phases):
@@ -702,15 +736,10 @@ def plan_is_finite(plan: WalkingPlan) -> bool:
 def decode_plan(data: bytes) -> tuple[WalkingPlan, bool]:
     """(WalkingPlan, every number finite) from walking_plan_t bytes. ValueError if the bytes are not
     a walking_plan_t (fingerprint, truncated or trailing bytes, negative counts)."""
-    global _fingerprint
-    if _fingerprint is None:
-        from atlas_lcm import walking_plan_t
-
-        _fingerprint = walking_plan_t._get_packed_fingerprint()
     mv = memoryview(data)
     try:
         fp, utime, plan_id, replan_index, status = _PLAN_HEAD.unpack_from(mv, 0)
-        if fp != _fingerprint:
+        if fp != _packed_fingerprint():
             raise ValueError("not a walking_plan_t (fingerprint)")
         off = _PLAN_HEAD.size
         (n_reason,) = struct.unpack_from(">I", mv, off)

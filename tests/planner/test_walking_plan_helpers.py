@@ -8,6 +8,7 @@ import pytest
 from services.common.walking_plan import (
     WalkingPlan,
     decode_plan,
+    encode_plan,
     plan_is_finite,
     point_mass_acceleration,
     quat_from_rpy,
@@ -64,6 +65,19 @@ def test_fast_decode_equals_the_generated_decode(plan):
     assert fast._Xl == ref._Xl and fast._Kl == ref._Kl and fast._ul == ref._ul
     empty = WalkingPlan(status=1, status_reason="refused")
     _same(WalkingPlan.from_lcm(walking_plan_t.decode(empty.encode())), decode_plan(empty.encode())[0])
+
+
+def test_fast_encode_gives_the_generated_bytes(plan):
+    """encode_plan (WalkingPlan.encode) packs exactly the bytes of the lcm-gen class's encode."""
+    import copy
+
+    p = copy.deepcopy(plan)
+    p.status_reason = "refused: footstep 2 \u00b0"
+    p.adjusted_step_index, p.p_world_sole_adjusted = 2, np.array([0.9, 0.1, -0.01])
+    p.phases[1].heel_strike = True
+    assert encode_plan(p) == p.to_lcm().encode() == p.encode()
+    empty = WalkingPlan(status=2, status_reason="")
+    assert encode_plan(empty) == empty.to_lcm().encode()
 
 
 @pytest.mark.parametrize("where", ["knot", "phase", "sole"])
