@@ -35,12 +35,9 @@ class ProcSpec:
 # three at a raised CFS priority (nice -10) so the planner, the monitor and the logger take the rest.
 # Not SCHED_FIFO: a real-time process that cannot keep up never sleeps, and then starves the
 # kernel's softirq thread that delivers the loopback packets (measured: the sim received no command
-# at all). The logger and the monitor run as SCHED_BATCH: a batch task that wakes (a logged message)
-# does not preempt the running one, it waits for the scheduler tick, so the chain is not interrupted
-# at every message it publishes. The planner runs at the chain's priority: its replan (~5 ms of CPU
-# at each touchdown) otherwise got a quarter of a core and reached the controller 25-80 ms after
-# the touchdown; at nice -10 the replans' p99 is 9-26 ms against 24-45 ms at nice -5 (SCHED_BATCH),
-# with the chain's deadline misses unchanged (docs/experiments.md, 2026-12-21).
+# at all). The processes off the 1 kHz chain run as SCHED_BATCH: a batch task that wakes (a logged
+# message, a plan request) does not preempt the running one, it waits for the scheduler tick, so
+# the chain is not interrupted at every message it publishes.
 # Keys: name -> (cpu or None, SCHED_FIFO priority or 0, nice, SCHED_BATCH).
 SCHED_PLAN = {
     "sim": (0, 0, -10, False),
@@ -48,7 +45,7 @@ SCHED_PLAN = {
     "stand_pd": (1, 0, -10, False),
     "estimator": (0, 0, -10, False),
     "logger": (None, 0, -5, True),
-    "planner": (None, 0, -10, False),
+    "planner": (None, 0, -5, True),
     "monitor": (None, 0, 5, True),
     "viewer": (None, 0, 10, True),  # a browser view: last in line for the CPUs
 }
