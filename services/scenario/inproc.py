@@ -201,10 +201,6 @@ def run_walk(walk: InprocWalk, record=None, progress: bool = False) -> WalkResul
         if plan_lag == 0:
             ctrl_plan = session.last_good
         else:
-            newest = session.last_good
-            sent = plans_in_flight[-1][1] if plans_in_flight else ctrl_plan
-            if newest is not None and newest is not sent:
-                plans_in_flight.append((k + plan_lag, newest))
             while plans_in_flight and plans_in_flight[0][0] <= k:
                 ctrl_plan = plans_in_flight.pop(0)[1]
         cmd, status = ctrl.step(st, ctrl_plan)
@@ -221,6 +217,11 @@ def run_walk(walk: InprocWalk, record=None, progress: bool = False) -> WalkResul
             if not isinstance(req, str) and session.accept(session.solve(req)):
                 res.plans += 1
                 res.tube_replans += 1
+        if plan_lag:  # a plan accepted in this tick reaches the controller plan_lag ticks later
+            newest = session.last_good
+            sent = plans_in_flight[-1][1] if plans_in_flight else ctrl_plan
+            if newest is not None and newest is not sent:
+                plans_in_flight.append((k + plan_lag, newest))
         jc = JointCommand(cmd.tau, cmd.kp, cmd.kd, cmd.q_d, cmd.v_d, sensor_tick=gt.tick)
         if lat_ticks is None:
             delayed.append(jc)
