@@ -15,6 +15,7 @@ import pinocchio as pin
 
 from services.common.constants import GRAVITY_MPS2
 from services.common.status import MODE_BALANCE
+from services.common.support import convex_hull
 from services.controller.tasks import linear_pd
 
 
@@ -133,19 +134,7 @@ def support_polygon(p_feet: np.ndarray, R_feet: np.ndarray, sole_length: float,
     """(k, 2) counter-clockwise convex hull of the two soles' corners, projected on the ground."""
     half_l, half_w = 0.5 * sole_length, 0.5 * sole_width
     corners = [np.array([sx * half_l, sy * half_w, 0.0]) for sx in (-1, 1) for sy in (-1, 1)]
-    pts = sorted({(float(c[0]), float(c[1])) for f in range(2)
-                  for c in (p_feet[f] + R_feet[f] @ k for k in corners)})
-
-    def half(points):  # Andrew's monotone chain
-        out: list = []
-        for q in points:
-            while len(out) >= 2 and ((out[-1][0] - out[-2][0]) * (q[1] - out[-2][1])
-                                     - (out[-1][1] - out[-2][1]) * (q[0] - out[-2][0])) <= 0.0:
-                out.pop()
-            out.append(q)
-        return out[:-1]
-
-    return np.array(half(pts) + half(pts[::-1]))
+    return convex_hull([p_feet[f] + R_feet[f] @ k for f in range(2) for k in corners])
 
 
 def polygon_margin(poly: np.ndarray, pt) -> float:

@@ -68,6 +68,11 @@ class CostWeights:
     q_vz: float = 100.0  # COM vertical velocity error [s^2/m^2]
     r_cop: float = 1.0e4  # CoP error (px, py): ankle torque per unit Fz [1/m^2]
     r_fz: float = 1.0e-3  # vertical force error [1/N^2]
+    # One-sided cost of a CoP outside the support polygon of its knot (ddp.CopBounds, II-E), w/2 times
+    # the squared distance outside [1/m^2]; 0 (the default) leaves the bounds out. At 1e6 (100 r_cop)
+    # a CoP pulled 10 cm off its reference by the COM's state goes at most ~2 mm outside the feet; it
+    # did not change the stairs' outcome under real-time delays (docs/experiments.md, 2026-12-24).
+    w_cop_bound: float = 0.0
 
     def Q(self) -> np.ndarray:
         return np.diag([self.q_xy, self.q_xy, self.q_z, self.q_vxy, self.q_vxy, self.q_vz])
@@ -246,6 +251,7 @@ class PlannerConfig:
     # between consecutive footsteps along the heading.
     foot_pitch_source: str = "terrain"
     foot_length_m: float = field(default_factory=lambda: _foot_sole()[0])
+    cop_bound_margin_m: float = 0.0  # the DDP's CoP bounds lie this far inside the support polygon [m]
     foot_width_m: float = field(default_factory=lambda: _foot_sole()[1])
     weights: CostWeights = field(default_factory=CostWeights)
     solver: SolverSettings = field(default_factory=SolverSettings)

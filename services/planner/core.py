@@ -32,6 +32,7 @@ import numpy as np
 
 from services.common.constants import GRAVITY_MPS2
 from services.common.status import PLAN_INVALID_FOOTSTEPS, PLAN_OK, PLAN_SOLVER_FAILURE, SUPPORT_DOUBLE
+from services.common.support import convex_hull, halfplanes, sole_corners_world
 from services.common.walking_plan import (
     WalkingPhase,
     WalkingPlan,
@@ -51,6 +52,7 @@ from services.common.walking_plan import (
 from services.planner.config import PlannerConfig
 from services.planner.ddp import (
     DDP,
+    CopBounds,
     FootholdParameter,
     Policy,
     Problem,
@@ -60,6 +62,14 @@ from services.planner.ddp import (
 )
 
 HeightFn = Callable[[float, float], float]
+
+
+def _knot_slices(phases: list[WalkingPhase], t: np.ndarray) -> list[int]:
+    """Knot index bounds of the phases at the knot times t: the knots of phase i are
+    bounds[i]:bounds[i + 1] (t_start <= t < t_end; the last phase also holds the knots after it)."""
+    starts = np.array([p.t_start_s for p in phases])
+    idx = np.clip(np.searchsorted(starts, t + 1e-9, side="right") - 1, 0, len(phases) - 1)
+    return np.searchsorted(idx, np.arange(len(phases) + 1)).tolist()
 
 
 class FootstepError(ValueError):
@@ -549,11 +559,7 @@ class Planner:
         dt = cfg.dt_s
         m = cfg.mass_kg
         t = np.arange(N + 1) * dt
-        # phase of each knot: t_start <= t < t_end (the last phase also holds the knots after it)
-        starts = np.array([p.t_start_s for p in phases])
-        idx = np.clip(np.searchsorted(starts, t + 1e-9, side="right") - 1, 0, len(phases) - 1)
-        # phases are in time order, so the knots of phase i are the slice bounds[i]:bounds[i + 1]
-        bounds = np.searchsorted(idx, np.arange(len(phases) + 1)).tolist()
+        bounds = _knot_slices(phases, t)
         pts = np.empty((N + 1, 3))
         pz = np.empty(N + 1)
         cues = cfg.heel_toe_cop_reference and any(p.heel_strike or p.toe_off for p in phases)
@@ -604,6 +610,44 @@ class Planner:
         uref[:, :2] = pts[:N, :2]
         uref[:, 2] = m * (GRAVITY_MPS2 + hdd[:N])  # the Fz of the height reference (m g if constant)
         return Xref, uref, pz, pts
+
+    def cop_bounds(self, phases: list[WalkingPhase], N: int) -> CopBounds | None:
+        """The DDP's CoP bounds (ddp.CopBounds) on the knots 0..N-1: per phase, the convex hull of the
+        soles in contact (both in double support, the stance sole in single support), at their
+        poses at the phase's end, cop_bound_margin_m inside. None when weights.w_cop_bound is 0."""
+        cfg = self.config
+        w = float(cfg.weights.w_cop_bound)
+        if w <= 0.0:
+            return None
+        M = 8  # the hull of two rectangles has at most 8 edges
+        A = np.zeros((N, M, 2))
+        b = np.ones((N, M))
+        sl = _knot_slices(phases, np.arange(N) * cfg.dt_s)
+        for i, ph in enumerate(phases):
+            if sl[i] == sl[i + 1]:
+                continue
+            corners = [sole_corners_world(ph.p_world_foot_end[f], quat_to_matrix(ph.quat_world_foot_end[f]),
+                                          cfg.foot_length_m, cfg.foot_width_m)
+                       for f in (0, 1) if ph.in_contact(f)]
+            Ah, bh = halfplanes(convex_hull(np.vstack(corners)), cfg.cop_bound_margin_m)
+            A[sl[i]:sl[i + 1], :len(bh)] = Ah
+            b[sl[i]:sl[i + 1], :len(bh)] = bh
+        return CopBounds(A, b, w)
+
+    @staticmethod
+    def _set_param(prob: Problem, prm: FootholdParameter | None, bounds: CopBounds | None) -> None:
+        """Put the footstep parameter on the problem (None: take it off) with the CoP bounds: with a
+        parameter only on the knots whose support e does not move (G_t = 0), so that the bounds' cost
+        stays independent of e."""
+        prob.param = prm
+        if prm is None or bounds is None:
+            prob.cop_bounds = bounds
+            return
+        moved = np.any(prm.G[:-1] != 0.0, axis=(1, 2))
+        A, b = bounds.A.copy(), bounds.b.copy()
+        A[moved] = 0.0
+        b[moved] = 1.0
+        prob.cop_bounds = CopBounds(A, b, bounds.w)
 
     # ---------------------------------------------------------------- warm start
     def warm_policy(self, prev: WalkingPlan | None, next_step: int, N: int) -> Policy | None:
@@ -728,7 +772,9 @@ class Planner:
         X0 = np.asarray(state.X, dtype=float)
         if not np.all(np.isfinite(X0)) or float(X0[2] - pz[0]) < 0.3:
             return None
-        prob = Problem(X0, Xref, uref, pz, cfg.dt_s, cfg.mass_kg, cfg.weights.Q(), cfg.weights.R())
+        bounds = self.cop_bounds(phases, N)
+        prob = Problem(X0, Xref, uref, pz, cfg.dt_s, cfg.mass_kg, cfg.weights.Q(), cfg.weights.R(),
+                       cop_bounds=bounds)
         k = int(round(t_now / previous.dt))
         M = min(previous.num_knots - 1 - k, N)
         warm = None
@@ -747,8 +793,8 @@ class Planner:
                 G[:, :, j] = self.references(schedule(moved), N, False)[3][:, :2] - pts0
             lo, hi = cfg.step_adjust.box(st_ns.foot)
             prm = FootholdParameter(G, lo - e_prev, hi - e_prev, np.full(2, cfg.step_adjust.w_step))
-            prm.c = self._nominal_gradient(prob, prm, X_expected, warm)
-            prob.param = prm
+            prm.c = self._nominal_gradient(prob, prm, X_expected, warm, bounds)
+            self._set_param(prob, prm, bounds)
         sol = self.ddp.solve(prob, warm)
         if not math.isfinite(sol.cost):
             return None
@@ -756,7 +802,7 @@ class Planner:
         if adjust:
             adjusted = self._adjusted_plan(base, ns, state, sol.e)
             if adjusted is None and np.any(sol.e):
-                prob.param = None
+                self._set_param(prob, None, bounds)
                 sol = self.ddp.solve(prob, warm)
             elif adjusted is not None:
                 phases = schedule(adjusted)
@@ -823,16 +869,17 @@ class Planner:
         return X - (1.0 - band / n) * d
 
     def _nominal_gradient(self, prob: Problem, prm: FootholdParameter, X_expected: np.ndarray,
-                          warm: Policy | None) -> np.ndarray:
+                          warm: Policy | None, bounds: CopBounds | None = None) -> np.ndarray:
         """c of FootholdParameter: the gradient in e, at the nominal foothold (e = 0), of the optimal
         cost from the expected COM state (the trajectory optimised with the nominal footholds from
         there, then one backward pass of the augmented state). With it the nominal foothold is the
         optimum when the COM is where the walk expected it."""
         expected = dataclasses.replace(prob, X0=np.asarray(X_expected, dtype=float), param=None)
+        self._set_param(expected, None, bounds)
         sol = self.ddp.solve(expected, warm)
         if not math.isfinite(sol.cost):
             return np.zeros(2)
-        expected.param = dataclasses.replace(prm, c=np.zeros(2))
+        self._set_param(expected, dataclasses.replace(prm, c=np.zeros(2)), bounds)
         backward = backward_param_compiled if self.ddp.compiled else backward_param
         bw = backward(expected, sol.X, sol.u, np.zeros(2), sol.P, 0.0, self.config.solver.second_order)
         return np.zeros(2) if bw is None else np.asarray(bw[4], dtype=float)
@@ -963,7 +1010,9 @@ class Planner:
         if above < 0.3:
             return PlanResult(self.refuse(fplan, state.utime, f"COM only {above:.3f} m above the support",
                                           replan_index=replan_index))
-        prob = Problem(X0, Xref, uref, pz, cfg.dt_s, cfg.mass_kg, cfg.weights.Q(), cfg.weights.R())
+        bounds = self.cop_bounds(phases, N)
+        prob = Problem(X0, Xref, uref, pz, cfg.dt_s, cfg.mass_kg, cfg.weights.Q(), cfg.weights.R(),
+                       cop_bounds=bounds)
         adjust = n_window > 0 and cfg.step_adjust.enabled and self._adjustable(fplan, next_step, state)
         t_ref = time.perf_counter()
         warm = self.warm_policy(previous, next_step, N) if not from_standing else None
@@ -971,15 +1020,16 @@ class Planner:
         adjust = adjust and X_expected is not None
         if adjust:
             prm = self.foothold_parameter(fplan, next_step, state, from_standing, phases, N)
-            prm.c = self._nominal_gradient(prob, prm, X_expected, warm)
-            prob.param = prm
+            self._set_param(prob, None, bounds)
+            prm.c = self._nominal_gradient(prob, prm, X_expected, warm, bounds)
+            self._set_param(prob, prm, bounds)
         sol = self.ddp.solve(prob, warm)
         t_ddp = time.perf_counter()
         adjusted = None
         if adjust and math.isfinite(sol.cost):
             adjusted = self._adjusted_plan(fplan, next_step, state, sol.e)
             if adjusted is None and np.any(sol.e):  # moved beyond the footstep checks: keep the nominal
-                prob.param = None
+                self._set_param(prob, None, bounds)
                 sol = self.ddp.solve(prob, warm)
             elif adjusted is not None:
                 phases = self.build_phases(adjusted, next_step, state, from_standing)[0]

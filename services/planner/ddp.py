@@ -50,6 +50,8 @@ class Problem:
     Q: np.ndarray
     R: np.ndarray
     param: FootholdParameter | None = None  # the next footstep as a DDP parameter (Section VI)
+    cop_bounds: CopBounds | None = None  # the support polygons the CoP u_t[:2] is held inside
+
 
     @property
     def N(self) -> int:
@@ -81,6 +83,46 @@ class FootholdParameter:
     hi: np.ndarray  # (2,)
     w: np.ndarray  # (2,) diagonal of W
     c: np.ndarray = field(default_factory=lambda: np.zeros(2))  # (2,) linear term
+
+
+@dataclass
+class CopBounds:
+    """The support polygon of each knot (II-E: the CoP stays inside the feet in contact) as rows
+    A_t p <= b_t, and the one-sided quadratic cost of leaving it, added to L(X_t, u_t):
+        L_b(u_t) = w/2 sum_j max(0, a_tj' p_t - b_tj)^2,   p_t = (u_t[0], u_t[1]) the CoP,
+    each a_tj a unit outward edge normal, so a_tj' p - b_tj is the distance [m] outside edge j. The
+    CoP reference u* is inside by construction; the bound matters where the COM state pulls the
+    optimal CoP away from it (e.g. a COM behind its plan at a touchdown). Rows with a = 0, b = 1
+    pad polygons with fewer than M edges (never active)."""
+
+    A: np.ndarray  # (N, M, 2) [1]
+    b: np.ndarray  # (N, M) [m]
+    w: float  # [1/m^2], per knot like Q and R
+
+
+def cop_bound_terms(u: np.ndarray, bounds: CopBounds | None) -> tuple[float, np.ndarray, np.ndarray]:
+    """(J_b, g, H) of CopBounds at the controls u (N, 3): J_b = sum_t L_b(u_t), g (N, 2) = dL_b/dp_t =
+    w sum_j max(0, r_tj) a_tj, H (N, 2, 2) = d2L_b/dp_t2 = w sum_{j: r_tj > 0} a_tj a_tj' (exact
+    away from the kinks r_tj = 0; r_tj = a_tj' p_t - b_tj). The plain reference of
+    `kernels.cop_bound_terms`."""
+    N = u.shape[0]
+    if bounds is None:
+        return 0.0, np.zeros((N, 2)), np.zeros((N, 2, 2))
+    r = np.einsum("tmk,tk->tm", bounds.A, u[:, :2]) - bounds.b
+    v = np.maximum(r, 0.0)
+    w = float(bounds.w)
+    g = w * np.einsum("tm,tmk->tk", v, bounds.A)
+    H = w * np.einsum("tm,tmk,tml->tkl", (r > 0.0).astype(float), bounds.A, bounds.A)
+    return 0.5 * w * float(np.sum(v * v)), g, H
+
+
+def _cop_bound_kernel_terms(prob: Problem, u: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """`cop_bound_terms` through its compiled kernel (zeros without bounds)."""
+    N = u.shape[0]
+    if prob.cop_bounds is None:
+        return 0.0, np.zeros((N, 2)), np.zeros((N, 2, 2))
+    cb = prob.cop_bounds
+    return kernels.cop_bound_terms(_f64(u), _f64(cb.A), _f64(cb.b), float(cb.w))
 
 
 @dataclass
@@ -184,13 +226,15 @@ def rollout(prob: Problem, policy: Policy, du: np.ndarray | None = None, alpha: 
 
 
 def total_cost(prob: Problem, X: np.ndarray, u: np.ndarray, P: np.ndarray) -> float:
-    """J = sum_t L(X_t, u_t) + 1/2 (X_N - X*_N)' P (X_N - X*_N) (II-A, II-B)."""
+    """J = sum_t L(X_t, u_t) + 1/2 (X_N - X*_N)' P (X_N - X*_N) (II-A, II-B), L with the CoP bounds'
+    L_b (CopBounds) when the problem has them."""
     dX = X[:-1] - prob.Xref[:-1]
     du = u - prob.uref
     qd = np.diag(prob.Q)
     rd = np.diag(prob.R)
     eN = X[-1] - prob.Xref[-1]
-    return float(0.5 * (np.sum(dX * dX * qd) + np.sum(du * du * rd)) + 0.5 * eN @ P @ eN)
+    return float(0.5 * (np.sum(dX * dX * qd) + np.sum(du * du * rd)) + 0.5 * eN @ P @ eN
+                 + cop_bound_terms(u, prob.cop_bounds)[0])
 
 
 def _f64(a) -> np.ndarray:
@@ -253,6 +297,9 @@ class DDP:
         C[:, np.arange(9), cols] = W
         C[:, :6, 6] = (X[:-1] - prob.Xref[:-1]) * W[:6]
         C[:, 6:, 6] = (u - prob.uref) * W[6:]
+        _, gb, Hb = cop_bound_terms(u, prob.cop_bounds)  # L_b's gradient and Hessian in (px, py)
+        C[:, 6:8, 6] += gb
+        C[:, 6:8, 7:9] += Hb
         second = self.settings.second_order
         if second:  # V_X f_XX, V_X f_uX, V_X f_uu from the Hessians of ax and ay
             Hx9, Hy9 = dyn.accel_hessians(X[:-1], u, prob.pz[:-1], m)
@@ -340,10 +387,13 @@ class DDP:
             return (X, u) if ok else None
 
         def cost(X, u):
-            return float(kernels.total_cost(X, u, Xref, uref, qd, rd, Pc))
+            J = float(kernels.total_cost(X, u, Xref, uref, qd, rd, Pc))
+            return J + _cop_bound_kernel_terms(prob, u)[0] if prob.cop_bounds is not None else J
 
         def back(X, u, mu):
-            ok, K, du, dV1 = kernels.backward(X, u, Xref, uref, pz, qd, rd, Pc, float(mu), dt, m, second)
+            _, gb, Hb = _cop_bound_kernel_terms(prob, u)
+            ok, K, du, dV1 = kernels.backward(X, u, Xref, uref, pz, qd, rd, Pc, float(mu), dt, m, second,
+                                              gb, Hb)
             return (K, du, dV1, dV1) if ok else None
 
         return roll, cost, back
@@ -442,7 +492,8 @@ def shifted_references(prob: Problem, e: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def total_cost_param(prob: Problem, X: np.ndarray, u: np.ndarray, e: np.ndarray, P: np.ndarray) -> float:
-    """J(e) of FootholdParameter: the cost of II-A, II-B on the shifted references plus 1/2 e' W e."""
+    """J(e) of FootholdParameter: the cost of II-A, II-B on the shifted references plus 1/2 e' W e - c' e
+    (and the CoP bounds' cost, which the planner keeps only on knots that e does not move)."""
     Xr, ur = shifted_references(prob, e)
     dX = X[:-1] - Xr[:-1]
     du = u - ur
@@ -451,7 +502,8 @@ def total_cost_param(prob: Problem, X: np.ndarray, u: np.ndarray, e: np.ndarray,
     eN = X[-1] - Xr[-1]
     e = np.asarray(e, dtype=float)
     return float(0.5 * (np.sum(dX * dX * qd) + np.sum(du * du * rd)) + 0.5 * eN @ P @ eN
-                 + 0.5 * float(e @ (prob.param.w * e)) - float(prob.param.c @ e))
+                 + 0.5 * float(e @ (prob.param.w * e)) - float(prob.param.c @ e)
+                 + cop_bound_terms(u, prob.cop_bounds)[0])
 
 
 def rollout_param(prob: Problem, X: np.ndarray, u: np.ndarray, K: np.ndarray, K_e: np.ndarray, e: np.ndarray,
@@ -475,7 +527,8 @@ def backward_param(prob: Problem, X: np.ndarray, u: np.ndarray, e: np.ndarray, P
         L_X = Q eX, L_u = R eu, L_e = -G_X' Q eX - G_u' R eu, L_Xe = -Q G_X, L_ue = -R G_u,
         L_ee = G_X' Q G_X + G_u' R G_u   (eX = X - X*(e), eu = u - u*(e); G_X, G_u: G_t in the x, y rows),
     terminal V_N(X, e) = 1/2 (X - X*_N(e))' P (...), and the Q-function recursion of II-C over z.
-    At t = 0, where e is chosen, the prior 1/2 e' W e - c' e is added to V. Returns (K (N, 3, 6),
+    At t = 0, where e is chosen, the prior 1/2 e' W e - c' e is added to V. The CoP bounds' L_b
+    (CopBounds, independent of e) add to Q_u and Q_uu. Returns (K (N, 3, 6),
     K_e (N, 3, 2), du (N, 3), dV1, V_e (2,), V_ee (2, 2)) or None if Q_uu + mu R is not positive
     definite somewhere."""
     N, dt, m = prob.N, prob.dt, prob.m
@@ -509,6 +562,7 @@ def backward_param(prob: Problem, X: np.ndarray, u: np.ndarray, e: np.ndarray, P
     Lzz = np.zeros((8, 8))
     Lzz[:6, :6] = np.diag(qd)
     Luz = np.zeros((3, 8))
+    _, gb, Hb = cop_bound_terms(u, prob.cop_bounds)
     for t in range(N - 1, -1, -1):
         Fz[:6, :6] = F[t, :, :6]
         Fu[:6] = F[t, :, 6:]
@@ -527,9 +581,11 @@ def backward_param(prob: Problem, X: np.ndarray, u: np.ndarray, e: np.ndarray, P
         VF = Vzz @ Fz
         Qz = Lz + Fz.T @ Vz
         Qu = reu + Fu.T @ Vz
+        Qu[:2] += gb[t]
         Qzz = Lzz + Fz.T @ VF
         Quz = Luz + Fu.T @ VF
         Quu = np.diag(rd) + Fu.T @ Vzz @ Fu
+        Quu[:2, :2] += Hb[t]
         if second_order:  # V_X f_XX, V_X f_uX, V_X f_uu (only ax, ay are nonlinear)
             c = (Vz[0] * dt * dt + Vz[3] * dt) * Hx[t] + (Vz[1] * dt * dt + Vz[4] * dt) * Hy[t]
             Qzz[:6, :6] += c[:6, :6]
@@ -567,9 +623,10 @@ def backward_param_compiled(prob: Problem, X: np.ndarray, u: np.ndarray, e: np.n
         Hx, Hy = (_f64(h) for h in dyn.accel_hessians(X[:-1], u, pz[:-1], prob.m))
     else:
         Hx = Hy = np.zeros((1, 9, 9))
+    _, gb, Hb = _cop_bound_kernel_terms(prob, u)
     ok, K, K_e, du, dV1, Vz_e, Vzz_ee = kernels.backward_param(
         _f64(X - Xr), _f64(u - ur), _f64(prob.param.G), F, Hx, Hy, _f64(np.diag(prob.Q)),
-        _f64(np.diag(prob.R)), _f64(P), float(mu), prob.dt, bool(second_order))
+        _f64(np.diag(prob.R)), _f64(P), float(mu), prob.dt, bool(second_order), gb, Hb)
     if not ok:
         return None
     w = prob.param.w

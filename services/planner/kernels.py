@@ -137,6 +137,33 @@ def total_cost(X, u, Xref, uref, qd, rd, P):
 
 
 @njit(cache=True, nogil=True)
+def cop_bound_terms(u, A, b, w):
+    """`ddp.cop_bound_terms`: (J_b, g (N, 2), H (N, 2, 2)) of the CoP bounds' one-sided cost
+    L_b = w/2 sum_j max(0, a_tj' p_t - b_tj)^2 at the controls u (N, 3), A (N, M, 2), b (N, M)."""
+    N = u.shape[0]
+    M = A.shape[1]
+    g = np.zeros((N, 2))
+    H = np.zeros((N, 2, 2))
+    J = 0.0
+    for t in range(N):
+        px = u[t, 0]
+        py = u[t, 1]
+        for j in range(M):
+            a0 = A[t, j, 0]
+            a1 = A[t, j, 1]
+            r = a0 * px + a1 * py - b[t, j]
+            if r > 0.0:
+                J += r * r
+                g[t, 0] += w * r * a0
+                g[t, 1] += w * r * a1
+                H[t, 0, 0] += w * a0 * a0
+                H[t, 0, 1] += w * a0 * a1
+                H[t, 1, 0] += w * a1 * a0
+                H[t, 1, 1] += w * a1 * a1
+    return 0.5 * w * J, g, H
+
+
+@njit(cache=True, nogil=True)
 def _inv3_spd(a, b, c, e, f, i_, Minv):
     """Minv = S^-1 of the symmetric 3x3 S = [[a, b, c], [b, e, f], [c, f, i_]] by its Cholesky factor
     L (S = L L', S^-1 = L^-T L^-1); False (Minv untouched) if S is not positive definite."""
@@ -170,13 +197,14 @@ def _inv3_spd(a, b, c, e, f, i_, Minv):
 
 
 @njit(cache=True, nogil=True)
-def backward(X, u, Xref, uref, pz, qd, rd, P, mu, dt, m, second_order):
+def backward(X, u, Xref, uref, pz, qd, rd, P, mu, dt, m, second_order, gb, Hb):
     """Backward pass (II-C) from V_N = P (X - X*_N) at the end of the horizon:
         Q_X = L_X + f_X' V_X,  Q_u = L_u + f_u' V_X,
         Q_XX = L_XX + f_X' V_XX f_X (+ V_X f_XX),  Q_uX = f_u' V_XX f_X (+ V_X f_uX),
         Q_uu = L_uu + f_u' V_XX f_u (+ V_X f_uu),
         [K | du] = (Q_uu + mu R)^-1 [Q_uX | Q_u],  V_X = Q_X - Q_Xu du,  V_XX = Q_XX - Q_Xu K,
-    (the bracketed full-DDP terms with second_order) knot by knot as `DDP.backward` computes it:
+    (the bracketed full-DDP terms with second_order; L with the CoP bounds' gradient gb (N, 2) and
+    Hessian Hb (N, 2, 2) in (px, py) added) knot by knot as `DDP.backward` computes it:
     Hh = [f_X f_u]' [V_XX | V_X] [[f_X, 0, f_u], [0, 1, 0]] + cost terms (9 x 10). Returns
     (ok, K (N, 3, 6), du (N, 3), dV1 = sum du' Q_u); ok is False if Q_uu + mu R is not positive
     definite at some knot."""
@@ -232,6 +260,10 @@ def backward(X, u, Xref, uref, pz, qd, rd, P, mu, dt, m, second_order):
         for i in range(3):
             Hh[6 + i, 7 + i] += rd[i]
             Hh[6 + i, 6] += (u[t, i] - uref[t, i]) * rd[i]
+        for i in range(2):
+            Hh[6 + i, 6] += gb[t, i]
+            Hh[6 + i, 7] += Hb[t, i, 0]
+            Hh[6 + i, 8] += Hb[t, i, 1]
         if second_order:  # V_X f_XX, V_X f_uX, V_X f_uu from the Hessians of ax and ay
             zz = X[t, 2] - pz[t]
             fz = u[t, 2]
@@ -283,11 +315,12 @@ def _add_sym(Hh, a, b, v):
 
 
 @njit(cache=True, nogil=True)
-def backward_param(eX, eu, G, F, Hx, Hy, qd, rd, P, mu, dt, second_order):
+def backward_param(eX, eu, G, F, Hx, Hy, qd, rd, P, mu, dt, second_order, gb, Hb):
     """`ddp.backward_param` (II-C over the augmented state z = (X, e), e' = e) as one loop: eX, eu
     the errors from the shifted references (N+1, 6), (N, 3); G (N+1, 2, 2); F = [f_X | f_u] per knot
     (N, 6, 9); Hx, Hy the Hessians of ax, ay in (X, u) per knot (N, 9, 9; read only with
-    second_order). Returns (ok, K (N, 3, 6), K_e (N, 3, 2), du (N, 3),
+    second_order); gb (N, 2), Hb (N, 2, 2) the CoP bounds' gradient and Hessian in (px, py), added to
+    Q_u and Q_uu. Returns (ok, K (N, 3, 6), K_e (N, 3, 2), du (N, 3),
     dV1, Vz_e (2,), Vzz_ee (2, 2)) before the prior 1/2 e' W e - c' e (the caller adds it); ok is
     False where Q_uu + mu R is not positive definite."""
     N = eu.shape[0]
@@ -409,6 +442,10 @@ def backward_param(eX, eu, G, F, Hx, Hy, qd, rd, P, mu, dt, second_order):
                         s += Fu[k, i] * Vzz[k, l_] * Fu[l_, j]
                 Quu[i, j] = s
             Quu[i, i] += rd[i]
+        for i in range(2):
+            Qu[i] += gb[t, i]
+            Quu[i, 0] += Hb[t, i, 0]
+            Quu[i, 1] += Hb[t, i, 1]
         if second_order:  # V_X f_XX, V_X f_uX, V_X f_uu (only ax, ay are nonlinear)
             cx = Vz[0] * dt * dt + Vz[3] * dt
             cy = Vz[1] * dt * dt + Vz[4] * dt
@@ -464,7 +501,8 @@ def warm_up() -> None:
     jacobians(X[:-1], u, pz[:-1], 0.01, 1.0)
     rollout(X[0].copy(), X, u, K, u, 0.5, pz, 0.01, 1.0)
     total_cost(X, u, X, u, qd, rd, P)
+    _, gb, Hb = cop_bound_terms(u, np.zeros((N, 4, 2)), np.ones((N, 4)), 1.0)
     for second in (False, True):
-        backward(X, u, X, u, pz, qd, rd, P, 0.0, 0.01, 1.0, second)
+        backward(X, u, X, u, pz, qd, rd, P, 0.0, 0.01, 1.0, second, gb, Hb)
         backward_param(X, u, np.zeros((N + 1, 2, 2)), np.zeros((N, 6, 9)), np.zeros((N, 9, 9)),
-                       np.zeros((N, 9, 9)), qd, rd, P, 0.0, 0.01, second)
+                       np.zeros((N, 9, 9)), qd, rd, P, 0.0, 0.01, second, gb, Hb)

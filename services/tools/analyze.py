@@ -27,6 +27,7 @@ import numpy as np
 from services.common import lcm_util
 from services.common.atlas_model import FOOT_SOLE
 from services.common.status import MODE_WALK
+from services.common.support import convex_hull
 from services.monitor.core import Monitor
 from services.monitor.node import _clean
 from services.scenario.report import LogError
@@ -46,27 +47,6 @@ def sole_corners(center, yaw: float) -> np.ndarray:
     local = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
     c, s = math.cos(yaw), math.sin(yaw)
     return local @ np.array([[c, s], [-s, c]]) + np.asarray(center[:2])
-
-
-def convex_hull(points: np.ndarray) -> np.ndarray:
-    """Counter-clockwise convex hull of 2-D points (monotone chain)."""
-    pts = sorted(map(tuple, np.asarray(points, dtype=float)))
-    if len(pts) <= 2:
-        return np.asarray(pts)
-
-    def cross(o, a, b):
-        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-
-    lower, upper = [], []
-    for p in pts:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
-            lower.pop()
-        lower.append(p)
-    for p in reversed(pts):
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
-            upper.pop()
-        upper.append(p)
-    return np.asarray(lower[:-1] + upper[:-1])
 
 
 def polygon_margin(p, poly: np.ndarray) -> float:

@@ -6,9 +6,9 @@ import pytest
 
 from services.common.walking_plan import point_mass_acceleration
 from services.planner import dynamics as dyn
-from services.planner.config import PlannerConfig, SolverSettings
+from services.planner.config import CostWeights, PlannerConfig, SolverSettings
 from services.planner.core import Planner
-from services.planner.ddp import DDP, Policy, rollout, total_cost
+from services.planner.ddp import DDP, Policy, cop_bound_terms, rollout, total_cost
 from services.planner.demo import straight_walk
 
 M = 173.2
@@ -81,9 +81,14 @@ def test_acceleration_hessians_match_finite_differences():
 @pytest.mark.parametrize("second_order", [False, True])
 def test_backward_pass_predicts_the_first_order_cost_change(second_order):
     """d J(alpha) / d alpha at alpha = 0 of the forward pass u = (u - alpha du) - K (X_new - X) is
-    -sum du' Q_u: checks Q_X, Q_u, Q_uX, K and the V_X recursion together."""
+    -sum du' Q_u: checks Q_X, Q_u, Q_uX, K and the V_X recursion together. After one iteration from
+    the LQR start the CoP is still outside its bounds at some knots, so the iLQR case checks the
+    bounds' L_b terms too; the full-DDP case runs without them (with them its Q_uu is indefinite
+    there at mu = 0, where the solver raises mu)."""
     fplan, state = straight_walk(3, 0.3)
-    planner = Planner(PlannerConfig(solver=SolverSettings(max_iterations=1, second_order=second_order)))
+    weights = CostWeights(w_cop_bound=0.0 if second_order else 1e6)
+    planner = Planner(PlannerConfig(solver=SolverSettings(max_iterations=1, second_order=second_order),
+                                    weights=weights))
     res = planner.plan(fplan, 0, state)
     prob, sol = res.problem, res.solution
     ddp = DDP(SolverSettings(second_order=second_order))
@@ -95,3 +100,5 @@ def test_backward_pass_predicts_the_first_order_cost_change(second_order):
     slope = (Jp - Jm) / (2 * eps)
     assert dV1 > 0
     assert slope == pytest.approx(-dV1, rel=1e-4)
+    if not second_order:
+        assert cop_bound_terms(sol.u, prob.cop_bounds)[0] > 0.0

@@ -10,7 +10,7 @@ from services.planner import dynamics as dyn
 from services.planner import kernels
 from services.planner.config import PlannerConfig, SolverSettings
 from services.planner.core import Planner
-from services.planner.ddp import DDP, Policy, Problem, lqr_at, rollout, total_cost
+from services.planner.ddp import DDP, CopBounds, Policy, Problem, cop_bound_terms, lqr_at, rollout, total_cost
 from services.planner.demo import straight_walk
 
 M = 173.2
@@ -39,6 +39,67 @@ def _problem(N=40, seed=1) -> tuple[Problem, np.ndarray]:
     return prob, P
 
 
+def _bounds(prob: Problem, u: np.ndarray, seed=2) -> CopBounds:
+    """Random CoP bounds around u: 6 unit normals per knot, their b set so that about a third of
+    the rows are active at u (distance outside up to 2 cm)."""
+    rng = np.random.default_rng(seed)
+    ang = rng.uniform(0, 2 * np.pi, (prob.N, 6))
+    A = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+    b = np.einsum("tmk,tk->tm", A, u[:, :2]) + rng.uniform(-0.02, 0.04, (prob.N, 6))
+    return CopBounds(A, b, 1e6)
+
+
+def _no_bounds(N):
+    return np.zeros((N, 2)), np.zeros((N, 2, 2))
+
+
+def test_cop_bound_terms_kernel_equals_numpy_and_finite_differences():
+    prob, _ = _problem()
+    u = prob.uref.copy()
+    cb = _bounds(prob, u)
+    J, g, H = cop_bound_terms(u, cb)
+    r = np.einsum("tmk,tk->tm", cb.A, u[:, :2]) - cb.b
+    assert 0.2 < np.mean(r > 0) < 0.5 and J > 0
+    Jk, gk, Hk = kernels.cop_bound_terms(u, cb.A, cb.b, cb.w)
+    assert Jk == pytest.approx(J, rel=1e-13)
+    np.testing.assert_allclose(gk, g, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(Hk, H, rtol=1e-12, atol=1e-9)
+    # central differences of J in each knot's (px, py), and of g for H (no row within 1e-6 of its kink)
+    assert np.min(np.abs(r)) > 1e-5
+    h = 1e-7
+    for t in range(0, prob.N, 7):
+        for k in range(2):
+            up, dn = u.copy(), u.copy()
+            up[t, k] += h
+            dn[t, k] -= h
+            assert (cop_bound_terms(up, cb)[0] - cop_bound_terms(dn, cb)[0]) / (2 * h) == pytest.approx(
+                g[t, k], rel=1e-5, abs=1e-3)
+            dg = (cop_bound_terms(up, cb)[1][t] - cop_bound_terms(dn, cb)[1][t]) / (2 * h)
+            np.testing.assert_allclose(dg, H[t, :, k], rtol=1e-5, atol=1e-2)
+
+
+def test_cop_bounds_hold_the_cop_inside_a_box():
+    """A known answer: the COM at rest over x = 0 and a CoP reference 10 cm ahead of it, outside a
+    bound |px| <= 5 cm. Without the bound the optimal CoP goes past 5 cm; with it, at most 1 mm past
+    (the reference's pull r_cop * 5 cm against w = 1e6 leaves ~0.5 mm)."""
+    cfg = PlannerConfig()
+    N = 60
+    X0 = np.array([0.0, 0.0, 0.8, 0.0, 0.0, 0.0])
+    Xref = np.repeat(X0[None], N + 1, 0)
+    uref = np.tile([0.1, 0.0, M * 9.81], (N, 1))
+    prob = Problem(X0, Xref, uref, np.zeros(N + 1), DT, M, cfg.weights.Q(), cfg.weights.R())
+    free = DDP(cfg.solver).solve(prob)
+    assert free.u[:, 0].max() > 0.06
+    A = np.zeros((N, 2, 2))
+    A[:, 0] = (1.0, 0.0)
+    A[:, 1] = (-1.0, 0.0)
+    prob.cop_bounds = CopBounds(A, np.full((N, 2), 0.05), 1e6)
+    sols = [DDP(cfg.solver, compiled=compiled).solve(prob) for compiled in (True, False)]
+    for sol in sols:
+        assert sol.converged and sol.u[:, 0].max() <= 0.051 and sol.u[:, 0].max() > 0.045
+    _assert_same_solution(*sols)
+
+
 def test_jacobians_kernel_equals_numpy():
     X, u, pz = _random_knots()
     np.testing.assert_allclose(kernels.jacobians(X, u, pz, DT, M), dyn.jacobians(X, u, pz, DT, M),
@@ -47,13 +108,17 @@ def test_jacobians_kernel_equals_numpy():
 
 @pytest.mark.parametrize("second_order", [False, True])
 @pytest.mark.parametrize("mu", [0.0, 1e-3])
-def test_backward_kernel_equals_numpy(second_order, mu):
+@pytest.mark.parametrize("with_bounds", [False, True])
+def test_backward_kernel_equals_numpy(second_order, mu, with_bounds):
     prob, P = _problem()
     X, _, _ = _random_knots(prob.N + 1, 1)
     u = prob.uref + 0.01
+    if with_bounds:
+        prob.cop_bounds = _bounds(prob, u)
     ref = DDP(SolverSettings(second_order=second_order), compiled=False).backward(prob, X, u, P, mu)
+    _, gb, Hb = cop_bound_terms(u, prob.cop_bounds)
     ok, K, du, dV1 = kernels.backward(X, u, prob.Xref, prob.uref, prob.pz, np.diag(prob.Q).copy(),
-                                      np.diag(prob.R).copy(), P, mu, prob.dt, prob.m, second_order)
+                                      np.diag(prob.R).copy(), P, mu, prob.dt, prob.m, second_order, gb, Hb)
     assert ok and ref is not None
     np.testing.assert_allclose(K, ref[0], rtol=1e-9, atol=1e-9 * np.abs(ref[0]).max())
     np.testing.assert_allclose(du, ref[1], rtol=1e-9, atol=1e-9 * np.abs(ref[1]).max())
@@ -65,7 +130,7 @@ def test_backward_kernel_refuses_an_indefinite_quu():
     X, _, _ = _random_knots(prob.N + 1, 1)
     rd = -np.diag(prob.R).copy()  # L_uu < 0: Q_uu is not positive definite at the last knot
     ok, *_ = kernels.backward(X, prob.uref, prob.Xref, prob.uref, prob.pz, np.diag(prob.Q).copy(), rd,
-                              np.zeros((6, 6)), 0.0, prob.dt, prob.m, False)
+                              np.zeros((6, 6)), 0.0, prob.dt, prob.m, False, *_no_bounds(prob.N))
     assert not ok
 
 
@@ -83,6 +148,11 @@ def test_rollout_and_cost_kernels_equal_numpy():
     Jr = total_cost(prob, Xr, ur, P)
     Jk = kernels.total_cost(Xk, uk, prob.Xref, prob.uref, np.diag(prob.Q).copy(), np.diag(prob.R).copy(), P)
     assert Jk == pytest.approx(Jr, rel=1e-12)
+    prob.cop_bounds = _bounds(prob, ur)
+    Jb = total_cost(prob, Xr, ur, P)
+    assert Jb > Jr
+    assert Jk + kernels.cop_bound_terms(uk, prob.cop_bounds.A, prob.cop_bounds.b, 1e6)[0] == pytest.approx(
+        Jb, rel=1e-12)
 
 
 def test_rollout_kernel_stops_when_the_com_falls_to_the_support():
@@ -142,9 +212,9 @@ def test_planner_construction_warms_up_the_first_replan():
     assert len(kernels.backward.signatures) + len(kernels.rollout.signatures) == n_sig
 
 
-@pytest.mark.parametrize("second_order", [False, True])
+@pytest.mark.parametrize("second_order,with_bounds", [(False, False), (True, False), (False, True)])
 @pytest.mark.parametrize("mu", [0.0, 1e-3])
-def test_backward_param_kernel_equals_numpy(second_order, mu):
+def test_backward_param_kernel_equals_numpy(second_order, mu, with_bounds):
     """The augmented-state backward pass of the footstep parameter (kernels.backward_param against
     ddp.backward_param) on a replan where a push moved the COM off its plan."""
     from services.planner.ddp import backward_param, backward_param_compiled
@@ -155,6 +225,7 @@ def test_backward_param_kernel_equals_numpy(second_order, mu):
     prob, sol = res.problem, res.solution
     assert prob.param is not None
     e = np.array([0.03, -0.02])
+    prob.cop_bounds = _bounds(prob, sol.u) if with_bounds else None
     a = backward_param(prob, sol.X, sol.u, e, sol.P, mu, second_order)
     b = backward_param_compiled(prob, sol.X, sol.u, e, sol.P, mu, second_order)
     for x, y in zip(a, b, strict=True):

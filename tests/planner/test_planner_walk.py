@@ -8,8 +8,9 @@ import pytest
 from scipy.spatial import Delaunay
 
 from services.common.constants import GRAVITY_MPS2
+from services.common.support import convex_hull, halfplanes
 from services.common.walking_plan import quat_from_rpy, quat_to_matrix
-from services.planner.config import PlannerConfig
+from services.planner.config import CostWeights, PlannerConfig
 from services.planner.core import ComFeetState, Footstep, FootstepPlan, Planner
 from services.planner.demo import straight_walk
 
@@ -35,6 +36,40 @@ def support_polygon(phase, t):
     feet = [f for f in (0, 1) if phase.swing_foot != f]
     pts = [sole_corners(phase.p_world_foot_end[f], phase.quat_world_foot_end[f]) for f in feet]
     return np.vstack(pts)
+
+
+def _distance_outside(plan) -> float:
+    """The largest distance [m] of the plan's CoP u* outside its knot's support polygon (< 0: inside)."""
+    worst = -math.inf
+    for k in range(plan.num_knots - 1):
+        ph = plan.phase_at(k * plan.dt)
+        A, b = halfplanes(convex_hull(support_polygon(ph, k * plan.dt)))
+        worst = max(worst, float((A @ plan.com_control[k, :2] - b).max()))
+    return worst
+
+
+@pytest.mark.parametrize("w_cop_bound", [0.0, 1e6])
+def test_cop_bounds_hold_a_lagging_com_plan_inside_the_feet(w_cop_bound):
+    """The replan at a touchdown where the COM is 5 cm behind its plan and 0.2 m/s slower: the DDP's
+    CoP that catches up goes 6 cm behind the trailing heel without the CoP bounds (their weight 0);
+    with them (weight 1e6) it stays within 2 mm of the support polygon (ddp.CopBounds)."""
+    cfg = PlannerConfig(weights=CostWeights(w_cop_bound=w_cop_bound))
+    fplan, state = straight_walk(6, 0.45)
+    planner = Planner(cfg)
+    first = planner.plan(fplan, 0, state).plan
+    t_td = max(p.t_end_s for p in first.phases if p.swing_foot >= 0 and p.step_index == 0)
+    i_ds = next(i for i, p in enumerate(first.phases) if p.t_start_s >= t_td - 1e-9)
+    X = first.com_reference(t_td).copy()
+    X[0] -= 0.05
+    X[3] -= 0.2
+    st = ComFeetState(first.t0_utime + int(round(t_td * 1e6)), X, first.phases[i_ds].p_world_foot_end,
+                      first.phases[i_ds].quat_world_foot_end)
+    res = planner.plan(fplan, 1, st, from_standing=False, previous=first)
+    assert res.plan.status == 0 and res.solution.converged
+    if w_cop_bound > 0:
+        assert _distance_outside(res.plan) <= 0.002
+    else:
+        assert _distance_outside(res.plan) > 0.03
 
 
 @pytest.mark.parametrize("step_length", [0.3, 0.5])

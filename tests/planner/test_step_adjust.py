@@ -63,8 +63,11 @@ def test_backward_pass_gradient_in_e_matches_finite_differences(one_iteration):
 def test_backward_pass_hessian_in_e_matches_finite_differences(one_iteration):
     """With the second-order terms (full DDP, V_X f_zz), V_ee = Q_ee - Q_eu Q_uu^-1 Q_ue is the
     curvature of the closed-loop cost in e under the pass's gains (K = Q_uu^-1 Q_uz), also away from
-    the optimum: checks L_ee and the V_zz recursion in e."""
+    the optimum: checks L_ee and the V_zz recursion in e. Without the CoP bounds: their hinge's kinks,
+    crossed by the finite steps in e, blur the second differences (their own Hessian has its
+    finite-difference test in test_planner_kernels; they do not depend on e)."""
     prob, sol = one_iteration
+    prob = dataclasses.replace(prob, cop_bounds=None)
     e = np.zeros(2)
     X, u, _ = rollout_param(prob, sol.X, sol.u, sol.K, np.zeros((prob.N, 3, 2)), e)
     K, K_e, du, dV1, V_e, V_ee = backward_param(prob, X, u, e, sol.P, 0.0, second_order=True)
