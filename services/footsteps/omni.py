@@ -98,13 +98,16 @@ def _wish(P: Pose2, goal: Pose2) -> tuple[float, float, float]:
 
 
 def walk_to(p_world_foot, quat_world_foot, goal: Pose2, bounds: StepBounds = StepBounds(),
-            tolerance_m: float = 0.01, tolerance_rad: float = 0.01) -> list[Footstep]:
+            tolerance_m: float = 0.01, tolerance_rad: float = 0.01, ground_z: float | None = None
+            ) -> list[Footstep]:
     """Footsteps from the stance (sole centres (2, 3), quaternions x y z w (2, 4)) to stand with the
     path frame at `goal` (the point midway between the feet and their heading), every footstep
-    within `bounds` (`_wish` says the route), ending with the feet side by side. No footsteps when
-    the stance is already there; FootstepError when max_footsteps do not reach it."""
+    within `bounds` (`_wish` says the route), ending with the feet side by side, at height ground_z
+    (the flat ground's [m]; None: the mean of the soles'). No footsteps when the stance is already
+    there; FootstepError when max_footsteps do not reach it."""
     P = path_frame(p_world_foot, quat_world_foot)
-    z = float(np.mean(np.asarray(p_world_foot, dtype=float).reshape(2, 3)[:, 2]))
+    z = float(np.mean(np.asarray(p_world_foot, dtype=float).reshape(2, 3)[:, 2])) if ground_z is None \
+        else float(ground_z)
     b = bounds
     steps: list[Footstep] = []
 

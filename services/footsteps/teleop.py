@@ -35,6 +35,7 @@ from services.common import lcm_util
 from services.common.walking_plan import yaw_of_quat
 from services.footsteps.core import Footstep, to_lcm
 from services.footsteps.omni import Pose2, StepBounds, at_velocity, foothold, path_frame
+from services.footsteps.walk_to import ground_height
 
 log = logging.getLogger("teleop")
 
@@ -49,12 +50,16 @@ def landing_stance(plan, utime: int):
 
 
 def velocity_footsteps(feet, quats, first_foot: int, cmd, period_s: float, n_steps: int,
-                       bounds: StepBounds = StepBounds()) -> list:
+                       bounds: StepBounds = StepBounds(), ground_z: float | None = None) -> list:
     """`n_steps` footsteps at the command (v_forward, v_left, yaw_rate) from the stance (feet, quats)
     starting with `first_foot`, then the closing footstep beside the last; a zero command (or
-    n_steps 0) is the closing footstep alone: `first_foot` beside the other foot, square to it."""
+    n_steps 0) is the closing footstep alone: `first_foot` beside the other foot, square to it.
+    ground_z: the height of the (flat) ground the footsteps are placed on [m]; None: the mean of the
+    feet's heights. The node passes the terrain's: each plan's stance comes partly from measured sole
+    heights, a few mm above the surface in contact, and footsteps placed there land with the foot
+    slowing to rest just above the ground, touchdowns late by 30-90 ms a footstep."""
     feet = np.asarray(feet, dtype=float).reshape(2, 3)
-    z = float(np.mean(feet[:, 2]))
+    z = float(np.mean(feet[:, 2])) if ground_z is None else float(ground_z)
     moving = any(abs(c) > 1e-6 for c in cmd)
     steps = []
     if moving:
@@ -150,22 +155,25 @@ class Teleop:
             if stance is None:
                 return
             feet, quats, first = stance
+            ground_z = ground_height(view.terrain_spec, *np.mean(np.asarray(feet)[:, :2], 0))
             if not moving and plan.is_final:
                 return  # already stopping: the plan's window holds its last footstep
             if not moving:  # stop over two footsteps: one at half the last command, then the feet together
                 half = tuple(0.5 * c for c in self.last_moving)
-                steps = velocity_footsteps(feet, quats, first, half, self.period_s, 1, self.bounds)
+                steps = velocity_footsteps(feet, quats, first, half, self.period_s, 1, self.bounds, ground_z)
             else:
                 self.last_moving = cmd
-                steps = velocity_footsteps(feet, quats, first, cmd, self.period_s, self.n_steps, self.bounds)
+                steps = velocity_footsteps(feet, quats, first, cmd, self.period_s, self.n_steps, self.bounds,
+                                           ground_z)
             self._send(steps, st.utime)
         elif moving and self.answered != ("standing", self.sent_id):
             P = path_frame(st.p_world_foot, st.quat_world_foot)
             _, left, dyaw = cmd
             first = 0 if (left > 1e-6 or (abs(left) <= 1e-6 and dyaw > 1e-6)) else 1
             self.last_moving = cmd
+            ground_z = ground_height(view.terrain_spec, P.x, P.y)
             steps = velocity_footsteps(st.p_world_foot, st.quat_world_foot, first, cmd, self.period_s,
-                                       self.n_steps, self.bounds)
+                                       self.n_steps, self.bounds, ground_z)
             self._send(steps, int(st.utime + self.lead_s * 1e6))
             self.answered = ("standing", self.sent_id)
             log.info("walking from (%.2f, %.2f, %.2f rad) at %s", P.x, P.y, P.yaw, cmd)

@@ -28,6 +28,15 @@ from services.footsteps.core import FootstepError, to_lcm
 from services.footsteps.omni import Pose2, StepBounds, path_frame, walk_to
 
 
+def ground_height(terrain_spec: dict | None, x: float, y: float) -> float:
+    """Height [m] of the sim's terrain (its SIM_TERRAIN spec; None: not heard yet, flat) at (x, y): where
+    footsteps on flat ground are placed (the sole on the surface, as every scenario's footsteps are)."""
+    from services.common.terrain import make_terrain
+
+    spec = terrain_spec or {}
+    return float(make_terrain(spec.get("name", "flat"), **spec.get("opts", {})).height_at(x, y))
+
+
 class StackView:
     """What the tool needs of a running stack, from its LCM channels."""
 
@@ -108,7 +117,9 @@ def plan_footsteps_to(goal: Pose2, state, terrain_spec: dict, bounds: StepBounds
 
     name = terrain_spec.get("name", "flat")
     if name == "flat":
-        return walk_to(state.p_world_foot, state.quat_world_foot, goal, bounds)
+        p = np.asarray(state.p_world_foot, dtype=float).reshape(2, 3)
+        z = ground_height(terrain_spec, *np.mean(p[:, :2], 0))
+        return walk_to(state.p_world_foot, state.quat_world_foot, goal, bounds, ground_z=z)
     P = path_frame(state.p_world_foot, state.quat_world_foot)
     if abs(P.yaw) > 0.05 or abs(goal.yaw) > 0.05 or abs(goal.y - P.y) > 0.05:
         raise FootstepError(f"on terrain {name!r} the A* footstep planner walks along +x facing +x: the goal"

@@ -150,14 +150,32 @@ def test_velocity_footsteps_walk_the_command_and_end_side_by_side():
     assert stop[0].x == pytest.approx(0.5) and stop[0].y == pytest.approx(-0.11)  # beside the left foot
 
 
+def test_footsteps_on_flat_ground_are_placed_on_its_surface():
+    """The stance's sole heights come partly from measurement (a few mm above the surface in contact):
+    footsteps are placed at the terrain's height instead, as the scenarios' own footsteps are (placed
+    at the mean of the soles, teleoperation's touchdowns came 30-90 ms late each footstep)."""
+    from services.footsteps.omni import walk_to
+    from services.footsteps.teleop import velocity_footsteps
+    from services.footsteps.walk_to import ground_height
+
+    assert ground_height(None, 1.0, 0.0) == 0.0
+    assert ground_height({"name": "flat", "opts": {}}, 3.0, 1.0) == 0.0
+    assert ground_height({"name": "stairs", "opts": {"height": 0.2, "run": 0.4, "count": 5}}, 3.0, 0.0) \
+        == pytest.approx(1.0)
+    feet = _stance()
+    feet[:, 2] = (0.004, 0.006)
+    steps = velocity_footsteps(feet, QUAT0, 1, (0.3, 0.0, 0.1), 0.8, 3, StepBounds(), ground_z=0.0)
+    assert [s.z for s in steps] == [0.0] * 4
+    old = velocity_footsteps(feet, QUAT0, 1, (0.3, 0.0, 0.1), 0.8, 3, StepBounds())  # the soles' mean
+    assert old[0].z == pytest.approx(0.005)
+    assert {s.z for s in walk_to(feet, QUAT0, Pose2(1.0, 0.0, 0.0), StepBounds(), ground_z=0.0)} == {0.0}
+
+
 YAW_RATE = 0.15  # [rad/s]
 STOP_X = 1.0  # [m]
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="on Atlas's real sole teleoperation falls after about 8 footsteps "
-                   "(touchdowns late by 50-90 ms and growing, each footstep plan replaced at the next "
-                   "touchdown); it walked on the wide foot box; README, 'Operator'")
 def test_teleoperation_walks_the_commanded_velocity_and_stops(tmp_path):
     """Issue 16 item 4: WALK_VELOCITY_COMMAND -> services.footsteps.teleop -> FOOTSTEP_PLANs replacing
     each other at the touchdowns -> the operator stack walks them (lockstep, estimated state): forward
