@@ -63,7 +63,14 @@ def velocity_footsteps(feet, quats, first_foot: int, cmd, period_s: float, n_ste
     moving = any(abs(c) > 1e-6 for c in cmd)
     steps = []
     if moving:
-        steps = at_velocity(path_frame(feet, quats), first_foot, *cmd, period_s, n_steps, bounds, z)
+        # the path frame under the foot that stays (as `foothold` placed it), not midway between the
+        # feet: in a stance that is half a step staggered the midway frame lags the last footstep by
+        # half an increment, and each plan's first footstep would advance only half the command
+        other = 1 - first_foot
+        stance = Footstep(other, feet[other, 0], feet[other, 1], z,
+                          yaw_of_quat(np.asarray(quats, dtype=float).reshape(2, 4)[other]))
+        P = Pose2(*_frame_of(stance, bounds), stance.yaw)
+        steps = at_velocity(P, first_foot, *cmd, period_s, n_steps, bounds, z)
     if steps:
         last = steps[-1]
     else:  # the foot that stays, as a footstep

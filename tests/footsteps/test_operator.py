@@ -143,7 +143,14 @@ def test_velocity_footsteps_walk_the_command_and_end_side_by_side():
     steps = velocity_footsteps(feet, QUAT0, 1, (0.3, 0.0, 0.0), 0.8, 3, b)
     assert [s.foot for s in steps] == [1, 0, 1, 0]
     np.testing.assert_allclose([s.x for s in steps], feet[0, 0] + 0.24 * np.array([1, 2, 3, 3]))
-    assert steps[-1].y == pytest.approx(0.11) and steps[-2].y == pytest.approx(-0.11)
+    # placed from the frame under the left foot (the one that stays), its y 0.11001 (nominal stance)
+    assert steps[-1].y == pytest.approx(feet[0, 1]) and steps[-2].y == pytest.approx(feet[0, 1] - 0.22)
+    # walking: from a stance half a step staggered (the right foot landing 0.24 m ahead), the next
+    # footstep goes a whole increment (0.24 m) past the landing foot, the one after another
+    walking = velocity_footsteps(np.array([[0.5, 0.11, 0.0], [0.74, -0.11, 0.0]]), QUAT0, 0, (0.3, 0.0, 0.0),
+                                 0.8, 3, b)
+    np.testing.assert_allclose([s.x for s in walking], [0.98, 1.22, 1.46, 1.46])
+    np.testing.assert_allclose([s.y for s in walking], [0.11, -0.11, 0.11, -0.11])
     stop = velocity_footsteps(np.array([[0.5, 0.11, 0.0], [0.2, -0.11, 0.0]]), QUAT0, 1, (0.0, 0.0, 0.0),
                               0.8, 3, b)
     assert len(stop) == 1 and stop[0].foot == 1
