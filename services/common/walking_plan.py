@@ -194,16 +194,23 @@ def quintic_boundary(p0: float, v0: float, a0: float, p1: float, T: float) -> np
     return np.concatenate([[p0, v0, 0.5 * a0], np.linalg.solve(A, b)])
 
 
+_BINOMIAL = [[math.comb(j, k) for k in range(j + 1)] for j in range(6)]
+
+
 def quintic_shift(c, s0: float) -> np.ndarray:
-    """Coefficients of q(s) = p(s + s0) for a polynomial p with coefficients c (Taylor shift)."""
-    c = np.asarray(c, dtype=float)
-    out = np.zeros_like(c)
-    for k in range(len(c)):
+    """Coefficients of q(s) = p(s + s0) for a polynomial p with coefficients c (Taylor shift):
+    q_k = sum_{j >= k} c_j C(j, k) s0^(j - k). On Python floats (the planner shifts a few hundred
+    splines a second), in the order of the array code it replaced, so the values are the same bits."""
+    cl = np.asarray(c, dtype=float).tolist()
+    s0 = float(s0)
+    n = len(cl)
+    out = []
+    for k in range(n):
         acc = 0.0
-        for j in range(k, len(c)):
-            acc += c[j] * math.comb(j, k) * s0 ** (j - k)
-        out[k] = acc
-    return out
+        for j in range(k, n):
+            acc += cl[j] * (_BINOMIAL[j][k] if j < 6 else math.comb(j, k)) * s0 ** (j - k)
+        out.append(acc)
+    return np.array(out)
 
 
 def quintic_eval(c, s: float) -> tuple[float, float, float]:

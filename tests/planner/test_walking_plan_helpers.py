@@ -178,6 +178,28 @@ def test_quintic_endpoints_and_shift():
         np.testing.assert_allclose(quintic_eval(d, s), quintic_eval(c, s + 0.25), atol=1e-12)
 
 
+def test_quintic_shift_gives_the_bits_of_the_array_form():
+    """The float form against the numpy loop it replaced (the same operations in the same order)."""
+    import math
+
+    def reference(c, s0):
+        c = np.asarray(c, dtype=float)
+        out = np.zeros_like(c)
+        for k in range(len(c)):
+            acc = 0.0
+            for j in range(k, len(c)):
+                acc += c[j] * math.comb(j, k) * s0 ** (j - k)
+            out[k] = acc
+        return out
+
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        c = rng.normal(0, 10, 6)
+        s0 = np.float64(rng.uniform(0, 1))
+        assert np.array_equal(quintic_shift(c, s0), reference(c, s0))
+        assert np.array_equal(quintic_shift(c, float(s0)), reference(c, s0))
+
+
 def test_slerp_endpoints_and_rates():
     q0 = quat_from_rpy(0.0, 0.0, 0.2)
     q1 = quat_from_rpy(0.0, -0.1, 0.9)
