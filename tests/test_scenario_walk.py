@@ -47,11 +47,17 @@ def test_ci_walk_climbs_stairs_without_falling(tmp_path):
 @pytest.mark.slow
 def test_walking_stack_is_deterministic_in_lockstep(tmp_path):
     """Two lockstep runs with the same seed give bit-identical ground truth (the planner replans
-    from the touchdown tick and the controller waits for that plan, docs/CONTRACTS.md)."""
+    from the touchdown tick and the controller waits for that plan, docs/CONTRACTS.md); and the
+    flat walk's stance feet hold (slip and yaw drift within issue 15's limits)."""
     logs = []
     for i in range(2):
         r, proc = _run("flat", tmp_path / f"r{i}.json", "--steps", "3", "--duration", "3.5", "--seed", "4")
         assert r["fell"] is False, proc.stdout + proc.stderr
+        # on the real sole (issue 15 item 5, flat ground): no stance foot slips more than 1 cm or turns
+        # more than 2 deg after landing (ground truth, the report's gait_quality)
+        g = r["gait_quality"]
+        assert g["stances"] >= 4 and g["stances_over_slip_limit"] == 0 and g["stances_over_yaw_limit"] == 0, g
+        assert g["limits"]["slip_m"] == 0.01 and g["limits"]["yaw_drift_deg"] == 2.0
         gts = [ev.data for ev in read_events(r["lcm_log"]) if ev.channel == "ATLAS_GROUND_TRUTH"]
         logs.append(gts)
     n = min(len(logs[0]), len(logs[1]))
