@@ -91,6 +91,12 @@ class Gains:
     # ankle's joint-limit push-back after a toe push-off, when the trailing shank is steeply
     # inclined and a flat foot is beyond the ankle's range (0: off) [-]
     swing_orientation_ramp: float = 0.0
+    # Swing ankle hold (not in the paper): while a swing foot's ankle pitch is within this of its
+    # dorsiflexion limit, its orientation target is the foot's measured orientation (the rate and
+    # acceleration references stay), so that the swing's flat-foot target does not drive the ankle
+    # into its stop. Lifting off a lower stair tread with the body ahead, the ankle reached the stop
+    # at every lift-off and the stance force hit its cap (docs/experiments.md, 2026-12-24) (0: off) [rad]
+    swing_ankle_hold_rad: float = 0.0
     toe_off_pitch_acc: float = 20.0  # toe push-off: desired foot pitch acceleration (II-E.2) [rad/s^2]
     joint_limit_gain: float = 10.0  # the 10 of qdd* = -10 tan(pi (s - 0.5)) (IV-F) [rad/s^2]
     joint_limit_margin: float = 0.05  # push-back active when s < margin or s > 1 - margin [-]

@@ -162,6 +162,8 @@ class Controller:
             self._kd_stance[flags] = kd
             self._swing_mask[flags] = swing if swing.any() else None
         self._z3 = np.zeros(3)
+        names = self.robot.joint_names
+        self._aky = (names.index("l_leg_aky"), names.index("r_leg_aky"))  # the ankles' pitch joints
 
     # ------------------------------------------------------------------ public
     def reset(self) -> None:
@@ -221,6 +223,20 @@ class Controller:
             wd = bdd * dr + E @ s.wd + tasks.cross(w_rot, E @ s.w)
             ref.swing[i] = SwingSample(s.p + b * dp, s.v + bd * dp, s.a + bdd * dp, E @ s.R, w, wd)
 
+    def _swing_ankle_hold(self, q, ref: TickReference, decisions) -> None:
+        """gains.swing_ankle_hold_rad: a swing foot whose ankle pitch (q, the configuration) is within
+        that of its lower limit gets its measured orientation as the orientation target."""
+        hold = self.cfg.gains.swing_ankle_hold_rad
+        if hold <= 0.0:
+            return
+        for i in range(2):
+            s = ref.swing[i]
+            if s is None or decisions[i].in_contact:
+                continue
+            j = self._aky[i]
+            if q[7 + j] < self.robot.q_lower[j] + hold:
+                ref.swing[i] = SwingSample(s.p, s.v, s.a, self.kin.R_W_foot[i].copy(), s.w, s.wd)
+
     def _recovery_due(self, utime: int) -> bool:
         """Standing: the capture point beyond the soles' support polygon (RecoverySettings)."""
         cfg, kin, last = self.cfg.recovery, self.kin, self._recovery_request_utime
@@ -260,6 +276,7 @@ class Controller:
             decisions = self.contacts.update(t, ref, force_z, self.F_prev[:, 2])
             self._late_landing_targets(ref, decisions)
             self._liftoff_blend(t, ref, decisions)
+            self._swing_ankle_hold(q, ref, decisions)
             if self.tau_prev is None:  # first tick: tau* from contact-aware gravity compensation
                 self.tau_prev = self._gravity_torque(q, [i for i in range(2) if decisions[i].in_contact])
             prob = self.assembly.build(q, v, ref, decisions, self.F_prev, self.tau_prev)

@@ -219,6 +219,33 @@ def test_liftoff_blend_starts_at_the_measured_pose_and_fades_out(robot):
     np.testing.assert_allclose(end.R, R0, atol=1e-12)
 
 
+def test_swing_ankle_hold_targets_the_measured_orientation_near_the_dorsiflexion_limit(robot):
+    """gains.swing_ankle_hold_rad = h: a swing foot whose ankle pitch is within h of its lower limit
+    gets its measured orientation as target (position, rates kept); farther from the limit, off, or
+    in contact the sample is untouched."""
+    import pinocchio as pin
+
+    from services.controller.contact import FootDecision
+
+    aky = 7 + robot.joint_names.index("r_leg_aky")
+    lo = robot.q_lower[aky - 7]
+    stance, swing = FootDecision(in_contact=True), FootDecision()
+    for hold, q_aky, contact, held in ((0.1, lo + 0.05, False, True), (0.1, lo + 0.15, False, False),
+                                       (0.0, lo + 0.05, False, False), (0.1, lo + 0.05, True, False)):
+        ctrl = make_controller(robot, gains={"swing_ankle_hold_rad": hold})
+        q = robot.q_nominal.copy()
+        q[aky] = q_aky
+        ctrl.kin.update(q, np.zeros(robot.nv))
+        R_meas = ctrl.kin.R_W_foot[1].copy()
+        R0 = pin.exp3(np.array([0.0, 0.3, 0.0])) @ R_meas  # the spline's flat target, away from it
+        w0 = np.array([0.0, 0.5, 0.0])
+        r = _swing_ref([0.3, -0.1, 0.1], R0, w=w0)
+        ctrl._swing_ankle_hold(q, r, [stance, stance if contact else swing])
+        np.testing.assert_allclose(r.swing[1].R, R_meas if held else R0, atol=1e-12)
+        np.testing.assert_allclose(r.swing[1].p, [0.3, -0.1, 0.1])
+        np.testing.assert_allclose(r.swing[1].w, w0)
+
+
 def test_swing_orientation_ramp_scales_the_swing_foot_angular_weights(robot):
     """gains.swing_orientation_ramp = r: the swing foot's angular rows carry progress / r of
     w_footdd (squared) early in the swing, the whole weight from progress r on; position rows whole."""
