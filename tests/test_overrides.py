@@ -145,14 +145,12 @@ def test_scenario_configs_reach_the_services(name):
         ap = parser()
         got[service] = config(ap, ap.parse_args(argv[1:]))
     assert got["controller"].weights.w_qdd == 0.2  # the command line's override on top
-    if name in ("long_steps", "fast"):
-        assert got["controller"] == load_config(**deep_update(sc.LONG_STEP_CONTROLLER,
-                                                              {"weights": {"w_qdd": 0.2}}))
-        assert got["estimator"] == estimator_config(**sc.LONG_STEP_ESTIMATOR)
-        assert got["planner"] == merge(PlannerConfig(mass_kg=got["planner"].mass_kg), sc.LONG_STEP_PLANNER)
-    if name in ("stairs", "ci_walk"):
-        p = got["planner"]
-        assert (p.swing_clearance_m, p.swing_apex_fraction, p.swing_descent_fraction) == (0.07, 0.35, 0.6)
+    # every scenario runs the default configurations (issue 16); the gait is the planner's rules'
+    assert got["controller"] == load_config(weights={"w_qdd": 0.2})
+    if "estimator" in got:
+        assert got["estimator"] == estimator_config()
+    if "planner" in got:
+        assert got["planner"] == PlannerConfig(mass_kg=got["planner"].mass_kg)
     if name == "sway":
         assert "--sway-hz" in built["controller"] and "0.5" in built["controller"]
 

@@ -32,13 +32,8 @@ def _stats(a) -> dict:
 
 
 def config_of(name: str) -> PlannerConfig:
-    """The planner configuration a footstep set is walked with (the scenarios' long-step options
-    for long_steps and fast)."""
-    if name in ("long_steps", "fast"):
-        from services.common.overrides import merge
-        from services.scenario.scenarios import LONG_STEP_PLANNER
-
-        return merge(PlannerConfig(), LONG_STEP_PLANNER)
+    """The planner configuration a footstep set is walked with: the default one for every set (its
+    gait rules give the long steps and the stairs their settings, services/planner/gait.py)."""
     return PlannerConfig()
 
 

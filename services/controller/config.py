@@ -47,7 +47,9 @@ class Weights:
     w_stance_footdd: float = 10.0  # stance foot zero acceleration, the "heavy soft cost" of III-B.1
     w_qdd_legs: float = 1e-2  # leg-joint acceleration regularisation (Table I's 0.1 stalls the COM height)
     w_base_qdd: float = 1e-3  # floating-base acceleration regularisation (keeps H positive definite)
-    w_joint_limit: float = 1.0  # joint-limit push-back rows (IV-F), used only near a limit
+    # joint-limit push-back rows (IV-F), used only near a limit; 0.1: at 1.0 the push-back on the
+    # trailing ankle after a toe push-off fought the COM task (0.03-0.06 and 0.2-1.0 measured worse)
+    w_joint_limit: float = 0.1
 
     def squared(self) -> Weights:
         """The weights as they multiply squared residuals (w_k^2), see the module docstring."""
@@ -67,7 +69,9 @@ class Gains:
     kp_posture: float = 20.0  # upper-body joint posture towards the nominal configuration [1/s^2]
     kp_posture_legs: float = 0.0  # leg joints: the Cartesian tasks place them, posture only damps [1/s^2]
     kd_posture: float = 8.0  # [1/s]
-    kd_angular_momentum: float = 2.0  # desired centroidal angular momentum rate = -kd * k [1/s]
+    # desired centroidal angular momentum rate = -kd * k [1/s]; 0.5 (not 2): the QP may use the upper
+    # body to decelerate the COM when the stance CoP is already at the toe
+    kd_angular_momentum: float = 0.5
     kd_stance_foot: float = 0.0  # stance foot: desired acceleration -kd * foot velocity [1/s]
     stance_leg_kd: float = 0.0  # explicit stance-leg joint damping in the command (IV-E) [N m s/rad]
     swing_friction_comp: float = 1.0  # dry-friction feedforward on swing-leg joints (not in the paper) [N m]
@@ -84,13 +88,13 @@ class Gains:
     # over this time with a quintic (position, velocity and acceleration consistent), so the PD does
     # not snap the foot flat (measured on 0.8 m steps: the snap drove the swing ankle into its
     # plantar-flexion limit and the QP kicked the COM up at 14 m/s^2) (0: off) [s]
-    liftoff_blend_s: float = 0.0
+    liftoff_blend_s: float = 0.35
     # Swing-foot orientation weight ramp (not in the paper): over the first this share of a swing the
     # weight of the swing foot's angular rows grows from 0 to w_footdd (linearly in the weight), so
     # that the foot's orientation, which matters at landing, does not compete with the COM and the
     # ankle's joint-limit push-back after a toe push-off, when the trailing shank is steeply
     # inclined and a flat foot is beyond the ankle's range (0: off) [-]
-    swing_orientation_ramp: float = 0.0
+    swing_orientation_ramp: float = 0.5
     # Swing ankle hold (not in the paper): while a swing foot's ankle pitch is within this of its
     # dorsiflexion limit, its orientation target is the foot's measured orientation (the rate and
     # acceleration references stay), so that the swing's flat-foot target does not drive the ankle
@@ -102,8 +106,9 @@ class Gains:
     joint_limit_margin: float = 0.05  # push-back active when s < margin or s > 1 - margin [-]
     joint_limit_max_acc: float = 200.0  # clip of the push-back acceleration [rad/s^2]
     # The knees' lower limit as the push-back sees it (not in the paper): a straight knee is a
-    # singular leg, so the push-back may start before the mechanical stop (0: the stop) [rad]
-    knee_soft_limit_rad: float = 0.0
+    # singular leg, so the push-back may start before the mechanical stop (0: the stop); at the stop
+    # the stance knee snapped straight late in long single supports and the COM vaulted 5 cm [rad]
+    knee_soft_limit_rad: float = 0.3
 
 
 @dataclass(frozen=True)
@@ -124,22 +129,24 @@ class ContactConfig:
     late_touchdown_timeout_s: float = 0.3  # a late foot keeps reaching down at most this long [s]
     late_reach_velocity: float = 0.1  # downward sole velocity while reaching for a late contact [m/s]
     landing_release_fz: float = 150.0  # landing-foot orientation tracking released above this Fz [N]
-    heel_to_mid_s: float = 0.1  # heel strike: desired CoP moves heel -> middle over this [s]
+    # heel strike: desired CoP moves heel -> middle over this [s]; 0.05: the foot rolls flat ~40 ms
+    # after the heel touches, and a longer heel support rocked it back onto its heel
+    heel_to_mid_s: float = 0.05
     foot_settle_s: float = 0.15  # landing foot: angular rows of the stance task off at most this [s]
     # Toe push-off (II-E 2): False commands toe_off_pitch_acc about the toe (the paper's rule); True
     # drops the pitch row of the trailing foot's angular task (the paper's "more elegant approach":
     # the QP chooses the pitch) with the reference point and desired CoP at the toe.
-    toe_off_free_pitch: bool = False
+    toe_off_free_pitch: bool = True
     # Toe push-off support (III-C, II-E 2): the CoP of such a foot is kept within this
     # much of the toe edge, so the QP's wrench is one the foot can exert while it rotates about
     # its toe (0: the whole sole) [m].
-    toe_support_length_m: float = 0.0
+    toe_support_length_m: float = 0.03
     # Heel-strike support (III-C, II-E 1): for heel_to_mid_s after a heel-strike touchdown the foot's
     # heel point is held with its pitch free and the CoP kept within this much of the heel edge,
     # instead of the CoP cue moving heel -> middle over the whole sole (0: off). Measured on 0.8 m
     # steps: with the whole sole allowed, the QP planned a wrench the heel edge cannot exert, the sim's
     # contact force fell to zero within 60 ms of the touchdown and the foot was flung 7 cm forward [m]
-    heel_support_length_m: float = 0.0
+    heel_support_length_m: float = 0.04
 
 
 @dataclass(frozen=True)

@@ -30,8 +30,10 @@ touched down (it is assumed not to move while in contact):
     velocity  v_W = -R (omega x p_P_sole_i(q) + J_i(q) qdot)       (zero foot velocity)
 Both anchored stance feet are blended, weighted by their normal forces (a lightly loaded foot is the one
 about to lift or just touching). Measurement noise R_meas = diag(sigma_p^2 I, sigma_v^2 I):
-sigma_p = 5 mm (encoder noise ~1e-3 rad over a ~1 m leg, sole compliance and ground penetration of
-a few mm, attitude error ~1 mrad times the leg length); sigma_v = 0.03 m/s (joint-rate noise
+sigma_p = 1 mm (encoder noise ~1e-3 rad over a ~1 m leg and an attitude error ~1 mrad times the leg
+length; 5 mm, which would also cover sole compliance, let the filter's position lag the anchored
+kinematics through each stride's bounce, and every new anchor inherited the lag: the height estimate
+drifted down ~0.5 mm a footstep on 0.8 m steps); sigma_v = 0.03 m/s (joint-rate noise
 ~0.005-0.05 rad/s through a ~1 m lever, gyro noise times the leg length, and impact transients).
 When no foot is an anchor but some foot touches the ground, only the velocity row is used
 (update_velocity, H_v = [0, I, 0], std sigma_v_unanchored = 0.1 m/s).
@@ -54,7 +56,7 @@ GRAVITY_W = np.array([0.0, 0.0, -GRAVITY_MPS2])  # [m/s^2]
 class BaseKFConfig:
     sigma_a: float = 0.5  # acceleration process noise std [m/s^2]
     sigma_ba: float = 0.01  # accelerometer-bias random walk [m/s^2/sqrt(s)]
-    sigma_p: float = 0.005  # kinematic position measurement std [m]
+    sigma_p: float = 0.001  # kinematic position measurement std [m]
     sigma_v: float = 0.03  # kinematic velocity measurement std [m/s]
     # velocity-only measurement of a foot in contact but not (yet) an anchor [m/s] (core module
     # docstring: without it a wrong velocity after a sensor gap would keep every foot unanchored)

@@ -130,11 +130,9 @@ class EstimatorConfig:
     # Stationary point of a stance foot (module docstring): its centre of pressure from the ankle F/T
     # (c = (-My, Mx) / Fz in the sole frame, clipped to the sole) when the foot carries more than
     # cop_min_fz, else the sole centre. A foot rolling on its heel or toe (II-E) keeps its CoP still,
-    # not its sole centre: 4.6 mm against 31 mm RMSE on a 0.8 m heel-toe walk. Not the default yet:
-    # the estimate is as good either way on flat-footed walks, but the rough walk (seed 1) fell near
-    # its end with it (estimate error still mm-level: the walk is that sensitive), and walked 45/45
-    # without it.
-    anchor_at_cop: bool = False
+    # not its sole centre: 4.6 mm against 31 mm RMSE on a 0.8 m heel-toe walk; as good either way on
+    # flat-footed walks (False: the sole centre).
+    anchor_at_cop: bool = True
     cop_min_fz: float = 50.0  # [N]
     # Compiled kernels (fast.py) for the attitude filter, the Kalman predict / update, the leg
     # kinematics and the quaternions; False: filterpy and pinocchio (the reference; the same

@@ -10,6 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from services.planner.gait import GaitRules
+
 # Fallback sole size if services.common.atlas_model is not importable [m].
 FALLBACK_FOOT_LENGTH_M = 0.26
 FALLBACK_FOOT_WIDTH_M = 0.13
@@ -258,6 +260,9 @@ class PlannerConfig:
     limits: FootstepLimits = field(default_factory=FootstepLimits)
     step_adjust: StepAdjustSettings = field(default_factory=StepAdjustSettings)
     recovery_step: RecoveryStepSettings = field(default_factory=RecoveryStepSettings)
+    # the gait each footstep plan is walked with, from its footholds (services/planner/gait.py):
+    # heel strike and toe-off, double support, COM height, swing profile, horizon
+    gait: GaitRules = field(default_factory=GaitRules)
 
     def __post_init__(self):
         if self.mass_kg <= 0 or self.com_height_m <= 0 or self.dt_s <= 0:

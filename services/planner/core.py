@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.common.constants import GRAVITY_MPS2
+from services.common.overrides import merge
 from services.common.status import PLAN_INVALID_FOOTSTEPS, PLAN_OK, PLAN_SOLVER_FAILURE, SUPPORT_DOUBLE
 from services.common.support import convex_hull, halfplanes, sole_corners_world
 from services.common.walking_plan import (
@@ -49,6 +50,7 @@ from services.common.walking_plan import (
     support_height_of,
     yaw_of_quat,
 )
+from services.planner import gait as gait_rules
 from services.planner.config import PlannerConfig
 from services.planner.ddp import (
     DDP,
@@ -102,6 +104,9 @@ class FootstepPlan:
     heel_toe: bool = False
     plan_id: int = 0
     utime: int = 0
+    # the gait the planner's rules chose for these footsteps (services/planner/gait.py; Planner.prepare),
+    # None until then; not part of the message
+    gait: object = field(default=None, compare=False)
 
     @classmethod
     def from_lcm(cls, msg) -> FootstepPlan:
@@ -234,6 +239,19 @@ def validate_footsteps(fplan: FootstepPlan, next_step: int, feet: np.ndarray, co
         prev_foot = s.foot
 
 
+def gait_config(base: PlannerConfig, fplan: FootstepPlan) -> PlannerConfig:
+    """`base` with the planner settings of `fplan`'s gait (gait.apply; `fplan` prepared or not)."""
+    g = gait_rules.apply(fplan, base.gait).gait
+    return merge(base, dict(g.planner), "gait") if g.planner else base
+
+
+def prepared_for_validation(fplan: FootstepPlan, base: PlannerConfig) -> tuple[FootstepPlan, PlannerConfig]:
+    """(`fplan` with its gait, the configuration it is planned with): what validate_footsteps checks
+    a footstep plan against before any Planner exists (the scenario command's up-front check)."""
+    fp = gait_rules.apply(fplan, base.gait)
+    return fp, gait_config(base, fp)
+
+
 # --------------------------------------------------------------------------------------------------
 # the planner
 # --------------------------------------------------------------------------------------------------
@@ -244,10 +262,26 @@ class Planner:
     _gc_frozen = False  # gc.freeze() once per process, after the first warm-up
 
     def __init__(self, config: PlannerConfig | None = None, height_fn: HeightFn | None = None):
-        self.config = config or PlannerConfig()
+        # base_config: as configured; config: the one in force, base_config with the gait settings of
+        # the footstep plan being planned (config_for), set by plan() and replan_in_swing()
+        self.base_config = self.config = config or PlannerConfig()
         self.height_fn = height_fn
         self.ddp = DDP(self.config.solver)
+        self._gait_configs: dict = {}
         self.warm_up()
+
+    def prepare(self, fplan: FootstepPlan) -> FootstepPlan:
+        """`fplan` with the gait the rules give its footsteps (gait.apply: heel strike, double support,
+        the planner settings of `config_for`); a prepared plan is returned as it is."""
+        return gait_rules.apply(fplan, self.base_config.gait)
+
+    def config_for(self, fplan: FootstepPlan) -> PlannerConfig:
+        """The configuration `fplan` is planned with: base_config with its gait's planner settings."""
+        key = self.prepare(fplan).gait.planner
+        cfg = self._gait_configs.get(key)
+        if cfg is None:
+            cfg = self._gait_configs[key] = gait_config(self.base_config, self.prepare(fplan))
+        return cfg
 
     def warm_up(self) -> None:
         """Do ahead of the first replan what would otherwise land in it: the compiled DDP kernels are
@@ -739,12 +773,12 @@ class Planner:
         current spline sample (position, velocity, acceleration) to the adjusted foothold at the
         planned touchdown time (quintic_boundary). None if the plan is not in such a swing."""
         tic = time.perf_counter()
-        cfg = self.config
         origin = getattr(previous, "_origin", None)
         rem = self.swing_remaining(previous, state)
         if origin is None or rem is None or previous.status != PLAN_OK:
             return None
         fplan, ns, st0, from_standing, t_off = origin
+        cfg = self.config = self.config_for(fplan)
         t_now = previous.rel_time(state.utime)
         T0 = t_off + t_now  # now on the time axis of the footsteps' first plan (st0)
         base = fplan
@@ -988,7 +1022,8 @@ class Planner:
         starts at a touchdown with the short double support. `previous`: the last good plan, for the
         warm start. Invalid footsteps give a plan with status 1 and the reason (never an exception)."""
         tic = time.perf_counter()
-        cfg = self.config
+        fplan = self.prepare(fplan)
+        cfg = self.config = self.config_for(fplan)
         X0 = np.asarray(state.X, dtype=float)
         try:
             if not np.all(np.isfinite(X0)) or X0.shape != (6,):

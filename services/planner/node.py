@@ -265,6 +265,9 @@ class PlannerNode:
             self._refuse(None, f"FOOTSTEP_PLAN does not decode: {e}")
             return
         self._fplan_bytes[fplan.plan_id] = bytes(data)
+        fplan = self.planner.prepare(fplan)  # its gait: heel strike, double support, planner settings
+        log.info("FOOTSTEP_PLAN %d: %d footsteps, gait %s", fplan.plan_id, len(fplan.steps),
+                 fplan.gait.describe())
         session = self.session
         last_id = session.last_plan_id
         if last_id is not None and fplan.plan_id < last_id:
@@ -283,7 +286,7 @@ class PlannerNode:
             # applied at the next touchdown; checked now against the feet as they will be then
             try:
                 feet = session.feet_after_current_step(state.utime)
-                validate_footsteps(fplan, 0, feet, self.planner.config)
+                validate_footsteps(fplan, 0, feet, self.planner.config_for(fplan))
             except FootstepError as e:
                 self._refuse(fplan, str(e))
                 return

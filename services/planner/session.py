@@ -80,11 +80,13 @@ class WalkSession:
     def start(self, fplan: FootstepPlan, state: ComFeetState, from_standing: bool = True) -> PlanRequest:
         """Adopt `fplan` (it becomes the walk once its first plan solves) and plan it from `state`."""
         self.pending = None
+        fplan = self.planner.prepare(fplan)
         self.last_plan_id = fplan.plan_id
         return PlanRequest(fplan, 0, state, from_standing, self.last_good, self.next_index())
 
     def resume(self, fplan: FootstepPlan, next_step: int, state: ComFeetState) -> PlanRequest:
         """Plan `fplan` from footstep `next_step`, from standing (a restarted planner's checkpoint)."""
+        fplan = self.planner.prepare(fplan)
         self.last_plan_id = fplan.plan_id
         return PlanRequest(fplan, next_step, state, True, None, self.next_index())
 

@@ -92,8 +92,8 @@ class InprocWalk:
 
     steps: list  # footsteps (services.footsteps.core.Footstep)
     period_s: float = 0.8
-    double_support_s: float = 0.15
-    heel_toe: bool = False
+    double_support_s: float = 0.0  # 0: the planner's gait rules choose it (services/planner/gait.py)
+    heel_toe: bool = False  # True: heel strike and toe-off whatever the rules say
     torso_pitch: float = 0.0  # [rad], forward positive
     terrain: str = "flat"
     terrain_opts: dict = field(default_factory=dict)
@@ -299,13 +299,14 @@ def main(argv=None) -> int:
     ap.add_argument("--yaw-per-step", type=float, default=0.0,
                     help="a curved path turning this much a step [rad]")
     ap.add_argument("--period", type=float, default=0.8)
-    ap.add_argument("--double-support", type=float, default=None,
-                    help="[s] (default 0.15, with --long-step-options the long steps' value)")
+    ap.add_argument("--double-support", type=float, default=0.0,
+                    help="[s] (default 0: the planner's gait rules choose it)")
     ap.add_argument("--first-step", type=float, default=None,
                     help="flat walks: first footstep this far ahead of the other [m] (default: half a step)")
     ap.add_argument("--final-advance", type=float, default=0.0,
                     help="flat walks: the last footstep this far ahead of the leading foot [m]")
-    ap.add_argument("--heel-toe", action="store_true")
+    ap.add_argument("--heel-toe", action="store_true", help="heel strike and toe-off on any footstep"
+                    " (without it the planner's gait rules decide)")
     ap.add_argument("--terrain", default="flat")
     ap.add_argument("--goal-x", type=float, default=None)
     ap.add_argument("--push", action="append", default=[])
@@ -326,9 +327,6 @@ def main(argv=None) -> int:
                     help="the real-time chain's latency as a random process (LatencyModel; rt: as measured)")
     ap.add_argument("--plan-latency", type=float, default=0.0, metavar="S",
                     help="plans reach the controller this long after the tick they answer [s] (real time)")
-    ap.add_argument("--long-step-options", action="store_true",
-                    help="the planner / controller options and double support of the long_steps and fast"
-                         " scenarios (scenarios.LONG_STEP_*); implies --heel-toe")
     add_service_set_arguments(ap)
     args = ap.parse_args(argv)
     from services.common.pin_model import nominal_sole_xy
@@ -349,16 +347,8 @@ def main(argv=None) -> int:
             make_terrain(args.terrain, **opts), left, right, goal_x=args.goal_x or 2.8, cfg=cfg
         )
         steps = steps[: args.steps]
-    # configs: the long-step scenarios' overrides, then the planner options above, then --*-set
+    # configs: the planner options above, then --*-set
     configs = {"planner": {}, "controller": {}, "estimator": {}}
-    if args.long_step_options:
-        from services.scenario import scenarios as sc
-
-        configs = {"planner": sc.LONG_STEP_PLANNER, "controller": sc.LONG_STEP_CONTROLLER,
-                   "estimator": sc.LONG_STEP_ESTIMATOR}
-        if args.double_support is None:
-            args.double_support = sc.LONG_STEP_DOUBLE_SUPPORT_S
-        args.heel_toe = True
     aliases = {"com_height_m": args.com_height, "cop_offset_x_m": args.cop_offset,
                "swing_height_profile": args.swing_height_profile}
     configs["planner"] = deep_update(configs["planner"], {k: v for k, v in aliases.items() if v is not None})
@@ -368,7 +358,7 @@ def main(argv=None) -> int:
             configs[name] = deep_update(configs[name], parse_sets(getattr(args, f"{name}_set"), option))
     except ConfigError as e:
         ap.error(str(e))
-    walk = InprocWalk(steps, args.period, 0.15 if args.double_support is None else args.double_support,
+    walk = InprocWalk(steps, args.period, args.double_support,
                       args.heel_toe, args.torso_pitch, args.terrain, opts, args.duration, seed=args.seed,
                       noise=args.noise, pushes=tuple(args.push), state_source=args.state,
                       command_delay_ticks=args.command_delay_ticks,

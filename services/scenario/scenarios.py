@@ -140,11 +140,12 @@ def _check_with_planner(msg, left, right) -> None:
 
     from services.planner.config import PlannerConfig
     from services.planner.core import FootstepError as PlannerRefusal
-    from services.planner.core import FootstepPlan, validate_footsteps
+    from services.planner.core import FootstepPlan, prepared_for_validation, validate_footsteps
 
     feet = np.array([[left[0], left[1], 0.0], [right[0], right[1], 0.0]])
     try:
-        validate_footsteps(FootstepPlan.from_lcm(msg), 0, feet, PlannerConfig(), feet_yaw=(0.0, 0.0))
+        fplan, cfg = prepared_for_validation(FootstepPlan.from_lcm(msg), PlannerConfig())
+        validate_footsteps(fplan, 0, feet, cfg, feet_yaw=(0.0, 0.0))
     except PlannerRefusal as e:
         raise ScenarioError(f"the planner refuses this footstep plan: {e}") from e
 
@@ -191,12 +192,15 @@ def footstep_publisher(msg, repeat_s: float = 600.0):
 
 @dataclass(frozen=True)
 class WalkDefaults:
+    """A walking scenario's task: its footsteps (a flat-ground pattern, or an A* goal on a terrain),
+    their period, pushes and duration. The gait (heel strike, double support, COM height, swing) is
+    the planner's to derive from the footsteps (services/planner/gait.py); the planner, controller
+    and estimator run with their defaults (--planner-set etc. on the command line change them)."""
+
     steps: int = 10
     step_length: float = 0.45
     step_width: float = 0.22
     period: float = 0.8
-    double_support: float = 0.15
-    heel_toe: bool = False
     torso_pitch: float = 0.0
     yaw_per_step: float = 0.0
     terrain: str = "flat"
@@ -206,10 +210,7 @@ class WalkDefaults:
     square_up: bool = True  # terrain walks: end with the feet side by side
     final_advance: float = 0.0  # flat straight walks: the last footstep this far ahead of the other [m]
     first_step: float | None = None  # flat straight walks: the first footstep's advance (None: half a step)
-    astar: dict = field(default_factory=dict)  # AStarConfig overrides
-    planner: dict = field(default_factory=dict)  # PlannerConfig overrides
-    controller: dict = field(default_factory=dict)  # ControllerConfig overrides
-    estimator: dict = field(default_factory=dict)  # EstimatorConfig overrides (with --state estimated)
+    astar: dict = field(default_factory=dict)  # AStarConfig overrides (the footstep planner's search)
 
 
 def _terrain_opts(args, name: str, d: WalkDefaults | None = None) -> dict:
@@ -235,7 +236,7 @@ def _terrain_sim_args(name: str, opts: dict) -> list[str]:
 
 def _walk(description: str, d: WalkDefaults):
     def build(args) -> Scenario:
-        source, est = _state_services(args, d.estimator)
+        source, est = _state_services(args)
         terrain_name = args.terrain or d.terrain
         opts = _terrain_opts(args, terrain_name, d)
         n = args.steps or d.steps
@@ -274,7 +275,8 @@ def _walk(description: str, d: WalkDefaults):
                 raise ScenarioError(f"footstep planning failed: {e}") from e
             if args.steps:
                 steps = steps[: args.steps]
-        msg = to_lcm(steps, int(WALK_START_S * 1e6), 1, period, d.double_support, d.torso_pitch, d.heel_toe)
+        # double support 0 and no heel_toe: both are the planner's gait rules' to choose
+        msg = to_lcm(steps, int(WALK_START_S * 1e6), 1, period, 0.0, d.torso_pitch, False)
         _check_with_planner(msg, left, right)
         duration = args.duration or (WALK_START_S + 0.8 + len(steps) * period + 2.0)
         sim_args = _terrain_sim_args(terrain_name, opts)
@@ -287,15 +289,14 @@ def _walk(description: str, d: WalkDefaults):
         lockstep = not args.realtime
         planner = service("planner", {"state": source, "lockstep": lockstep,
                                       "touchdown_source": "controller"},
-                          _checked_config(args, "planner", d.planner))
+                          _checked_config(args, "planner", {}))
         return Scenario(
             description=f"{description}: {len(steps)} footsteps, period {period} s",
             duration_s=duration,
             terrain=terrain_name,
             state_source=source,
             sim_args=sim_args,
-            services=est + [planner, _controller(args, source, {"mode": "walk", "lockstep_plan": lockstep},
-                                                 d.controller)],
+            services=est + [planner, _controller(args, source, {"mode": "walk", "lockstep_plan": lockstep})],
             on_started=footstep_publisher(msg),
         )
 
@@ -341,33 +342,12 @@ def _default_goal(name: str, opts: dict) -> float:
     return 12.5  # rough: across the 12 m field
 
 
-# Long, fast steps with heel-strike and toe push-off (paper II-E, V-A): planner / controller /
-# estimator overrides, not defaults (the flat and stair walks do without them; issue 16 asks for one
-# configuration). What each option does and the rounds that chose them: docs/experiments.md,
-# "The long-step options".
-STAIRS_PLANNER = {"swing_clearance_m": 0.07, "swing_apex_fraction": 0.35, "swing_descent_fraction": 0.6}
-# stairs: a longer double support (0.25 s, the walks' default 0.15) moves the weight onto the upper
-# tread before the trailing foot lifts off, which on the narrow sole falls behind its heel otherwise
-STAIRS_DOUBLE_SUPPORT_S = 0.25
-LONG_STEP_PLANNER = {"com_height_m": 0.82, "com_height_double_support_m": 0.74, "horizon_steps": 5,
-                     "swing_apex_fraction": 0.5, "swing_descent_fraction": 0.8, "swing_clearance_m": 0.15,
-                     "heel_strike_pitch_rad": 0.2, "heel_toe_cop_reference": True,
-                     "final_double_support_s": 1.5}  # fmt: skip
-LONG_STEP_CONTROLLER = {"contact": {"toe_off_free_pitch": True, "toe_support_length_m": 0.03,
-                                    "heel_support_length_m": 0.04, "heel_to_mid_s": 0.05},
-                        "gains": {"liftoff_blend_s": 0.35, "swing_orientation_ramp": 0.5,
-                                  "kd_stance_foot": 30.0, "knee_soft_limit_rad": 0.3,
-                                  "kd_angular_momentum": 0.5},
-                        "weights": {"w_joint_limit": 0.1}}
-LONG_STEP_DOUBLE_SUPPORT_S = 0.10
-# EstimatorConfig overrides: anchored at the CoP, kinematic position std 1 mm (not 5): the height
-# estimate no longer drifts down with each new anchor
-LONG_STEP_ESTIMATOR = {"anchor_at_cop": True, "base": {"sigma_p": 0.001}}
-LONG_STEP_FINAL_ADVANCE_M = 0.3
 # fast: the first footstep a full 0.8 m ahead too, and 16 footsteps, so that the start and the stop
-# weigh less in the average speed
+# weigh less in the average speed; long_steps and fast end with a capture step 0.3 m ahead of the
+# other foot instead of squaring up (the COM ran past the toes during a square-up swing)
 FAST_FIRST_STEP_M = 0.8
 FAST_STEPS = 16
+CAPTURE_STEP_M = 0.3
 
 
 SCENARIOS: dict[str, Callable] = {
@@ -377,66 +357,29 @@ SCENARIOS: dict[str, Callable] = {
     "sway": _balance("QP balance: COM follows a 5 cm lateral and a 3 cm vertical sine at 0.5 Hz", 8.0,
                      sway_lateral_m=0.05, sway_vertical_m=0.03, sway_hz=0.5),
     "flat": _walk("flat ground, 0.45 m steps", WalkDefaults()),
-    "long_steps": _walk(
-        "flat ground, 0.8 m steps with heel-strike and toe push-off",
-        WalkDefaults(step_length=0.8, heel_toe=True, double_support=LONG_STEP_DOUBLE_SUPPORT_S,
-                     planner=LONG_STEP_PLANNER, controller=LONG_STEP_CONTROLLER,
-                     estimator=LONG_STEP_ESTIMATOR, final_advance=LONG_STEP_FINAL_ADVANCE_M),
-    ),
+    "long_steps": _walk("flat ground, 0.8 m steps with heel-strike and toe push-off",
+                        WalkDefaults(step_length=0.8, final_advance=CAPTURE_STEP_M)),
     "fast": _walk(
         "flat ground, 0.8 m steps at 0.7 s (1.14 m/s)",
-        WalkDefaults(steps=FAST_STEPS, step_length=0.8, period=0.7, heel_toe=True,
-                     double_support=LONG_STEP_DOUBLE_SUPPORT_S, planner=LONG_STEP_PLANNER,
-                     controller=LONG_STEP_CONTROLLER, estimator=LONG_STEP_ESTIMATOR,
-                     final_advance=LONG_STEP_FINAL_ADVANCE_M,
+        WalkDefaults(steps=FAST_STEPS, step_length=0.8, period=0.7, final_advance=CAPTURE_STEP_M,
                      first_step=FAST_FIRST_STEP_M),
     ),
     "turn": _walk(
         "curved path, 0.3 rad yaw per step", WalkDefaults(steps=10, step_length=0.35, yaw_per_step=0.3)
     ),
-    # slope (up a 0.4 rad ramp, across the landing, down): measured in the in-process walk, 35/35
-    # touchdowns, and in this stack, 35/35 (ground truth and estimated state); without any one of the
-    # three settings the in-process walk falls. The swing foot moves along the chord between the
-    # footholds (the "apex" profile lifts it a stride's rise, 0.38 m, in half a swing, then comes down
-    # steeper than the ramp and into it); 0.30 m steps (0.45 m ones stall the COM behind the stance
-    # heel going up); a lower COM (0.72 m) so that the swing leg reaches the lower foothold going down
-    # (at 0.78 m the swing knee is straight and the ankle on its 0.7 rad plantar-flexion limit at
-    # touchdown, which lands the foot short)
-    "slope": _walk(
-        "up and down a 0.4 rad slope (A* footsteps)",
-        WalkDefaults(
-            terrain="slope",
-            astar={"reach": 0.30},
-            planner={"swing_height_profile": "chord", "com_height_m": 0.72},
-        ),
-    ),
-    # stairs: one foot per tread, so each swing rises 0.4 m; with the default 0.10 m apex above the
-    # higher tread the swing knee folded to 2.28 rad (limit 2.36): the joint-limit push-back (IV-F)
-    # then jolted the stance leg, the COM sagged 5 cm and the walk fell on estimated state (seed 1).
-    # 0.07 m (max knee 2.16 rad) still clears the nosing. The swing reaches its apex by 35 % of the
-    # swing and holds it to 60 %: with the default half-and-half rise the trailing foot, lifting off
-    # a lower tread with the body far ahead, dragged its toe and spun (0.1-0.18 rad of yaw) once the
-    # controller modelled the joint damping; measured in-process, seeds 1-3, both state sources, 7/7.
-    "stairs": _walk(
-        "climbing 0.2 m risers 0.4 m apart (A* footsteps)",
-        WalkDefaults(terrain="stairs", square_up=False, double_support=STAIRS_DOUBLE_SUPPORT_S,
-                     planner=STAIRS_PLANNER),
-    ),
-    # rough: footholds clear of block edges (a flat patch, 6 mm residual) and a higher swing (0.15 m)
-    # so the heel clears higher blocks behind a lower target; not defaults: the higher swing makes the
-    # flat walk fall
-    "rough": _walk(
-        "seeded rough terrain, A* footsteps over 12 m",
-        WalkDefaults(
-            terrain="rough",
-            astar={"max_residual": 0.006},
-            planner={"swing_clearance_m": 0.15},
-        ),
-    ),
+    # slope (up a 0.4 rad ramp, across the landing, down): A* footsteps of at most 0.30 m (0.45 m ones
+    # stall the COM behind the stance heel going up)
+    "slope": _walk("up and down a 0.4 rad slope (A* footsteps)",
+                   WalkDefaults(terrain="slope", astar={"reach": 0.30})),
+    # stairs: one foot per tread (each swing rises 0.4 m), the last footstep on the top landing
+    "stairs": _walk("climbing 0.2 m risers 0.4 m apart (A* footsteps)",
+                    WalkDefaults(terrain="stairs", square_up=False)),
+    # rough: footholds clear of block edges (a flat patch, 6 mm residual)
+    "rough": _walk("seeded rough terrain, A* footsteps over 12 m",
+                   WalkDefaults(terrain="rough", astar={"max_residual": 0.006})),
     "ci_walk": _walk(
         "CI-sized walk: flat steps, then up two 0.2 m risers one foot per tread (A* footsteps)",
-        WalkDefaults(terrain="stairs", stair_count=2, goal_x=1.6, square_up=False,
-                     double_support=STAIRS_DOUBLE_SUPPORT_S, planner=STAIRS_PLANNER),
+        WalkDefaults(terrain="stairs", stair_count=2, goal_x=1.6, square_up=False),
     ),
     "push": _walk("flat walk pushed sideways mid-stride", WalkDefaults(push_mid_stride=(4, 120.0, 0.1))),
     "one_foot": _balance(

@@ -6,7 +6,7 @@ seed whether it fell and how many touchdowns it made, then the mean touchdowns b
 the number of walks that completed. A development tool: compare two option sets on the same seeds.
 
     python -m services.scenario.sweep --seeds 1-10 -- --steps 10 --step-length 0.8 \\
-        --long-step-options --state estimated --noise
+        --state estimated --noise
 """
 
 from __future__ import annotations

@@ -269,7 +269,7 @@ def test_swing_orientation_ramp_scales_the_swing_foot_angular_weights(robot):
     wq = ctrl.assembly.build(q, v, r, dec, ctrl.F_prev, np.zeros(ctrl.na)).w_q
     np.testing.assert_allclose(wq[12:15], w2.w_footdd)
     np.testing.assert_allclose(wq[15:18], 0.2 * w2.w_footdd)
-    off = make_controller(robot)
+    off = make_controller(robot, gains={"swing_orientation_ramp": 0.0})
     off.kin.update(q, v)
     wq0 = off.assembly.build(q, v, r, dec, off.F_prev, np.zeros(off.na)).w_q
     np.testing.assert_allclose(wq0[15:18], w2.w_footdd)
@@ -281,7 +281,7 @@ def test_knee_soft_limit_starts_the_push_back_before_the_stop(robot):
     j = list(robot.joint_names).index("l_leg_kny")
     dq = np.zeros(30)
     dq[j] = 0.2 - robot.q_nominal[7 + j]
-    plain = make_controller(robot)
+    plain = make_controller(robot, gains={"knee_soft_limit_rad": 0.0})  # the push-back from the stop
     plain.step(nominal_state(robot, dq=dq))
     soft = make_controller(robot, gains={"knee_soft_limit_rad": 0.3})
     soft.step(nominal_state(robot, dq=dq))

@@ -158,7 +158,8 @@ def _expected_foot_rows(c, ref, d, i):
         v_star, a_star = np.array([0.0, 0.0, -c.cfg.contact.late_reach_velocity]), z
     lin = a_star - g.kp_swing * (kin.p_W_foot[i] - p_star) - g.kd_swing * (v6[:3] - v_star)
     ang = tasks.orientation_pd_reference(R, v6[3:], s.R, s.w, s.wd, g.kp_swing, g.kd_swing)
-    return J6.copy(), np.concatenate([lin, ang]) - b6, np.full(6, w2.w_footdd)
+    ramp = c.assembly.feet[i].swing_angular_factor(ref, d)  # gains.swing_orientation_ramp
+    return J6.copy(), np.concatenate([lin, ang]) - b6, np.repeat([w2.w_footdd, ramp * w2.w_footdd], 3)
 
 
 @pytest.mark.parametrize("pair", PAIRS, ids=["-".join(p) for p in PAIRS])

@@ -159,20 +159,20 @@ def test_closed_loop_over_lcm_sim_estimator_stand_pd():
     assert gq[-1, 2] > 0.8  # still standing on the estimated state
 
 
-def test_long_step_estimator_options_give_the_in_process_config():
-    """The estimator node's --set items for the long-step scenarios (the registry's
-    LONG_STEP_ESTIMATOR dict as the scenario passes it) build the same EstimatorConfig as the
-    in-process harness, so the stack and the in-process batch measure the same estimator; the flag
-    aliases give it too; a bad --kin-position-std or an unknown field is refused."""
+def test_estimator_set_items_give_the_in_process_config():
+    """The estimator node's --set items (as a scenario or the command line's --estimator-set pass
+    them) build the same EstimatorConfig as the in-process harness, so the stack and the in-process
+    batch measure the same estimator; the flag aliases give it too; a bad --kin-position-std or an
+    unknown field is refused."""
     from services.common.overrides import ConfigError, set_args
     from services.estimator.core import estimator_config
     from services.estimator.node import config_from_args, make_parser
-    from services.scenario import scenarios as sc
 
+    options = {"anchor_at_cop": True, "base": {"sigma_p": 0.001}}
     ap = make_parser()
-    got = config_from_args(ap, ap.parse_args(set_args(sc.LONG_STEP_ESTIMATOR)))
-    want = estimator_config(**sc.LONG_STEP_ESTIMATOR)
-    assert got == want
+    got = config_from_args(ap, ap.parse_args(set_args(options)))
+    want = estimator_config(**options)
+    assert got == want == estimator_config()  # these are the defaults
     assert got.anchor_at_cop and got.base.sigma_p == 0.001
     flags = ["--anchor-at-cop", "--kin-position-std", "0.001"]
     assert config_from_args(ap, ap.parse_args(flags)) == want

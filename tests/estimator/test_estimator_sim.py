@@ -237,13 +237,11 @@ def test_rolling_feet_are_anchored_at_their_centre_of_pressure():
     together (it lands flat)."""
     from services.common.pin_model import nominal_sole_xy
     from services.footsteps.core import straight
-    from services.scenario import scenarios as sc
     from services.scenario.inproc import InprocWalk, run_walk
 
     rec = []
     start_x = float(nominal_sole_xy()[0][0])
-    walk = InprocWalk(straight(6, 0.8, 0.22, start_x=start_x), 0.8, 0.25, True, noise=True, seed=1,
-                      planner=sc.LONG_STEP_PLANNER, controller=sc.LONG_STEP_CONTROLLER)
+    walk = InprocWalk(straight(6, 0.8, 0.22, start_x=start_x), 0.8, 0.25, True, noise=True, seed=1)
     res = run_walk(walk, record=lambda s, g: rec.append((s, g.q.copy())))
     assert not res.fell and len(res.touchdowns) >= 6
     rmse = {}

@@ -1,5 +1,5 @@
 """The long-step options of the planner (II-E heel-strike / toe push-off, Section VI's COM arc) and the
---set overrides (services/common/overrides.py) that the long_steps / fast scenarios use."""
+--set overrides (services/common/overrides.py) of their settings."""
 
 import numpy as np
 import pytest
@@ -11,12 +11,14 @@ from services.controller.config import load_config
 from services.planner.config import CostWeights, PlannerConfig
 from services.planner.core import Planner
 from services.planner.demo import straight_walk
-from services.scenario import scenarios
+from services.planner.gait import GaitRules
 
 
 def _plan(**kw):
+    """A 0.8 m walk planned with exactly these options: the gait rules (which give 0.8 m footsteps
+    their own settings, tests/planner/test_gait.py) off."""
     fplan, state = straight_walk(4, 0.8, heel_toe=True, double_support=0.1)
-    return Planner(PlannerConfig(**kw)).plan(fplan, 0, state, True)
+    return Planner(PlannerConfig(gait=GaitRules(enabled=False), **kw)).plan(fplan, 0, state, True)
 
 
 def test_default_options_leave_the_plan_unchanged():
@@ -56,7 +58,7 @@ def test_com_height_arc_and_its_vertical_force():
     h = X[:, 2] - pz
     assert h.max() == pytest.approx(0.86, abs=2e-3)  # mid single support
     # u*'s Fz is the force of the height reference, m (g + h''): h'' by finite differences
-    planner = Planner(PlannerConfig(**cfg))
+    planner = Planner(PlannerConfig(gait=GaitRules(enabled=False), **cfg))
     hh, hd, hdd = planner._com_height(r.plan.phases, t)
     np.testing.assert_allclose(hh, h, atol=1e-12)
     dt = r.plan.dt
@@ -100,9 +102,10 @@ def test_set_overrides():
         load_config(**parse_sets(["contact.nope=1"]))
 
 
-def test_long_step_scenario_options_are_valid():
-    PlannerConfig(**scenarios.LONG_STEP_PLANNER)
-    load_config(**scenarios.LONG_STEP_CONTROLLER)
-    args = set_args(scenarios.LONG_STEP_CONTROLLER)
+def test_controller_options_round_trip_the_command_line():
+    options = {"contact": {"toe_off_free_pitch": True, "toe_support_length_m": 0.03},
+               "gains": {"liftoff_blend_s": 0.35}}
+    load_config(**options)
+    args = set_args(options)
     assert args[:2] == ["--set", "contact.toe_off_free_pitch=true"]
-    assert parse_sets(args[1::2]) == scenarios.LONG_STEP_CONTROLLER
+    assert parse_sets(args[1::2]) == options

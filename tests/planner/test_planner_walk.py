@@ -13,6 +13,7 @@ from services.common.walking_plan import quat_from_rpy, quat_to_matrix
 from services.planner.config import CostWeights, PlannerConfig
 from services.planner.core import ComFeetState, Footstep, FootstepPlan, Planner
 from services.planner.demo import straight_walk
+from services.planner.gait import GaitRules
 
 try:
     from services.common.atlas_model import FOOT_SOLE
@@ -74,8 +75,8 @@ def test_cop_bounds_hold_a_lagging_com_plan_inside_the_feet(w_cop_bound):
 
 @pytest.mark.parametrize("step_length", [0.3, 0.5])
 def test_planned_cop_stays_inside_the_support_polygon(step_length):
-    fplan, state = straight_walk(6, step_length)
-    planner = Planner(PlannerConfig(horizon_steps=6))
+    fplan, state = straight_walk(6, step_length)  # flat-foot CoP references: the gait rules off
+    planner = Planner(PlannerConfig(horizon_steps=6, gait=GaitRules(enabled=False)))
     res = planner.plan(fplan, 0, state)
     plan = res.plan
     assert plan.status == 0
@@ -260,8 +261,10 @@ def test_orientations_follow_yaw_and_torso_averages_the_feet():
 
 def test_heel_strike_and_toe_off_cues():
     fplan, state = straight_walk(4, 0.6, heel_toe=True)  # 0.6 m ahead, three times; then feet together
-    cfg = PlannerConfig()
-    plan = Planner(cfg).plan(fplan, 0, state).plan
+    planner = Planner()
+    plan = planner.plan(fplan, 0, state).plan
+    cfg = planner.config  # the long strides' settings (services/planner/gait.py)
+    assert cfg.heel_strike_pitch_rad == PlannerConfig().gait.long_stride.heel_strike_pitch_rad
     land = [p for p in plan.phases if p.heel_strike]
     assert len(land) == 3 and {p.step_index for p in land} == {0, 1, 2}
     for ph in land:

@@ -20,10 +20,12 @@ def test_start_touchdowns_and_the_last_step():
         st = replace(state, utime=fplan.utime)
         assert s.start_due(st.utime)
         req = s.start(s.pending, st)
+        # the footsteps with the gait the planner's rules give them (level 0.3 m steps: its own settings)
+        assert req.fplan.steps == fplan.steps and req.fplan.gait.classes == ()
         assert (req.next_step, req.from_standing, req.previous, req.replan_index) == (0, True, None, 1)
         assert s.pending is None and s.fplan is None  # adopted only once its plan solves
         first = s.solve(req)
-        assert s.accept(first) and s.fplan is fplan and s.last_good is first and s.walking(st.utime)
+        assert s.accept(first) and s.fplan is req.fplan and s.last_good is first and s.walking(st.utime)
         assert not s.start_due(st.utime)
         wrong = 1 - fplan.steps[0].foot
         assert s.touchdown(wrong, st) == (False, None) and s.next_step == 0
@@ -39,7 +41,8 @@ def test_start_touchdowns_and_the_last_step():
 def test_a_refused_plan_changes_nothing():
     fplan, state = straight_walk(2, 0.3)
     s = WalkSession(Planner())
-    plan = s.solve(s.start(fplan, state))
+    req = s.start(fplan, state)
+    plan = s.solve(req)
     assert s.accept(plan)
     bad = s.planner.refuse(fplan, state.utime, "test", 1, s.next_index())
-    assert not s.accept(bad) and s.last_good is plan and s.fplan is fplan
+    assert not s.accept(bad) and s.last_good is plan and s.fplan is req.fplan
