@@ -104,6 +104,7 @@ class FootMotion:
         self.g = gains
         self.late_v = np.array([0.0, 0.0, -late_reach_velocity])
         self.toe_acc = np.array([0.0, gains.toe_off_pitch_acc, 0.0])
+        self.slip_only = gains.stance_foot_damping == "slip"
         self.R_landing: np.ndarray | None = None
         self._z3 = np.zeros(3)
 
@@ -127,6 +128,9 @@ class FootMotion:
             else:
                 Jp, bp, v_point = J6[:3], b6[:3], v6[:3]
             A[0:3] = Jp
+            if self.slip_only:  # damp the sole's slip only: its sliding in its plane, its spin about its normal
+                n = R[:, 2]
+                v_point = v_point - n * (n @ v_point)
             b[0:3] = -g.kd_stance_foot * v_point - bp
             w[0:3] = ws
             if d.angular == FREE_PITCH:  # angular rows about the sole x and z axes: pitch left to the ground
@@ -136,14 +140,17 @@ class FootMotion:
                 w[3:5] = ws
                 return 5
             A[3:6] = J6[3:]
+            w_damp = v6[3:]
+            if self.slip_only:
+                w_damp = R[:, 2] * (R[:, 2] @ w_damp)
             if d.angular == HOLD:
-                b[3:6] = -g.kd_stance_foot * v6[3:] - b6[3:]
+                b[3:6] = -g.kd_stance_foot * w_damp - b6[3:]
             elif d.angular == TOE:
                 b[3:6] = R @ self.toe_acc - b6[3:]
             else:  # TRACK: the lightly loaded landing foot keeps its landing orientation (IV-D)
                 R_star = self.R_landing if self.R_landing is not None else R
                 wd = tasks.orientation_pd(R, v6[3:], R_star, self._z3, self._z3, g.kp_swing, g.kd_swing)
-                hold = -g.kd_stance_foot * v6[3:]
+                hold = -g.kd_stance_foot * w_damp
                 b[3:6] = d.track_blend * wd + (1.0 - d.track_blend) * hold - b6[3:]
             w[3:6] = ws
             return 6

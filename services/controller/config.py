@@ -72,7 +72,14 @@ class Gains:
     # desired centroidal angular momentum rate = -kd * k [1/s]; 0.5 (not 2): the QP may use the upper
     # body to decelerate the COM when the stance CoP is already at the toe
     kd_angular_momentum: float = 0.5
-    kd_stance_foot: float = 0.0  # stance foot: desired acceleration -kd * foot velocity [1/s]
+    # stance foot: desired acceleration -kd * foot velocity [1/s] (not in the paper: its zero
+    # acceleration alone lets a slip or a spin that has started go on)
+    kd_stance_foot: float = 30.0
+    # which of the stance foot's velocity kd_stance_foot damps: "all" six components, or "slip": the
+    # sole's sliding in its own plane and its spin about its normal, not its rocking or pressing
+    # (damping all six, the backward walk's stance foot resisted its roll and the walk fell; slip
+    # only, both it and the 0.8 m x 0.7 s walk complete: docs/experiments.md, 2026-12-24)
+    stance_foot_damping: str = "slip"
     stance_leg_kd: float = 0.0  # explicit stance-leg joint damping in the command (IV-E) [N m s/rad]
     swing_friction_comp: float = 1.0  # dry-friction feedforward on swing-leg joints (not in the paper) [N m]
     # x the model's viscous joint damping, added to the QP's bias forces h (0: off). Measured in the
@@ -109,6 +116,10 @@ class Gains:
     # singular leg, so the push-back may start before the mechanical stop (0: the stop); at the stop
     # the stance knee snapped straight late in long single supports and the COM vaulted 5 cm [rad]
     knee_soft_limit_rad: float = 0.3
+
+    def __post_init__(self):
+        if self.stance_foot_damping not in ("all", "slip"):
+            raise ValueError(f"gains.stance_foot_damping {self.stance_foot_damping!r} must be 'all' or 'slip'")
 
 
 @dataclass(frozen=True)

@@ -131,6 +131,11 @@ def _expected_foot_rows(c, ref, d, i):
         r_W = R[:, 0] * d.ref_x
         Jp, bp = tasks.point_rows(J6, b6, v6[3:], r_W)
         v_point = v6[:3] + np.cross(v6[3:], r_W)
+        w_foot = v6[3:]
+        if g.stance_foot_damping == "slip":  # the sole-frame components: x, y sliding and z spin damped
+            S_lin, S_ang = np.diag([1.0, 1.0, 0.0]), np.diag([0.0, 0.0, 1.0])
+            v_point = R @ S_lin @ R.T @ v_point
+            w_foot = R @ S_ang @ R.T @ w_foot
         A, b = [Jp], [-g.kd_stance_foot * v_point - bp]
         if d.angular == FREE_PITCH:
             Rt = R.T[[0, 2]]
@@ -138,7 +143,7 @@ def _expected_foot_rows(c, ref, d, i):
             b.append(-Rt @ b6[3:])
         elif d.angular == HOLD:
             A.append(J6[3:])
-            b.append(-g.kd_stance_foot * v6[3:] - b6[3:])
+            b.append(-g.kd_stance_foot * w_foot - b6[3:])
         elif d.angular == TOE:
             A.append(J6[3:])
             b.append(R @ np.array([0.0, g.toe_off_pitch_acc, 0.0]) - b6[3:])
@@ -146,7 +151,7 @@ def _expected_foot_rows(c, ref, d, i):
             R_star = c.assembly.feet[i].R_landing
             wd = tasks.orientation_pd_reference(R, v6[3:], R_star, z, z, g.kp_swing, g.kd_swing)
             A.append(J6[3:])
-            b.append(d.track_blend * wd + (1.0 - d.track_blend) * (-g.kd_stance_foot * v6[3:]) - b6[3:])
+            b.append(d.track_blend * wd + (1.0 - d.track_blend) * (-g.kd_stance_foot * w_foot) - b6[3:])
         A, b = np.vstack(A), np.concatenate(b)
         return A, b, np.full(len(b), w2.w_stance_footdd)
     s = ref.swing[i]
@@ -163,14 +168,14 @@ def _expected_foot_rows(c, ref, d, i):
 
 
 @pytest.mark.parametrize("pair", PAIRS, ids=["-".join(p) for p in PAIRS])
-@pytest.mark.parametrize("seed,near_limit", [(1, False), (2, True)])
-def test_every_foot_task_kind_gives_its_rows_and_one_qp(robot, pair, seed, near_limit):
+@pytest.mark.parametrize("seed,near_limit,damping", [(1, False, "slip"), (2, True, "slip"), (3, False, "all")])
+def test_every_foot_task_kind_gives_its_rows_and_one_qp(robot, pair, seed, near_limit, damping):
     """Stance (hold, toe-off, landing track, free pitch, reference point off the sole centre), swing,
     late swing and no task, in single, double and no support, with and without a joint near a limit:
     the task list writes each foot's rows as Section III-B.1 gives them, the COM and torso rows and
     the wrench blocks in their places, and the compiled QP equals the plain reduced form."""
     st = _moving_state(robot, seed, near_limit)
-    c = make_controller(robot)
+    c = make_controller(robot, gains={"stance_foot_damping": damping})  # the stance foot's damped velocity
     c.step(st)  # kinematics, tau_prev and F_prev of a solved tick
     c.F_prev[:] = np.arange(12.0).reshape(2, 6) + 1.0
     c.assembly.feet[0].R_landing, c.assembly.feet[1].R_landing = np.eye(3), c.kin.R_W_foot[1].copy()

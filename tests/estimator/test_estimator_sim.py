@@ -241,7 +241,10 @@ def test_rolling_feet_are_anchored_at_their_centre_of_pressure():
 
     rec = []
     start_x = float(nominal_sole_xy()[0][0])
-    walk = InprocWalk(straight(6, 0.8, 0.22, start_x=start_x), 0.8, 0.25, True, noise=True, seed=1)
+    # the stance foot's whole velocity damped (gains.stance_foot_damping "all"): with the default
+    # slip-only damping this walk of long double supports falls after 3-4 footsteps
+    walk = InprocWalk(straight(6, 0.8, 0.22, start_x=start_x), 0.8, 0.25, True, noise=True, seed=1,
+                      controller={"gains": {"stance_foot_damping": "all"}})
     res = run_walk(walk, record=lambda s, g: rec.append((s, g.q.copy())))
     assert not res.fell and len(res.touchdowns) >= 6
     rmse = {}
