@@ -128,7 +128,7 @@ class FootMotion:
             else:
                 Jp, bp, v_point = J6[:3], b6[:3], v6[:3]
             A[0:3] = Jp
-            if self.slip_only:  # damp the sole's slip only: its sliding in its plane, its spin about its normal
+            if self.slip_only:  # damp the sole's slip only: sliding in its plane, spin about its normal
                 n = R[:, 2]
                 v_point = v_point - n * (n @ v_point)
             b[0:3] = -g.kd_stance_foot * v_point - bp

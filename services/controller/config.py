@@ -119,7 +119,7 @@ class Gains:
 
     def __post_init__(self):
         if self.stance_foot_damping not in ("all", "slip"):
-            raise ValueError(f"gains.stance_foot_damping {self.stance_foot_damping!r} must be 'all' or 'slip'")
+            raise ValueError(f"gains.stance_foot_damping {self.stance_foot_damping!r}: 'all' or 'slip'")
 
 
 @dataclass(frozen=True)

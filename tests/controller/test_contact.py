@@ -58,7 +58,7 @@ def test_late_touchdown_reaches_then_times_out():
 
 
 def test_liftoff_ramp_from_current_force_and_toe_off():
-    cfg = ContactConfig(toe_off_free_pitch=False)  # the paper's toe push-off rule (the default frees the pitch)
+    cfg = ContactConfig(toe_off_free_pitch=False)  # the paper's toe push-off rule (default: pitch free)
     cm = ContactManager(cfg, MASS, 0.3)
     cm.update(0.0, ref((True, True)), np.array([W / 2, W / 2]))
     d = cm.update(0.1, ref((True, True), liftoff=(np.inf, cfg.liftoff_ramp_s)), np.array([W / 2, W / 2]),

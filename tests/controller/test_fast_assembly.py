@@ -168,14 +168,15 @@ def _expected_foot_rows(c, ref, d, i):
 
 
 @pytest.mark.parametrize("pair", PAIRS, ids=["-".join(p) for p in PAIRS])
-@pytest.mark.parametrize("seed,near_limit,damping", [(1, False, "slip"), (2, True, "slip"), (3, False, "all")])
+@pytest.mark.parametrize("seed,near_limit,damping",
+                         [(1, False, "slip"), (2, True, "slip"), (3, False, "all")])
 def test_every_foot_task_kind_gives_its_rows_and_one_qp(robot, pair, seed, near_limit, damping):
     """Stance (hold, toe-off, landing track, free pitch, reference point off the sole centre), swing,
     late swing and no task, in single, double and no support, with and without a joint near a limit:
     the task list writes each foot's rows as Section III-B.1 gives them, the COM and torso rows and
     the wrench blocks in their places, and the compiled QP equals the plain reduced form."""
     st = _moving_state(robot, seed, near_limit)
-    c = make_controller(robot, gains={"stance_foot_damping": damping})  # the stance foot's damped velocity
+    c = make_controller(robot, gains={"stance_foot_damping": damping})  # the stance foot's damped part
     c.step(st)  # kinematics, tau_prev and F_prev of a solved tick
     c.F_prev[:] = np.arange(12.0).reshape(2, 6) + 1.0
     c.assembly.feet[0].R_landing, c.assembly.feet[1].R_landing = np.eye(3), c.kin.R_W_foot[1].copy()
