@@ -43,9 +43,9 @@ LENGTHS_M = (0.2, 0.35, 0.5, 0.7, 0.8)
 PERIODS_S = (0.6, 0.7, 0.8, 1.0)
 DEFAULT_STEPS = 12
 TARGET_PASS_RATE = 0.95
-# the CI-sized slice (tests/scenario/test_gait_sweep.py, in `make test`): two walked cells of a few
-# footsteps and the cell the planner refuses up front (no stack)
-CI_CELLS = ("L0.35_T0.80", "side0.20", "turn0.40")
+# the CI-sized slice (tests/scenario/test_gait_sweep.py, in `make test`): a few footsteps of a short,
+# a long (the gait rules' long strides) and a sideways cell, and turning in place
+CI_CELLS = ("L0.35_T0.80", "L0.70_T0.80", "side0.20", "turn0.40")
 CI_STEPS = 4
 
 

@@ -51,15 +51,16 @@ def test_a_cell_beyond_the_robot_s_reach_is_refused_up_front_with_its_reason():
 
 @pytest.mark.slow
 def test_ci_slice_walks_its_cells_to_the_last_footstep(tmp_path):
-    """Three cells of the sweep, 4 footsteps each, two stacks at once (as `make gait-sweep`)."""
+    """Four cells of the sweep, 4 footsteps each, two stacks at once (as `make gait-sweep`); 0.7 m
+    steps walk with the long strides' gait the planner's rules give them (services/planner/gait.py)."""
     todo = [c for c in gs.cells() if c.name in gs.CI_CELLS]
     with ThreadPoolExecutor(max_workers=2) as pool:
         results = list(pool.map(lambda c: gs.run_cell(c, gs.CI_STEPS, seed=1, timeout_s=600), todo))
     by = {r["cell"]: r for r in results}
-    for name in ("L0.35_T0.80", "side0.20", "turn0.40"):
+    for name in ("L0.35_T0.80", "L0.70_T0.80", "side0.20", "turn0.40"):
         r = by[name]
         assert r["result"] == "completed", json.dumps(r, indent=1)
         assert r["steps_completed"] == r["steps_planned"] == gs.CI_STEPS
     png = gs.write_png(results, tmp_path / "map.png")
     assert png.stat().st_size > 1000
-    assert "3 of 3 cells walked completed" in gs.table(results)
+    assert "4 of 4 cells walked completed" in gs.table(results)
