@@ -16,9 +16,9 @@ the landing one, and each foothold's own pitch and roll):
 * **stairs**: a height change of at least `stairs.min_rise_m` between two level footholds. An early
   swing apex a little above the higher tread, and a longer double support that moves the weight
   onto the upper tread before the trailing foot lifts off.
-* **ramp**: two consecutive footholds on one incline of at least `ramp.min_pitch_rad` (the same
-  pitch within `ramp.same_plane_rad`): the swing follows the chord between them and the COM walks
-  lower, so the swing leg reaches the lower foothold going down.
+* **ramp**: consecutive footholds on one incline of at least `ramp.min_pitch_rad` (the same pitch
+  within `ramp.same_plane_rad`) over at least `ramp.min_run_m`: the swing follows the chord between
+  them and the COM walks lower, so the swing leg reaches the lower foothold going down.
 * **uneven**: any other foothold tilted or raised by more than `uneven.min_tilt_rad` /
   `uneven.min_height_m` relative to its predecessor: a higher swing clearance.
 
@@ -85,6 +85,9 @@ class Ramp:
 
     min_pitch_rad: float = 0.05
     same_plane_rad: float = 0.01
+    # the run of footholds on the incline spans at least this along the heading [m]: longer than a
+    # rough field's 0.5 m block, on which two footholds can share one tilt
+    min_run_m: float = 0.6
     com_height_m: float = 0.72
 
     def planner(self) -> dict:
@@ -141,6 +144,24 @@ def _heading_advance(a, b) -> float:
     return float(math.cos(b.yaw) * d[0] + math.sin(b.yaw) * d[1])
 
 
+def _ramp_runs(steps, rp: Ramp) -> list[tuple[float, float]]:
+    """(incline [rad], extent [m]) of each run of consecutive footholds that share one pitch of at
+    least rp.min_pitch_rad and span at least rp.min_run_m along the heading: one plane, longer than a
+    rough field's block, on which two feet can stand with one pitch."""
+    out, i = [], 0
+    while i < len(steps):
+        p0 = steps[i].pitch
+        j = i
+        while (j + 1 < len(steps) and abs(p0) >= rp.min_pitch_rad
+               and abs(steps[j + 1].pitch - p0) <= rp.same_plane_rad):
+            j += 1
+        extent = abs(_heading_advance(steps[i], steps[j])) if j > i else 0.0
+        if extent >= rp.min_run_m:
+            out.append((abs(p0), extent))
+        i = j + 1
+    return out
+
+
 def classify(steps, rules: GaitRules) -> Gait:
     """The gait of the footsteps `steps` (planner Footsteps, in walking order) by the rules above.
     Only the footholds' own geometry counts (the first footstep is compared with none)."""
@@ -158,11 +179,11 @@ def classify(steps, rules: GaitRules) -> Gait:
         classes.append("stairs")
         reasons.append(f"a {max(stair):.2f} m rise between level footholds (>= {st.min_rise_m} m)")
         planner.update(st.planner())
-    ramp = [abs(b.pitch) for a, b in zip(steps, steps[1:], strict=False)
-            if abs(b.pitch) >= rp.min_pitch_rad and abs(b.pitch - a.pitch) <= rp.same_plane_rad]
+    ramp = _ramp_runs(steps, rp)
     if ramp:
         classes.append("ramp")
-        reasons.append(f"consecutive footholds on a {max(ramp):.2f} rad incline (>= {rp.min_pitch_rad} rad)")
+        reasons.append(f"footholds over {max(ramp)[1]:.2f} m of a {max(ramp)[0]:.2f} rad incline"
+                       f" (>= {rp.min_pitch_rad} rad over >= {rp.min_run_m} m)")
         planner.update(rp.planner())
     if not set(classes) & {"stairs", "ramp"}:
         bumps = [abs(r) for r in rise]

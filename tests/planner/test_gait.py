@@ -102,3 +102,15 @@ def test_every_walking_scenario_sends_footsteps_only(name):
     assert d is not None
     fields = set(vars(d))
     assert not fields & {"planner", "controller", "estimator", "double_support", "heel_toe"}
+
+
+def test_two_feet_on_one_tilted_block_are_no_ramp():
+    """A rough field's 0.5 m block can hold both feet with one tilt; a ramp is one incline over at
+    least ramp.min_run_m of footholds."""
+    def fs(foot, x, pitch):
+        return Footstep(foot, (x, 0.1 if foot == 0 else -0.1, 0.0), 0.0, pitch, 0.0)
+
+    block = [fs(1, 0.3, 0.0), fs(0, 0.6, 0.07), fs(1, 0.6, 0.07), fs(0, 0.9, 0.0)]
+    assert "ramp" not in gait.classify(block, RULES).classes
+    incline = [fs(i % 2, 0.3 * (i + 1), 0.07) for i in range(4)]  # 0.9 m of one 0.07 rad plane
+    assert gait.classify(incline, RULES).classes == ("ramp",)

@@ -326,7 +326,8 @@ def test_chord_swing_stays_above_the_ramp_and_ends_below_the_foothold(angle, ram
     the clearance above the ramp (the "apex" profile lifts it a stride's rise above the lower
     foothold), clears the ground by the clearance at mid-swing, also across a ramp's edge, and ends
     swing_land_depth_m below its foothold with zero velocity."""
-    cfg = PlannerConfig(swing_height_profile="chord", horizon_steps=4)
+    # exactly this profile and clearance: the gait rules (which may call an edge's footholds uneven) off
+    cfg = PlannerConfig(swing_height_profile="chord", horizon_steps=4, gait=GaitRules(enabled=False))
     fplan, state, h = _ramp_walk(1.0, angle, ramp_from, ramp_to)
     plan = Planner(cfg).plan(fplan, 0, state).plan
     assert plan.status == 0
