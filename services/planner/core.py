@@ -277,10 +277,10 @@ class Planner:
 
     def config_for(self, fplan: FootstepPlan) -> PlannerConfig:
         """The configuration `fplan` is planned with: base_config with its gait's planner settings."""
-        key = self.prepare(fplan).gait.planner
-        cfg = self._gait_configs.get(key)
+        fplan = self.prepare(fplan)
+        cfg = self._gait_configs.get(fplan.gait.planner)
         if cfg is None:
-            cfg = self._gait_configs[key] = gait_config(self.base_config, self.prepare(fplan))
+            cfg = self._gait_configs[fplan.gait.planner] = gait_config(self.base_config, fplan)
         return cfg
 
     def warm_up(self) -> None:
