@@ -115,6 +115,9 @@ class Controller:
         self.leg_masks = [r.leg_joint_mask(0), r.leg_joint_mask(1)]
         self._balance: BalanceReference | None = None
         self._balance_key = None
+        # step(state, None) stands on this one target: a new BalanceTarget each tick would restart the
+        # balance reference (its start COM and clock) every tick
+        self._stand_target = BalanceTarget()
         self._plan_ref = None
         self._plan_obj = None
         self.tau_prev: np.ndarray | None = None
@@ -399,7 +402,7 @@ class Controller:
     def _reference(self, reference, t: float) -> TickReference:
         kin = self.kin
         if reference is None or isinstance(reference, BalanceTarget):
-            target = reference or BalanceTarget()
+            target = self._stand_target if reference is None else reference
             if self._balance is None or self._balance_key is not target:
                 self._balance = BalanceReference(target, t, kin.p_W_com, kin.p_W_foot, kin.R_W_foot)
                 self._balance_key = target

@@ -49,9 +49,9 @@ class PlanRequest:
 class WalkSession:
     """The walk in progress: its footsteps, the next one to take, the plan in force.
 
-    replan_after_last_step: also replan at the last footstep's touchdown (the planner node: the
-    lockstep controller waits for a plan after every touchdown); False keeps the plan in force for
-    the final double support (the in-process harness, which does not wait)."""
+    replan_after_last_step: also replan at the last footstep's touchdown (the planner node and its
+    in-process twin: the lockstep controller waits for a plan after every touchdown); False keeps
+    the plan in force for the final double support."""
 
     def __init__(self, planner: Planner, replan_after_last_step: bool = True):
         self.planner = planner

@@ -163,11 +163,11 @@ def run_walk(walk: InprocWalk, record=None, progress: bool = False) -> WalkResul
         from services.estimator.core import Estimator, estimator_config
         from services.planner.node import PinocchioStateAdapter
 
-        gt0 = sim.ground_truth()
-        est = Estimator(estimator_config(initial_x=float(gt0.q[0]), initial_y=float(gt0.q[1]),
-                                         **walk.estimator))
+        # started as the estimator service starts (pelvis x, y = 0, where the sim puts the robot), so
+        # the twin's estimates are the stack's to the last bit
+        est = Estimator(estimator_config(**walk.estimator))
         adapter = PinocchioStateAdapter()
-    session = WalkSession(planner, replan_after_last_step=False)
+    session = WalkSession(planner)  # as the planner node: a replan at every touchdown, the last too
     session.pending = fplan
     t_wall = time.monotonic()
     n_ticks = int(round(duration_s / cfg.dt_s))
@@ -193,11 +193,6 @@ def run_walk(walk: InprocWalk, record=None, progress: bool = False) -> WalkResul
             cfs = adapter(st)
             res.est_pos_err.append(np.asarray(st.q[:3]) - gt.q[:3])
             res.est_vel_err.append(np.asarray(st.v[:3]) - gt.v[:3])
-        if session.start_due(gt.utime):
-            plan = session.solve(session.start(session.pending, cfs))
-            if not session.accept(plan):
-                raise RuntimeError(f"planner refused the footsteps: {plan.status_reason}")
-            res.plans += 1
         if plan_lag == 0:
             ctrl_plan = session.last_good
         else:
@@ -206,6 +201,13 @@ def run_walk(walk: InprocWalk, record=None, progress: bool = False) -> WalkResul
         cmd, status = ctrl.step(st, ctrl_plan)
         if status.qp_status != QP_OK:
             res.qp_failures += 1
+        # the walk's start tick is answered standing, and its plan (from this tick's state) is walked
+        # from the next tick on, as the lockstep stack does (docs/CONTRACTS.md)
+        if session.start_due(gt.utime):
+            plan = session.solve(session.start(session.pending, cfs))
+            if not session.accept(plan):
+                raise RuntimeError(f"planner refused the footsteps: {plan.status_reason}")
+            res.plans += 1
         if status.touchdown_foot >= 0 and session.last_good is not None:
             res.touchdowns.append((gt.t if hasattr(gt, "t") else gt.utime * 1e-6, status.touchdown_foot,
                                    gt.p_world_foot[status.touchdown_foot].copy()))  # fmt: skip
