@@ -137,6 +137,8 @@ class FootMotion:
                 Rt = R.T[[0, 2]]
                 A[3:5] = Rt @ J6[3:]
                 b[3:5] = -Rt @ b6[3:]
+                if self.slip_only:  # and its spin about the sole normal damped (a toe or heel edge)
+                    b[4] -= g.kd_stance_foot * (R[:, 2] @ v6[3:])
                 w[3:5] = ws
                 return 5
             A[3:6] = J6[3:]

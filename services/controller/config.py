@@ -138,7 +138,9 @@ class ContactConfig:
     liftoff_ramp_s: float = 0.03  # before a lift-off the Fz upper bound ramps down over this [s]
     early_touchdown_fraction: float = 0.6  # force accepted as an early touchdown after this swing share
     late_touchdown_timeout_s: float = 0.3  # a late foot keeps reaching down at most this long [s]
-    late_reach_velocity: float = 0.1  # downward sole velocity while reaching for a late contact [m/s]
+    # downward sole velocity while reaching for a late contact: a heel strike 1 cm high at the end of
+    # a fast swing must land within the 0.1 s double support (at 0.1 m/s `fast` fell so) [m/s]
+    late_reach_velocity: float = 0.3
     landing_release_fz: float = 150.0  # landing-foot orientation tracking released above this Fz [N]
     # heel strike: desired CoP moves heel -> middle over this [s]; 0.05: the foot rolls flat ~40 ms
     # after the heel touches, and a longer heel support rocked it back onto its heel

@@ -140,7 +140,10 @@ def _expected_foot_rows(c, ref, d, i):
         if d.angular == FREE_PITCH:
             Rt = R.T[[0, 2]]
             A.append(Rt @ J6[3:])
-            b.append(-Rt @ b6[3:])
+            b_ang = -Rt @ b6[3:]
+            if g.stance_foot_damping == "slip":  # the spin about the sole normal damped (w_foot: the spin)
+                b_ang = b_ang - g.kd_stance_foot * (Rt @ w_foot)
+            b.append(b_ang)
         elif d.angular == HOLD:
             A.append(J6[3:])
             b.append(-g.kd_stance_foot * w_foot - b6[3:])
