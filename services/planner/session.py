@@ -47,15 +47,11 @@ class PlanRequest:
 
 
 class WalkSession:
-    """The walk in progress: its footsteps, the next one to take, the plan in force.
+    """The walk in progress: its footsteps, the next one to take, the plan in force. Every
+    touchdown of the walk, the last one too, gets a replan (the lockstep controller waits for one)."""
 
-    replan_after_last_step: also replan at the last footstep's touchdown (the planner node and its
-    in-process twin: the lockstep controller waits for a plan after every touchdown); False keeps
-    the plan in force for the final double support."""
-
-    def __init__(self, planner: Planner, replan_after_last_step: bool = True):
+    def __init__(self, planner: Planner):
         self.planner = planner
-        self.replan_after_last_step = replan_after_last_step
         self.fplan: FootstepPlan | None = None  # footsteps being walked
         self.pending: FootstepPlan | None = None  # a plan waiting for its start / the next touchdown
         self.next_step = 0  # index of the next footstep to take
@@ -99,8 +95,6 @@ class WalkSession:
         self.next_step += 1
         if self.pending is not None:
             return True, self.start(self.pending, state, from_standing=False)
-        if not self.replan_after_last_step and self.next_step >= len(fplan.steps):
-            return True, None
         return True, PlanRequest(fplan, self.next_step, state, False, self.last_good, self.next_index())
 
     def swing_request(self, state: ComFeetState) -> PlanRequest | str:

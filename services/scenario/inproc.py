@@ -167,7 +167,7 @@ def run_walk(walk: InprocWalk, record=None, progress: bool = False) -> WalkResul
         # the twin's estimates are the stack's to the last bit
         est = Estimator(estimator_config(**walk.estimator))
         adapter = PinocchioStateAdapter()
-    session = WalkSession(planner)  # as the planner node: a replan at every touchdown, the last too
+    session = WalkSession(planner)  # as the planner node
     session.pending = fplan
     t_wall = time.monotonic()
     n_ticks = int(round(duration_s / cfg.dt_s))
