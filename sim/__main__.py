@@ -39,6 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--stair-run", type=float, default=None, help="[m]")
     ap.add_argument("--stair-count", type=int, default=None)
     ap.add_argument("--stair-landing", type=float, default=None, help="top landing length [m] (0: none)")
+    ap.add_argument("--stair-descend", action="store_true",
+                    help="stairs: the same risers down after the landing")
     ap.add_argument(
         "--terrain-start", type=float, default=None, help="x where the terrain feature starts [m]"
     )
@@ -96,6 +98,7 @@ def _terrain_opts(args) -> dict:
             count=args.stair_count,
             landing_length=args.stair_landing,
             start_x=args.terrain_start,
+            descend=args.stair_descend or None,
         )
     if args.terrain == "rough":
         return dict(

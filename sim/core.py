@@ -665,7 +665,11 @@ class AtlasSim:
         self._wrench_world = w
         self._fz = fz
         self._push = self.push_force() if self._pushes else _NO_PUSH
-        self._pelvis_height = float(p_wp[2] - self.terrain.height_at(p_wp[0], p_wp[1]))
+        # above the lowest ground under the pelvis and the soles: over a stair edge the ground right
+        # under the pelvis is the upper tread while the robot steps down to the lower one
+        hg = self.terrain.height_at
+        ground = min(hg(p_wp[0], p_wp[1]), hg(soles[0][0], soles[0][1]), hg(soles[1][0], soles[1][1]))
+        self._pelvis_height = float(p_wp[2] - ground)
         # This tick's white sensor noise: one standard-normal draw scaled per channel.
         nz = self._rng.standard_normal(self._noise_std.size)
         nz *= self._noise_std

@@ -256,25 +256,33 @@ def stairs(
     start_x: float = 1.0,
     landing_length: float = 1.0,
     width: float = 3.0,
+    descend: bool = False,
 ) -> Terrain:
     """`count` steps up, each of rise `height` [m] and run `run` [m], starting at `start_x` [m],
-    then a top landing of `landing_length` [m] (0: none). Each step is a solid block."""
+    then a top landing of `landing_length` [m] (0: none). With `descend`, the same `count` risers
+    lead down again after the landing to the floor. Each step is a solid block."""
     if height <= 0 or run <= 0 or count < 1:
         raise ValueError(f"stairs: height {height} m, run {run} m, count {count} must be positive")
+    if descend and landing_length <= 0:
+        raise ValueError("stairs: descending needs a top landing (landing_length > 0)")
     bottom = -0.1
     hw = 0.5 * width
     boxes = [_floor()]
+
+    def block(x_lo: float, length: float, top: float) -> None:
+        centre = (x_lo + 0.5 * length, 0.0, 0.5 * (top + bottom))
+        boxes.append(Box(centre, (0.5 * length, hw, 0.5 * (top - bottom))))
+
     for i in range(count):
-        top = (i + 1) * height
         length = run if (i < count - 1 or landing_length <= 0) else run + landing_length
-        boxes.append(
-            Box(
-                (start_x + i * run + 0.5 * length, 0.0, 0.5 * (top + bottom)),
-                (0.5 * length, hw, 0.5 * (top - bottom)),
-            )
-        )
+        block(start_x + i * run, length, (i + 1) * height)
+    if descend:  # treads at (count-1) h ... h, then the floor
+        x_down = start_x + count * run + landing_length
+        for j in range(count - 1):
+            block(x_down + j * run, run, (count - 1 - j) * height)
     params = dict(
-        height=height, run=run, count=count, start_x=start_x, landing_length=landing_length, width=width
+        height=height, run=run, count=count, start_x=start_x, landing_length=landing_length, width=width,
+        descend=descend,
     )
     return Terrain("stairs", boxes, params)
 

@@ -230,6 +230,17 @@ class PlannerConfig:
     # 0.5 / 0.5: the symmetric swing, up over the first half and down over the second.
     swing_apex_fraction: float = 0.5
     swing_descent_fraction: float = 0.5
+    # A footstep down by at least swing_step_down_min_drop_m holds the apex until this share of the
+    # single support (0: swing_descent_fraction), so that the heel has passed the edge of the upper
+    # tread before the foot comes down
+    swing_step_down_descent_fraction: float = 0.0
+    swing_step_down_min_drop_m: float = 0.05
+    # A footstep up by at least swing_step_down_min_drop_m lifts the foot straight up over this share
+    # of the single support before it moves forward (0: no such lift)
+    swing_step_up_lift_fraction: float = 0.0
+    # A footstep down: the COM comes down by this share of the drop during that footstep's single support
+    # (0: only with the support height, in the double support after the touchdown)
+    com_step_down_share: float = 0.0
     heel_strike_pitch_rad: float = 0.10  # landing foot toe-up pitch with heel_toe (II-E 1) [rad]
     # With heel_toe: a footstep lands on its heel only when it lands at least this far ahead of the
     # stance foot (along its heading); a shorter one, such as the final step that brings the feet
@@ -271,6 +282,9 @@ class PlannerConfig:
         if not 0.0 < self.swing_apex_fraction <= self.swing_descent_fraction < 1.0:
             raise ValueError(f"planner config: need 0 < swing_apex_fraction {self.swing_apex_fraction}"
                              f" <= swing_descent_fraction {self.swing_descent_fraction} < 1")
+        if not 0.0 <= self.swing_step_down_descent_fraction < 1.0:
+            raise ValueError(f"planner config: swing_step_down_descent_fraction "
+                             f"{self.swing_step_down_descent_fraction} must be in [0, 1)")
         if self.horizon_steps < 1:
             raise ValueError(f"planner config: horizon_steps {self.horizon_steps} must be >= 1")
         if self.swing_height_profile not in ("apex", "chord"):

@@ -456,8 +456,11 @@ class Planner:
             else:
                 q_land, c = qb, pb
             half = 0.5 * Tss
-            cx = quintic_rest_to_rest(pa[0], c[0], Tss)
-            cy = quintic_rest_to_rest(pa[1], c[1], Tss)
+            # a footstep up lifts the foot straight up first: its toe may stand 2 cm from the riser
+            up = c[2] > pa[2] + cfg.swing_step_down_min_drop_m and cfg.swing_height_profile != "chord"
+            lift = cfg.swing_step_up_lift_fraction * Tss if up else 0.0
+            cx = quintic_rest_to_rest(pa[0], c[0], Tss - lift)  # from t + lift
+            cy = quintic_rest_to_rest(pa[1], c[1], Tss - lift)
             if cfg.swing_height_profile == "chord":
                 z_up, z_dn = self._chord_swing_z(pa, qa, c, q_land, Tss)
                 z_ap = quintic_eval(z_dn, 0.0)[0]
@@ -467,23 +470,40 @@ class Planner:
                 # lift to the apex by t_up, hold it until t_dn, descend to the touchdown (half and half
                 # by default, no hold): a late descent keeps the foot high while the hips catch up with
                 # a long step, so the stretched swing leg does not bring the foot down early and short
-                t_up = cfg.swing_apex_fraction * Tss
-                t_dn = max(t_up, cfg.swing_descent_fraction * Tss)
+                t_up = max(cfg.swing_apex_fraction * Tss, 2.0 * lift)
+                descent = cfg.swing_descent_fraction
+                if cfg.swing_step_down_descent_fraction and c[2] < pa[2] - cfg.swing_step_down_min_drop_m:
+                    descent = max(descent, cfg.swing_step_down_descent_fraction)
+                t_dn = max(t_up, descent * Tss)
                 z_up = quintic_rest_to_rest(pa[2], z_ap, t_up)
                 z_dn = quintic_rest_to_rest(z_ap, c[2], Tss - t_dn)
-            p_up = np.array([quintic_eval(cx, t_up)[0], quintic_eval(cy, t_up)[0], z_ap])
-            p_dn = np.array([quintic_eval(cx, t_dn)[0], quintic_eval(cy, t_dn)[0], z_ap])
+            p_up = np.array([quintic_eval(cx, t_up - lift)[0], quintic_eval(cy, t_up - lift)[0], z_ap])
+            p_dn = np.array([quintic_eval(cx, t_dn - lift)[0], quintic_eval(cy, t_dn - lift)[0], z_ap])
             q_mid = slerp(qa, q_land, 0.5)
             torso_end = self._torso_quat(mean_yaw(step.yaw, yaw_of_quat(cur_q[s])), fplan.torso_pitch)
             torso_mid = slerp(torso, torso_end, 0.5)
             support = s + 1
-            segments = [(t, t + t_up, pa, qa, p_up, q_mid, torso, torso_mid, (cx, cy, z_up))]
-            if t_dn > t_up + 1e-9:  # the hold at the apex
+            segments = []
+            if lift > 0.0:  # straight up, x and y held
+                share = lift / t_up
+                p_lift = np.array([pa[0], pa[1], quintic_eval(z_up, lift)[0]])
+                q_lift, torso_lift = slerp(qa, q_mid, share), slerp(torso, torso_mid, share)
+                hold_x, hold_y = np.array([pa[0], 0, 0, 0, 0, 0.0]), np.array([pa[1], 0, 0, 0, 0, 0.0])
+                segments.append((t, t + lift, pa, qa, p_lift, q_lift, torso, torso_lift,
+                                 (hold_x, hold_y, z_up)))
+                segments.append((t + lift, t + t_up, p_lift, q_lift, p_up, q_mid, torso_lift, torso_mid,
+                                 (cx, cy, quintic_shift(z_up, lift))))
+            else:
+                segments.append((t, t + t_up, pa, qa, p_up, q_mid, torso, torso_mid, (cx, cy, z_up)))
+            descent_k = len(segments)  # the index of the segment after the apex (and its hold)
+            held = t_dn > t_up + 1e-9
+            if held:  # the hold at the apex
                 z_hold = np.array([z_ap, 0.0, 0.0, 0.0, 0.0, 0.0])
                 segments.append((t + t_up, t + t_dn, p_up, q_mid, p_dn, q_mid, torso_mid, torso_mid,
-                                 (quintic_shift(cx, t_up), quintic_shift(cy, t_up), z_hold)))
+                                 (quintic_shift(cx, t_up - lift), quintic_shift(cy, t_up - lift), z_hold)))
+                descent_k += 1
             segments.append((t + t_dn, t + Tss, p_dn, q_mid, c, q_land, torso_mid, torso_end,
-                             (quintic_shift(cx, t_dn), quintic_shift(cy, t_dn), z_dn)))
+                             (quintic_shift(cx, t_dn - lift), quintic_shift(cy, t_dn - lift), z_dn)))
             for k, (ts, te, p0, q0, p1, q1, tq0, tq1, coeffs) in enumerate(segments):
                 ph = WalkingPhase(ts, te, support, f, gi, cur_p.copy(), cur_q.copy(), cur_p.copy(),
                                   cur_q.copy())
@@ -495,7 +515,7 @@ class Planner:
                 ph.quat_world_torso_start = tq0
                 ph.quat_world_torso_end = tq1
                 ph.heel_strike = bool(heel and k == len(segments) - 1)
-                if heel_toe and k == 2:
+                if heel_toe and held and k == descent_k:
                     # with a hold at the apex the stance foot's CoP cue rolls to its toe over the hold
                     # and stays there during the descent (heel-off before the toe push-off, II-E 2)
                     ph.cop_foot[s] = toe_cop
@@ -585,6 +605,52 @@ class Planner:
             i = j + 1
         return h, hd, hdd
 
+    def _step_down_offset(self, phases: list[WalkingPhase], t: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """COM height offset for footsteps down (onto a foothold at least swing_step_down_min_drop_m
+        below the stance foot) [m], its rate and acceleration on the knots t: the COM comes down by
+        com_step_down_share of the drop d over the step's single support (a quintic smoothstep), so
+        that the swing leg reaches the lower foothold, and the offset returns to 0 over the double
+        support after it, where the support height itself ramps down by d (WalkingPlan.support_height).
+        With the share 1 the COM reaches its height above the lower foothold at the touchdown."""
+        cfg = self.config
+        o, od, odd = np.zeros(t.shape), np.zeros(t.shape), np.zeros(t.shape)
+        share = cfg.com_step_down_share
+        if share <= 0.0:
+            return o, od, odd
+
+        def ramp(ta: float, tb: float, a: float, b: float) -> None:
+            # o from a to b over [ta, tb), zero rate and acceleration at both ends
+            sel = (t >= ta) & (t < tb)
+            if tb <= ta or not sel.any():
+                return
+            T = tb - ta
+            s = (t[sel] - ta) / T
+            o[sel] = a + (b - a) * s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
+            od[sel] = (b - a) * 30.0 * s * s * (1.0 - s) ** 2 / T
+            odd[sel] = (b - a) * 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / (T * T)
+
+        i = 0
+        while i < len(phases):
+            ph = phases[i]
+            if ph.stance_foot < 0:
+                i += 1
+                continue
+            j = i  # the single-support phases of one step: i..j
+            while j + 1 < len(phases) and phases[j + 1].stance_foot == ph.stance_foot \
+                    and phases[j + 1].step_index == ph.step_index:
+                j += 1
+            f = 1 - ph.stance_foot
+            d = float(ph.p_world_foot[ph.stance_foot][2] - phases[j].p_world_foot_end[f][2])
+            if d >= cfg.swing_step_down_min_drop_m:
+                D = share * d
+                ramp(ph.t_start_s, phases[j].t_end_s, 0.0, -D)
+                if j + 1 < len(phases) and phases[j + 1].stance_foot < 0:
+                    ds = phases[j + 1]
+                    ramp(ds.t_start_s, ds.t_end_s, -D, 0.0)
+            i = j + 1
+        return o, od, odd
+
     # ---------------------------------------------------------------- references
     def references(self, phases: list[WalkingPhase], N: int, from_standing: bool
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -638,6 +704,8 @@ class Planner:
         Xref = np.zeros((N + 1, 6))
         Xref[:, :2] = pts[:, :2]
         h, hd, hdd = self._com_height(phases, t)
+        o, od, odd = self._step_down_offset(phases, t)
+        h, hd, hdd = h + o, hd + od, hdd + odd
         Xref[:, 2] = pz + h
         Xref[:, 5] = hd
         uref = np.empty((N, 3))

@@ -73,10 +73,21 @@ class Stairs:
     swing_clearance_m: float = 0.07  # above the higher tread: a higher apex folds the swing knee to its limit
     swing_apex_fraction: float = 0.35  # up early, so the trailing toe does not drag over the nosing
     swing_descent_fraction: float = 0.6
+    # a footstep down holds the apex longer: at 0.6 the heel came down on the edge of the upper tread
+    step_down_descent_fraction: float = 0.8
+    # a footstep down lowers the COM during its single support: with the COM kept above the upper
+    # tread the swing leg cannot reach 0.2 m down
+    step_down_com_share: float = 1.0
+    # a footstep up lifts the foot straight up over the first 12 % of its swing: a toe 2 cm from the
+    # riser (0.3 m treads) caught the nosing when the foot moved forward while it rose
+    step_up_lift_fraction: float = 0.12
 
     def planner(self) -> dict:
         return {"swing_clearance_m": self.swing_clearance_m, "swing_apex_fraction": self.swing_apex_fraction,
-                "swing_descent_fraction": self.swing_descent_fraction}
+                "swing_descent_fraction": self.swing_descent_fraction,
+                "swing_step_down_descent_fraction": self.step_down_descent_fraction,
+                "com_step_down_share": self.step_down_com_share,
+                "swing_step_up_lift_fraction": self.step_up_lift_fraction}
 
 
 @dataclass(frozen=True)

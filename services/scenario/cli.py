@@ -43,6 +43,9 @@ def common_parser(prog: str) -> argparse.ArgumentParser:
     ap.add_argument("--slope", type=float, default=None, help="[rad]")
     ap.add_argument("--stair-height", type=float, default=None, help="[m]")
     ap.add_argument("--stair-run", type=float, default=None, help="[m]")
+    ap.add_argument("--stair-count", type=int, default=None, help="risers (stairs; default 5)")
+    ap.add_argument("--stair-descend", action="store_true",
+                    help="stairs: up the risers, across a 1 m landing and down the same risers to the floor")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--push", action="append", default=[], help="T:FX,FY,FZ:DURATION (s, N, s); repeatable")
     ap.add_argument("--fault", action="append", default=[], metavar="T:KIND[:ARGS]",

@@ -210,7 +210,6 @@ class WalkDefaults:
     square_up: bool = True  # terrain walks: end with the feet side by side
     final_advance: float = 0.0  # flat straight walks: the last footstep this far ahead of the other [m]
     first_step: float | None = None  # flat straight walks: the first footstep's advance (None: half a step)
-    astar: dict = field(default_factory=dict)  # AStarConfig overrides (the footstep planner's search)
 
 
 def _terrain_opts(args, name: str, d: WalkDefaults | None = None) -> dict:
@@ -219,7 +218,8 @@ def _terrain_opts(args, name: str, d: WalkDefaults | None = None) -> dict:
     if name == "stairs":
         return {"height": args.stair_height if args.stair_height is not None else 0.2,
                 "run": args.stair_run if args.stair_run is not None else 0.4,
-                "count": d.stair_count if d is not None else 5}  # fmt: skip
+                "count": getattr(args, "stair_count", None) or (d.stair_count if d is not None else 5),
+                "descend": bool(getattr(args, "stair_descend", False))}  # fmt: skip
     if name == "rough":
         return {"seed": args.seed}
     return {}
@@ -231,6 +231,8 @@ def _terrain_sim_args(name: str, opts: dict) -> list[str]:
     for k, v in opts.items():
         if k in keys:
             out += [keys[k], str(v)]
+    if opts.get("descend"):
+        out.append("--stair-descend")
     return out
 
 
@@ -269,7 +271,8 @@ def _walk(description: str, d: WalkDefaults):
             terrain = make_terrain(terrain_name, **opts)
             goal = d.goal_x if d.goal_x is not None else _default_goal(terrain_name, opts)
             try:
-                cfg = astar.AStarConfig(square_up=d.square_up, **d.astar)
+                # a descent ends on the floor: the feet square up there
+                cfg = astar.AStarConfig(square_up=d.square_up or bool(opts.get("descend")))
                 steps = astar.plan_footsteps(terrain, left, right, goal_x=goal, cfg=cfg)
             except FootstepError as e:
                 raise ScenarioError(f"footstep planning failed: {e}") from e
@@ -333,6 +336,9 @@ def _operator(args) -> Scenario:
 
 
 def _default_goal(name: str, opts: dict) -> float:
+    if name == "stairs" and opts.get("descend"):
+        # up, across the 1 m landing, down, and 0.5 m onto the floor
+        return 1.0 + 2 * opts["count"] * opts["run"] + 1.0 + 0.5
     if name == "stairs":
         # continuous climbing, one foot per tread, up to the top tread; the walk ends staggered (the
         # final square-up swing from one tread up beside the other foot still falls: README status)
@@ -367,16 +373,12 @@ SCENARIOS: dict[str, Callable] = {
     "turn": _walk(
         "curved path, 0.3 rad yaw per step", WalkDefaults(steps=10, step_length=0.35, yaw_per_step=0.3)
     ),
-    # slope (up a 0.4 rad ramp, across the landing, down): A* footsteps of at most 0.30 m (0.45 m ones
-    # stall the COM behind the stance heel going up)
-    "slope": _walk("up and down a 0.4 rad slope (A* footsteps)",
-                   WalkDefaults(terrain="slope", astar={"reach": 0.30})),
+    # slope (up a 0.4 rad ramp, across the landing, down); the A* shortens the footsteps on the ramp
+    "slope": _walk("up and down a 0.4 rad slope (A* footsteps)", WalkDefaults(terrain="slope")),
     # stairs: one foot per tread (each swing rises 0.4 m), the last footstep on the top landing
     "stairs": _walk("climbing 0.2 m risers 0.4 m apart (A* footsteps)",
                     WalkDefaults(terrain="stairs", square_up=False)),
-    # rough: footholds clear of block edges (a flat patch, 6 mm residual)
-    "rough": _walk("seeded rough terrain, A* footsteps over 12 m",
-                   WalkDefaults(terrain="rough", astar={"max_residual": 0.006})),
+    "rough": _walk("seeded rough terrain, A* footsteps over 12 m", WalkDefaults(terrain="rough")),
     "ci_walk": _walk(
         "CI-sized walk: flat steps, then up two 0.2 m risers one foot per tread (A* footsteps)",
         WalkDefaults(terrain="stairs", stair_count=2, goal_x=1.6, square_up=False),

@@ -3,6 +3,7 @@ import math
 import numpy as np
 import pytest
 
+from services.common.atlas_model import FOOT_SOLE
 from services.common.terrain import make_terrain
 from services.footsteps.astar import AStarConfig, FootholdEvaluator, plan_footsteps
 from services.footsteps.core import FootstepError, curved, straight, surface_rpy
@@ -60,6 +61,9 @@ def test_surface_rpy_inverts_the_rotation():
         ("rough", dict(seed=1), 12.5),
         ("stairs", dict(height=0.2, run=0.4, count=5), 2.8),
         ("slope", dict(angle=0.4), 8.0),
+        # treads shorter than the sole plus 5 cm at each end, up and down
+        ("stairs", dict(height=0.2, run=0.3, count=4, descend=True), 4.9),
+        ("stairs", dict(height=0.15, run=0.35, count=4, descend=True), 5.3),
     ],
 )
 def test_astar_reaches_goal_on_safe_footholds(name, opts, goal):
@@ -76,9 +80,27 @@ def test_astar_reaches_goal_on_safe_footholds(name, opts, goal):
         assert abs(s.z - terrain.height_at(s.x, s.y)) < 0.02
         assert abs(s.z - prev_z[1 - s.foot]) <= cfg.max_step_height + 1e-9
         prev_z[s.foot] = s.z
-    # consecutive footholds stay within reach
+        # the whole sole plus its edge margin on one plane: no part of the foot over an edge
+        half = 0.5 * FOOT_SOLE.length + cfg.edge_margin
+        heel, toe = terrain.height_at(s.x - half, s.y), terrain.height_at(s.x + half, s.y)
+        # (a heel or toe over a tread edge would be off by a whole rise, >= 0.1 m)
+        assert abs(heel + toe - 2.0 * terrain.height_at(s.x, s.y)) < 0.03, f"sole over an edge {s}"
+    # consecutive footholds stay within reach, shorter onto a steep foothold
     for a, b in zip(st, st[1:], strict=False):
-        assert b.x - a.x <= cfg.reach + 1e-9
+        assert b.x - a.x <= ev.reach(math.hypot(b.pitch, b.roll)) + 1e-9
+
+
+def test_astar_prefers_mid_tread_and_shortens_steps_on_a_steep_ramp():
+    cfg = AStarConfig()
+    st = plan_footsteps(make_terrain("stairs", height=0.2, run=0.4, count=5), (0.075, 0.11), (0.075, -0.11),
+                        goal_x=2.8, cfg=AStarConfig(square_up=False))
+    on_treads = [s for s in st if s.z > 0.1]
+    assert on_treads and all(abs((s.x - 1.0) % 0.4 - 0.2) < 0.03 for s in on_treads)  # mid-tread
+    ev = FootholdEvaluator(make_terrain("slope", angle=0.4), cfg)
+    assert ev.reach(0.0) == cfg.reach and ev.reach(0.4) == pytest.approx(cfg.reach_steep)
+    ramp = [s for s in plan_footsteps(make_terrain("slope", angle=0.4), (0.075, 0.11), (0.075, -0.11),
+                                      goal_x=8.0, cfg=cfg) if abs(s.pitch) > 0.35]
+    assert len(ramp) >= 10
 
 
 def test_astar_refuses_unreachable_goal():

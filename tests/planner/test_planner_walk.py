@@ -384,3 +384,62 @@ def test_a_footstep_faster_than_walking_allows_is_refused():
     validate_footsteps(plan(0.8), 0, feet, cfg)
     with pytest.raises(FootstepError, match="footstep 2: too fast, mean COM speed 2.83 m/s"):
         validate_footsteps(plan(0.85), 0, feet, cfg)
+
+
+def test_a_step_down_holds_the_swing_apex_longer_and_lowers_the_com_during_the_swing():
+    """A footstep 0.2 m down from a level tread (the stairs gait rules' step-down settings): the swing
+    holds its apex to 80 % of the single support, and the COM reference comes down by the whole drop
+    during that single support (Planner._step_down_offset), with its rate and acceleration the
+    derivatives of the offset."""
+    w, top = 0.11, 0.2
+    steps = (Footstep(0, (0.3, w, 0.0), 0.0), Footstep(1, (0.3, -w, 0.0), 0.0))
+    fplan = FootstepPlan(steps, 0.8, 0.25, plan_id=4)
+    h = PlannerConfig().com_height_m
+    state = ComFeetState(0, np.array([0.0, 0.0, top + h, 0, 0, 0]), np.array([[0, w, top], [0, -w, top]]),
+                         np.array([[0, 0, 0, 1.0]] * 2))
+    cfg = PlannerConfig(swing_step_down_descent_fraction=0.8, com_step_down_share=1.0,
+                        gait=GaitRules(enabled=False))
+    planner = Planner(cfg)
+    plan = planner.plan(fplan, 0, state).plan
+    assert plan.status == 0
+    ss = [ph for ph in plan.phases if ph.swing_foot == 0 and ph.step_index == 0]
+    t0, t1 = ss[0].t_start_s, ss[-1].t_end_s
+    assert ss[-1].t_start_s == pytest.approx(t0 + 0.8 * (t1 - t0))  # the descent starts at 80 %
+    # the reference: down by the drop over the single support, the height above the lower tread at
+    # the touchdown
+    t = np.arange(plan.num_knots) * plan.dt
+    Xref, *_ = planner.references(list(plan.phases), plan.num_knots - 1, True)
+    k0, k1 = int(round(t0 / plan.dt)), int(round(t1 / plan.dt))
+    assert Xref[k0, 2] == pytest.approx(top + h, abs=1e-6)
+    assert Xref[k1 - 1, 2] == pytest.approx(h, abs=0.005)
+    assert plan.com_state[k1, 2] < top + h - 0.1  # the planned COM follows it down
+    # the offset's rate and acceleration are its derivatives (central differences)
+    o, od, odd = planner._step_down_offset(list(plan.phases), t)
+    sel = slice(k0 + 2, k1 - 2)
+    assert np.allclose(np.gradient(o, plan.dt)[sel], od[sel], atol=2e-3)
+    assert np.allclose(np.gradient(od, plan.dt)[sel], odd[sel], atol=5e-2)
+    assert o.min() == pytest.approx(-top, abs=1e-3) and np.all(o <= 0.0)
+    # without the settings (the planner's defaults) neither happens
+    plain = Planner(PlannerConfig(gait=GaitRules(enabled=False))).plan(fplan, 0, state).plan
+    ss0 = [ph for ph in plain.phases if ph.swing_foot == 0 and ph.step_index == 0]
+    assert ss0[-1].t_start_s == pytest.approx(t0 + 0.5 * (t1 - t0))
+
+
+def test_a_step_up_lifts_the_foot_straight_up_before_it_moves_forward():
+    """swing_step_up_lift_fraction (the stairs gait's): over the first 12 % of a footstep up the swing
+    foot rises with x and y held, then the rest of the swing continues smoothly from there."""
+    fplan, state = step_up_plan(0.2)
+    cfg = PlannerConfig(swing_step_up_lift_fraction=0.12, gait=GaitRules(enabled=False))
+    plan = Planner(cfg, height_fn=lambda x, y: 0.2 if x > 0.2 else 0.0).plan(fplan, 0, state).plan
+    assert plan.status == 0
+    ss = [ph for ph in plan.phases if ph.swing_foot == 0 and ph.step_index == 0]
+    T = ss[-1].t_end_s - ss[0].t_start_s
+    lift = ss[0]
+    assert lift.duration == pytest.approx(0.12 * T)
+    cx, cy, cz = lift.swing_coeffs
+    assert np.all(cx[1:] == 0.0) and np.all(cy[1:] == 0.0) and cz[3] > 0.0  # held in x, y; rising
+    # continuous in position across the boundary, and the foot still rising after it
+    nxt = ss[1]
+    assert np.allclose(lift.p_world_foot_end[0], nxt.p_world_foot[0])
+    assert nxt.p_world_foot_end[0][0] > nxt.p_world_foot[0][0]
+    assert nxt.p_world_foot_end[0][2] > lift.p_world_foot_end[0][2]

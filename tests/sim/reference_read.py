@@ -118,7 +118,9 @@ class ReferenceAtlasSim(AtlasSim):
         self._wrench_world = np.array(w)
         self._fz = np.array(fz)
         self._push = self.push_force()
-        self._pelvis_height = float(p_wp[2] - self.terrain.height_at(float(p_wp[0]), float(p_wp[1])))
+        ground = min(float(self.terrain.height_at(float(x), float(y)))
+                     for x, y in ((p_wp[0], p_wp[1]), (soles[0][0], soles[0][1]), (soles[1][0], soles[1][1])))
+        self._pelvis_height = float(p_wp[2] - ground)
         self._ref_draw_noise()
 
     def _ref_draw_noise(self) -> None:

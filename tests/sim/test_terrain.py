@@ -82,6 +82,18 @@ def test_stairs_geometry():
     assert no_landing.height_at(1.0 + 0.65, 0.0) == pytest.approx(0.0)
 
 
+def test_stairs_down_after_the_landing():
+    t = make_terrain("stairs", height=0.15, run=0.3, count=4, start_x=1.0, landing_length=1.0, descend=True)
+    assert t.height_at(2.2 + 0.5, 0.0) == pytest.approx(0.6)  # top landing
+    x_down = 1.0 + 4 * 0.3 + 1.0
+    for j in range(3):  # treads at 0.45, 0.3, 0.15, then the floor
+        assert t.height_at(x_down + (j + 0.5) * 0.3, 0.0) == pytest.approx(0.15 * (3 - j))
+    assert t.height_at(x_down + 3 * 0.3 + 0.2, 0.0) == pytest.approx(0.0)
+    assert t.params["descend"] is True
+    with pytest.raises(ValueError, match="landing"):
+        make_terrain("stairs", landing_length=0.0, descend=True)
+
+
 def test_rough_is_seeded_bounded_and_gapless():
     a, b, c = make_terrain("rough", seed=1), make_terrain("rough", seed=1), make_terrain("rough", seed=2)
     assert a.boxes == b.boxes and a.boxes != c.boxes
