@@ -130,6 +130,10 @@ def write_png(results: list[dict], path: Path) -> Path:
         steps = "" if r.get("steps_planned") is None else f"\n{r['steps_completed']}/{r['steps_planned']}"
         a.text(x + 0.5, y + 0.5, r["result"] + steps, ha="center", va="center", fontsize=7, color="white")
 
+    for ax, kind in zip(axes, ("stairs", "slope", "rough"), strict=True):
+        if not any(r.get("kind") == kind for r in results):
+            ax.text(0.5, 0.5, "not run in this sweep", ha="center", va="center", transform=ax.transAxes,
+                    color="#777777")
     ax = axes[0]
     for i, h in enumerate(RISES_M):
         for j, t in enumerate(TREADS_M):
