@@ -153,40 +153,58 @@ def from_report(r: dict, rc: int | None = None, wall: float | None = None) -> di
     }  # fmt: skip
 
 
-def summarize(results: list[dict]) -> dict:
+def summarize(results: list[dict], target: float = TARGET_PASS_RATE) -> dict:
     counts = {k: sum(r["result"] == k for r in results)
               for k in ("completed", "fell", "incomplete", "refused", "error")}  # fmt: skip
     walked = len(results) - counts["refused"]
     rate = counts["completed"] / walked if walked else None
     return {"cells": len(results), **counts, "walked": walked, "pass_rate": rate,
-            "target_pass_rate": TARGET_PASS_RATE, "target_met": rate is not None and rate >= TARGET_PASS_RATE}
+            "target_pass_rate": target, "target_met": rate is not None and rate >= target}
 
 
 def _f(v, fmt, scale=1.0):
     return "n/a" if v is None else fmt.format(scale * v)
 
 
-def table(results: list[dict]) -> str:
-    head = ["cell", "gait", "result", "steps", "avg speed m/s", "max step m", "slip max mm",
-            "yaw drift max deg", "touchdown peak BW", "reason"]  # fmt: skip
+# the table's columns after cell, label, result and steps: (header, report field, format, scale)
+GAIT_COLUMNS = (("avg speed m/s", "avg_speed_mps", "{:.2f}", 1.0),
+                ("max step m", "max_step_length_m", "{:.2f}", 1.0))
+QUALITY_COLUMNS = (("slip max mm", "slip_max_m", "{:.1f}", 1e3),
+                   ("yaw drift max deg", "yaw_drift_max_deg", "{:.1f}", 1.0),
+                   ("touchdown peak BW", "touchdown_peak_max_bw", "{:.2f}", 1.0))
+
+
+def table(results: list[dict], label: str = "gait", columns=GAIT_COLUMNS, target: float = TARGET_PASS_RATE,
+          walked_text: str = "cells walked", refused_text: str = "refused by the planner") -> str:
+    """The sweep's markdown table (cell, label, result, footsteps, columns, gait quality, reason) and
+    its summary line."""
+    cols = (*columns, *QUALITY_COLUMNS)
+    head = ["cell", label, "result", "steps", *(c[0] for c in cols), "reason"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in results:
         steps = ("n/a" if r.get("steps_planned") is None
                  else f"{r['steps_completed']}/{r['steps_planned']}")  # fmt: skip
-        lines.append("| " + " | ".join([
-            r["cell"], r["label"], r["result"], steps, _f(r.get("avg_speed_mps"), "{:.2f}"),
-            _f(r.get("max_step_length_m"), "{:.2f}"), _f(r.get("slip_max_m"), "{:.1f}", 1e3),
-            _f(r.get("yaw_drift_max_deg"), "{:.1f}"), _f(r.get("touchdown_peak_max_bw"), "{:.2f}"),
-            (r.get("reason") or "").replace("|", "/"),
-        ]) + " |")  # fmt: skip
-    s = summarize(results)
+        lines.append("| " + " | ".join([r["cell"], r["label"], r["result"], steps,
+                                        *(_f(r.get(k), fmt, sc) for _, k, fmt, sc in cols),
+                                        (r.get("reason") or "").replace("|", "/")]) + " |")  # fmt: skip
+    s = summarize(results, target)
     rate = "n/a" if s["pass_rate"] is None else f"{100 * s['pass_rate']:.0f} %"
     lines.append("")
-    lines.append(f"{s['completed']} of {s['walked']} cells walked completed ({rate}; target "
-                 f"{100 * TARGET_PASS_RATE:.0f} %: {'met' if s['target_met'] else 'not met'}); "
+    lines.append(f"{s['completed']} of {s['walked']} {walked_text} completed ({rate}; target "
+                 f"{100 * target:.0f} %: {'met' if s['target_met'] else 'not met'}); "
                  f"{s['fell']} fell, {s['incomplete']} incomplete, {s['error']} errors; "
-                 f"{s['refused']} refused by the planner (counted apart)")
+                 f"{s['refused']} {refused_text} (counted apart)")
     return "\n".join(lines)
+
+
+def draw_cell(ax, x: float, y: float, r: dict, fontsize: int = 8) -> None:
+    """One cell of a pass/fail map: a square in its result's colour, the result and footsteps on it."""
+    from matplotlib.patches import Rectangle
+
+    colour = COLOURS.get(r["result"], "white")
+    ax.add_patch(Rectangle((x, y), 1, 1, facecolor=colour, edgecolor="white", lw=2))
+    steps = "" if r.get("steps_planned") is None else f"\n{r['steps_completed']}/{r['steps_planned']}"
+    ax.text(x + 0.5, y + 0.5, r["result"] + steps, ha="center", va="center", fontsize=fontsize, color="white")
 
 
 COLOURS = {"completed": "#3a9d4a", "fell": "#d23c32", "incomplete": "#f0a030", "refused": "#9a9a9a",
@@ -198,18 +216,13 @@ def write_png(results: list[dict], path: Path, title: str = "") -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Patch, Rectangle
+    from matplotlib.patches import Patch
 
     by = {r["cell"]: r for r in results}
     grid = [r for r in results if r["kind"] == "grid"]
     extra = [r for r in results if r["kind"] == "extra"]
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.8), gridspec_kw={"width_ratios": [4, 2.2]})
-
-    def box(a, x, y, r):
-        a.add_patch(Rectangle((x, y), 1, 1, facecolor=COLOURS.get(r["result"], "white"), edgecolor="white",
-                              lw=2))
-        steps = "" if r.get("steps_planned") is None else f"\n{r['steps_completed']}/{r['steps_planned']}"
-        a.text(x + 0.5, y + 0.5, r["result"] + steps, ha="center", va="center", fontsize=8, color="white")
+    box = draw_cell
 
     for i, L in enumerate(LENGTHS_M):
         for j, T in enumerate(PERIODS_S):

@@ -29,6 +29,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+from services.scenario import gait_sweep
 from services.scenario.gait_sweep import COLOURS, from_report, refusal
 from services.scenario.runner import REPO, run_scenario_command
 
@@ -78,40 +79,16 @@ def run_cell(cell: Cell, timeout_s: float | None = None) -> dict:
     return base | from_report(r, rc, wall)
 
 
+COLUMNS = (("distance m", "distance_m", "{:.2f}", 1.0), ("avg speed m/s", "avg_speed_mps", "{:.2f}", 1.0))
+
+
 def summarize(results: list[dict]) -> dict:
-    counts = {k: sum(r["result"] == k for r in results)
-              for k in ("completed", "fell", "incomplete", "refused", "error")}  # fmt: skip
-    walked = len(results) - counts["refused"]
-    rate = counts["completed"] / walked if walked else None
-    return {"cells": len(results), **counts, "walked": walked, "pass_rate": rate,
-            "target_pass_rate": TARGET_PASS_RATE, "target_met": rate is not None and rate >= TARGET_PASS_RATE}
-
-
-def _f(v, fmt, scale=1.0):
-    return "n/a" if v is None else fmt.format(scale * v)
+    return gait_sweep.summarize(results, TARGET_PASS_RATE)
 
 
 def table(results: list[dict]) -> str:
-    head = ["cell", "terrain", "result", "steps", "distance m", "avg speed m/s", "slip max mm",
-            "yaw drift max deg", "touchdown peak BW", "reason"]  # fmt: skip
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for r in results:
-        steps = ("n/a" if r.get("steps_planned") is None
-                 else f"{r['steps_completed']}/{r['steps_planned']}")  # fmt: skip
-        lines.append("| " + " | ".join([
-            r["cell"], r["label"], r["result"], steps, _f(r.get("distance_m"), "{:.2f}"),
-            _f(r.get("avg_speed_mps"), "{:.2f}"), _f(r.get("slip_max_m"), "{:.1f}", 1e3),
-            _f(r.get("yaw_drift_max_deg"), "{:.1f}"), _f(r.get("touchdown_peak_max_bw"), "{:.2f}"),
-            (r.get("reason") or "").replace("|", "/"),
-        ]) + " |")  # fmt: skip
-    s = summarize(results)
-    rate = "n/a" if s["pass_rate"] is None else f"{100 * s['pass_rate']:.0f} %"
-    lines.append("")
-    lines.append(f"{s['completed']} of {s['walked']} plannable cells completed ({rate}; target "
-                 f"{100 * TARGET_PASS_RATE:.0f} %: {'met' if s['target_met'] else 'not met'}); "
-                 f"{s['fell']} fell, {s['incomplete']} incomplete, {s['error']} errors; "
-                 f"{s['refused']} refused up front (counted apart)")
-    return "\n".join(lines)
+    return gait_sweep.table(results, "terrain", COLUMNS, TARGET_PASS_RATE, "plannable cells",
+                            "refused up front")
 
 
 def write_png(results: list[dict], path: Path) -> Path:
@@ -119,16 +96,13 @@ def write_png(results: list[dict], path: Path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Patch, Rectangle
+    from matplotlib.patches import Patch
 
     by = {r["cell"]: r for r in results}
     fig, axes = plt.subplots(1, 3, figsize=(12, 4.2), gridspec_kw={"width_ratios": [3, 1.3, 2.5]})
 
     def box(a, x, y, r):
-        a.add_patch(Rectangle((x, y), 1, 1, facecolor=COLOURS.get(r["result"], "white"), edgecolor="white",
-                              lw=2))
-        steps = "" if r.get("steps_planned") is None else f"\n{r['steps_completed']}/{r['steps_planned']}"
-        a.text(x + 0.5, y + 0.5, r["result"] + steps, ha="center", va="center", fontsize=7, color="white")
+        gait_sweep.draw_cell(a, x, y, r, fontsize=7)
 
     for ax, kind in zip(axes, ("stairs", "slope", "rough"), strict=True):
         if not any(r.get("kind") == kind for r in results):
