@@ -277,6 +277,9 @@ class AtlasSim:
         if c.friction_band_radps <= 0:
             raise SimError(f"friction_band_radps {c.friction_band_radps} must be > 0")
         self.terrain = terrain or make_terrain(c.terrain, **c.terrain_opts)
+        # one horizontal floor: the ground under the soles is the ground under the pelvis (the fall
+        # test's min below needs no more queries, ~10 us each)
+        self._one_level = len(self.terrain.boxes) == 1 and self.terrain.boxes[0].rpy == (0.0, 0.0, 0.0)
         self.client = pb.connect(pb.GUI if c.gui else pb.DIRECT)
         if self.client < 0:
             raise SimError("cannot connect to PyBullet")
@@ -668,7 +671,9 @@ class AtlasSim:
         # above the lowest ground under the pelvis and the soles: over a stair edge the ground right
         # under the pelvis is the upper tread while the robot steps down to the lower one
         hg = self.terrain.height_at
-        ground = min(hg(p_wp[0], p_wp[1]), hg(soles[0][0], soles[0][1]), hg(soles[1][0], soles[1][1]))
+        ground = hg(p_wp[0], p_wp[1])
+        if not self._one_level:
+            ground = min(ground, hg(soles[0][0], soles[0][1]), hg(soles[1][0], soles[1][1]))
         self._pelvis_height = float(p_wp[2] - ground)
         # This tick's white sensor noise: one standard-normal draw scaled per channel.
         nz = self._rng.standard_normal(self._noise_std.size)
