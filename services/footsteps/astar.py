@@ -33,23 +33,23 @@ class AStarConfig:
     reach_steep: float = 0.30  # ... onto a foothold tilted reach_tilt_steep or more [m]
     reach_tilt_from: float = 0.15  # [rad] (rough ground's blocks tilt up to 0.11)
     reach_tilt_steep: float = 0.4  # [rad]
-    # a footstep down from a level foothold onto a level one (treads: tilt <= down_level_tilt) by more than
-    # down_min_drop: at most reach_down ahead, so that the stance foot first comes up to the edge and
+    # a footstep down from a level foothold onto a level one (treads: tilt <= tread_tilt) by more than
+    # tread_rise: at most reach_down ahead, so that the stance foot first comes up to the edge and
     # the swing leg reaches the lower tread close below the hips [m]
     reach_down: float = 0.30
-    # a swing up from a level foothold onto a level one higher by more than down_min_drop moves
+    # a swing up from a level foothold onto a level one higher by more than tread_rise moves
     # the foot at most swing_up_max: from the last riser onto the landing, 0.9 m swings landed
     # short, the swing ankle on its limit (0.85 m ones walk) [m]
     swing_up_max: float = 0.85
-    # ... and a swing down onto a tread more than down_min_drop lower at most swing_down_max: a 0.6 m
+    # ... and a swing down onto a tread more than tread_rise lower at most swing_down_max: a 0.6 m
     # swing down (from behind the standing foot) fell at the touchdown; step-to walks [m]
     swing_down_max: float = 0.45
     # a swing up onto the standing foot's level (the trailing foot joining it on a landing): at most
     # reach_join ahead of it; 0.45 m ahead, that swing landed 0.15-0.2 m short, toe first [m]
     reach_join: float = 0.30
     same_level: float = 0.02  # [m]
-    down_level_tilt: float = 0.02  # [rad]
-    down_min_drop: float = 0.08  # as the stairs gait rule's rise (rough ground's blocks step less)
+    tread_tilt: float = 0.02  # [rad]
+    tread_rise: float = 0.08  # as the stairs gait rule's rise (rough ground's blocks step less)
     back: float = 0.0  # max offset behind [m]
     widths: tuple = (0.20, 0.25, 0.30)  # lateral sole-centre spacings [m] (multiples of res)
     nominal_width: float = 0.20  # [m]
@@ -176,8 +176,8 @@ def plan_footsteps(
         stand = (lx, ly) if mover == 1 else (rx, ry)
         move = (rx, ry) if mover == 1 else (lx, ly)
         stand_ev, move_ev = ev.at(*stand), ev.at(*move)
-        z_stand, stand_level = stand_ev[1], stand_ev[4] <= cfg.down_level_tilt
-        z_move, move_level = move_ev[1], move_ev[4] <= cfg.down_level_tilt
+        z_stand, stand_level = stand_ev[1], stand_ev[4] <= cfg.tread_tilt
+        z_move, move_level = move_ev[1], move_ev[4] <= cfg.tread_tilt
         for dx in range(-max_back, max_fwd + 1):
             for w in widths:
                 nx = stand[0] + dx
@@ -187,14 +187,14 @@ def plan_footsteps(
                 ok, z, _roll, _pitch, tilt, resid, clear = ev.at(nx, ny)
                 if not ok or abs(z - z_stand) > cfg.max_step_height or dx * r > ev.reach(tilt) + 1e-9:
                     continue
-                level = tilt <= cfg.down_level_tilt
-                if (z < z_stand - cfg.down_min_drop and stand_level and level
+                level = tilt <= cfg.tread_tilt
+                if (z < z_stand - cfg.tread_rise and stand_level and level
                         and dx * r > cfg.reach_down + 1e-9):
                     continue
-                if (z < z_move - cfg.down_min_drop and move_level and level
+                if (z < z_move - cfg.tread_rise and move_level and level
                         and (nx - move[0]) * r > cfg.swing_down_max + 1e-9):
                     continue
-                if z > z_move + cfg.down_min_drop and move_level and level and (
+                if z > z_move + cfg.tread_rise and move_level and level and (
                         (nx - move[0]) * r > cfg.swing_up_max + 1e-9
                         or (abs(z - z_stand) <= cfg.same_level and dx * r > cfg.reach_join + 1e-9)):
                     continue

@@ -230,12 +230,12 @@ class PlannerConfig:
     # 0.5 / 0.5: the symmetric swing, up over the first half and down over the second.
     swing_apex_fraction: float = 0.5
     swing_descent_fraction: float = 0.5
-    # A footstep down by at least swing_step_down_min_drop_m holds the apex until this share of the
+    # A footstep down by at least step_height_change_m holds the apex until this share of the
     # single support (0: swing_descent_fraction), so that the heel has passed the edge of the upper
     # tread before the foot comes down
     swing_step_down_descent_fraction: float = 0.0
-    swing_step_down_min_drop_m: float = 0.05
-    # A footstep up by at least swing_step_down_min_drop_m lifts the foot straight up over this share
+    step_height_change_m: float = 0.05
+    # A footstep up by at least step_height_change_m lifts the foot straight up over this share
     # of the single support before it moves forward (0: no such lift)
     swing_step_up_lift_fraction: float = 0.0
     # A footstep down: the COM comes down by this share of the drop during that footstep's single support

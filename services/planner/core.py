@@ -457,7 +457,7 @@ class Planner:
                 q_land, c = qb, pb
             half = 0.5 * Tss
             # a footstep up lifts the foot straight up first: its toe may stand 2 cm from the riser
-            up = c[2] > pa[2] + cfg.swing_step_down_min_drop_m and cfg.swing_height_profile != "chord"
+            up = c[2] > pa[2] + cfg.step_height_change_m and cfg.swing_height_profile != "chord"
             lift = cfg.swing_step_up_lift_fraction * Tss if up else 0.0
             cx = quintic_rest_to_rest(pa[0], c[0], Tss - lift)  # from t + lift
             cy = quintic_rest_to_rest(pa[1], c[1], Tss - lift)
@@ -472,7 +472,7 @@ class Planner:
                 # a long step, so the stretched swing leg does not bring the foot down early and short
                 t_up = max(cfg.swing_apex_fraction * Tss, 2.0 * lift)
                 descent = cfg.swing_descent_fraction
-                if cfg.swing_step_down_descent_fraction and c[2] < pa[2] - cfg.swing_step_down_min_drop_m:
+                if cfg.swing_step_down_descent_fraction and c[2] < pa[2] - cfg.step_height_change_m:
                     descent = max(descent, cfg.swing_step_down_descent_fraction)
                 t_dn = max(t_up, descent * Tss)
                 z_up = quintic_rest_to_rest(pa[2], z_ap, t_up)
@@ -607,7 +607,7 @@ class Planner:
 
     def _step_down_offset(self, phases: list[WalkingPhase], t: np.ndarray
                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """COM height offset for footsteps down (onto a foothold at least swing_step_down_min_drop_m
+        """COM height offset for footsteps down (onto a foothold at least step_height_change_m
         below the stance foot) [m], its rate and acceleration on the knots t: the COM comes down by
         com_step_down_share of the drop d over the step's single support (a quintic smoothstep), so
         that the swing leg reaches the lower foothold, and the offset returns to 0 over the double
@@ -642,7 +642,7 @@ class Planner:
                 j += 1
             f = 1 - ph.stance_foot
             d = float(ph.p_world_foot[ph.stance_foot][2] - phases[j].p_world_foot_end[f][2])
-            if d >= cfg.swing_step_down_min_drop_m:
+            if d >= cfg.step_height_change_m:
                 D = share * d
                 ramp(ph.t_start_s, phases[j].t_end_s, 0.0, -D)
                 if j + 1 < len(phases) and phases[j + 1].stance_foot < 0:
