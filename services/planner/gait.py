@@ -45,7 +45,12 @@ class LongStride:
     min_advance_m: float = 0.5
     double_support_s: float = 0.10
     com_height_m: float = 0.82  # the COM height arc's peak, at mid-stance [m]
-    com_height_double_support_m: float = 0.74  # low hips in the double supports: the swing leg reaches
+    # The arc's low point, in the double supports [m]: None, by the plan's longest stride from
+    # double_support_heights (`double_support_height`); a number, that height whatever the stride.
+    com_height_double_support_m: float | None = None
+    # (stride [m], COM height in the double supports [m]), linear in between, held beyond the ends:
+    # longer strides need lower hips for the legs to reach both feet (docs/GAIT.md)
+    double_support_heights: tuple[tuple[float, float], ...] = ((0.5, 0.78), (0.7, 0.74), (0.8, 0.70))
     horizon_steps: int = 5  # with 3 the window's end (coming to rest) slowed the third step
     swing_apex_fraction: float = 0.5
     swing_descent_fraction: float = 0.8  # the foot stays high while the hips catch up
@@ -53,9 +58,24 @@ class LongStride:
     heel_strike_pitch_rad: float = 0.2
     final_double_support_s: float = 1.5  # stopping from ~1 m/s in 1.0 s ran the COM past the feet
 
-    def planner(self) -> dict:
+    def double_support_height(self, stride_m: float) -> float:
+        """The COM height in the double supports of a plan whose longest stride is stride_m [m]:
+        double_support_heights interpolated (0.78 m at 0.5 m, 0.74 m at 0.7 m, 0.70 m at 0.8 m), or
+        the fixed com_height_double_support_m."""
+        if self.com_height_double_support_m is not None:
+            return self.com_height_double_support_m
+        pts = self.double_support_heights
+        if stride_m <= pts[0][0]:
+            return pts[0][1]
+        for (l0, h0), (l1, h1) in zip(pts, pts[1:], strict=False):
+            if stride_m <= l1:
+                w = (stride_m - l0) / (l1 - l0)
+                return (1.0 - w) * h0 + w * h1  # exactly h1 at stride l1
+        return pts[-1][1]
+
+    def planner(self, stride_m: float) -> dict:
         return {"com_height_m": self.com_height_m,
-                "com_height_double_support_m": self.com_height_double_support_m,
+                "com_height_double_support_m": self.double_support_height(stride_m),
                 "horizon_steps": self.horizon_steps, "swing_apex_fraction": self.swing_apex_fraction,
                 "swing_descent_fraction": self.swing_descent_fraction,
                 "swing_clearance_m": self.swing_clearance_m,
@@ -184,7 +204,7 @@ def classify(steps, rules: GaitRules) -> Gait:
     if adv and max(adv) >= ls.min_advance_m:
         classes.append("long_stride")
         reasons.append(f"a footstep {max(adv):.2f} m ahead of the previous one (>= {ls.min_advance_m} m)")
-        planner.update(ls.planner())
+        planner.update(ls.planner(max(adv)))
     stair = [abs(r) for i, r in enumerate(rise) if tilt[i] <= st.level_rad and tilt[i + 1] <= st.level_rad]
     if stair and max(stair) >= st.min_rise_m:
         classes.append("stairs")

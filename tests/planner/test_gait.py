@@ -49,12 +49,25 @@ def test_long_strides_get_heel_strike_toe_off_and_the_com_height_arc():
     assert fp.double_support_s == ls.double_support_s
     cfg = gait_config(PlannerConfig(), fp)
     assert cfg.com_height_m == ls.com_height_m
-    assert cfg.com_height_double_support_m == ls.com_height_double_support_m
+    assert cfg.com_height_double_support_m == ls.double_support_height(0.8)
     assert cfg.horizon_steps == ls.horizon_steps and cfg.heel_toe_cop_reference
     assert cfg.final_double_support_s == ls.final_double_support_s
     # the threshold: a stride just short of it is level
     short = gait.apply(_fplan(_straight(ls.min_advance_m - 0.01)), RULES)
     assert short.gait.classes == ()
+
+
+def test_the_double_support_height_follows_the_longest_stride():
+    ls = RULES.long_stride
+    h = {L: gait_config(PlannerConfig(), gait.apply(_fplan(_straight(L)), RULES)).com_height_double_support_m
+         for L in (0.5, 0.6, 0.7, 0.75, 0.8)}
+    # the plan's longest stride decides (these walks start with half a stride); linear in between
+    assert (h[0.5], h[0.7], h[0.8]) == pytest.approx((0.78, 0.74, 0.70))
+    assert h[0.6] == pytest.approx(0.76) and h[0.75] == pytest.approx(0.72)
+    assert ls.double_support_height(0.9) == pytest.approx(0.70) and ls.double_support_height(0.4) == 0.78
+    fixed = dataclasses.replace(RULES, long_stride=dataclasses.replace(ls, com_height_double_support_m=0.74))
+    cfg = gait_config(PlannerConfig(), gait.apply(_fplan(_straight(0.8)), fixed))
+    assert cfg.com_height_double_support_m == 0.74
 
 
 def test_stairs_ramp_and_rough_ground_are_told_apart():
