@@ -119,6 +119,9 @@ class InprocWalk:
     plan_latency_s: float = 0.0
     stop_on_fall: bool = True
     joint_friction_model: str = "regularized"  # the sim's (SimConfig.joint_friction_model)
+    # the simulated robot's masses, COMs and torso payload off by this seed's draw (sim --model-error),
+    # while the controller, planner and estimator keep the nominal model; None: the exact model
+    model_error: int | None = None
     planner: dict = field(default_factory=dict)  # PlannerConfig overrides (over the model's total mass)
     controller: dict = field(default_factory=dict)  # ControllerConfig overrides
     estimator: dict = field(default_factory=dict)  # EstimatorConfig overrides
@@ -143,7 +146,8 @@ def run_walk(walk: InprocWalk, record=None, progress: bool = False) -> WalkResul
     pushes = tuple(Push.parse(p) if isinstance(p, str) else p for p in walk.pushes)
     cfg = SimConfig(terrain=walk.terrain, terrain_opts=walk.terrain_opts or {}, seed=walk.seed,
                     noise=NoiseConfig() if walk.noise else NoiseConfig.off(), pushes=pushes,
-                    joint_friction_model=walk.joint_friction_model)
+                    joint_friction_model=walk.joint_friction_model,
+                    model_error=None if walk.model_error is None else atlas_model.ModelError(walk.model_error))
     sim = AtlasSim(cfg)
     sim.reset()
     # with a latency model the controller compensates as in real time (unless the config says)
@@ -329,6 +333,8 @@ def main(argv=None) -> int:
                     help="the real-time chain's latency as a random process (LatencyModel; rt: as measured)")
     ap.add_argument("--plan-latency", type=float, default=0.0, metavar="S",
                     help="plans reach the controller this long after the tick they answer [s] (real time)")
+    ap.add_argument("--model-error", type=int, default=None, metavar="SEED",
+                    help="the simulated robot's masses, COMs and a torso payload off by this seed's draw")
     add_service_set_arguments(ap)
     args = ap.parse_args(argv)
     from services.common.pin_model import nominal_sole_xy
@@ -365,7 +371,7 @@ def main(argv=None) -> int:
                       noise=args.noise, pushes=tuple(args.push), state_source=args.state,
                       command_delay_ticks=args.command_delay_ticks,
                       command_latency=None if args.latency is None else LatencyModel.parse(args.latency),
-                      plan_latency_s=args.plan_latency,
+                      plan_latency_s=args.plan_latency, model_error=args.model_error,
                       **configs)
     try:
         res = run_walk(walk, progress=True)
