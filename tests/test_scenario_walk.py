@@ -31,6 +31,11 @@ def test_ci_walk_climbs_stairs_without_falling(tmp_path):
     assert r["steps_completed"] == r["steps_planned"]  # every touchdown within 5 cm of its foothold
     assert r["distance_m"] > 1.0
     assert r["sim_counters"]["lockstep_timeouts"] == 0
+    # on the real sole, up the risers too (issue 15 item 5): no stance foot slips more than 1 cm or
+    # turns more than 2 deg after it lands
+    g = r["gait_quality"]
+    assert g["stances"] >= 5 and g["stances_over_slip_limit"] == 0 and g["stances_over_yaw_limit"] == 0, g
+    assert g["limits"]["slip_m"] == 0.01 and g["limits"]["yaw_drift_deg"] == 2.0
     # the walk ends with one foot on each tread (0.2 m and 0.4 m): the feet from the ground truth log
     from atlas_lcm import ground_truth_t
 
