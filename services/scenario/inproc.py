@@ -144,10 +144,11 @@ def run_walk(walk: InprocWalk, record=None, progress: bool = False) -> WalkResul
     from sim.core import AtlasSim, JointCommand, NoiseConfig, Push, SimConfig
 
     pushes = tuple(Push.parse(p) if isinstance(p, str) else p for p in walk.pushes)
+    model_error = None if walk.model_error is None else atlas_model.ModelError(walk.model_error)
     cfg = SimConfig(terrain=walk.terrain, terrain_opts=walk.terrain_opts or {}, seed=walk.seed,
                     noise=NoiseConfig() if walk.noise else NoiseConfig.off(), pushes=pushes,
                     joint_friction_model=walk.joint_friction_model,
-                    model_error=None if walk.model_error is None else atlas_model.ModelError(walk.model_error))
+                    model_error=model_error)
     sim = AtlasSim(cfg)
     sim.reset()
     # with a latency model the controller compensates as in real time (unless the config says)
