@@ -37,6 +37,8 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class LongStride:
@@ -64,14 +66,8 @@ class LongStride:
         the fixed com_height_double_support_m."""
         if self.com_height_double_support_m is not None:
             return self.com_height_double_support_m
-        pts = self.double_support_heights
-        if stride_m <= pts[0][0]:
-            return pts[0][1]
-        for (l0, h0), (l1, h1) in zip(pts, pts[1:], strict=False):
-            if stride_m <= l1:
-                w = (stride_m - l0) / (l1 - l0)
-                return (1.0 - w) * h0 + w * h1  # exactly h1 at stride l1
-        return pts[-1][1]
+        strides, heights = zip(*self.double_support_heights, strict=True)
+        return float(np.interp(stride_m, strides, heights))  # held beyond the ends
 
     def planner(self, stride_m: float) -> dict:
         return {"com_height_m": self.com_height_m,

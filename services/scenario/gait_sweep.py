@@ -222,13 +222,12 @@ def write_png(results: list[dict], path: Path, title: str = "") -> Path:
     grid = [r for r in results if r["kind"] == "grid"]
     extra = [r for r in results if r["kind"] == "extra"]
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.8), gridspec_kw={"width_ratios": [4, 2.2]})
-    box = draw_cell
 
     for i, L in enumerate(LENGTHS_M):
         for j, T in enumerate(PERIODS_S):
             r = by.get(f"L{L:.2f}_T{T:.2f}")
             if r is not None:
-                box(ax, j, i, r)
+                draw_cell(ax, j, i, r)
     ax.set_xlim(0, len(PERIODS_S))
     ax.set_ylim(0, len(LENGTHS_M))
     ax.set_xticks([j + 0.5 for j in range(len(PERIODS_S))], [f"{T} s" for T in PERIODS_S])
@@ -237,7 +236,7 @@ def write_png(results: list[dict], path: Path, title: str = "") -> Path:
     ax.set_ylabel("step length")
     ax.set_title(f"flat, default configuration ({len(grid)} cells)")
     for k, r in enumerate(extra):
-        box(ax2, 0, len(extra) - 1 - k, r)
+        draw_cell(ax2, 0, len(extra) - 1 - k, r)
     ax2.set_xlim(0, 1)
     ax2.set_ylim(0, max(1, len(extra)))
     ax2.set_xticks([])
