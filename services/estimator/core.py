@@ -238,6 +238,8 @@ class Estimator:
         self._half_sole = np.array([0.5 * am.FOOT_SOLE.length, 0.5 * am.FOOT_SOLE.width])
         self._r_P = np.zeros((2, 3))  # anchor_at_cop: sole centre -> anchor point, pelvis frame [m]
         self._cop = np.zeros(3)  # anchor_at_cop: one foot's CoP in its sole frame [m]
+        self._P_anchor, self._V_anchor = np.zeros((2, 3)), np.zeros((2, 3))  # fast path's anchor rows
+        self._ft_ok, self._anchored = np.zeros(2, dtype=np.bool_), np.zeros(2, dtype=np.bool_)
         self.v_P_sole = np.zeros((2, 3))  # sole velocity relative to the pelvis, pelvis frame [m/s]
         self.w_P_sole = np.zeros((2, 3))  # foot angular velocity omega + J_w qdot, pelvis frame [rad/s]
         self.still = False
@@ -479,7 +481,14 @@ class Estimator:
                 fz[i] = max(0.0, self._f_total_z - other if other is not None else 0.5 * self._f_total_z)
         p_W = self.base.p_W
         v_W = self.base.v_W
-        if self.config.anchor_at_cop:  # anchor points: the CoP of a loaded foot, else the sole centre
+        if self.config.anchor_at_cop and self.config.fast_path:
+            P_anchor, V_anchor = self._P_anchor, self._V_anchor
+            self._ft_ok[0], self._ft_ok[1] = ft_ok[0], ft_ok[1]
+            self._anchored[0], self._anchored[1] = self.feet[0].anchored, self.feet[1].anchored
+            kernels.anchor_points(R, self.R_P_sole, self.p_P_sole, self.v_P_sole, self.w_P_sole,
+                                  s.wrench_foot_ft, self._ft_ok, self._anchored, self.config.cop_min_fz,
+                                  self._half_sole, self.c_anchor, self.p_W_foot, P_anchor, V_anchor)
+        elif self.config.anchor_at_cop:  # anchor points: the CoP of a loaded foot, else the sole centre
             r_P, cop, hs = self._r_P, self._cop, self._half_sole
             for i in range(2):
                 cop[:] = 0.0

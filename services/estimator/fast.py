@@ -5,6 +5,7 @@ Each kernel does the algebra of one reference call on preallocated arrays, in pl
   log3 / exp3              pinocchio.log3 / pinocchio.exp3 (same branches and Taylor expansions)
   quat_to_matrix / matrix_to_quat   attitude.quat_to_matrix / matrix_to_quat (Eigen's formulas)
   attitude_step            attitude.AttitudeFilter.step (its module docstring's equations)
+  anchor_points            core.Estimator's CoP anchor points (anchor_at_cop) of both feet
   LegKinematics            the two soles' placement and velocity that core.Estimator._kinematics
                            gets from one pinocchio forwardKinematics (only the 2 x 6 leg joints)
 tests/estimator/test_estimator_fast.py checks each against its reference and the whole estimator
@@ -461,6 +462,46 @@ def soles_world(R, p_P, v_P, v_W, Rp, Rv, speed):
 
 
 @njit(cache=True)
+def anchor_points(R, R_P_sole, p_P_sole, v_P_sole, w_P_sole, wrench, ft_ok, anchored, cop_min_fz, half_sole,
+                  c_anchor, p_W_foot, P_anchor, V_anchor):
+    """core.Estimator's CoP anchors (anchor_at_cop), both feet in one pass: per foot the CoP
+    c = (-My, Mx) / Fz in the sole frame clipped to the half sole (the sole centre when the F/T is
+    bad or carries cop_min_fz or less), r_P = R_P_sole c; an anchored foot's remembered point moves
+    by R R_P_sole (c - c_anchor); then c_anchor = c and the anchor rows
+    P_anchor = p_P_sole + r_P, V_anchor = v_P_sole + w_P_sole x r_P (pelvis frame)."""
+    for i in range(2):
+        c0 = 0.0
+        c1 = 0.0
+        fz = wrench[i, 2]
+        if ft_ok[i] and fz > cop_min_fz:
+            c0 = min(max(-wrench[i, 4] / fz, -half_sole[0]), half_sole[0])
+            c1 = min(max(wrench[i, 3] / fz, -half_sole[1]), half_sole[1])
+        Rs = R_P_sole[i]
+        r0 = Rs[0, 0] * c0 + Rs[0, 1] * c1
+        r1 = Rs[1, 0] * c0 + Rs[1, 1] * c1
+        r2 = Rs[2, 0] * c0 + Rs[2, 1] * c1
+        if anchored[i]:
+            d0 = c0 - c_anchor[i, 0]
+            d1 = c1 - c_anchor[i, 1]
+            d2 = 0.0 - c_anchor[i, 2]
+            e0 = Rs[0, 0] * d0 + Rs[0, 1] * d1 + Rs[0, 2] * d2
+            e1 = Rs[1, 0] * d0 + Rs[1, 1] * d1 + Rs[1, 2] * d2
+            e2 = Rs[2, 0] * d0 + Rs[2, 1] * d1 + Rs[2, 2] * d2
+            for k in range(3):
+                p_W_foot[i, k] += R[k, 0] * e0 + R[k, 1] * e1 + R[k, 2] * e2
+        c_anchor[i, 0] = c0
+        c_anchor[i, 1] = c1
+        c_anchor[i, 2] = 0.0
+        w0, w1, w2 = w_P_sole[i, 0], w_P_sole[i, 1], w_P_sole[i, 2]
+        P_anchor[i, 0] = p_P_sole[i, 0] + r0
+        P_anchor[i, 1] = p_P_sole[i, 1] + r1
+        P_anchor[i, 2] = p_P_sole[i, 2] + r2
+        V_anchor[i, 0] = v_P_sole[i, 0] + (w1 * r2 - w2 * r1)
+        V_anchor[i, 1] = v_P_sole[i, 1] + (w2 * r0 - w0 * r2)
+        V_anchor[i, 2] = v_P_sole[i, 2] + (w0 * r1 - w1 * r0)
+
+
+@njit(cache=True)
 def still_inputs(v_joints, legs, f, omega):
     """The standing-still test's three numbers (core.Estimator): max |leg joint rate| [rad/s], |f| [m/s^2],
     max |omega| [rad/s]."""
@@ -548,6 +589,12 @@ def warm_up() -> None:
             np.tile(np.eye(3), (2, 1, 1)), two3.copy(), two3.copy())
     soles_world(e3, two3, two3, x[3:6, 0], two3.copy(), two3.copy(), np.zeros(2))
     still_inputs(q30, legs, z3, z3)
+    w_ro = np.zeros((2, 6))
+    w_ro.flags.writeable = False  # the node's wrench: a read-only view of the message buffer
+    b2 = np.zeros(2, dtype=np.bool_)
+    for w in (np.zeros((2, 6)), w_ro):
+        anchor_points(e3, np.tile(e3, (2, 1, 1)), two3, two3, two3, w, b2, b2, 50.0, np.ones(2), two3.copy(),
+                      two3.copy(), two3.copy(), two3.copy())
     fill_state(x, e3, z3, q30, q30, np.zeros(37), np.zeros(36))
     z4_ro = z4.copy()
     z4_ro.flags.writeable = False  # a quaternion from pinocchio's coeffs() is a read-only view
