@@ -202,6 +202,7 @@ class JointSpace:
         self.wq_diag = wq
         self.qdd_star = np.zeros(nv)
         self._tmp = np.zeros(nv - 6)
+        self._wq_near = np.zeros(nv)  # the compiled path's weights on a tick near a joint limit
         self.compiled = compiled  # kernels.posture_targets instead of the numpy form
 
     def write(self, t: Tick) -> tuple[np.ndarray, np.ndarray]:
@@ -210,23 +211,23 @@ class JointSpace:
         qj, vj = t.q[7:], t.v[6:]
         qs, tmp = self.qdd_star[6:], self._tmp
         # The push-back is active where the normalised position s is within the margin of a limit
-        # (the test of tasks.joint_limit_acc, evaluated in full only then).
-        near = None
+        # (the test of tasks.joint_limit_acc, evaluated in full only then; the kernel does both).
         if self.compiled:
             try:
                 near = kernels.posture_targets(t.q, t.v, self.q_nom, self.kp, g.kd_posture, self.q_lo,
-                                               self.q_range, g.joint_limit_margin, qs)
+                                               self.q_range, g.joint_limit_margin, g.joint_limit_gain,
+                                               g.joint_limit_max_acc, self.w_limit, self.wq_diag, qs,
+                                               self._wq_near)
+                return self.qdd_star, (self._wq_near if near else self.wq_diag)
             except TypeError:  # arrays of another type than compiled for (read-only, other dtype)
-                near = None
-        if near is None:
-            np.subtract(self.q_nom, qj, out=tmp)
-            np.multiply(self.kp, tmp, out=qs)
-            np.multiply(g.kd_posture, vj, out=tmp)
-            qs -= tmp
-            np.subtract(qj, self.q_lo, out=tmp)
-            tmp /= self.q_range
-            near = tmp.min() < g.joint_limit_margin or tmp.max() > 1.0 - g.joint_limit_margin
-        if not near:
+                pass
+        np.subtract(self.q_nom, qj, out=tmp)
+        np.multiply(self.kp, tmp, out=qs)
+        np.multiply(g.kd_posture, vj, out=tmp)
+        qs -= tmp
+        np.subtract(qj, self.q_lo, out=tmp)
+        tmp /= self.q_range
+        if not (tmp.min() < g.joint_limit_margin or tmp.max() > 1.0 - g.joint_limit_margin):
             return self.qdd_star, self.wq_diag
         push, active = tasks.joint_limit_acc(qj, self.q_lo, self.q_upper, g.joint_limit_gain,
                                              g.joint_limit_margin, g.joint_limit_max_acc)

@@ -21,9 +21,10 @@
   swing quintic, the CoP cue), the operations of its scalar Python form (walking_plan's
   slerp_motion_floats, min_jerk, quat_to_matrix_tuple) in their order; its plain reference is
   PlanReference.evaluate_reference.
-* `posture_targets`: assembly.JointSpace's posture target qdd_j* = kp (q_nom - q) - kd v and the
-  test whether a joint is within the push-back margin of a limit, in one pass (the same operations
-  per element as its numpy form, so the same numbers bit for bit).
+* `posture_targets`: assembly.JointSpace's posture target qdd_j* = kp (q_nom - q) - kd v, the test
+  whether a joint is within the push-back margin of a limit, and there the push-back of
+  tasks.joint_limit_acc combined in (the same operations per element as the numpy form, so the same
+  numbers bit for bit).
 """
 
 from __future__ import annotations
@@ -248,11 +249,15 @@ def centroidal_torque_rows(R_feet, p_feet, p_com, contacts, k_com, kd, weight, A
 
 
 @njit(cache=True)
-def posture_targets(q, v, q_nom, kp, kd, q_lo, q_range, margin, qs):
-    """qs[j] = kp[j] (q_nom[j] - q[7 + j]) - kd v[6 + j] for the joints; True if some joint's
-    normalised position (q - q_lo) / q_range is below margin or above 1 - margin."""
+def posture_targets(q, v, q_nom, kp, kd, q_lo, q_range, margin, gain, max_acc, w_limit, wq_base, qs, wq):
+    """assembly.JointSpace.write's numbers: qs[j] = kp[j] (q_nom[j] - q[7 + j]) - kd v[6 + j] for the
+    joints; if some joint's normalised position s = (q - q_lo) / q_range is within margin of either
+    end, the IV-F push-back of tasks.joint_limit_acc (gain, margin, max_acc) is combined in
+    (weights add: wq[6 + j] = wq_base[6 + j] + active_j w_limit, targets average), wq[:6] =
+    wq_base[:6], and True is returned; else qs alone is written and False returned."""
+    n = qs.shape[0]
     near = False
-    for j in range(qs.shape[0]):
+    for j in range(n):
         qj = q[7 + j]
         a = kp[j] * (q_nom[j] - qj)
         b = kd * v[6 + j]
@@ -260,7 +265,25 @@ def posture_targets(q, v, q_nom, kp, kd, q_lo, q_range, margin, qs):
         s = (qj - q_lo[j]) / q_range[j]
         if s < margin or s > 1.0 - margin:
             near = True
-    return near
+    if not near:
+        return False
+    edge = math.tan(math.pi * (0.5 - margin))
+    for i in range(6):
+        wq[i] = wq_base[i]
+    for j in range(n):
+        s = (q[7 + j] - q_lo[j]) / q_range[j]
+        active = 1.0 if (s < margin or s > 1.0 - margin) else 0.0
+        sc = min(max(s, 1e-3), 1.0 - 1e-3)
+        x = sc - 0.5
+        sign = 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+        acc = -gain * (math.tan(math.pi * x) - sign * edge)
+        acc = min(max(acc, -max_acc), max_acc)
+        push = acc if active != 0.0 else 0.0
+        wj = wq_base[6 + j]
+        tot = wj + active * w_limit
+        qs[j] = (wj * qs[j] + active * w_limit * push) / tot
+        wq[6 + j] = tot
+    return True
 
 
 # PlanReference's per-phase constants (one float64 row per phase) and plan_sample's output layout.
@@ -430,8 +453,10 @@ def warm_up() -> None:
     centroidal_torque_rows(np.zeros((2, 3, 3)), np.zeros((2, 3)), np.zeros(3), np.zeros(2, dtype=np.int64),
                            np.zeros(3), 1.0, 1.0, np.zeros((4, 12)), np.zeros(4), np.zeros(4))
     nj = 30
+    wq_base = np.ones(nj + 6)
+    wq_base.flags.writeable = False  # JointSpace.wq_diag, shared read-only by the ticks
     posture_targets(np.zeros(nj + 7), np.zeros(nj + 6), np.zeros(nj), np.ones(nj), 1.0, np.zeros(nj),
-                    np.ones(nj), 0.05, np.zeros(nj))
+                    np.ones(nj), 0.05, 10.0, 200.0, 1.0, wq_base, np.zeros(nj), np.zeros(nj + 6))
     pc = np.zeros(PC_SIZE)
     pc[PC_T1], pc[PC_TORSO + 3], pc[PC_TORSO + 7], pc[PC_FOOT + 3], pc[PC_FOOT + 7] = 1.0, 1.0, 1.0, 1.0, 1.0
     plan_sample(np.zeros((3, 6)), np.zeros((3, 3)), np.zeros((3, 18)), 0.01, 0.005, np.ones(3), np.zeros(3),

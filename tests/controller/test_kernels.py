@@ -119,7 +119,8 @@ def test_compiled_slerp_motion_equals_the_scalar_form_bit_for_bit():
 
 def test_compiled_posture_targets_equal_the_numpy_joint_space_bit_for_bit(robot):
     """assembly.JointSpace with kernels.posture_targets and with its numpy form: the same qdd*, the
-    same push-back decision, on random postures, some with a joint inside the limit margin."""
+    same push-back decision and weights, on random postures, some with joints inside the limit margin
+    of either end or past a limit."""
     from services.common.state import RobotState
     from services.controller.assembly import Tick
 
@@ -132,15 +133,17 @@ def test_compiled_posture_targets_equal_the_numpy_joint_space_bit_for_bit(robot)
     for k in range(200):
         q = robot.q_nominal.copy()
         q[7:] += 0.1 * rng.standard_normal(robot.na)
-        if k % 3 == 0:  # one joint within the margin of its lower push-back limit
-            j = int(rng.integers(robot.na))
-            q[7 + j] = js.q_lo[j] + 0.01 * js.q_range[j]
+        if k % 3 < 2:  # joints within the margin of a push-back limit, or beyond it
+            for j in rng.choice(robot.na, size=int(rng.integers(1, 4)), replace=False):
+                s = rng.choice([0.01, 0.07, -0.02, 0.95, 1.01, 0.0005])
+                q[7 + j] = js.q_lo[j] + s * js.q_range[j]
         v = rng.standard_normal(robot.nv)
         t = Tick(c.kin)
         t.q, t.v = RobotState(0, 0, q, v).q, v
         g = c.cfg.gains  # the kernel takes these arrays as they are (no silent numpy fallback)
         kernels.posture_targets(t.q, t.v, js.q_nom, js.kp, g.kd_posture, js.q_lo, js.q_range,
-                                g.joint_limit_margin, np.zeros(robot.na))
+                                g.joint_limit_margin, g.joint_limit_gain, g.joint_limit_max_acc,
+                                js.w_limit, js.wq_diag, np.zeros(robot.na), np.zeros(robot.nv))
         out = []
         for compiled in (True, False):
             js.compiled = compiled
@@ -149,7 +152,7 @@ def test_compiled_posture_targets_equal_the_numpy_joint_space_bit_for_bit(robot)
         np.testing.assert_array_equal(out[0][0], out[1][0])
         np.testing.assert_array_equal(out[0][1], out[1][1])
         near_seen += not np.array_equal(out[0][1], js.wq_diag)
-    assert near_seen >= 50  # the push-back branch was exercised
+    assert near_seen >= 100  # the push-back branch was exercised
 
 
 def test_compiled_centroidal_torque_rows_equal_the_numpy_task_bit_for_bit(robot):
