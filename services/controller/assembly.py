@@ -98,8 +98,9 @@ class FootMotion:
 
     name = "foot_motion"
 
-    def __init__(self, foot: int, w2, gains, late_reach_velocity: float):
+    def __init__(self, foot: int, w2, gains, late_reach_velocity: float, compiled: bool = False):
         self.foot = foot
+        self.compiled = compiled  # kernels.stance_rows: a stance foot held (or on its toe) at the sole centre
         self.w_stance, self.w_swing = w2.w_stance_footdd, w2.w_footdd
         self.g = gains
         self.late_v = np.array([0.0, 0.0, -late_reach_velocity])
@@ -121,6 +122,12 @@ class FootMotion:
         J6, b6, v6, R = kin.J_W_foot[i], kin.a_bias_W_foot[i], kin.v_W_foot[i], kin.R_W_foot[i]
         if d.in_contact:
             ws = self.w_stance
+            mode = _STANCE_MODES.get(d.angular) if self.compiled and d.ref_x == 0.0 else None
+            if mode is not None:
+                n = kernels.stance_rows(J6, b6, v6, R, mode, self.slip_only, g.kd_stance_foot,
+                                        g.toe_off_pitch_acc, A, b)
+                w[0:n] = ws
+                return n
             if d.ref_x != 0.0:
                 r_W = R[:, 0] * d.ref_x
                 Jp, bp = tasks.point_rows(J6, b6, v6[3:], r_W)
@@ -172,6 +179,9 @@ class FootMotion:
         w[3:6] = self.w_swing * self.swing_angular_factor(t.ref, d)
         self.R_landing = s.R
         return 6
+
+
+_STANCE_MODES = {HOLD: kernels.STANCE_HOLD, TOE: kernels.STANCE_TOE}  # the modes kernels.stance_rows takes
 
 
 # ---------------------------------------------------------------- joint space (diagonal on qdd)
@@ -413,7 +423,8 @@ class Assembly:
         self.kin, self.nv, self.na = kin, robot.nv, robot.na
         self.tau_max, self.tau_min = tau_max, -tau_max
         self.tick = Tick(kin)
-        self.feet = [FootMotion(i, w2, g, cfg.contact.late_reach_velocity) for i in range(2)]
+        self.feet = [FootMotion(i, w2, g, cfg.contact.late_reach_velocity, cfg.solver.compiled)
+                     for i in range(2)]
         self.acceleration_tasks = [ComAcceleration(w2), TorsoOrientation(w2, g), *self.feet]
         self.joint_space = JointSpace(robot, w2, g, cfg.solver.compiled)
         self.wrench_tasks = [CentroidalForce(w2, robot.mass), CentroidalTorque(w2, g, cfg.solver.compiled),

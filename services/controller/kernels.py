@@ -14,6 +14,8 @@
   multipliers), so the active-set solver is only needed on ticks where an inequality binds.
   `solve_equality_kkt_reference` is the same problem as one dense KKT system in numpy.
 * `split_reduced`: the torques of a reduced-form solution and the equations-of-motion residual.
+* `stance_rows`: assembly.FootMotion's rows of a stance foot held at its sole centre (hold, toe
+  push-off), the numpy form's operations in their order.
 * `centroidal_torque_rows`: assembly.CentroidalTorque's rows (tasks.skew_times's products in its
   order, bit for bit).
 * `plan_sample`: PlanReference.evaluate's numbers of one tick (the COM policy u = u0 - K (X - Xp)
@@ -221,6 +223,51 @@ def split_reduced(M, h, Jc, x, tau):
         n_JF += jf * jf
         n_r += r * r
     return np.sqrt(n_r) / (np.sqrt(n_Mq) + np.sqrt(n_h) + np.sqrt(n_JF) + 1.0)
+
+
+STANCE_HOLD, STANCE_TOE = 0, 2  # stance_rows' angular modes
+
+
+@njit(cache=True)
+def stance_rows(J6, b6, v6, R, mode, slip_only, kd, toe_acc_y, A, b):
+    """assembly.FootMotion.write's rows of a stance foot whose reference point is the sole centre
+    (ref_x = 0), in the operations of its numpy form: linear rows J_lin qdd = -kd v_slip - J'v_lin
+    (v_slip = v - n (n . v) with slip_only, n the sole normal; else v); angular rows by mode:
+    STANCE_HOLD J_ang qdd = -kd w_damp - J'v_ang (w_damp = n (n . w) with slip_only, else w),
+    STANCE_TOE J_ang qdd = R (0, toe_acc_y, 0) - J'v_ang. Returns the number of rows written (6).
+    The free-pitch rows stay numpy: their R[:, (0, 2)]^T J_ang is a BLAS product, which rounds
+    differently from a plain loop."""
+    nv = J6.shape[1]
+    for k in range(nv):
+        A[0, k] = J6[0, k]
+        A[1, k] = J6[1, k]
+        A[2, k] = J6[2, k]
+    n0, n1, n2 = R[0, 2], R[1, 2], R[2, 2]
+    v0, v1, v2 = v6[0], v6[1], v6[2]
+    if slip_only:
+        s = n0 * v0 + n1 * v1 + n2 * v2
+        v0, v1, v2 = v0 - n0 * s, v1 - n1 * s, v2 - n2 * s
+    m = -kd
+    b[0] = m * v0 - b6[0]
+    b[1] = m * v1 - b6[1]
+    b[2] = m * v2 - b6[2]
+    for k in range(nv):
+        A[3, k] = J6[3, k]
+        A[4, k] = J6[4, k]
+        A[5, k] = J6[5, k]
+    if mode == STANCE_TOE:
+        b[3] = (R[0, 0] * 0.0 + R[0, 1] * toe_acc_y + R[0, 2] * 0.0) - b6[3]
+        b[4] = (R[1, 0] * 0.0 + R[1, 1] * toe_acc_y + R[1, 2] * 0.0) - b6[4]
+        b[5] = (R[2, 0] * 0.0 + R[2, 1] * toe_acc_y + R[2, 2] * 0.0) - b6[5]
+        return 6
+    w0, w1, w2 = v6[3], v6[4], v6[5]
+    if slip_only:
+        s = n0 * w0 + n1 * w1 + n2 * w2
+        w0, w1, w2 = n0 * s, n1 * s, n2 * s
+    b[3] = m * w0 - b6[3]
+    b[4] = m * w1 - b6[4]
+    b[5] = m * w2 - b6[5]
+    return 6
 
 
 @njit(cache=True)
@@ -453,6 +500,9 @@ def warm_up() -> None:
     centroidal_torque_rows(np.zeros((2, 3, 3)), np.zeros((2, 3)), np.zeros(3), np.zeros(2, dtype=np.int64),
                            np.zeros(3), 1.0, 1.0, np.zeros((4, 12)), np.zeros(4), np.zeros(4))
     nj = 30
+    for mode in (STANCE_HOLD, STANCE_TOE):
+        stance_rows(np.zeros((6, nj + 6)), np.zeros(6), np.zeros(6), np.eye(3), mode, True, 1.0, 1.0,
+                    np.zeros((18, nj + 6)), np.zeros(18))
     wq_base = np.ones(nj + 6)
     wq_base.flags.writeable = False  # JointSpace.wq_diag, shared read-only by the ticks
     posture_targets(np.zeros(nj + 7), np.zeros(nj + 6), np.zeros(nj), np.ones(nj), 1.0, np.zeros(nj),

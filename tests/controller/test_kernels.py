@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from services.controller import kernels
 from services.controller.qp import DaqpSolver, QpProblem
@@ -183,3 +184,42 @@ def test_compiled_centroidal_torque_rows_equal_the_numpy_task_bit_for_bit(robot)
                 out.append((A, b, w))
             for x, y in zip(out[0], out[1], strict=True):
                 np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize("slip_only", [True, False])
+def test_compiled_stance_rows_equal_the_numpy_foot_task_bit_for_bit(robot, slip_only):
+    """assembly.FootMotion of a stance foot held at its sole centre, with kernels.stance_rows and with
+    its numpy form: the same rows, weights and row count in the angular modes the kernel takes
+    (hold, toe), with the sole-slip damping and with the full-velocity damping, on moving states
+    with tilted feet; free pitch, a heel or toe reference point (ref_x != 0) and the landing foot's
+    orientation tracking stay on the numpy form."""
+    from services.controller.contact import FREE_PITCH, HOLD, TOE, TRACK, FootDecision
+
+    from .conftest import make_controller, nominal_state
+
+    c = make_controller(robot)
+    rng = np.random.default_rng(5)
+    t = c.assembly.tick
+    calls = []
+    real = kernels.stance_rows
+    try:
+        kernels.stance_rows = lambda *a: calls.append(1) or real(*a)  # counts the compiled calls
+        for _ in range(40):
+            st = nominal_state(robot, dq=0.2 * rng.standard_normal(30), v=0.5 * rng.standard_normal(36))
+            c.kin.update(st.q, st.v)
+            for foot in c.assembly.feet:
+                foot.slip_only = slip_only
+                for angular, ref_x in ((HOLD, 0.0), (FREE_PITCH, 0.0), (TOE, 0.0), (HOLD, 0.1), (TRACK, 0.0)):
+                    d = FootDecision(in_contact=True, angular=angular, ref_x=ref_x, track_blend=0.5)
+                    t.dec = [d, d]
+                    out = []
+                    for compiled in (True, False):
+                        foot.compiled = compiled
+                        A, b, w = np.full((6, robot.nv), 7.0), np.full(6, 7.0), np.full(6, 7.0)
+                        out.append((foot.write(t, A, b, w), A, b, w))
+                    assert out[0][0] == out[1][0] == (5 if angular == FREE_PITCH else 6)
+                    for x, y in zip(out[0][1:], out[1][1:], strict=True):
+                        np.testing.assert_array_equal(x, y)
+    finally:
+        kernels.stance_rows = real
+    assert len(calls) == 40 * 2 * 2  # the kernel answered every hold and toe case
