@@ -230,6 +230,14 @@ class PlannerConfig:
     # 0.5 / 0.5: the symmetric swing, up over the first half and down over the second.
     swing_apex_fraction: float = 0.5
     swing_descent_fraction: float = 0.5
+    # Soft landing ("apex" profile): the descent reaches swing_landing_height_m above the foothold
+    # moving down at swing_landing_speed_mps, then approaches it at that constant speed, so a
+    # touchdown a centimetre early or late meets the ground at that speed, not at the descent's
+    # peak (with the 0.8 m strides' late 0.12 s descent the heel hit the ground at ~1 m/s).
+    # The approach takes at most half the descent. 0: the descent ends at rest at the touchdown
+    # time (the paper's quintic).
+    swing_landing_speed_mps: float = 0.0
+    swing_landing_height_m: float = 0.02
     # A footstep down by at least step_height_change_m holds the apex until this share of the
     # single support (0: swing_descent_fraction), so that the heel has passed the edge of the upper
     # tread before the foot comes down
@@ -285,6 +293,9 @@ class PlannerConfig:
         if not 0.0 <= self.swing_step_down_descent_fraction < 1.0:
             raise ValueError(f"planner config: swing_step_down_descent_fraction "
                              f"{self.swing_step_down_descent_fraction} must be in [0, 1)")
+        if self.swing_landing_speed_mps < 0.0 or self.swing_landing_height_m < 0.0:
+            raise ValueError(f"planner config: swing_landing_speed_mps {self.swing_landing_speed_mps} and "
+                             f"swing_landing_height_m {self.swing_landing_height_m} must be >= 0")
         if self.horizon_steps < 1:
             raise ValueError(f"planner config: horizon_steps {self.horizon_steps} must be >= 1")
         if self.swing_height_profile not in ("apex", "chord"):

@@ -46,6 +46,7 @@ from services.common.walking_plan import (
     quintic_eval,
     quintic_rest_to_rest,
     quintic_shift,
+    quintic_to_speed,
     slerp,
     support_height_of,
     yaw_of_quat,
@@ -461,6 +462,7 @@ class Planner:
             lift = cfg.swing_step_up_lift_fraction * Tss if up else 0.0
             cx = quintic_rest_to_rest(pa[0], c[0], Tss - lift)  # from t + lift
             cy = quintic_rest_to_rest(pa[1], c[1], Tss - lift)
+            t_app, z_app = Tss, None  # the soft landing's approach: from t + t_app, z_app (coefficients)
             if cfg.swing_height_profile == "chord":
                 z_up, z_dn = self._chord_swing_z(pa, qa, c, q_land, Tss)
                 z_ap = quintic_eval(z_dn, 0.0)[0]
@@ -476,7 +478,14 @@ class Planner:
                     descent = max(descent, cfg.swing_step_down_descent_fraction)
                 t_dn = max(t_up, descent * Tss)
                 z_up = quintic_rest_to_rest(pa[2], z_ap, t_up)
-                z_dn = quintic_rest_to_rest(z_ap, c[2], Tss - t_dn)
+                v_land, h_land = cfg.swing_landing_speed_mps, cfg.swing_landing_height_m
+                if v_land > 0.0 and h_land > 0.0 and z_ap - c[2] > h_land:
+                    t_len = min(h_land / v_land, 0.5 * (Tss - t_dn))
+                    t_app = Tss - t_len
+                    z_dn = quintic_to_speed(z_ap, c[2] + v_land * t_len, -v_land, t_app - t_dn)
+                    z_app = np.array([c[2] + v_land * t_len, -v_land, 0.0, 0.0, 0.0, 0.0])
+                else:
+                    z_dn = quintic_rest_to_rest(z_ap, c[2], Tss - t_dn)
             p_up = np.array([quintic_eval(cx, t_up - lift)[0], quintic_eval(cy, t_up - lift)[0], z_ap])
             p_dn = np.array([quintic_eval(cx, t_dn - lift)[0], quintic_eval(cy, t_dn - lift)[0], z_ap])
             q_mid = slerp(qa, q_land, 0.5)
@@ -502,8 +511,18 @@ class Planner:
                 segments.append((t + t_up, t + t_dn, p_up, q_mid, p_dn, q_mid, torso_mid, torso_mid,
                                  (quintic_shift(cx, t_up - lift), quintic_shift(cy, t_up - lift), z_hold)))
                 descent_k += 1
-            segments.append((t + t_dn, t + Tss, p_dn, q_mid, c, q_land, torso_mid, torso_end,
-                             (quintic_shift(cx, t_dn - lift), quintic_shift(cy, t_dn - lift), z_dn)))
+            if z_app is None:
+                segments.append((t + t_dn, t + Tss, p_dn, q_mid, c, q_land, torso_mid, torso_end,
+                                 (quintic_shift(cx, t_dn - lift), quintic_shift(cy, t_dn - lift), z_dn)))
+            else:  # the descent to the approach point, then the constant-speed approach (q_land held)
+                p_app = np.array([quintic_eval(cx, t_app - lift)[0], quintic_eval(cy, t_app - lift)[0],
+                                  z_app[0]])
+                segments.append((t + t_dn, t + t_app, p_dn, q_mid, p_app, q_land, torso_mid, torso_end,
+                                 (quintic_shift(cx, t_dn - lift), quintic_shift(cy, t_dn - lift), z_dn)))
+                segments.append((t + t_app, t + Tss, p_app, q_land, c, q_land, torso_end, torso_end,
+                                 (quintic_shift(cx, t_app - lift), quintic_shift(cy, t_app - lift), z_app)))
+            n_seg = len(segments)
+            landing_k = n_seg - 2 if z_app is not None else n_seg - 1  # the descent's segment
             for k, (ts, te, p0, q0, p1, q1, tq0, tq1, coeffs) in enumerate(segments):
                 ph = WalkingPhase(ts, te, support, f, gi, cur_p.copy(), cur_q.copy(), cur_p.copy(),
                                   cur_q.copy())
@@ -514,7 +533,7 @@ class Planner:
                 ph.swing_coeffs = np.array(coeffs)
                 ph.quat_world_torso_start = tq0
                 ph.quat_world_torso_end = tq1
-                ph.heel_strike = bool(heel and k == len(segments) - 1)
+                ph.heel_strike = bool(heel and k >= landing_k)  # the descent (and the approach)
                 if heel_toe and held and k == descent_k:
                     # with a hold at the apex the stance foot's CoP cue rolls to its toe over the hold
                     # and stays there during the descent (heel-off before the toe push-off, II-E 2)

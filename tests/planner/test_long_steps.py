@@ -109,3 +109,41 @@ def test_controller_options_round_trip_the_command_line():
     args = set_args(options)
     assert args[:2] == ["--set", "contact.toe_off_free_pitch=true"]
     assert parse_sets(args[1::2]) == options
+
+
+def test_soft_landing_approaches_the_foothold_at_constant_speed():
+    """swing_landing_speed_mps: the descent hands over, with a continuous position and velocity, to
+    an approach at that speed over the last swing_landing_height_m, which ends on the landing point
+    at the touchdown time; the heel-strike flag covers the descent and the approach; off (0), the
+    swing is the rest-to-rest one."""
+    v, h = 0.3, 0.02
+    soft = _plan(swing_apex_fraction=0.5, swing_descent_fraction=0.8, swing_landing_speed_mps=v,
+                 swing_landing_height_m=h).plan
+    rest = _plan(swing_apex_fraction=0.5, swing_descent_fraction=0.8).plan
+    step = [ph for ph in soft.phases if ph.swing_foot >= 0 and ph.step_index == 1]
+    old = [ph for ph in rest.phases if ph.swing_foot >= 0 and ph.step_index == 1]
+    assert len(step) == len(old) + 1
+    down, approach = step[-2:]
+    f = approach.swing_foot
+    target = approach.p_world_foot_end[f]
+    np.testing.assert_allclose(target, old[-1].p_world_foot_end[f], atol=1e-12)
+    assert approach.t_end_s == pytest.approx(old[-1].t_end_s)
+    assert approach.t_end_s - approach.t_start_s == pytest.approx(h / v)
+    for t in np.linspace(approach.t_start_s + 1e-4, approach.t_end_s - 1e-4, 7):
+        s = soft.swing_reference(t)
+        assert s.v[2] == pytest.approx(-v)
+        assert s.p[2] == pytest.approx(target[2] + v * (approach.t_end_s - t))
+    eps = 1e-6  # the join: position and velocity continuous
+    a, b = soft.swing_reference(approach.t_start_s - eps), soft.swing_reference(approach.t_start_s + eps)
+    np.testing.assert_allclose(a.p, b.p, atol=1e-5)
+    np.testing.assert_allclose(a.v, b.v, atol=1e-3)
+    assert a.p[2] == pytest.approx(target[2] + h, abs=1e-5)
+    end = soft.swing_reference(approach.t_end_s - 1e-9)
+    np.testing.assert_allclose(end.p, target, atol=1e-6)
+    assert down.heel_strike and approach.heel_strike and not step[0].heel_strike
+    # the descent's own speed peak is higher than the rest-to-rest one (it covers less height in less
+    # time): the approach is what the foot meets the ground with
+    def fastest(plan, ph):
+        return min(plan.swing_reference(t).v[2] for t in np.linspace(ph.t_start_s, ph.t_end_s - 1e-6, 200))
+
+    assert fastest(soft, down) < fastest(rest, old[-1]) < -v
