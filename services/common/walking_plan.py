@@ -187,21 +187,23 @@ def quintic_boundary(p0: float, v0: float, a0: float, p1: float, T: float) -> np
     """Coefficients c[0..5] of the quintic from p0, v0, a0 at s = 0 to p1 at rest (zero velocity and
     acceleration) at s = T [s]: a swing spline retargeted in flight (Section II's quintic)."""
     T2 = T * T
-    A = np.array([[T2 * T, T2 * T2, T2 * T2 * T],
-                  [3 * T2, 4 * T2 * T, 5 * T2 * T2],
-                  [6 * T, 12 * T2, 20 * T2 * T]])
     b = np.array([p1 - (p0 + v0 * T + 0.5 * a0 * T2), -(v0 + a0 * T), -a0])
-    return np.concatenate([[p0, v0, 0.5 * a0], np.linalg.solve(A, b)])
+    return np.concatenate([[p0, v0, 0.5 * a0], np.linalg.solve(_quintic_end_rows(T), b)])
+
+
+def _quintic_end_rows(T: float) -> np.ndarray:
+    """Position, velocity and acceleration at s = T of the quintic's c3..c5 terms (3 x 3)."""
+    T2 = T * T
+    return np.array([[T2 * T, T2 * T2, T2 * T2 * T],
+                     [3 * T2, 4 * T2 * T, 5 * T2 * T2],
+                     [6 * T, 12 * T2, 20 * T2 * T]])
 
 
 def quintic_to_speed(p0: float, p1: float, v1: float, T: float) -> np.ndarray:
     """Coefficients c[0..5] of the quintic from p0 at rest (s = 0) to p1 with velocity v1 and zero
     acceleration at s = T [s]: a swing's descent that hands over to a constant-speed approach."""
-    T2 = T * T
-    A = np.array([[T2 * T, T2 * T2, T2 * T2 * T],
-                  [3 * T2, 4 * T2 * T, 5 * T2 * T2],
-                  [6 * T, 12 * T2, 20 * T2 * T]])
-    return np.concatenate([[p0, 0.0, 0.0], np.linalg.solve(A, np.array([p1 - p0, v1, 0.0]))])
+    c = np.linalg.solve(_quintic_end_rows(T), np.array([p1 - p0, v1, 0.0]))
+    return np.concatenate([[p0, 0.0, 0.0], c])
 
 
 _BINOMIAL = [[math.comb(j, k) for k in range(j + 1)] for j in range(6)]

@@ -225,7 +225,7 @@ def split_reduced(M, h, Jc, x, tau):
     return np.sqrt(n_r) / (np.sqrt(n_Mq) + np.sqrt(n_h) + np.sqrt(n_JF) + 1.0)
 
 
-STANCE_HOLD, STANCE_TOE = 0, 2  # stance_rows' angular modes
+STANCE_HOLD, STANCE_TOE = 0, 1  # stance_rows' angular modes
 
 
 @njit(cache=True)
