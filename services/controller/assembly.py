@@ -25,7 +25,7 @@ import numpy as np
 
 from services.common.constants import GRAVITY_MPS2
 from services.controller import kernels, tasks
-from services.controller.contact import FREE_PITCH, HOLD, TOE, FootDecision
+from services.controller.contact import FREE_PITCH, HEEL_STRIP, HOLD, SOLE, TOE, TOE_STRIP, FootDecision
 from services.controller.formulation import IdProblem
 from services.controller.references import TickReference
 
@@ -391,8 +391,10 @@ class TorqueRegularisation:
 class WrenchLimits:
     """III-C per foot in contact (tasks.wrench_constraints): fz_min <= Fz <= the contact decision's
     fz_max (the ramps), CoP inside the sole less cop_margin (its x range narrowed to the decision's
-    heel-strike / toe-off strip), and the sole's contact wrench cone (its four corners' friction
-    polygons at mu; computed once here)."""
+    heel-strike / toe-off strip), and the contact wrench cone of the part of the sole that touches
+    (its four corners' friction polygons at mu): the whole sole, or, with contact.strip_wrench_cone,
+    while the foot pitches on its toe or heel (II-E) that strip only, so the QP does not ask a lifted
+    heel or toe for a yaw moment or friction. The cones are computed once here."""
 
     name = "wrench_limits"
 
@@ -400,15 +402,29 @@ class WrenchLimits:
                  sole_width: float):
         self.d_lo, self.d_hi = d_lo, d_hi
         cc = contact_cfg
-        self.cone = tasks.contact_wrench_cone(sole_length, sole_width, cc.mu)
+        L, m = sole_length, cc.cop_margin_m
+        # The strips as the contact decisions bound the CoP (contact.ContactManager), grown by the
+        # CoP margin to the sole's edge: toe [L/2 - toe - 2m, L/2], heel [-L/2, -L/2 + heel + 2m].
+        toe, heel = cc.toe_support_length_m + 2 * m, cc.heel_support_length_m + 2 * m
+        strips = {SOLE: (L, 0.0), TOE_STRIP: (toe, 0.5 * (L - toe)), HEEL_STRIP: (heel, -0.5 * (L - heel))}
+        if not cc.strip_wrench_cone:
+            strips = {key: strips[SOLE] for key in strips}
+        self.cones = {key: tasks.contact_wrench_cone(length, sole_width, cc.mu, x_centre=xc)
+                      for key, (length, xc) in strips.items()}
+        self.cone = self.cones[SOLE]
+        assert len({c.shape for c in self.cones.values()}) == 1, "the strips' cones have the sole's face count"
         self.C1, self.l1, self.u1 = tasks.wrench_constraints(self.cone, cc.fz_min, 1.0, d_lo, d_hi)
         self.r1 = self.C1.shape[0]
+        self.r_cone = self.r1 - self.cone.shape[0]  # the first cone row of a foot's block
 
     def write(self, t: Tick):
         S, r1 = t.S, self.r1
-        u_F, C_F = S["u_F_tick"], S["C_F"]
+        u_F, C_F, support = S["u_F_tick"], S["C_F"], S["support"]
         for k, i in enumerate(t.contacts):
             d, r = t.dec[i], r1 * k
+            if d.support != support[k]:  # the cone rows change only when the touching strip does
+                C_F[r + self.r_cone : r + r1, 6 * k : 6 * k + 6] = self.cones[d.support]
+                support[k] = d.support
             u_F[r + tasks.ROW_FZ] = d.fz_max
             C_F[r + tasks.ROW_COP_X_MIN, 6 * k + 2] = max(self.d_lo[0], d.cop_x_min)  # (toe push-off)
             C_F[r + tasks.ROW_COP_X_MAX, 6 * k + 2] = min(self.d_hi[0], d.cop_x_max)  # (heel strike)
@@ -461,7 +477,7 @@ class Assembly:
         else:
             Jc, Fp = J[:0].reshape(0, self.nv), F_prev[:0].reshape(0)
         u_F = np.tile(lim.u1, nc)
-        S = dict(C_F=C_F, pat=pat, l_F=np.tile(lim.l1, nc), u_F=u_F, u_F_tick=u_F.copy(),
+        S = dict(C_F=C_F, pat=pat, support=[SOLE] * nc, l_F=np.tile(lim.l1, nc), u_F=u_F, u_F_tick=u_F.copy(),
                  A_F=np.zeros((kf, nF)), b_F=np.zeros(kf), w_F=np.zeros(kf),
                  wF_diag=np.full(nF, self.wF_diag_value), F_star=np.zeros(nF), nF=nF, Jc=Jc, F_prev=Fp,
                  idx=np.array(contacts, dtype=np.int64))

@@ -160,6 +160,12 @@ class ContactConfig:
     # steps: with the whole sole allowed, the QP planned a wrench the heel edge cannot exert, the sim's
     # contact force fell to zero within 60 ms of the touchdown and the foot was flung 7 cm forward [m]
     heel_support_length_m: float = 0.04
+    # True: while a foot pitches on its toe or heel strip, its contact wrench cone is that strip's
+    # (the rectangle the strip's CoP bounds span, grown by cop_margin_m to the sole's edge), so the QP
+    # asks the strip for no more yaw moment and friction than it can exert; False: the whole sole's.
+    # Off by default: it halves the long, fast strides' toe-off spin, but at the edge of the gait
+    # sweep (0.7-0.8 m x 0.6 s) it falls on other noise seeds (docs/experiments.md, 2026-12-25).
+    strip_wrench_cone: bool = False
 
 
 @dataclass(frozen=True)

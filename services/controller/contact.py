@@ -32,6 +32,8 @@ from services.controller.config import ContactConfig
 from services.controller.references import TickReference
 
 HOLD, TRACK, FREE_PITCH, TOE = "hold", "track", "free_pitch", "toe"
+# The part of the sole in contact: all of it, or the toe / heel strip the foot pitches on (II-E).
+SOLE, TOE_STRIP, HEEL_STRIP = 0, 1, 2
 
 
 @dataclass
@@ -47,6 +49,7 @@ class FootDecision:
     touchdown: bool = False  # touchdown detected at this tick
     cop_x_min: float = -np.inf  # lower bound of the CoP x in the sole frame [m] (set by ContactManager)
     cop_x_max: float = np.inf  # upper bound of the CoP x in the sole frame [m] (heel-strike support)
+    support: int = SOLE  # the part of the sole that touches: SOLE, TOE_STRIP or HEEL_STRIP
 
 
 class ContactManager:
@@ -149,10 +152,12 @@ class ContactManager:
             self.t_loaded[i] = t
         landing = math.isfinite(self.t_touchdown[i]) and since < cfg.foot_settle_s + cfg.ramp_s
         d.cop_x_min = self.x_heel
+        d.support = SOLE
         if ref.toe_off[i]:
             d.angular = FREE_PITCH if cfg.toe_off_free_pitch else TOE
             d.ref_x = self.x_toe
             d.cop_x_min = self.x_min_toe
+            d.support = TOE_STRIP if cfg.toe_support_length_m > 0 else SOLE
             cop[0] = self.x_toe
         elif self.heel[i] and since < cfg.heel_to_mid_s and cfg.heel_support_length_m > 0:
             # Heel-strike support (II-E 1): the foot touches with its heel edge only and rolls flat
@@ -160,6 +165,7 @@ class ContactManager:
             cop[0] = self.x_heel
             d.ref_x = self.x_heel
             d.cop_x_max = self.x_max_heel
+            d.support = HEEL_STRIP
             d.angular = FREE_PITCH
         elif self.heel[i] and since < cfg.heel_to_mid_s:
             s = since / cfg.heel_to_mid_s

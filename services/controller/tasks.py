@@ -85,22 +85,25 @@ def weight_rows(w_left: float) -> tuple[np.ndarray, np.ndarray]:
     return A, np.zeros(1)
 
 
-def corner_wrench_generators(length: float, width: float, mu: float) -> np.ndarray:
+def corner_wrench_generators(length: float, width: float, mu: float, x_centre: float = 0.0) -> np.ndarray:
     """(16, 6) wrenches (fx fy fz Mx My Mz, about the sole centre, sole frame) of unit normal force
-    at each corner of a length x width sole, along each vertex of its friction polygon: a square with
-    its vertices on the sole's axes at mu ((+-mu, 0, 1), (0, +-mu, 1)). Every wrench the sole can
-    exert touching at its corners is a non-negative combination of these."""
+    at each corner of a length x width rectangle centred x_centre along the sole's x axis (the whole
+    sole, or the strip of it that touches), along each vertex of its friction polygon: a square with
+    its vertices on the sole's axes at mu ((+-mu, 0, 1), (0, +-mu, 1)). Every wrench the rectangle
+    can exert touching at its corners is a non-negative combination of these."""
     gens = []
     for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1)):
-        p = np.array([0.5 * sx * length, 0.5 * sy * width, 0.0])
+        p = np.array([x_centre + 0.5 * sx * length, 0.5 * sy * width, 0.0])
         for f in ((mu, 0.0, 1.0), (-mu, 0.0, 1.0), (0.0, mu, 1.0), (0.0, -mu, 1.0)):
             f = np.array(f)
             gens.append(np.concatenate([f, np.cross(p, f)]))
     return np.array(gens)
 
 
-def contact_wrench_cone(length: float, width: float, mu: float, tol: float = 1e-9) -> np.ndarray:
-    """Face form G of the sole's contact wrench cone: w is a non-negative combination of
+def contact_wrench_cone(length: float, width: float, mu: float, tol: float = 1e-9,
+                        x_centre: float = 0.0) -> np.ndarray:
+    """Face form G of the contact wrench cone of a length x width rectangle centred x_centre on the
+    sole's x axis (wrenches about the sole centre): w is a non-negative combination of
     corner_wrench_generators iff G w <= 0 (rows of unit norm, one per face).
 
     Every generator has fz = 1, so the cone's faces are the facets of the generators' convex hull
@@ -108,7 +111,7 @@ def contact_wrench_cone(length: float, width: float, mu: float, tol: float = 1e-
     Qhull triangulates facets; the simplices of one facet share its plane and are merged."""
     from scipy.spatial import ConvexHull
 
-    gens = corner_wrench_generators(length, width, mu)
+    gens = corner_wrench_generators(length, width, mu, x_centre)
     slice_pts = gens[:, [0, 1, 3, 4, 5]]
     eq = ConvexHull(slice_pts).equations  # (a_fx a_fy a_Mx a_My a_Mz, b): a y + b <= 0 inside
     rows = np.column_stack([eq[:, 0], eq[:, 1], eq[:, 5], eq[:, 2], eq[:, 3], eq[:, 4]])

@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from services.controller.config import ContactConfig
-from services.controller.contact import FREE_PITCH, TOE, ContactManager
+from services.controller import tasks
+from services.controller.assembly import WrenchLimits
+from services.controller.contact import FREE_PITCH, HEEL_STRIP, SOLE, TOE, TOE_STRIP, ContactManager, FootDecision
 from services.controller.references import TickReference
 
 MASS = 100.0
@@ -110,6 +112,7 @@ def test_free_pitch_toe_off_on_the_toe_strip():
     assert d[1].angular == FREE_PITCH and d[1].ref_x == cm.x_toe
     assert d[1].cop_x_min == cm.x_toe - 0.03
     assert d[0].cop_x_min == cm.x_heel  # a flat foot: the whole sole
+    assert (d[0].support, d[1].support) == (SOLE, TOE_STRIP)
 
 
 def test_heel_strike_support_holds_the_heel_with_pitch_free():
@@ -123,5 +126,39 @@ def test_heel_strike_support_holds_the_heel_with_pitch_free():
     assert d[1].ref_x == cm.x_heel and d[1].cop[0] == cm.x_heel
     assert d[1].cop_x_max == cm.x_heel + 0.04 and d[1].cop_x_min == cm.x_heel
     assert d[0].cop_x_max == np.inf  # the other (flat) foot: the whole sole
+    assert (d[0].support, d[1].support) == (SOLE, HEEL_STRIP)
     d = cm.update(0.5 + cfg.heel_to_mid_s + 0.01, ref((True, True)), np.array([W, 300.0]))
-    assert d[1].cop_x_max == np.inf and d[1].angular != FREE_PITCH
+    assert d[1].cop_x_max == np.inf and d[1].angular != FREE_PITCH and d[1].support == SOLE
+
+
+class _Tick:
+    """What WrenchLimits.write reads of an assembly tick: the structure's buffers and the decisions."""
+
+    def __init__(self, S, contacts, dec):
+        self.S, self.contacts, self.dec = S, contacts, dec
+
+
+def test_strip_wrench_cone_rows_follow_the_touching_strip():
+    """contact.strip_wrench_cone: a foot on its toe strip gets the strip's cone rows in C_F, and the
+    whole sole's again when it is flat; off (the default) every strip keeps the sole's cone."""
+    L, Wd = 0.26, 0.13
+    d_lo, d_hi = np.array([-0.12, -0.055]), np.array([0.12, 0.055])
+    for on in (True, False):
+        cfg = ContactConfig(strip_wrench_cone=on)
+        lim = WrenchLimits(cfg, d_lo, d_hi, L, Wd)
+        r1, rc = lim.r1, lim.r_cone
+        C_F = np.zeros((2 * r1, 12))
+        for k in range(2):
+            C_F[r1 * k : r1 * (k + 1), 6 * k : 6 * k + 6] = lim.C1
+        S = dict(C_F=C_F, support=[SOLE, SOLE], u_F_tick=np.tile(lim.u1, 2), l_F=np.tile(lim.l1, 2), pat=None)
+        dec = [FootDecision(in_contact=True, fz_max=1000.0), FootDecision(in_contact=True, fz_max=1000.0)]
+        dec[1].support, dec[1].cop_x_min = TOE_STRIP, 0.09
+        lim.write(_Tick(S, (0, 1), dec))
+        toe = tasks.contact_wrench_cone(cfg.toe_support_length_m + 2 * cfg.cop_margin_m, Wd, cfg.mu,
+                                        x_centre=0.5 * (L - cfg.toe_support_length_m - 2 * cfg.cop_margin_m))
+        np.testing.assert_array_equal(C_F[rc:r1, :6], lim.cones[SOLE])
+        np.testing.assert_array_equal(C_F[r1 + rc :, 6:], toe if on else lim.cones[SOLE])
+        assert C_F[r1 + tasks.ROW_COP_X_MIN, 8] == 0.09
+        dec[1].support, dec[1].cop_x_min = SOLE, -np.inf
+        lim.write(_Tick(S, (0, 1), dec))
+        np.testing.assert_array_equal(C_F[r1 + rc :, 6:], lim.cones[SOLE])

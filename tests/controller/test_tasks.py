@@ -241,3 +241,27 @@ def test_float_orientation_pd_and_skew_times_match_their_numpy_references():
                                    rtol=0, atol=1e-9)  # fmt: skip
         r = rng.standard_normal(3)
         np.testing.assert_allclose(tasks.skew_times(r, R), tasks.skew(r) @ R, rtol=0, atol=1e-15)
+
+
+def test_strip_wrench_cone_holds_only_what_the_strip_can_exert():
+    """The cone of the toe strip (moments about the sole centre) is inside the sole's and holds the
+    strip's corner forces, but no wrench that needs the heel: a CoP behind the strip, or the yaw
+    moment that the heel's sideways friction gives the whole sole."""
+    L, W, mu, strip = 0.26, 0.13, 0.7, 0.05
+    xc = 0.5 * (L - strip)
+    G_sole = tasks.contact_wrench_cone(L, W, mu)
+    G_toe = tasks.contact_wrench_cone(strip, W, mu, x_centre=xc)
+    assert G_toe.shape == G_sole.shape
+    gens = tasks.corner_wrench_generators(strip, W, mu, x_centre=xc)
+    np.testing.assert_allclose(gens[0, 3:], np.cross([0.5 * L, 0.5 * W, 0.0], gens[0, :3]))  # the toe corner
+    assert np.all(G_sole @ gens.T <= 1e-9)  # every strip wrench is a sole wrench
+    inside = lambda G, w: bool(np.all(G @ w <= 1e-9 * np.linalg.norm(w)))
+    fz = 400.0
+    # CoP on the strip's centre line: inside both; behind it (the sole's middle): the sole's only.
+    assert inside(G_toe, np.array([0, 0, fz, 0, -0.99 * xc * fz, 0]))
+    assert inside(G_sole, np.array([0, 0, fz, 0, 0, 0])) and not inside(G_toe, np.array([0, 0, fz, 0, 0, 0]))
+    # Yaw moment about the CoP on the strip: at most mu (W / 2) fz (each corner's friction along x at
+    # +-W / 2; the strip is shorter than wide), half the sole's mu (L / 2) fz.
+    for mz, toe_ok in ((0.99 * mu * 0.5 * W * fz, True), (1.01 * mu * 0.5 * W * fz, False)):
+        w = np.array([0, 0, fz, 0, -xc * fz, mz])
+        assert inside(G_toe, w) is toe_ok and inside(G_sole, w)
