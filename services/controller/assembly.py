@@ -412,7 +412,7 @@ class WrenchLimits:
         self.cones = {key: tasks.contact_wrench_cone(length, sole_width, cc.mu, x_centre=xc)
                       for key, (length, xc) in strips.items()}
         self.cone = self.cones[SOLE]
-        assert len({c.shape for c in self.cones.values()}) == 1, "the strips' cones have the sole's face count"
+        assert len({c.shape for c in self.cones.values()}) == 1, "a strip's cone has the sole's face count"
         self.C1, self.l1, self.u1 = tasks.wrench_constraints(self.cone, cc.fz_min, 1.0, d_lo, d_hi)
         self.r1 = self.C1.shape[0]
         self.r_cone = self.r1 - self.cone.shape[0]  # the first cone row of a foot's block

@@ -4,10 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.controller.config import ContactConfig
 from services.controller import tasks
 from services.controller.assembly import WrenchLimits
-from services.controller.contact import FREE_PITCH, HEEL_STRIP, SOLE, TOE, TOE_STRIP, ContactManager, FootDecision
+from services.controller.config import ContactConfig
+from services.controller.contact import (
+    FREE_PITCH,
+    HEEL_STRIP,
+    SOLE,
+    TOE,
+    TOE_STRIP,
+    ContactManager,
+    FootDecision,
+)
 from services.controller.references import TickReference
 
 MASS = 100.0
