@@ -59,7 +59,7 @@ $(STAMP_KERNELS): $(STAMP_TYPES) $(KERNEL_SRC)
 kernels: $(STAMP_KERNELS)
 
 test: $(STAMP_KERNELS)
-	$(PY) -m pytest -q $(PYTEST_ARGS)
+	$(PY) -m pytest -q --durations=20 $(PYTEST_ARGS)
 
 test-fast: $(STAMP_KERNELS)
 	$(PY) -m pytest -q -m "not slow" $(PYTEST_ARGS)
