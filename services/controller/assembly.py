@@ -391,10 +391,11 @@ class TorqueRegularisation:
 class WrenchLimits:
     """III-C per foot in contact (tasks.wrench_constraints): fz_min <= Fz <= the contact decision's
     fz_max (the ramps), CoP inside the sole less cop_margin (its x range narrowed to the decision's
-    heel-strike / toe-off strip), and the contact wrench cone of the part of the sole that touches
-    (its four corners' friction polygons at mu): the whole sole, or, with contact.strip_wrench_cone,
-    while the foot pitches on its toe or heel (II-E) that strip only, so the QP does not ask a lifted
-    heel or toe for a yaw moment or friction. The cones are computed once here."""
+    heel-strike / toe-off strip, its y range on a toe push-off), and the contact wrench cone of the
+    part of the sole that touches (its four corners' friction polygons at mu): the whole sole, or,
+    with contact.strip_wrench_cone, while the foot pitches on its toe or heel (II-E) that strip
+    only, so the QP does not ask a lifted heel or toe for a yaw moment or friction. The cones are
+    computed once here."""
 
     name = "wrench_limits"
 
@@ -428,6 +429,8 @@ class WrenchLimits:
             u_F[r + tasks.ROW_FZ] = d.fz_max
             C_F[r + tasks.ROW_COP_X_MIN, 6 * k + 2] = max(self.d_lo[0], d.cop_x_min)  # (toe push-off)
             C_F[r + tasks.ROW_COP_X_MAX, 6 * k + 2] = min(self.d_hi[0], d.cop_x_max)  # (heel strike)
+            C_F[r + tasks.ROW_COP_Y_MAX, 6 * k + 2] = -min(self.d_hi[1], d.cop_y_abs_max)  # (toe push-off)
+            C_F[r + tasks.ROW_COP_Y_MIN, 6 * k + 2] = -max(self.d_lo[1], -d.cop_y_abs_max)
         return C_F, S["l_F"], u_F, S["pat"]
 
 

@@ -154,6 +154,12 @@ class ContactConfig:
     # much of the toe edge, so the QP's wrench is one the foot can exert while it rotates about
     # its toe (0: the whole sole) [m].
     toe_support_length_m: float = 0.03
+    # Toe push-off support, across the sole (II-E 2): the CoP of such a foot within this much of the
+    # sole's centre line (0: the whole width). A foot pivoting on its toe edge touches along that
+    # edge only, and the yaw moment it can hold about its CoP shrinks to nothing at the edge's ends:
+    # with the CoP at the toe's inner corner, the fast strides' trailing foot spun 7 deg at toe-off.
+    # 0.04: the sweep of 0.03-0.045 in docs/experiments.md (2026-12-25, noon) [m]
+    toe_support_half_width_m: float = 0.04
     # Heel-strike support (III-C, II-E 1): for heel_to_mid_s after a heel-strike touchdown the foot's
     # heel point is held with its pitch free and the CoP kept within this much of the heel edge,
     # instead of the CoP cue moving heel -> middle over the whole sole (0: off). Measured on 0.8 m

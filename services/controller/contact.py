@@ -49,6 +49,7 @@ class FootDecision:
     touchdown: bool = False  # touchdown detected at this tick
     cop_x_min: float = -np.inf  # lower bound of the CoP x in the sole frame [m] (set by ContactManager)
     cop_x_max: float = np.inf  # upper bound of the CoP x in the sole frame [m] (heel-strike support)
+    cop_y_abs_max: float = np.inf  # bound on |CoP y| in the sole frame [m] (toe push-off support)
     support: int = SOLE  # the part of the sole that touches: SOLE, TOE_STRIP or HEEL_STRIP
 
 
@@ -158,6 +159,8 @@ class ContactManager:
             d.ref_x = self.x_toe
             d.cop_x_min = self.x_min_toe
             d.support = TOE_STRIP if cfg.toe_support_length_m > 0 else SOLE
+            if cfg.toe_support_half_width_m > 0:
+                d.cop_y_abs_max = cfg.toe_support_half_width_m
             cop[0] = self.x_toe
         elif self.heel[i] and since < cfg.heel_to_mid_s and cfg.heel_support_length_m > 0:
             # Heel-strike support (II-E 1): the foot touches with its heel edge only and rolls flat

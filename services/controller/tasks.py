@@ -129,6 +129,8 @@ def contact_wrench_cone(length: float, width: float, mu: float, tol: float = 1e-
 ROW_FZ = 0  # fz_min <= fz <= fz_max
 ROW_COP_X_MAX = 1  # CoP x <= d+x
 ROW_COP_X_MIN = 2  # CoP x >= d-x
+ROW_COP_Y_MAX = 3  # CoP y <= d+y
+ROW_COP_Y_MIN = 4  # CoP y >= d-y
 
 
 def wrench_constraints(cone: np.ndarray, fz_min: float, fz_max: float, d_lo: np.ndarray,

@@ -121,6 +121,7 @@ def test_free_pitch_toe_off_on_the_toe_strip():
     assert d[1].cop_x_min == cm.x_toe - 0.03
     assert d[0].cop_x_min == cm.x_heel  # a flat foot: the whole sole
     assert (d[0].support, d[1].support) == (SOLE, TOE_STRIP)
+    assert d[1].cop_y_abs_max == cfg.toe_support_half_width_m and d[0].cop_y_abs_max == np.inf
 
 
 def test_heel_strike_support_holds_the_heel_with_pitch_free():
@@ -170,3 +171,27 @@ def test_strip_wrench_cone_rows_follow_the_touching_strip():
         dec[1].support, dec[1].cop_x_min = SOLE, -np.inf
         lim.write(_Tick(S, (0, 1), dec))
         np.testing.assert_array_equal(C_F[r1 + rc :, 6:], lim.cones[SOLE])
+
+
+def test_toe_push_off_bounds_the_cop_across_the_sole():
+    """toe_support_half_width_m: on a toe push-off the CoP y rows of that foot bound |y| to it
+    (Mx - y fz <= 0 with y = +0.04, >= 0 with y = -0.04); a flat foot keeps the sole's +-0.055."""
+    d_lo, d_hi = np.array([-0.12, -0.055]), np.array([0.12, 0.055])
+    lim = WrenchLimits(ContactConfig(), d_lo, d_hi, 0.26, 0.13)
+    r1 = lim.r1
+    C_F = np.zeros((2 * r1, 12))
+    for k in range(2):
+        C_F[r1 * k : r1 * (k + 1), 6 * k : 6 * k + 6] = lim.C1
+    S = dict(C_F=C_F, support=[SOLE, SOLE], u_F_tick=np.tile(lim.u1, 2), l_F=np.tile(lim.l1, 2), pat=None)
+    dec = [FootDecision(in_contact=True, fz_max=1000.0), FootDecision(in_contact=True, fz_max=1000.0)]
+    dec[1].cop_y_abs_max = 0.04
+    lim.write(_Tick(S, (0, 1), dec))
+    assert (C_F[tasks.ROW_COP_Y_MAX, 2], C_F[tasks.ROW_COP_Y_MIN, 2]) == (-0.055, 0.055)
+    assert (C_F[r1 + tasks.ROW_COP_Y_MAX, 8], C_F[r1 + tasks.ROW_COP_Y_MIN, 8]) == (-0.04, 0.04)
+    wrench = lambda y: np.array([0.0, 0.0, 500.0, 500.0 * y, 0.0, 0.0])  # CoP (0, y)
+    row = lambda w: C_F[r1 : r1 + 5, 6:] @ w
+    assert row(wrench(0.039))[tasks.ROW_COP_Y_MAX] <= 0 and row(wrench(0.041))[tasks.ROW_COP_Y_MAX] > 0
+    assert row(wrench(-0.039))[tasks.ROW_COP_Y_MIN] >= 0 and row(wrench(-0.041))[tasks.ROW_COP_Y_MIN] < 0
+    dec[1].cop_y_abs_max = np.inf
+    lim.write(_Tick(S, (0, 1), dec))
+    assert (C_F[r1 + tasks.ROW_COP_Y_MAX, 8], C_F[r1 + tasks.ROW_COP_Y_MIN, 8]) == (-0.055, 0.055)
