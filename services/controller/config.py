@@ -158,8 +158,9 @@ class ContactConfig:
     # sole's centre line (0: the whole width). A foot pivoting on its toe edge touches along that
     # edge only, and the yaw moment it can hold about its CoP shrinks to nothing at the edge's ends:
     # with the CoP at the toe's inner corner, the fast strides' trailing foot spun 7 deg at toe-off.
-    # 0.04: the sweep of 0.03-0.045 in docs/experiments.md (2026-12-25, noon) [m]
-    toe_support_half_width_m: float = 0.04
+    # Off by default: at 0.04 `fast`'s spin drops to 1.3 deg, but two of its footholds land 6 cm
+    # long and the 0.6 s strides fall on more noise seeds (docs/experiments.md, 2026-12-25) [m]
+    toe_support_half_width_m: float = 0.0
     # Heel-strike support (III-C, II-E 1): for heel_to_mid_s after a heel-strike touchdown the foot's
     # heel point is held with its pitch free and the CoP kept within this much of the heel edge,
     # instead of the CoP cue moving heel -> middle over the whole sole (0: off). Measured on 0.8 m

@@ -113,7 +113,7 @@ def test_only_support_foot_is_never_lifted_off():
 
 def test_free_pitch_toe_off_on_the_toe_strip():
     """II-E 2, the "more elegant approach": no pitch row, the CoP within the toe strip."""
-    cfg = ContactConfig(toe_off_free_pitch=True, toe_support_length_m=0.03)
+    cfg = ContactConfig(toe_off_free_pitch=True, toe_support_length_m=0.03, toe_support_half_width_m=0.04)
     cm = ContactManager(cfg, MASS, 0.3)
     cm.update(0.0, ref((True, True)), np.array([W / 2, W / 2]))
     d = cm.update(0.1, ref((True, True), toe=(False, True)), np.array([W / 2, W / 2]))
@@ -121,7 +121,11 @@ def test_free_pitch_toe_off_on_the_toe_strip():
     assert d[1].cop_x_min == cm.x_toe - 0.03
     assert d[0].cop_x_min == cm.x_heel  # a flat foot: the whole sole
     assert (d[0].support, d[1].support) == (SOLE, TOE_STRIP)
-    assert d[1].cop_y_abs_max == cfg.toe_support_half_width_m and d[0].cop_y_abs_max == np.inf
+    assert d[1].cop_y_abs_max == 0.04 and d[0].cop_y_abs_max == np.inf
+    cm = ContactManager(ContactConfig(), MASS, 0.3)  # the default: the whole width
+    cm.update(0.0, ref((True, True)), np.array([W / 2, W / 2]))
+    d = cm.update(0.1, ref((True, True), toe=(False, True)), np.array([W / 2, W / 2]))
+    assert d[1].cop_y_abs_max == np.inf
 
 
 def test_heel_strike_support_holds_the_heel_with_pitch_free():
@@ -174,7 +178,7 @@ def test_strip_wrench_cone_rows_follow_the_touching_strip():
 
 
 def test_toe_push_off_bounds_the_cop_across_the_sole():
-    """toe_support_half_width_m: on a toe push-off the CoP y rows of that foot bound |y| to it
+    """toe_support_half_width_m (0.04): on a toe push-off the CoP y rows of that foot bound |y| to it
     (Mx - y fz <= 0 with y = +0.04, >= 0 with y = -0.04); a flat foot keeps the sole's +-0.055."""
     d_lo, d_hi = np.array([-0.12, -0.055]), np.array([0.12, 0.055])
     lim = WrenchLimits(ContactConfig(), d_lo, d_hi, 0.26, 0.13)
