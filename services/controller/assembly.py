@@ -407,12 +407,12 @@ class WrenchLimits:
         # The strips as the contact decisions bound the CoP (contact.ContactManager), grown by the
         # CoP margin to the sole's edge: toe [L/2 - toe - 2m, L/2], heel [-L/2, -L/2 + heel + 2m].
         toe, heel = cc.toe_support_length_m + 2 * m, cc.heel_support_length_m + 2 * m
-        strips = {SOLE: (L, 0.0), TOE_STRIP: (toe, 0.5 * (L - toe)), HEEL_STRIP: (heel, -0.5 * (L - heel))}
-        if not cc.strip_wrench_cone:
-            strips = {key: strips[SOLE] for key in strips}
-        self.cones = {key: tasks.contact_wrench_cone(length, sole_width, cc.mu, x_centre=xc)
-                      for key, (length, xc) in strips.items()}
-        self.cone = self.cones[SOLE]
+        self.cone = tasks.contact_wrench_cone(L, sole_width, cc.mu)
+        self.cones = {SOLE: self.cone, TOE_STRIP: self.cone, HEEL_STRIP: self.cone}
+        if cc.strip_wrench_cone:
+            strips = {TOE_STRIP: (toe, 0.5 * (L - toe)), HEEL_STRIP: (heel, -0.5 * (L - heel))}
+            for key, (length, xc) in strips.items():
+                self.cones[key] = tasks.contact_wrench_cone(length, sole_width, cc.mu, x_centre=xc)
         assert len({c.shape for c in self.cones.values()}) == 1, "a strip's cone has the sole's face count"
         self.C1, self.l1, self.u1 = tasks.wrench_constraints(self.cone, cc.fz_min, 1.0, d_lo, d_hi)
         self.r1 = self.C1.shape[0]
