@@ -38,7 +38,7 @@ class Tick:
     """What the tasks read at one tick: the kinematics, the reference and the contact decisions
     (one instance, refilled every tick)."""
 
-    __slots__ = ("kin", "ref", "dec", "q", "v", "contacts", "S")
+    __slots__ = ("kin", "ref", "dec", "q", "v", "contacts", "S", "w_dist")
 
     def __init__(self, kin):
         self.kin = kin
@@ -47,6 +47,7 @@ class Tick:
         self.q = self.v = None
         self.contacts: tuple = ()
         self.S: dict = {}  # the contact structure's buffers (Assembly.structure)
+        self.w_dist: np.ndarray | None = None  # the unmodelled wrench [f; n] about the COM (disturbance.py)
 
 
 # ---------------------------------------------------------------- acceleration tasks (rows on qdd)
@@ -269,6 +270,8 @@ class CentroidalForce:
             A[0:3, 6 * k : 6 * k + 3] = t.kin.R_W_foot[i]
         np.add(t.ref.comdd, self.g_vec, out=b[0:3])
         b[0:3] *= self.mass
+        if t.w_dist is not None:  # the feet make up for the unmodelled force
+            b[0:3] -= t.w_dist[:3]
         w[0:3] = self.w
         return 3
 
@@ -294,6 +297,8 @@ class CentroidalTorque:
             try:
                 kernels.centroidal_torque_rows(kin.R_W_foot, kin.p_W_foot, kin.p_W_com, t.S["idx"], kin.k_com,
                                                self.kd, self.w, A, b, w)
+                if t.w_dist is not None:
+                    b[0:3] -= t.w_dist[3:]
                 return 3
             except TypeError:  # arrays of another type than compiled for: the numpy form below
                 pass
@@ -303,6 +308,8 @@ class CentroidalTorque:
             A[0:3, 6 * k : 6 * k + 3] = tasks.skew_times(kin.p_W_foot[i] - c, R)
             A[0:3, 6 * k + 3 : 6 * k + 6] = R
         np.multiply(-self.kd, kin.k_com, out=b[0:3])
+        if t.w_dist is not None:  # and for the unmodelled moment
+            b[0:3] -= t.w_dist[3:]
         w[0:3] = self.w
         return 3
 
@@ -456,6 +463,8 @@ class Assembly:
         self._b_q = np.zeros(MAX_ACC_ROWS)
         self._w_q = np.zeros(MAX_ACC_ROWS)
         self._struct: dict = {}
+        self._h_eff = np.zeros(robot.nv)
+        self._h_tmp = np.zeros(robot.nv)
 
     def structure(self, contacts: tuple, F_prev: np.ndarray) -> dict:
         """Per contact configuration, built once: the wrench rows' buffers, the constraint rows and
@@ -488,10 +497,11 @@ class Assembly:
         return S
 
     def build(self, q, v, ref: TickReference, dec: list[FootDecision], F_prev: np.ndarray,
-              tau_prev: np.ndarray) -> IdProblem:
-        """Cost blocks (III-B) and constraints (III-C) of this tick from the task lists."""
+              tau_prev: np.ndarray, w_dist: np.ndarray | None = None) -> IdProblem:
+        """Cost blocks (III-B) and constraints (III-C) of this tick from the task lists. w_dist: an
+        external wrench [f; n] (world axes, about the COM) the model does not have, or None."""
         t = self.tick
-        t.ref, t.dec, t.q, t.v = ref, dec, q, v
+        t.ref, t.dec, t.q, t.v, t.w_dist = ref, dec, q, v, w_dist
         contacts = t.contacts = CONTACT_IDX[(bool(dec[0].in_contact), bool(dec[1].in_contact))]
         S = t.S = self.structure(contacts, F_prev)
         A_q, b_q, w_q = self._A_q, self._b_q, self._w_q
@@ -506,8 +516,21 @@ class Assembly:
         F_star, wF_diag = self.wrench_reg.write(t, S["F_prev"])
         tau_star, wtau = self.torque_reg.write(tau_prev)
         C_F, l_F, u_F, pat = self.wrench_limits.write(t)
-        return IdProblem(M=self.kin.M, h=self.kin.h, Jc=S["Jc"], A_q=A_q[:r], b_q=b_q[:r], w_q=w_q[:r],
+        h = self.kin.h if w_dist is None else self.external_wrench_h(w_dist)
+        return IdProblem(M=self.kin.M, h=h, Jc=S["Jc"], A_q=A_q[:r], b_q=b_q[:r], w_q=w_q[:r],
                          wq_diag=wq_diag, qdd_star=qdd_star, A_F=A_F[:rf], b_F=b_F[:rf], w_F=w_F[:rf],
                          wF_diag=wF_diag, F_star=F_star, wtau=wtau, tau_star=tau_star,
                          tau_min=self.tau_min, tau_max=self.tau_max, C_F=C_F, l_F=l_F,
                          u_F=u_F, C_F_pattern=pat, contacts=contacts)
+
+    def external_wrench_h(self, w_dist: np.ndarray) -> np.ndarray:
+        """h - J_com' f - J_torso' n: the bias of M qdd + h = S tau + J' F with the wrench [f; n]
+        acting on the robot, f spread over the links by their masses (through the COM Jacobian), n
+        on the upper torso (its world angular Jacobian). Its floating-base rows are the centroidal
+        dynamics with that wrench about the COM, whichever body n acts on."""
+        kin, h, tmp = self.kin, self._h_eff, self._h_tmp
+        np.matmul(kin.J_com.T, w_dist[:3], out=tmp)
+        np.subtract(kin.h, tmp, out=h)
+        np.matmul(kin.J_W_torso_ang.T, w_dist[3:], out=tmp)
+        h -= tmp
+        return h

@@ -199,6 +199,23 @@ class SolverConfig:
 
 
 @dataclass(frozen=True)
+class DisturbanceSettings:
+    """The unmodelled wrench observer (disturbance.MomentumObserver): its estimate enters the
+    equation of motion as an external wrench about the COM, so the QP's contact forces make up for a
+    model that is off (masses, COMs, a payload). Off: the paper's controller."""
+
+    enabled: bool = False
+    bandwidth: float = 5.0  # K_o [1/s]: the estimate follows a step in the error with this rate
+    max_force_n: float = 400.0  # |f_hat| bound [N] (a 40 kg error)
+    max_moment_nm: float = 80.0  # |n_hat| bound [N m] (a 173 kg robot's COM 4.7 cm off)
+    # A landing's impact changes the momentum by more than the QP's ramped-in wrench explains: the
+    # estimate is held (and its integration restarted) from this share of a swing until
+    # hold_after_touchdown_s after the touchdown, so that the impulse is not taken for a lasting force.
+    hold_from_swing_progress: float = 0.9
+    hold_after_touchdown_s: float = 0.05
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
     weights: Weights = field(default_factory=Weights)
     gains: Gains = field(default_factory=Gains)
@@ -210,6 +227,7 @@ class ControllerConfig:
     # standing (walk mode, no plan in force): ask the planner for a recovery step when the capture
     # point leaves the feet's support polygon (the same CONTROLLER_STATUS.replan_request)
     recovery: RecoverySettings = field(default_factory=RecoverySettings)
+    disturbance: DisturbanceSettings = field(default_factory=DisturbanceSettings)
     dt: float = 1e-3  # control period [s]
     # Delay compensation (not in the paper): the QP is solved for the state predicted this many ticks
     # ahead of the sample it answers (the ticks until the sim applies its command), from the measured
@@ -223,7 +241,8 @@ class ControllerConfig:
         return merge(self, sections)
 
     def validate(self) -> ControllerConfig:
-        for sec in (self.weights, self.gains, self.contact, self.solver, self.tube_replan, self.recovery):
+        for sec in (self.weights, self.gains, self.contact, self.solver, self.tube_replan, self.recovery,
+                    self.disturbance):
             for f in dataclasses.fields(sec):
                 val = getattr(sec, f.name)
                 if isinstance(val, float) and not val >= 0.0:

@@ -36,6 +36,7 @@ from services.controller import kernels, tasks
 from services.controller.assembly import CONTACT_IDX, Assembly
 from services.controller.config import ControllerConfig
 from services.controller.contact import ContactManager
+from services.controller.disturbance import MomentumObserver
 from services.controller.formulation import CompiledReducedForm, IdProblem, ReducedForm
 from services.controller.qp import QpResult, make_solver
 from services.controller.references import (
@@ -92,6 +93,7 @@ class Status:
     p_world_com_measured: np.ndarray = field(default_factory=lambda: np.zeros(3))
     a_world_com_desired: np.ndarray = field(default_factory=lambda: np.zeros(3))
     p_world_swing_desired: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    disturbance_wrench: np.ndarray = field(default_factory=lambda: np.zeros(6))  # MomentumObserver's
     eom_residual: float = 0.0  # relative residual of the equations of motion (not in the message)
 
 
@@ -165,6 +167,11 @@ class Controller:
             self._kd_stance[flags] = kd
             self._swing_mask[flags] = swing if swing.any() else None
         self._z3 = np.zeros(3)
+        dc = self.cfg.disturbance
+        self.observer = (MomentumObserver(dc.bandwidth, dc.max_force_n, dc.max_moment_nm)
+                         if dc.enabled else None)  # the unmodelled wrench (disturbance.py)
+        self._applied_ok = False  # the last tick's command was the QP's (its F_prev was applied)
+        self._obs_t = -math.inf  # sim time of the observer's last update [s]
         names = self.robot.joint_names
         self._aky = (names.index("l_leg_aky"), names.index("r_leg_aky"))  # the ankles' pitch joints
 
@@ -240,6 +247,26 @@ class Controller:
             if q[7 + j] < self.robot.q_lower[j] + hold:
                 ref.swing[i] = SwingSample(s.p, s.v, s.a, self.kin.R_W_foot[i].copy(), s.w, s.wd)
 
+    def _observe(self, t: float, applied: bool, ref: TickReference, decisions) -> np.ndarray:
+        """One tick of the unmodelled-wrench observer (disturbance.py); its estimate for this QP. The
+        integration restarts (the estimate held) after a command that was not the QP's, a gap in the
+        states (real time: skipped ones), and through landings."""
+        kin, obs = self.kin, self.observer
+        dt = t - self._obs_t
+        self._obs_t = t
+        W = None
+        if applied and 0.0 < dt <= 5.0 * self.cfg.dt and not self._landing(t, ref, decisions):
+            W = obs.contact_wrench(self.F_prev, kin.R_W_foot, kin.p_W_foot, kin.p_W_com)
+        return obs.update(self.mass, kin.v_W_com, kin.k_com, W, dt)
+
+    def _landing(self, t: float, ref: TickReference, decisions) -> bool:
+        """A landing is under way (DisturbanceSettings): a swing near its end, or a touchdown just now."""
+        dc = self.cfg.disturbance
+        if t - float(self.contacts.t_touchdown.max()) < dc.hold_after_touchdown_s:
+            return True
+        return any(not decisions[i].in_contact and ref.swing_progress[i] >= dc.hold_from_swing_progress
+                   for i in range(2))
+
     def _recovery_due(self, utime: int) -> bool:
         """Standing: the capture point beyond the soles' support polygon (RecoverySettings)."""
         cfg, kin, last = self.cfg.recovery, self.kin, self._recovery_request_utime
@@ -257,6 +284,8 @@ class Controller:
         t_start = time.perf_counter()
         st = Status(solver=self.solver.name, utime=int(getattr(state, "utime", 0)),
                     sensor_tick=int(getattr(state, "tick", 0)))
+        # the wrench of F_prev was applied since the last state only if that tick's command was the QP's
+        applied, self._applied_ok = self._applied_ok, False
         err = self._check_state(state)
         if err:
             self.rejected_count += 1
@@ -282,7 +311,10 @@ class Controller:
             self._swing_ankle_hold(q, ref, decisions)
             if self.tau_prev is None:  # first tick: tau* from contact-aware gravity compensation
                 self.tau_prev = self._gravity_torque(q, [i for i in range(2) if decisions[i].in_contact])
-            prob = self.assembly.build(q, v, ref, decisions, self.F_prev, self.tau_prev)
+            w_dist = None
+            if self.observer is not None:
+                w_dist = self._observe(t, applied, ref, decisions)
+            prob = self.assembly.build(q, v, ref, decisions, self.F_prev, self.tau_prev, w_dist)
             compiled = False
             if self.use_plain_formulation or self.form != "reduced":
                 qp = prob.build(self.form)
@@ -345,6 +377,8 @@ class Controller:
         st.a_world_com_desired = ref.comdd
         sw = ref.swing[0] if ref.swing[0] is not None else ref.swing[1]
         st.p_world_swing_desired = sw.p.copy() if sw is not None else np.zeros(3)
+        if self.observer is not None:
+            st.disturbance_wrench = self.observer.w_hat.copy()
         if not res.ok:
             cmd = self._fallback(q, v, st, f"QP {res.text} (code {res.status})", contact_idx)
         else:
@@ -370,6 +404,7 @@ class Controller:
                 self.F_prev[:] = 0.0
                 self.assembly.structure(prob.contacts, self.F_prev)["F_prev"][:] = F
                 self.last_command = cmd
+                self._applied_ok = True
         st.fallback_count, st.rejected_state_count = self.fallback_count, self.rejected_count
         st.tick_us = (time.perf_counter() - t_start) * 1e6
         return cmd, st

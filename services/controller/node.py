@@ -80,6 +80,7 @@ def status_msg(st: Status):
     m.p_world_com_measured = [float(x) for x in st.p_world_com_measured]
     m.a_world_com_desired = [float(x) for x in st.a_world_com_desired]
     m.p_world_swing_desired = [float(x) for x in st.p_world_swing_desired]
+    m.disturbance_wrench = [float(x) for x in st.disturbance_wrench]
     return m
 
 
@@ -149,7 +150,7 @@ def encode_status(st: Status) -> bytes:
     text, solver = st.qp_status_text.encode("utf-8"), st.solver.encode("utf-8")
     c = st.contact
     return struct.pack(
-        f">8sqqbb2bibbqiI{len(text)}sxI{len(solver)}sxddddiii12d", _fingerprint("controller_status_t"),
+        f">8sqqbb2bibbqiI{len(text)}sxI{len(solver)}sxddddiii18d", _fingerprint("controller_status_t"),
         int(st.utime), int(st.sensor_tick), int(st.mode), int(min(st.support, 2)), bool(c[0]), bool(c[1]),
         int(st.touchdown_count), int(st.touchdown_foot), bool(st.replan_request), int(st.plan_replan_index),
         int(st.qp_status),
@@ -157,7 +158,7 @@ def encode_status(st: Status) -> bytes:
         float(st.assembly_us), float(st.solve_us), int(st.fallback_count), int(st.rejected_state_count),
         int(st.stale_state_count),
         *st.p_world_com_desired[:3], *st.p_world_com_measured[:3], *st.a_world_com_desired[:3],
-        *st.p_world_swing_desired[:3])
+        *st.p_world_swing_desired[:3], *st.disturbance_wrench[:6])
 
 
 def balance_target(args) -> BalanceTarget:

@@ -133,6 +133,8 @@ def test_fast_codecs_match_the_generated_lcm_classes(robot):
     assert encode_command(cmd) == command_msg(cmd).encode()
     assert encode_command(cmd, "bench") == command_msg(cmd, "bench").encode()
     assert encode_status(status) == status_msg(status).encode()
+    status.disturbance_wrench = rng.standard_normal(6)
+    assert encode_status(status) == status_msg(status).encode()
 
 
 def test_newest_only_answers_the_newest_queued_state_and_counts_the_rest(robot):
