@@ -17,11 +17,11 @@ from .conftest import make_controller
 sim_core = pytest.importorskip("sim.core")
 
 
-def run(robot, target, seconds, **sections):
-    sim = sim_core.AtlasSim(sim_core.SimConfig(noise=sim_core.NoiseConfig.off()))
+def run(robot, target, seconds, model_error=None, **sections):
+    sim = sim_core.AtlasSim(sim_core.SimConfig(noise=sim_core.NoiseConfig.off(), model_error=model_error))
     sim.reset()
     ctrl = make_controller(robot, **sections)
-    log = {"com_err": [], "fell": False, "foot_z": [], "status": [], "tau": []}
+    log = {"com_err": [], "fell": False, "foot_z": [], "status": [], "tau": [], "model_com_err": []}
     try:
         for _ in range(int(seconds * 1000)):
             gt = sim.ground_truth()
@@ -33,6 +33,7 @@ def run(robot, target, seconds, **sections):
                                                   "controller"))
             sim.step()
             log["com_err"].append(np.linalg.norm(gt.p_world_com - status.p_world_com_desired))
+            log["model_com_err"].append(status.p_world_com_measured - status.p_world_com_desired)
             log["foot_z"].append(gt.p_world_foot[:, 2].copy())
             log["status"].append(status.qp_status)
             log["tau"].append(cmd.tau.copy())
@@ -126,3 +127,21 @@ def test_walks_four_steps_with_the_planner_in_process(robot):
     assert next_step == 4
     assert max(landed) < 0.03
     assert gt.p_world_com[0] > 0.4  # walked forward ~0.5 m
+
+
+def test_observer_holds_a_heavier_robot_at_its_height(robot):
+    """The simulated robot 11 kg heavier than the model, its COMs moved (--model-error 1): standing,
+    the plain controller's COM (the model's, from the measured joints) sags below its target (18 mm
+    after 2 s, still sinking); with the unmodelled-wrench observer the feet carry the true weight and
+    the sag is gone (under 2 mm). The few mm forward error is the QP's compromise with the posture
+    task, there with or without the observer."""
+    from services.common.atlas_model import ModelError
+
+    err = {}
+    for on in (False, True):
+        log = run(robot, BalanceTarget(), 2.0, model_error=ModelError(1), disturbance={"enabled": on})
+        assert not log["fell"] and np.all(log["status"] == 0)
+        err[on] = np.abs(log["model_com_err"][1500:]).max(axis=0)
+    assert err[False][2] > 0.01
+    assert err[True][2] < 0.2 * err[False][2]
+    assert np.all(err[True][:2] < 0.005)
