@@ -205,7 +205,9 @@ class DisturbanceSettings:
     model that is off (masses, COMs, a payload). Off: the paper's controller."""
 
     enabled: bool = False
-    bandwidth: float = 5.0  # K_o [1/s]: the estimate follows a step in the error with this rate
+    # K_o [1/s]: the estimate follows a step in the error with this rate (3 and 5 measured:
+    # docs/experiments.md, 2026-12-25, late afternoon)
+    bandwidth: float = 3.0
     max_force_n: float = 400.0  # |f_hat| bound [N] (a 40 kg error)
     max_moment_nm: float = 80.0  # |n_hat| bound [N m] (a 173 kg robot's COM 4.7 cm off)
     # A landing's impact changes the momentum by more than the QP's ramped-in wrench explains: the

@@ -131,17 +131,17 @@ def test_walks_four_steps_with_the_planner_in_process(robot):
 
 def test_observer_holds_a_heavier_robot_at_its_height(robot):
     """The simulated robot 11 kg heavier than the model, its COMs moved (--model-error 1): standing,
-    the plain controller's COM (the model's, from the measured joints) sags below its target (18 mm
-    after 2 s, still sinking); with the unmodelled-wrench observer the feet carry the true weight and
-    the sag is gone (under 2 mm). The few mm forward error is the QP's compromise with the posture
+    the plain controller's COM (the model's, from the measured joints) sags below its target (19 mm
+    after 3 s, still sinking); with the unmodelled-wrench observer the feet carry the true weight and
+    the sag is gone. The few mm forward error is the QP's compromise with the posture
     task, there with or without the observer."""
     from services.common.atlas_model import ModelError
 
     err = {}
     for on in (False, True):
-        log = run(robot, BalanceTarget(), 2.0, model_error=ModelError(1), disturbance={"enabled": on})
+        log = run(robot, BalanceTarget(), 3.0, model_error=ModelError(1), disturbance={"enabled": on})
         assert not log["fell"] and np.all(log["status"] == 0)
-        err[on] = np.abs(log["model_com_err"][1500:]).max(axis=0)
+        err[on] = np.abs(log["model_com_err"][2500:]).max(axis=0)
     assert err[False][2] > 0.01
     assert err[True][2] < 0.2 * err[False][2]
     assert np.all(err[True][:2] < 0.005)
