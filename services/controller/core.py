@@ -168,8 +168,9 @@ class Controller:
             self._swing_mask[flags] = swing if swing.any() else None
         self._z3 = np.zeros(3)
         dc = self.cfg.disturbance
-        self.observer = (MomentumObserver(dc.bandwidth, dc.max_force_n, dc.max_moment_nm)
-                         if dc.enabled else None)  # the unmodelled wrench (disturbance.py)
+        # the unmodelled wrench (disturbance.py)
+        self.observer = (MomentumObserver(dc.bandwidth, dc.max_force_n, dc.max_moment_nm,
+                                          self.cfg.solver.compiled) if dc.enabled else None)
         self._applied_ok = False  # the last tick's command was the QP's (its F_prev was applied)
         self._obs_t = -math.inf  # sim time of the observer's last update [s]
         names = self.robot.joint_names
@@ -254,10 +255,9 @@ class Controller:
         kin, obs = self.kin, self.observer
         dt = t - self._obs_t
         self._obs_t = t
-        W = None
-        if applied and 0.0 < dt <= 5.0 * self.cfg.dt and not self._landing(t, ref, decisions):
-            W = obs.contact_wrench(self.F_prev, kin.R_W_foot, kin.p_W_foot, kin.p_W_com)
-        return obs.update(self.mass, kin.v_W_com, kin.k_com, W, dt)
+        ok = applied and 0.0 < dt <= 5.0 * self.cfg.dt and not self._landing(t, ref, decisions)
+        return obs.step(self.mass, kin.v_W_com, kin.k_com, self.F_prev if ok else None, kin.R_W_foot,
+                        kin.p_W_foot, kin.p_W_com, dt)
 
     def _landing(self, t: float, ref: TickReference, decisions) -> bool:
         """A landing is under way (DisturbanceSettings): a swing near its end, or a touchdown just now."""

@@ -25,14 +25,16 @@ from services.common.constants import GRAVITY_MPS2
 class MomentumObserver:
     """First-order estimate of the unmodelled wrench [f (3) N; n (3) N m] about the COM, world axes."""
 
-    def __init__(self, bandwidth: float, max_force: float, max_moment: float):
+    def __init__(self, bandwidth: float, max_force: float, max_moment: float, compiled: bool = False):
         self.K = float(bandwidth)
+        self.compiled = compiled  # kernels.observer_step instead of update_reference
         self.max_force, self.max_moment = float(max_force), float(max_moment)
         self.w_hat = np.zeros(6)
         self._h0 = np.zeros(6)  # h_G at the start of the integration
         self._integral = np.zeros(6)  # integral of (W_contact + m g + w_hat) since then
         self._h = np.zeros(6)
         self._W = np.zeros(6)
+        self._F_zero = np.zeros((2, 6))
         self._started = False
 
     def reset(self) -> None:
@@ -52,11 +54,28 @@ class MomentumObserver:
             W[3:] += R_feet[i] @ F[i, 3:] + np.cross(p_feet[i] - p_com, fw)
         return W
 
-    def update(self, mass: float, v_com: np.ndarray, k_com: np.ndarray, W_applied: np.ndarray | None,
-               dt: float) -> np.ndarray:
+    def step(self, mass: float, v_com: np.ndarray, k_com: np.ndarray, F: np.ndarray | None,
+             R_feet: np.ndarray, p_feet: np.ndarray, p_com: np.ndarray, dt: float) -> np.ndarray:
+        """One tick from the soles' wrenches F (2, 6) applied over the last dt (None: unknown; see
+        update_reference): the compiled kernel, or contact_wrench + update_reference."""
+        if not self.compiled:
+            W = None if F is None else self.contact_wrench(F, R_feet, p_feet, p_com)
+            return self.update_reference(mass, v_com, k_com, W, dt)
+        from services.controller import kernels
+
+        integrate = F is not None and self._started
+        kernels.observer_step(self._F_zero if F is None else F, R_feet, p_feet, p_com, integrate, mass, v_com,
+                              k_com, dt, self.K, self.max_force, self.max_moment, GRAVITY_MPS2, self._h0,
+                              self._integral, self.w_hat, self._h, self._W)
+        self._started = True
+        return self.w_hat
+
+    def update_reference(self, mass: float, v_com: np.ndarray, k_com: np.ndarray,
+                         W_applied: np.ndarray | None, dt: float) -> np.ndarray:
         """One tick: h_G from the model's COM velocity and angular momentum, and the contact wrench
         applied over the last dt (None: unknown, e.g. after a fallback command; the estimate is held
-        and the integration restarts from here). Returns w_hat (a view, updated in place)."""
+        and the integration restarts from here). Returns w_hat (a view, updated in place). The plain
+        numpy form of kernels.observer_step."""
         h = self._h
         h[:3] = mass * v_com
         h[3:] = k_com

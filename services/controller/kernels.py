@@ -23,6 +23,8 @@
   swing quintic, the CoP cue), the operations of its scalar Python form (walking_plan's
   slerp_motion_floats, min_jerk, quat_to_matrix_tuple) in their order; its plain reference is
   PlanReference.evaluate_reference.
+* `observer_step`: disturbance.MomentumObserver.update with its contact_wrench (the numpy form,
+  MomentumObserver.update_reference, is the reference), one tick of the unmodelled-wrench observer.
 * `posture_targets`: assembly.JointSpace's posture target qdd_j* = kp (q_nom - q) - kd v, the test
   whether a joint is within the push-back margin of a limit, and there the push-back of
   tasks.joint_limit_acc combined in (the same operations per element as the numpy form, so the same
@@ -467,6 +469,59 @@ def plan_sample(X_plan, u_plan, K_plan, dt, tp, p_com, v_com, pz, mass, gravity,
         out[OUT_COP + i] = c0 + tau * (c1 - c0)
 
 
+@njit(cache=True)
+def observer_step(F, R_feet, p_feet, p_com, integrate, mass, v_com, k_com, dt, K, max_force, max_moment,
+                  gravity, h0, integral, w_hat, h, W):
+    """disturbance.MomentumObserver.update_reference in one call: h = [m v_com; k_com]; if not
+    integrate, restart (h0 = h, integral = -w_hat / K: w_hat held); else W = the soles' wrench
+    sum about the COM (contact_wrench), integral += (W + m g + w_hat) dt, w_hat = K (h - h0 -
+    integral), its force and moment parts clipped to their norms."""
+    for j in range(3):
+        h[j] = mass * v_com[j]
+        h[3 + j] = k_com[j]
+    if not integrate:
+        for j in range(6):
+            h0[j] = h[j]
+            integral[j] = -w_hat[j] / K if K > 0.0 else 0.0
+        return
+    for j in range(6):
+        W[j] = 0.0
+    for i in range(2):
+        f0 = R_feet[i, 0, 0] * F[i, 0] + R_feet[i, 0, 1] * F[i, 1] + R_feet[i, 0, 2] * F[i, 2]
+        f1 = R_feet[i, 1, 0] * F[i, 0] + R_feet[i, 1, 1] * F[i, 1] + R_feet[i, 1, 2] * F[i, 2]
+        f2 = R_feet[i, 2, 0] * F[i, 0] + R_feet[i, 2, 1] * F[i, 1] + R_feet[i, 2, 2] * F[i, 2]
+        n0 = R_feet[i, 0, 0] * F[i, 3] + R_feet[i, 0, 1] * F[i, 4] + R_feet[i, 0, 2] * F[i, 5]
+        n1 = R_feet[i, 1, 0] * F[i, 3] + R_feet[i, 1, 1] * F[i, 4] + R_feet[i, 1, 2] * F[i, 5]
+        n2 = R_feet[i, 2, 0] * F[i, 3] + R_feet[i, 2, 1] * F[i, 4] + R_feet[i, 2, 2] * F[i, 5]
+        x = p_feet[i, 0] - p_com[0]
+        y = p_feet[i, 1] - p_com[1]
+        z = p_feet[i, 2] - p_com[2]
+        W[0] += f0
+        W[1] += f1
+        W[2] += f2
+        W[3] += n0 + (y * f2 - z * f1)
+        W[4] += n1 + (z * f0 - x * f2)
+        W[5] += n2 + (x * f1 - y * f0)
+    for j in range(6):
+        integral[j] += W[j] * dt
+    integral[2] -= mass * gravity * dt
+    for j in range(6):
+        integral[j] += w_hat[j] * dt
+        w_hat[j] = K * (h[j] - h0[j] - integral[j])
+    _clip_norm3(w_hat, 0, max_force)
+    _clip_norm3(w_hat, 3, max_moment)
+
+
+@njit(cache=True)
+def _clip_norm3(x, a, limit):
+    """x[a:a+3] scaled down to the norm `limit` if it is longer (disturbance._clip_norm)."""
+    nrm = math.sqrt(x[a] * x[a] + x[a + 1] * x[a + 1] + x[a + 2] * x[a + 2])
+    if nrm > limit:
+        sc = limit / nrm
+        for j in range(a, a + 3):
+            x[j] *= sc
+
+
 def solve_equality_kkt_reference(H, g, A, lo, n_eq) -> np.ndarray:
     """The same equality-constrained optimum as one dense KKT system [H A_eq'; A_eq 0] (numpy)."""
     n = H.shape[0]
@@ -511,6 +566,11 @@ def warm_up() -> None:
     pc[PC_T1], pc[PC_TORSO + 3], pc[PC_TORSO + 7], pc[PC_FOOT + 3], pc[PC_FOOT + 7] = 1.0, 1.0, 1.0, 1.0, 1.0
     plan_sample(np.zeros((3, 6)), np.zeros((3, 3)), np.zeros((3, 18)), 0.01, 0.005, np.ones(3), np.zeros(3),
                 0.0, 1.0, 9.81, pc, np.zeros(OUT_SIZE), 2.0)
+    z6 = np.zeros(6)
+    for integrate in (False, True):
+        observer_step(np.zeros((2, 6)), np.zeros((2, 3, 3)), np.zeros((2, 3)), np.zeros(3), integrate, 1.0,
+                      np.zeros(3), np.zeros(3), 1e-3, 3.0, 1.0, 1.0, 9.81, z6.copy(), z6.copy(), z6.copy(),
+                      z6.copy(), z6.copy())
     # No compilation at 1 kHz: a call with another signature raises (the controller then falls back
     # and reports it) instead of stalling the loop for seconds.
     build_reduced.disable_compile()
@@ -519,3 +579,4 @@ def warm_up() -> None:
     posture_targets.disable_compile()
     centroidal_torque_rows.disable_compile()
     plan_sample.disable_compile()
+    observer_step.disable_compile()

@@ -23,7 +23,7 @@ def _point_mass_run(obs, w_true, mass=100.0, seconds=2.0, W_contact=None):
     h = np.zeros(6)
     out = []
     for _ in range(int(round(seconds / DT))):
-        out.append(obs.update(mass, h[:3] / mass, h[3:], W, DT).copy())
+        out.append(obs.update_reference(mass, h[:3] / mass, h[3:], W, DT).copy())
         h = h + (W + g + w_true) * DT
     return np.array(out)
 
@@ -54,9 +54,9 @@ def test_observer_holds_its_estimate_through_an_unknown_tick():
     held = est[-1].copy()
     # a tick whose applied wrench is unknown (a fallback command): the estimate stays where it was
     # even though the momentum jumped meanwhile
-    assert np.allclose(obs.update(100.0, np.array([0.0, 0.0, 3.0]), np.zeros(3), None, DT), held)
+    assert np.allclose(obs.update_reference(100.0, np.array([0.0, 0.0, 3.0]), np.zeros(3), None, DT), held)
     g = np.array([0.0, 0.0, -100.0 * GRAVITY_MPS2])
-    nxt = obs.update(100.0, np.array([0.0, 0.0, 3.0]) + (g + w_true[:3]) * DT / 100.0, np.zeros(3),
+    nxt = obs.update_reference(100.0, np.array([0.0, 0.0, 3.0]) + (g + w_true[:3]) * DT / 100.0, np.zeros(3),
                      np.zeros(6), DT)
     assert np.allclose(nxt, held, atol=0.5)
 
@@ -141,3 +141,22 @@ def test_landings_hold_the_estimate(robot):
     assert not c._landing(1.0, ref, dec)
     c.contacts.t_touchdown[0] = 0.97
     assert c._landing(1.0, ref, dec) and not c._landing(1.03, ref, dec)
+
+
+def test_compiled_observer_step_equals_the_numpy_reference():
+    """kernels.observer_step against contact_wrench + update_reference, over random ticks with
+    unknown ones (None) and clipping in between."""
+    rng = np.random.default_rng(5)
+    fast = MomentumObserver(3.0, 150.0, 20.0, compiled=True)
+    ref = MomentumObserver(3.0, 150.0, 20.0, compiled=False)
+    v = np.zeros(3)
+    for k in range(600):
+        v = v + 0.02 * rng.standard_normal(3)
+        kc = rng.standard_normal(3)
+        F = None if k % 97 == 5 else rng.standard_normal((2, 6)) * [50, 50, 800, 20, 20, 5]
+        R = np.array([pin.utils.rpyToMatrix(*rng.uniform(-0.3, 0.3, 3)) for _ in range(2)])
+        p, c = rng.standard_normal((2, 3)), rng.standard_normal(3)
+        a = fast.step(100.0, v, kc, F, R, p, c, DT).copy()
+        b = ref.step(100.0, v, kc, F, R, p, c, DT).copy()
+        assert np.allclose(a, b, rtol=1e-12, atol=1e-9), k
+    assert np.abs(a).max() > 1.0  # the estimate moved: a real comparison
